@@ -1,0 +1,269 @@
+"""Configuration: frozen dataclasses with named presets.
+
+Every field carries its help text in ``metadata["help"]``; the CLI (``sim/cli.py``)
+is generated from these, and every run writes the resolved configuration as
+JSON so it can be rerun exactly (:func:`to_dict` / :func:`from_dict`).
+
+Presets:
+- ``paper``: the paper's training recipe (Adam, lr 1e-5, 500 epochs, raw summed
+  cost, midpoint cross-track error).
+- ``default``: tuned on a 2-core CPU (see README "Training"): larger lr with a
+  cosine schedule, gradient clipping, log-cost loss, exact cross-track error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+
+def fld(default: Any, help: str, **kw: Any) -> Any:
+    """A dataclass field with a help string (used by the generated CLI)."""
+    return field(default=default, metadata={"help": help, **kw})
+
+
+class ConfigError(ValueError):
+    """A configuration value is out of range or unknown."""
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    length: float = fld(4.5, "ego box length [m]")
+    width: float = fld(1.8, "ego box width [m]")
+    wheelbase: float = fld(2.7, "bicycle wheelbase [m]")
+    rear_overhang: float = fld(0.9, "rear bumper to rear axle [m]; the ego reference point is the rear-axle centre")
+
+    @property
+    def center_offset(self) -> float:
+        """Distance from the reference point (rear axle) forward to the box centre [m]."""
+        return self.length / 2.0 - self.rear_overhang
+
+    @property
+    def front_offset(self) -> float:
+        """Distance from the reference point forward to the front bumper [m]."""
+        return self.length - self.rear_overhang
+
+    def validate(self) -> None:
+        _positive(self, "length", "width", "wheelbase")
+        if not 0.0 <= self.rear_overhang < self.length:
+            raise ConfigError(f"vehicle.rear_overhang={self.rear_overhang} must be in [0, length)")
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    n_points: int = fld(20, "points per polyline (centerline, left, right)")
+    spacing: float = fld(5.0, "arc-length spacing of polyline points [m]")
+    back: float = fld(5.0, "polylines start this far behind the ego's projection [m]")
+    k_objects: int = fld(20, "object slots (nearest k object points)")
+
+    def validate(self) -> None:
+        if self.n_points < 2:
+            raise ConfigError(f"scene.n_points={self.n_points} must be >= 2")
+        if self.k_objects < 1:
+            raise ConfigError(f"scene.k_objects={self.k_objects} must be >= 1")
+        _positive(self, "spacing")
+        if self.back < 0:
+            raise ConfigError(f"scene.back={self.back} must be >= 0")
+
+
+@dataclass(frozen=True)
+class DynamicsConfig:
+    model: str = fld("bicycle", "kinematic model: bicycle (accel, steering angle) or unicycle (accel, heading rate)",
+                     choices=("bicycle", "unicycle"))
+    dt: float = fld(0.2, "planning step [s]")
+    horizon: int = fld(30, "planned steps T")
+    max_accel: float = fld(3.0, "acceleration limit [m/s^2]; control a in [-1,1] is scaled by it")
+    max_steer_deg: float = fld(40.0, "steering-angle limit [deg] (bicycle) or heading-rate limit [deg/s] (unicycle)")
+    max_speed: float = fld(20.0, "speed clamp, both directions [m/s]")
+
+    @property
+    def max_steer(self) -> float:
+        return math.radians(self.max_steer_deg)
+
+    def validate(self) -> None:
+        if self.model not in ("bicycle", "unicycle"):
+            raise ConfigError(f"dynamics.model={self.model!r}: expected bicycle or unicycle")
+        _positive(self, "dt", "horizon", "max_accel", "max_steer_deg", "max_speed")
+
+
+@dataclass(frozen=True)
+class CostConfig:
+    alpha: float = fld(15.0, "cross-track weight")
+    beta: float = fld(9.0, "heading-error weight")
+    gamma: float = fld(11.0, "speed-error weight")
+    mu: float = fld(100.0, "collision weight")
+    rho: float = fld(30.0, "boundary weight (paper: 2*alpha)")
+    cte: str = fld("exact", "cross-track error: midpoint (paper) or exact (point-to-segment)",
+                   choices=("midpoint", "exact"))
+    time_weighting: bool = fld(True, "weight step t by t (paper); off: uniform weights")
+    collision_radius: float = fld(5.0, "d0 in exp(d0 - d) [m]")
+    boundary_margin: float = fld(0.25, "extra clearance beyond the half width before the boundary term rises [m]")
+
+    def validate(self) -> None:
+        if self.cte not in ("midpoint", "exact"):
+            raise ConfigError(f"cost.cte={self.cte!r}: expected midpoint or exact")
+        for name in ("alpha", "beta", "gamma", "mu", "rho", "boundary_margin"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"cost.{name}={getattr(self, name)} must be >= 0")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    rnn: str = fld("gru", "recurrent cell: gru or lstm", choices=("gru", "lstm"))
+    hidden: int = fld(64, "RNN hidden size")
+    poly_embed: int = fld(128, "polyline MLP width")
+    obj_embed: int = fld(64, "object MLP width")
+    pos_scale: float = fld(20.0, "input normalisation for positions [m]")
+    speed_scale: float = fld(10.0, "input normalisation for speeds [m/s]")
+
+    def validate(self) -> None:
+        if self.rnn not in ("gru", "lstm"):
+            raise ConfigError(f"model.rnn={self.rnn!r}: expected gru or lstm")
+        _positive(self, "hidden", "poly_embed", "obj_embed", "pos_scale", "speed_scale")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Everything needed to rebuild a planner network and its cost."""
+
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
+    cost: CostConfig = field(default_factory=CostConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+
+    def validate(self) -> None:
+        for part in (self.scene, self.vehicle, self.dynamics, self.cost, self.model):
+            part.validate()
+
+
+@dataclass(frozen=True)
+class SyntheticConfig:
+    lanes_min: int = fld(1, "fewest lanes per road")
+    lanes_max: int = fld(4, "most lanes per road")
+    lane_width_min: float = fld(2.8, "narrowest lane [m]")
+    lane_width_max: float = fld(4.0, "widest lane [m]")
+    max_curvature: float = fld(0.02, "largest |curvature| of a road [1/m]")
+    max_speed: float = fld(15.0, "initial and desired speeds are drawn from [0, max_speed] [m/s]")
+    max_heading_deg: float = fld(90.0, "largest |h0| from the road [deg]")
+    p_large_heading: float = fld(0.15, "share of scenes with |h0| drawn up to max_heading_deg (the rest within 20 deg)")
+    p_stop_row: float = fld(0.12, "share of scenes with a red-light row across the road and vd = 0")
+    p_objects: float = fld(0.6, "share of scenes with static vehicles")
+    max_vehicles: int = fld(5, "most static vehicles per scene")
+    points_per_vehicle: int = fld(3, "object points per vehicle, spread along its length")
+    vehicle_length: float = fld(5.0, "static vehicle length [m]")
+
+    def validate(self) -> None:
+        if not 1 <= self.lanes_min <= self.lanes_max:
+            raise ConfigError(f"synthetic lanes range [{self.lanes_min}, {self.lanes_max}] is invalid")
+        if not 0 < self.lane_width_min <= self.lane_width_max:
+            raise ConfigError("synthetic lane width range is invalid")
+        for name in ("p_large_heading", "p_stop_row", "p_objects"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"synthetic.{name}={getattr(self, name)} must be in [0, 1]")
+        if self.points_per_vehicle < 1 or self.max_vehicles < 0:
+            raise ConfigError("synthetic vehicle counts must be positive")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    lr: float = fld(3e-3, "Adam learning rate")
+    lr_schedule: str = fld("cosine", "constant or cosine (to lr_min at the last epoch)", choices=("constant", "cosine"))
+    lr_min: float = fld(5e-5, "final learning rate of the cosine schedule")
+    epochs: int = fld(60, "epochs")
+    steps_per_epoch: int = fld(100, "optimizer steps per epoch (fresh synthetic scenes each step)")
+    batch_size: int = fld(512, "scenes per step")
+    grad_clip: float = fld(1.0, "gradient-norm clip (0: off)")
+    loss: str = fld("log", "training loss: sum (paper: mean of the summed cost) or log (mean log cost, scale-free)",
+                    choices=("sum", "log"))
+    seed: int = fld(0, "seed for weights and scenes")
+    checkpoint_every: int = fld(5, "epochs between checkpoints")
+    threads: int = fld(2, "torch threads")
+    eval_scenes: int = fld(512, "held-out scenes evaluated at each epoch end")
+
+    def validate(self) -> None:
+        _positive(self, "lr", "epochs", "steps_per_epoch", "batch_size", "checkpoint_every", "threads")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ConfigError(f"train.lr_schedule={self.lr_schedule!r}: expected constant or cosine")
+        if self.loss not in ("sum", "log"):
+            raise ConfigError(f"train.loss={self.loss!r}: expected sum or log")
+
+
+@dataclass(frozen=True)
+class TrainRunConfig:
+    """A whole training run: planner, scene distribution, optimisation."""
+
+    preset: str = fld("default", "preset this run started from")
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def validate(self) -> None:
+        self.planner.validate()
+        self.synthetic.validate()
+        self.train.validate()
+
+
+def _positive(obj: Any, *names: str) -> None:
+    section = type(obj).__name__.replace("Config", "").lower()
+    for name in names:
+        value = getattr(obj, name)
+        if not value > 0:
+            raise ConfigError(f"{section}.{name}={value} must be > 0")
+
+
+PRESETS: dict[str, TrainRunConfig] = {
+    "default": TrainRunConfig(preset="default"),
+    "paper": TrainRunConfig(
+        preset="paper",
+        planner=PlannerConfig(cost=CostConfig(cte="midpoint")),
+        train=TrainConfig(lr=1e-5, lr_schedule="constant", epochs=500, grad_clip=0.0, loss="sum"),
+    ),
+}
+
+
+def preset(name: str) -> TrainRunConfig:
+    """The named preset; raises ConfigError listing the known names."""
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; known: {', '.join(sorted(PRESETS))}")
+    return PRESETS[name]
+
+
+def to_dict(cfg: Any) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(cls: type, data: dict) -> Any:
+    """Rebuild a (nested) config dataclass from :func:`to_dict` output; unknown keys are an error."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{cls.__name__}: expected a mapping, got {type(data).__name__}")
+    kwargs = {}
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key, value in data.items():
+        if key not in fields:
+            raise ConfigError(f"{cls.__name__}: unknown key {key!r}")
+        ftype = fields[key].type
+        sub = _NESTED.get(ftype if isinstance(ftype, str) else getattr(ftype, "__name__", ""))
+        kwargs[key] = from_dict(sub, value) if sub else value
+    return cls(**kwargs)
+
+
+def replace_path(cfg: Any, dotted: str, value: Any) -> Any:
+    """Return ``cfg`` with the field at ``a.b.c`` replaced (frozen-safe)."""
+    head, _, rest = dotted.partition(".")
+    if not dataclasses.is_dataclass(cfg) or head not in {f.name for f in dataclasses.fields(cfg)}:
+        raise ConfigError(f"unknown option {dotted!r}")
+    if rest:
+        return dataclasses.replace(cfg, **{head: replace_path(getattr(cfg, head), rest, value)})
+    return dataclasses.replace(cfg, **{head: value})
+
+
+def dumps(cfg: Any) -> str:
+    return json.dumps(to_dict(cfg), indent=2, sort_keys=True)
+
+
+_NESTED = {c.__name__: c for c in (VehicleConfig, SceneConfig, DynamicsConfig, CostConfig, ModelConfig,
+                                   PlannerConfig, SyntheticConfig, TrainConfig, TrainRunConfig)}

@@ -1,0 +1,113 @@
+"""The paper's differentiable driving cost, with a defined boundary term.
+
+    L = sum_t w_t * (alpha*E_cte + beta*E_he + gamma*E_ve + mu*E_col + rho*E_bnd),
+    w_t = t (t = 1..T; the paper's t-weighting) or 1.
+
+- ``E_cte``: distance of the reference point to the target centerline: the
+  paper's nearest-segment-midpoint distance, or the exact point-to-segment one
+  (first and last segments extended, so a plan that runs past the
+  polyline's end is measured against the line, not the end point).
+- ``E_he``: wrapped |yaw - heading of the segment E_cte chose|.
+- ``E_ve``: |v - vd|.
+- ``E_col = sum_o exp(d0 - d_o)`` over valid objects, ``d_o`` the distance from
+  the object point to the ego *box* (0 on contact, d0 = 5 m). The paper leaves
+  the ego point unspecified; the box makes the penalty as large at a side
+  contact as at a front contact.
+- ``E_bnd`` (not defined in the paper): for each boundary, with ``d`` the
+  distance of the ego box's outermost corner *inside* that boundary
+  (negative outside), ``h = relu(m - d)`` and the term adds ``h + h^2``;
+  ``m`` = ``boundary_margin`` (0.25 m). Zero while the whole box is more than
+  m inside the road, it grows linearly then quadratically as a corner nears
+  and crosses a boundary (see :func:`boundary_term` for how d is measured).
+
+Smooth absolute values (``sqrt(x^2 + 1e-6) - 1e-3``) keep second derivatives
+finite for the Newton optimiser; they are 0 at 0 and differ from |x| by at
+most 1e-3.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from planner import geometry
+from planner.config import CostConfig, VehicleConfig
+from planner.dynamics import box_center
+from planner.scene import Scene
+
+TERMS = ("cte", "he", "ve", "col", "bnd")
+
+
+def _sabs(x: Tensor) -> Tensor:
+    return torch.sqrt(x * x + 1e-6) - 1e-3
+
+
+def step_terms(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig) -> dict[str, Tensor]:
+    """Unweighted per-step terms. ``states: (B, T, 4)`` -> each ``(B, T)``."""
+    p = states[..., :2]
+    yaw, v = states[..., 2], states[..., 3]
+    cl = scene.centerline
+    lat, near = geometry.project(p, cl, extend_ends=True)
+    if cfg.cte == "midpoint":
+        cte, idx = geometry.cross_track_midpoint(p, cl)
+    else:
+        cte, idx = _sabs(lat), near
+    hd = geometry.segment_headings(cl)
+    he = _sabs(geometry.wrap_angle(yaw - hd.gather(-1, idx)))
+    ve = _sabs(v - scene.state[:, 2:3])
+
+    center = box_center(states, veh)
+    d_obj = geometry.point_box_distance(scene.objects[:, None], center, yaw, veh.length, veh.width)  # (B,T,k)
+    col = (torch.exp(cfg.collision_radius - d_obj) * scene.object_mask[:, None, :]).sum(-1)
+    bnd = boundary_term(scene, lat, near, yaw - hd.gather(-1, near), cfg, veh)
+    return {"cte": cte, "he": he, "ve": ve, "col": col, "bnd": bnd}
+
+
+def boundary_term(scene: Scene, lat: Tensor, seg: Tensor, rel_yaw: Tensor, cfg: CostConfig,
+                  veh: VehicleConfig) -> Tensor:
+    """``E_bnd`` per step ``(B, T)``.
+
+    ``lat: (B, T) [m]``: signed lateral offset of the reference point from the
+    centerline segment ``seg: (B, T)`` nearest it; ``rel_yaw: (B, T) [rad]``:
+    heading relative to that segment. Lateral positions are measured in that
+    segment's frame: the road's extent there is the signed offset of the
+    left/right boundaries from the segment's midpoint, and the box's outermost
+    corner on each side lies at the box centre's lateral position plus its
+    rotated half-extent. One point-to-polyline search per step serves the
+    cross-track error and this term; it differs from the exact
+    corner-to-boundary distance only through the road's curvature over the
+    car's length.
+    """
+    cl = scene.centerline
+    mids = geometry.segment_midpoints(cl)                       # (B, S, 2)
+    # the midpoints lie right of the left boundary (negative offset) and left of the right one
+    width_left = -geometry.signed_offset(mids, scene.left)      # (B, S) [m]
+    width_right = geometry.signed_offset(mids, scene.right)     # (B, S) [m]
+    s, c = torch.sin(rel_yaw), torch.cos(rel_yaw)
+    lat_c = lat + veh.center_offset * s
+    ext = 0.5 * (veh.length * s.abs() + veh.width * c.abs())
+    inside_left = width_left.gather(-1, seg) - (lat_c + ext)
+    inside_right = width_right.gather(-1, seg) + (lat_c - ext)
+    h = torch.relu(cfg.boundary_margin - torch.stack((inside_left, inside_right), -1))
+    return (h + h * h).sum(-1)
+
+
+def weights(cfg: CostConfig, horizon: int, like: Tensor) -> Tensor:
+    """Per-step weights ``(T,)``: t for t = 1..T, or ones."""
+    if cfg.time_weighting:
+        return torch.arange(1, horizon + 1, dtype=like.dtype, device=like.device)
+    return torch.ones(horizon, dtype=like.dtype, device=like.device)
+
+
+def evaluate(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig) -> dict[str, Tensor]:
+    """Total cost and each weighted term.
+
+    ``states: (B, T, 4)`` -> ``{"total": (B,), "cte": (B,), ..., "steps": {term: (B, T) unweighted}}``.
+    """
+    terms = step_terms(scene, states, cfg, veh)
+    w = weights(cfg, states.shape[-2], states)
+    coef = {"cte": cfg.alpha, "he": cfg.beta, "ve": cfg.gamma, "col": cfg.mu, "bnd": cfg.rho}
+    out: dict = {k: (coef[k] * terms[k] * w).sum(-1) for k in TERMS}
+    out["total"] = sum(out[k] for k in TERMS)
+    out["steps"] = terms
+    return out

@@ -1,0 +1,62 @@
+"""Kinematic vehicle models, vectorised over the horizon.
+
+State ``[x, y, yaw, v]``: position of the reference point [m] (the rear-axle
+centre for the bicycle; the same point is used for the unicycle so both models
+share one frame), heading [rad], signed speed [m/s] (negative = reversing).
+Controls ``(a, u)`` in [-1, 1] are scaled outside the network:
+``accel = a * max_accel`` [m/s^2]; ``u * max_steer`` is the steering angle
+[rad] (bicycle) or the heading rate [rad/s] (unicycle, the paper's form).
+
+Integration is semi-implicit Euler, which makes every update a cumulative
+sum, so the whole horizon is a handful of tensor ops (no Python loop over t):
+
+    v[t+1]   = clip(v0 + dt * sum_{s<=t} accel[s], +-max_speed)
+    yaw[t+1] = yaw[t] + dt * omega[t],  omega = v[t+1] tan(delta[t]) / L  (bicycle)
+    p[t+1]   = p[t] + dt * v[t+1] * (cos yaw[t+1], sin yaw[t+1])
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from planner.config import DynamicsConfig, VehicleConfig
+
+
+def rollout(state0: Tensor, controls: Tensor, dyn: DynamicsConfig, veh: VehicleConfig,
+            dt: float | None = None) -> Tensor:
+    """Roll the model forward.
+
+    ``state0: (..., 4) [x m, y m, yaw rad, v m/s]``, ``controls: (..., T, 2)`` in [-1, 1]
+    -> states after each step ``(..., T, 4)``. Differentiable in both inputs.
+    """
+    dt = dyn.dt if dt is None else dt
+    accel = controls[..., 0] * dyn.max_accel
+    steer = controls[..., 1] * dyn.max_steer
+    v = (state0[..., 3:4] + dt * torch.cumsum(accel, dim=-1)).clamp(-dyn.max_speed, dyn.max_speed)
+    if dyn.model == "bicycle":
+        omega = v * torch.tan(steer) / veh.wheelbase
+    else:
+        omega = steer
+    yaw = state0[..., 2:3] + dt * torch.cumsum(omega, dim=-1)
+    x = state0[..., 0:1] + dt * torch.cumsum(v * torch.cos(yaw), dim=-1)
+    y = state0[..., 1:2] + dt * torch.cumsum(v * torch.sin(yaw), dim=-1)
+    return torch.stack((x, y, yaw, v), dim=-1)
+
+
+def step(state: Tensor, control: Tensor, dyn: DynamicsConfig, veh: VehicleConfig, dt: float) -> Tensor:
+    """One step of length ``dt`` [s]: ``state (..., 4)``, ``control (..., 2)`` -> ``(..., 4)``."""
+    return rollout(state, control[..., None, :], dyn, veh, dt=dt)[..., 0, :]
+
+
+def initial_state(v0: Tensor, h0: Tensor) -> Tensor:
+    """Ego-frame start state: at the origin with heading ``h0``. ``(B,) -> (B, 4)``."""
+    z = torch.zeros_like(v0)
+    return torch.stack((z, z, h0, v0), dim=-1)
+
+
+def box_center(states: Tensor, veh: VehicleConfig) -> Tensor:
+    """Centre of the ego box for reference-point states ``(..., 4)`` -> ``(..., 2) [m]``."""
+    yaw = states[..., 2]
+    off = veh.center_offset
+    return states[..., :2] + off * torch.stack((torch.cos(yaw), torch.sin(yaw)), -1)

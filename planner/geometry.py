@@ -1,0 +1,231 @@
+"""Pure, batched, differentiable planar geometry.
+
+All functions take torch tensors with arbitrary leading batch dimensions
+(written ``...``) and never loop in Python over points or batch entries.
+Angles are radians, lengths metres. A polyline is ``(..., N, 2)``, ordered
+in the direction of travel.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+
+def wrap_angle(a: Tensor) -> Tensor:
+    """Wrap angles to [-pi, pi). ``a: (...) [rad]``."""
+    return torch.remainder(a + math.pi, 2.0 * math.pi) - math.pi
+
+
+def rotate(xy: Tensor, yaw: Tensor) -> Tensor:
+    """Rotate points counter-clockwise by ``yaw``. ``xy: (..., P, 2)``, ``yaw: (...)``."""
+    c, s = torch.cos(yaw)[..., None], torch.sin(yaw)[..., None]
+    x, y = xy[..., 0], xy[..., 1]
+    return torch.stack((c * x - s * y, s * x + c * y), dim=-1)
+
+
+def to_frame(xy: Tensor, origin: Tensor, yaw: Tensor) -> Tensor:
+    """World points into the frame at ``origin`` with x-axis at angle ``yaw``.
+
+    ``xy: (..., P, 2) [m]``, ``origin: (..., 2) [m]``, ``yaw: (...) [rad]`` -> ``(..., P, 2)``.
+    """
+    return rotate(xy - origin[..., None, :], -yaw)
+
+
+def from_frame(xy: Tensor, origin: Tensor, yaw: Tensor) -> Tensor:
+    """Inverse of :func:`to_frame`."""
+    return rotate(xy, yaw) + origin[..., None, :]
+
+
+def arclength(poly: Tensor) -> Tensor:
+    """Cumulative arc length from the first point. ``(..., N, 2) -> (..., N) [m]``."""
+    seg = torch.linalg.vector_norm(poly[..., 1:, :] - poly[..., :-1, :], dim=-1)
+    return torch.cat((torch.zeros_like(seg[..., :1]), torch.cumsum(seg, dim=-1)), dim=-1)
+
+
+def resample(poly: Tensor, n: int, spacing: float, start: Tensor | float = 0.0) -> Tensor:
+    """Points at arc lengths ``start + spacing * i``, ``i < n``.
+
+    Beyond either end the first/last segment is extended linearly, so the
+    result always has ``n`` points. Segments must have non-zero length
+    (see :func:`dedupe` for raw input).
+
+    ``poly: (..., N, 2)`` with ``N >= 2``; ``start: (...) or float [m]`` -> ``(..., n, 2)``.
+    """
+    s = arclength(poly)  # (..., N)
+    start = torch.as_tensor(start, dtype=poly.dtype, device=poly.device)
+    target = start[..., None] + spacing * torch.arange(n, dtype=poly.dtype, device=poly.device)
+    target = target.expand(*s.shape[:-1], n).contiguous()
+    hi = torch.searchsorted(s.contiguous(), target).clamp(1, s.shape[-1] - 1)
+    lo = hi - 1
+    s_lo, s_hi = s.gather(-1, lo), s.gather(-1, hi)
+    frac = (target - s_lo) / (s_hi - s_lo)
+    p_lo = poly.gather(-2, lo[..., None].expand(*lo.shape, 2))
+    p_hi = poly.gather(-2, hi[..., None].expand(*hi.shape, 2))
+    return p_lo + frac[..., None] * (p_hi - p_lo)
+
+
+def dedupe(poly: Tensor, eps: float = 1e-6) -> Tensor:
+    """Drop consecutive duplicate points of one polyline ``(N, 2) -> (M, 2)``, ``M <= N``."""
+    if poly.shape[0] < 2:
+        return poly
+    keep = torch.ones(poly.shape[0], dtype=torch.bool, device=poly.device)
+    keep[1:] = torch.linalg.vector_norm(poly[1:] - poly[:-1], dim=-1) > eps
+    return poly[keep]
+
+
+def segment_midpoints(poly: Tensor) -> Tensor:
+    """``(..., N, 2) -> (..., N-1, 2)``."""
+    return 0.5 * (poly[..., 1:, :] + poly[..., :-1, :])
+
+
+def segment_headings(poly: Tensor) -> Tensor:
+    """Heading of each segment. ``(..., N, 2) -> (..., N-1) [rad]``."""
+    d = poly[..., 1:, :] - poly[..., :-1, :]
+    return torch.atan2(d[..., 1], d[..., 0])
+
+
+def cross_track_midpoint(p: Tensor, poly: Tensor) -> tuple[Tensor, Tensor]:
+    """The paper's cross-track error: distance to the nearest segment midpoint.
+
+    ``p: (..., T, 2)``, ``poly: (..., N, 2)`` -> ``(dist (..., T) [m], segment index (..., T))``.
+    """
+    mids = segment_midpoints(poly)  # (..., N-1, 2)
+    d = _safe_norm(p[..., :, None, :] - mids[..., None, :, :])  # (..., T, N-1)
+    dist, idx = d.min(dim=-1)
+    return dist, idx
+
+
+def _segment_params(p: Tensor, poly: Tensor, extend_ends: bool) -> tuple[Tensor, Tensor, Tensor]:
+    """Projection of points onto every segment.
+
+    Returns ``t (..., T, N-1)`` (segment parameter, clamped to [0, 1] except at
+    extended ends), the segment start ``a (..., 1, N-1, 2)`` and direction
+    ``ab (..., 1, N-1, 2)``.
+    """
+    a = poly[..., :-1, :][..., None, :, :]
+    ab = (poly[..., 1:, :] - poly[..., :-1, :])[..., None, :, :]
+    ap = p[..., :, None, :] - a
+    t = (ap * ab).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-12)
+    nseg = poly.shape[-2] - 1
+    lo = torch.zeros(nseg, dtype=p.dtype, device=p.device)
+    hi = torch.ones(nseg, dtype=p.dtype, device=p.device)
+    if extend_ends:
+        lo[0] = -math.inf
+        hi[-1] = math.inf
+    return torch.maximum(torch.minimum(t, hi), lo), a, ab
+
+
+def cross_track_exact(p: Tensor, poly: Tensor) -> tuple[Tensor, Tensor]:
+    """Exact point-to-polyline distance (segments, ends not extended).
+
+    ``p: (..., T, 2)``, ``poly: (..., N, 2)`` -> ``(dist (..., T) [m], segment index (..., T))``.
+    """
+    signed, idx = project(p, poly, extend_ends=False)
+    return signed.abs(), idx
+
+
+def project(p: Tensor, poly: Tensor, extend_ends: bool = True) -> tuple[Tensor, Tensor]:
+    """Signed distance of points to a polyline (positive to its left) and the nearest segment.
+
+    With ``extend_ends`` the first and last segments are extended to
+    infinity, so points beyond the polyline's ends still get a meaningful
+    side; without it the distance is the exact point-to-polyline distance.
+    ``p: (..., T, 2)``, ``poly: (..., N, 2)`` -> ``(signed (..., T) [m], segment index (..., T))``.
+    """
+    t, a, ab = _segment_params(p, poly, extend_ends=extend_ends)
+    ap = p[..., :, None, :] - a
+    d = _safe_norm(ap - t[..., None] * ab)
+    idx = d.argmin(dim=-1, keepdim=True)
+    # side from the segment's direction (z of ab x ap), taken at the nearest segment
+    cross = ab[..., 0] * ap[..., 1] - ab[..., 1] * ap[..., 0]
+    signed = torch.where(cross >= 0, d, -d)
+    return signed.gather(-1, idx)[..., 0], idx[..., 0]
+
+
+def signed_offset(p: Tensor, poly: Tensor) -> Tensor:
+    """Signed lateral distance of points from a polyline, positive to its left (ends extended).
+
+    ``p: (..., T, 2)``, ``poly: (..., N, 2)`` -> ``(..., T) [m]``.
+    """
+    return project(p, poly, extend_ends=True)[0]
+
+
+def heading_error(yaw: Tensor, poly: Tensor, seg_idx: Tensor) -> Tensor:
+    """Absolute wrapped difference between ``yaw`` and the heading of segment ``seg_idx``.
+
+    ``yaw: (..., T) [rad]``, ``poly: (..., N, 2)``, ``seg_idx: (..., T)`` -> ``(..., T) [rad]``.
+    """
+    hd = segment_headings(poly).gather(-1, seg_idx)
+    return wrap_angle(yaw - hd).abs()
+
+
+def box_corners(center: Tensor, yaw: Tensor, length: float | Tensor, width: float | Tensor) -> Tensor:
+    """Corners of oriented boxes, counter-clockwise from front-left.
+
+    ``center: (..., 2)``, ``yaw: (...)`` -> ``(..., 4, 2) [m]``.
+    """
+    hl = torch.as_tensor(length, dtype=center.dtype) / 2
+    hw = torch.as_tensor(width, dtype=center.dtype) / 2
+    hl, hw = torch.broadcast_tensors(hl * torch.ones_like(yaw), hw * torch.ones_like(yaw))
+    local = torch.stack(
+        (torch.stack((hl, hw), -1), torch.stack((-hl, hw), -1), torch.stack((-hl, -hw), -1),
+         torch.stack((hl, -hw), -1)), dim=-2)
+    return rotate(local, yaw) + center[..., None, :]
+
+
+def point_box_distance(points: Tensor, center: Tensor, yaw: Tensor, length: float | Tensor,
+                       width: float | Tensor) -> Tensor:
+    """Signed distance from points to an oriented box (negative inside).
+
+    ``points: (..., P, 2)``, ``center: (..., 2)``, ``yaw: (...)`` -> ``(..., P) [m]``.
+    """
+    local = to_frame(points, center, yaw)
+    hl = torch.as_tensor(length, dtype=points.dtype)[..., None] / 2 if torch.is_tensor(length) else length / 2
+    hw = torch.as_tensor(width, dtype=points.dtype)[..., None] / 2 if torch.is_tensor(width) else width / 2
+    qx = local[..., 0].abs() - hl
+    qy = local[..., 1].abs() - hw
+    outside = _safe_norm(torch.stack((qx.clamp_min(0), qy.clamp_min(0)), -1))
+    inside = torch.maximum(qx, qy).clamp_max(0)
+    return outside + inside
+
+
+def boxes_overlap(c1: Tensor, yaw1: Tensor, l1: float | Tensor, w1: float | Tensor,
+                  c2: Tensor, yaw2: Tensor, l2: float | Tensor, w2: float | Tensor) -> Tensor:
+    """Separating-axis test for pairs of oriented boxes (touching counts as overlap).
+
+    Shapes broadcast: ``c: (..., 2)``, ``yaw: (...)`` -> ``(...) bool``.
+    """
+    k1 = box_corners(c1, yaw1, l1, w1)
+    k2 = box_corners(c2, yaw2, l2, w2)
+    k1, k2 = torch.broadcast_tensors(k1, k2)
+    yaw1, yaw2 = torch.broadcast_tensors(yaw1, yaw2)
+    axes = torch.stack((yaw1, yaw1 + math.pi / 2, yaw2, yaw2 + math.pi / 2), -1)  # (..., 4)
+    dirs = torch.stack((torch.cos(axes), torch.sin(axes)), -1)  # (..., 4, 2)
+    p1 = torch.einsum("...ad,...cd->...ac", dirs, k1)  # (..., 4 axes, 4 corners)
+    p2 = torch.einsum("...ad,...cd->...ac", dirs, k2)
+    separated = (p1.max(-1).values < p2.min(-1).values) | (p2.max(-1).values < p1.min(-1).values)
+    return ~separated.any(-1)
+
+
+def box_box_distance(c1: Tensor, yaw1: Tensor, l1: float | Tensor, w1: float | Tensor,
+                     c2: Tensor, yaw2: Tensor, l2: float | Tensor, w2: float | Tensor) -> Tensor:
+    """Clearance between oriented boxes: 0 when they overlap, else the gap.
+
+    For disjoint convex polygons the closest pair involves a vertex of one, so
+    the gap is the smaller of the corner-to-box distances both ways.
+    Shapes broadcast: ``c: (..., 2)``, ``yaw: (...)`` -> ``(...) [m]``.
+    """
+    k1 = box_corners(c1, yaw1, l1, w1)
+    k2 = box_corners(c2, yaw2, l2, w2)
+    d12 = point_box_distance(k1, c2, yaw2, l2, w2).min(-1).values
+    d21 = point_box_distance(k2, c1, yaw1, l1, w1).min(-1).values
+    gap = torch.minimum(d12, d21).clamp_min(0)
+    return torch.where(boxes_overlap(c1, yaw1, l1, w1, c2, yaw2, l2, w2), torch.zeros_like(gap), gap)
+
+
+def _safe_norm(v: Tensor, eps: float = 1e-9) -> Tensor:
+    """Euclidean norm over the last dim with a finite gradient at 0."""
+    return torch.sqrt((v * v).sum(-1) + eps)

@@ -1,0 +1,122 @@
+"""Open-loop evaluation of a planner network on fresh synthetic scenes.
+
+Figures (all printed by ``rnnplan openloop``):
+
+- ``cost_ratio_mean`` / ``cost_ratio_median``: network plan cost / reference
+  cost, where the reference is the better of a cold-started and a
+  network-warm-started control optimisation (:func:`planner.optimize.reference_cost`).
+- ``keep_lane_final_cte_m`` / ``keep_lane_final_speed_err``: means over the
+  lane-keeping subset (target lane = current lane, |h0| <= 15 deg, no object
+  point in the target lane within 30 m ahead, |vd - v0| reachable at half the
+  acceleration limit within the horizon) of the last step's cross-track error
+  [m] and |v - vd| [m/s].
+- ``contact_free_rate``: over scenes where the reference plan has no contact,
+  the share where the network's plan has none either. Contact: an object
+  point within 1 m of the ego box (objects are points with a 1 m radius; the
+  ego box is 4.5 x 1.8 m) at any planned step.
+- ``inside_rate``: over scenes where the reference plan keeps all four box
+  corners inside both boundaries at every step, the share where the
+  network's plan does too (exact corner-to-polyline test).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from planner import geometry
+from planner.config import PlannerConfig, SyntheticConfig
+from planner.dynamics import box_center
+from planner.model import PlannerNet, plan_cost, trajectory
+from planner.optimize import ControlOptimizer
+from planner.scene import Scene
+from planner.synthetic import SceneInfo, generate
+
+OBJECT_RADIUS = 1.0
+
+
+def contact(scene: Scene, states: Tensor, cfg: PlannerConfig) -> Tensor:
+    """Whether any object point comes within 1 m of the ego box. ``states (B, T, 4)`` -> ``(B,)`` bool."""
+    veh = cfg.vehicle
+    d = geometry.point_box_distance(scene.objects[:, None], box_center(states, veh), states[..., 2],
+                                    veh.length, veh.width)
+    return ((d < OBJECT_RADIUS) & scene.object_mask[:, None, :]).any(-1).any(-1)
+
+
+def inside(scene: Scene, states: Tensor, cfg: PlannerConfig) -> Tensor:
+    """Whether every box corner stays inside both boundaries at every step. ``-> (B,)`` bool."""
+    veh = cfg.vehicle
+    corners = geometry.box_corners(box_center(states, veh), states[..., 2], veh.length, veh.width)
+    flat = corners.flatten(1, 2)
+    ok_left = geometry.signed_offset(flat, scene.left) <= 0
+    ok_right = geometry.signed_offset(flat, scene.right) >= 0
+    return (ok_left & ok_right).all(-1)
+
+
+def keep_lane_subset(scene: Scene, info: SceneInfo, cfg: PlannerConfig) -> Tensor:
+    """The lane-keeping scenes (see module docstring). ``-> (B,)`` bool."""
+    v0, h0, vd = scene.state.unbind(-1)
+    reach = 0.5 * cfg.dynamics.max_accel * cfg.dynamics.dt * cfg.dynamics.horizon
+    return ((info.target_lane == info.current_lane) & (h0.abs() <= math.radians(15)) & ~info.blocked_ahead
+            & ((vd - v0).abs() <= reach))
+
+
+def evaluate(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig | None = None,
+             ref_iterations: int = 400, batch: int = 250) -> dict:
+    """All open-loop figures on ``count`` scenes from ``seed``; returns a JSON-ready dict."""
+    cfg = net.cfg
+    syn = syn or SyntheticConfig()
+    scene_all, info_all = generate(count, seed, cfg, syn)
+    opt = ControlOptimizer(cfg, iterations=ref_iterations, tol=0.0, method="lbfgs")
+    cols: dict[str, list[Tensor]] = {k: [] for k in ("net", "ref", "cte", "verr", "keep", "c_net", "c_ref",
+                                                     "i_net", "i_ref")}
+    for lo in range(0, count, batch):
+        sl = slice(lo, min(count, lo + batch))
+        scene = scene_all[sl]
+        info = SceneInfo(*[getattr(info_all, f)[sl] for f in info_all.__dataclass_fields__])
+        u_net = net.plan(scene)
+        c_net = plan_cost(scene, u_net, cfg)["total"]
+        cold = opt.optimize(scene, None)
+        warm = opt.optimize(scene, u_net)
+        use_warm = warm.cost <= cold.cost
+        u_ref = torch.where(use_warm[:, None, None], warm.controls, cold.controls)
+        c_ref = torch.minimum(warm.cost, cold.cost)
+        s_net = trajectory(scene, u_net, cfg)
+        s_ref = trajectory(scene, u_ref, cfg)
+        cte, _ = geometry.cross_track_exact(s_net[:, -1:, :2], scene.centerline)
+        cols["net"].append(c_net)
+        cols["ref"].append(c_ref)
+        cols["cte"].append(cte[:, 0])
+        cols["verr"].append((s_net[:, -1, 3] - scene.state[:, 2]).abs())
+        cols["keep"].append(keep_lane_subset(scene, info, cfg))
+        cols["c_net"].append(~contact(scene, s_net, cfg))
+        cols["c_ref"].append(~contact(scene, s_ref, cfg))
+        cols["i_net"].append(inside(scene, s_net, cfg))
+        cols["i_ref"].append(inside(scene, s_ref, cfg))
+    c = {k: torch.cat(v) for k, v in cols.items()}
+    ratio = c["net"] / c["ref"].clamp_min(1e-6)
+    keep = c["keep"]
+    return {
+        "count": count,
+        "seed": seed,
+        "reference": f"better of cold and network-warm-started batched L-BFGS, {ref_iterations} iterations",
+        "cost_ratio_mean": float(ratio.mean()),
+        "cost_ratio_median": float(ratio.median()),
+        "cost_ratio_p90": float(ratio.quantile(0.9)),
+        "net_cost_mean": float(c["net"].mean()),
+        "ref_cost_mean": float(c["ref"].mean()),
+        "keep_lane_count": int(keep.sum()),
+        "keep_lane_final_cte_m": float(c["cte"][keep].mean()) if keep.any() else None,
+        "keep_lane_final_speed_err": float(c["verr"][keep].mean()) if keep.any() else None,
+        "contact_free_rate": _rate(c["c_net"], c["c_ref"]),
+        "contact_free_count": int(c["c_ref"].sum()),
+        "inside_rate": _rate(c["i_net"], c["i_ref"]),
+        "inside_count": int(c["i_ref"].sum()),
+        "objects_as": "points with 1 m radius vs the 4.5 x 1.8 m ego box",
+    }
+
+
+def _rate(net_ok: Tensor, ref_ok: Tensor) -> float | None:
+    return float(net_ok[ref_ok].float().mean()) if ref_ok.any() else None

@@ -1,0 +1,226 @@
+"""Per-scene optimisation.
+
+Two modes:
+
+- :class:`ControlOptimizer` optimises the control sequence itself. Controls
+  are ``tanh(z)`` of free variables ``z`` (so the limits hold without
+  projection). Each iteration takes a damped Newton step on every scene of the
+  batch at once: the exact Hessian of the cost in ``z`` (``(B, 2T, 2T)``, by
+  forward-over-reverse autodiff) is made positive definite by replacing its
+  eigenvalues with ``max(|lambda|, damping)`` (a saddle-free Newton step), and
+  a few step lengths are tried per scene, keeping the best that lowers the
+  cost. Damping shrinks after success and grows after failure. Measured here
+  against plain Adam on the controls: Adam (lr 0.05) is still ~19% above the
+  reference after 25 iterations; this reaches 2% in a handful (``rnnplan bench``).
+- :func:`finetune` is the paper's mode: "the model solely as an optimiser over
+  a single set of states" — Adam on the network's weights, on one scene,
+  until the cost stops improving.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+from torch.func import hessian, vmap
+
+from planner.config import PlannerConfig
+from planner.model import PlannerNet, plan_cost
+from planner.scene import Scene
+
+_STEPS = (1.0, 0.5, 0.25, 0.1)
+_ZMAX = 0.999
+
+
+@dataclass
+class OptResult:
+    controls: Tensor      # (B, T, 2) in [-1, 1]
+    cost: Tensor          # (B,) final cost
+    history: Tensor       # (iters + 1, B) cost after each iteration (row 0: the start)
+    iterations: int
+
+
+def _cost_fn(cfg: PlannerConfig):
+    def single(z: Tensor, *scene_tensors: Tensor) -> Tensor:
+        scene = Scene.unchecked(*[t[None] for t in scene_tensors])
+        return plan_cost(scene, torch.tanh(z).reshape(1, -1, 2), cfg)["total"][0]
+    return single
+
+
+class ControlOptimizer:
+    """Batched control-sequence optimiser (see module docstring).
+
+    ``method``: ``newton`` (saddle-free damped Newton, exact Hessian; fastest
+    per iteration count, ~60 gradient evaluations per iteration) or ``lbfgs``
+    (batched limited-memory BFGS with a per-scene backtracking line search;
+    one gradient per iteration, for large batches).
+    ``plan(scene, init)`` returns controls ``(B, T, 2)``; ``init`` is a warm
+    start ``(B, T, 2)`` in [-1, 1] (``None``: zeros, i.e. hold speed, straight).
+    """
+
+    def __init__(self, cfg: PlannerConfig, iterations: int = 25, tol: float = 1e-7, method: str = "newton",
+                 memory: int = 10):
+        if method not in ("newton", "lbfgs"):
+            raise ValueError(f"unknown optimiser method {method!r}: expected newton or lbfgs")
+        self.cfg = cfg
+        self.iterations = iterations
+        self.tol = tol
+        self.method = method
+        self.memory = memory
+        single = _cost_fn(cfg)
+        self._hess = vmap(hessian(single))
+        self._cost = vmap(single)
+
+    def plan(self, scene: Scene, init: Tensor | None = None) -> Tensor:
+        return self.optimize(scene, init).controls
+
+    def _value_grad(self, z: Tensor, scene: Scene) -> tuple[Tensor, Tensor]:
+        with torch.enable_grad():
+            zz = z.detach().requires_grad_(True)
+            f = plan_cost(scene, torch.tanh(zz).reshape(z.shape[0], -1, 2), self.cfg)["total"]
+            (g,) = torch.autograd.grad(f.sum(), zz)
+        return f.detach(), g
+
+    def _f(self, z: Tensor, scene: Scene) -> Tensor:
+        with torch.no_grad():
+            return plan_cost(scene, torch.tanh(z).reshape(z.shape[0], -1, 2), self.cfg)["total"]
+
+    def optimize(self, scene: Scene, init: Tensor | None = None, iterations: int | None = None,
+                 target: Tensor | None = None) -> OptResult:
+        """Run up to ``iterations`` steps; stop early when every scene has converged
+        (relative improvement below ``tol``) or, with ``target (B,)``, reached it."""
+        iters = self.iterations if iterations is None else iterations
+        b, t = scene.batch, self.cfg.dynamics.horizon
+        if init is None:
+            z = torch.zeros(b, t * 2)
+        else:
+            z = torch.atanh(init.reshape(b, t * 2).clamp(-_ZMAX, _ZMAX))
+        step = self._newton_step if self.method == "newton" else self._lbfgs_step
+        f, g = self._value_grad(z, scene)
+        history = [f.clone()]
+        st = {"damp": torch.full((b,), 1e-3), "S": [], "Y": []}
+        stalled = torch.zeros(b, dtype=torch.bool)
+        done = 0
+        for it in range(iters):
+            z_new, f_new = step(z, f, g, scene, st)
+            improved = f_new < f
+            rel = (f - f_new) / f.abs().clamp_min(1e-9)
+            f_newg, g_new = self._value_grad(z_new, scene) if self.method == "lbfgs" or it + 1 < iters else (f_new, g)
+            if self.method == "lbfgs":
+                s_k, y_k = z_new - z, g_new - g
+                st["S"].append(s_k)
+                st["Y"].append(y_k)
+                if len(st["S"]) > self.memory:
+                    st["S"].pop(0)
+                    st["Y"].pop(0)
+            stalled = stalled | ~improved
+            z, f, g = z_new, f_new, g_new
+            history.append(f.clone())
+            done = it + 1
+            conv = (stalled | (rel < self.tol)) if target is None else (f <= target)
+            if bool(conv.all()):
+                break
+        return OptResult(torch.tanh(z).reshape(b, t, 2), f, torch.stack(history), done)
+
+    def _line_search(self, z: Tensor, f: Tensor, direction: Tensor, scene: Scene,
+                     steps=(1.0, 0.5, 0.25, 0.1, 0.03)) -> tuple[Tensor, Tensor]:
+        """Try each step length on every scene; keep the best that lowers the cost."""
+        best_f, best_z = f.clone(), z.clone()
+        for a in steps:
+            cand = z + a * direction
+            fc = self._f(cand, scene)
+            better = fc < best_f
+            best_f = torch.where(better, fc, best_f)
+            best_z = torch.where(better[:, None], cand, best_z)
+        return best_z, best_f
+
+    def _newton_step(self, z, f, g, scene, st):
+        tensors = tuple(scene.tensors().values())
+        h = self._hess(z, *tensors)
+        h = 0.5 * (h + h.transpose(1, 2))
+        ev, vec = torch.linalg.eigh(h)
+        scale = ev.abs().amax(-1).clamp_min(1e-8)
+        ev_mod = torch.maximum(ev.abs(), (st["damp"] * scale)[:, None])
+        direction = -(vec @ ((vec.transpose(1, 2) @ g[..., None])[..., 0] / ev_mod)[..., None])[..., 0]
+        z_new, f_new = self._line_search(z, f, direction, scene, _STEPS)
+        st["damp"] = torch.where(f_new < f, (st["damp"] / 3).clamp_min(1e-6), (st["damp"] * 10).clamp_max(1e3))
+        return z_new, f_new
+
+    def _lbfgs_step(self, z, f, g, scene, st):
+        q = g.clone()
+        alphas = []
+        pairs = list(zip(st["S"], st["Y"]))
+        rhos = [1.0 / (y * s).sum(-1).where((y * s).sum(-1) > 1e-10, torch.full_like(f, math.inf)) for s, y in pairs]
+        for (s, y), rho in zip(reversed(pairs), reversed(rhos)):
+            a = rho * (s * q).sum(-1)
+            alphas.append(a)
+            q = q - a[:, None] * y
+        if pairs:
+            s, y = pairs[-1]
+            sy, yy = (s * y).sum(-1), (y * y).sum(-1)
+            gamma = torch.where(sy > 1e-10, sy / yy.clamp_min(1e-12), torch.full_like(sy, 1e-3))
+        else:
+            gamma = 1.0 / g.norm(dim=-1).clamp_min(1e-8)  # first step: unit-length gradient step
+        r = gamma[:, None] * q
+        for (s, y), rho, a in zip(pairs, rhos, reversed(alphas)):
+            bcoef = rho * (y * r).sum(-1)
+            r = r + s * (a - bcoef)[:, None]
+        direction = -r
+        # not a descent direction (curvature pairs gone bad): fall back to the gradient
+        bad = (direction * g).sum(-1) >= 0
+        direction = torch.where(bad[:, None], -g / g.norm(dim=-1, keepdim=True).clamp_min(1e-8), direction)
+        return self._line_search(z, f, direction, scene, (1.0, 0.5, 0.25, 0.1, 0.03, 0.01))
+
+
+def reference_cost(scene: Scene, net: PlannerNet | None, cfg: PlannerConfig, iterations: int = 400) -> Tensor:
+    """Per-scene reference: the better of a cold-started and a network-warm-started
+    ``iterations``-step control optimisation. ``-> (B,)``."""
+    opt = ControlOptimizer(cfg, iterations=iterations, tol=1e-9)
+    best = opt.optimize(scene, None).cost
+    if net is not None:
+        best = torch.minimum(best, opt.optimize(scene, net.plan(scene)).cost)
+    return best
+
+
+@dataclass
+class FinetuneResult:
+    controls: Tensor        # (1, T, 2)
+    cost_history: list[float]
+    iterations: int         # iterations until converged (or the cap)
+    converged: bool
+
+
+def finetune(net: PlannerNet, scene: Scene, max_iterations: int = 1000, lr: float = 1e-4,
+             window: int = 20, rel_tol: float = 1e-3) -> FinetuneResult:
+    """The paper's per-scene mode: Adam on a *copy* of the network's weights, one scene.
+
+    Converged when the best cost of the last ``window`` iterations improves on
+    the best before them by less than ``rel_tol`` (relative).
+    """
+    if scene.batch != 1:
+        raise ValueError(f"finetune takes one scene, got a batch of {scene.batch}")
+    work = copy.deepcopy(net).train()
+    opt = torch.optim.Adam(work.parameters(), lr=lr)
+    hist: list[float] = []
+    best_u, best = None, math.inf
+    converged = False
+    for it in range(max_iterations):
+        u = work(scene)
+        c = plan_cost(scene, u, net.cfg)["total"].sum()
+        val = float(c.detach())
+        hist.append(val)
+        if val < best:
+            best, best_u = val, u.detach().clone()
+        if it >= 2 * window:
+            before = min(hist[: -window])
+            recent = min(hist[-window:])
+            if before - recent < rel_tol * abs(before):
+                converged = True
+                break
+        opt.zero_grad(set_to_none=True)
+        c.backward()
+        opt.step()
+    return FinetuneResult(best_u, hist, len(hist), converged)

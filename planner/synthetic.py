@@ -1,0 +1,174 @@
+"""Random synthetic scenes for unsupervised training and open-loop evaluation.
+
+A road is a clothoid-like reference line (curvature ``k0 + k1 s``) that is the
+right road boundary; 1-4 lanes of individual widths lie to its left. The ego
+stands at arc length 0 on a random lane with a lateral offset, a heading
+relative to the road, and a speed; the target lane is its own or another one.
+Static vehicles (several points each, along their length) stand on and between
+lanes ahead; some scenes hold a red-light row of points across the road with
+``vd = 0``. Everything is generated batched from one seeded generator.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from planner import geometry
+from planner.config import PlannerConfig, SyntheticConfig
+from planner.scene import Scene
+
+_DS = 1.0          # reference-line sampling [m]
+_S_MIN = -30.0     # reference line starts here (ego at s = 0) [m]
+_S_MAX = 140.0
+_MAX_LANES = 4
+_ROW_SPACING = 1.5  # red-light row point spacing [m]
+
+
+@dataclass(frozen=True)
+class SceneInfo:
+    """Per-scene facts the generator knows (for evaluation subsets). All ``(B,)``."""
+
+    lanes: Tensor
+    current_lane: Tensor
+    target_lane: Tensor
+    stop_row: Tensor           # bool
+    blocked_ahead: Tensor      # bool: an object point in the target lane within 30 m ahead
+    lane_width: Tensor         # target lane width [m]
+
+
+def generate(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConfig) -> tuple[Scene, SceneInfo]:
+    """``count`` scenes, reproducible from ``seed``."""
+    g = torch.Generator().manual_seed(int(seed))
+    b = count
+
+    def U(lo, hi, *shape):
+        return lo + (hi - lo) * torch.rand(b, *shape, generator=g)
+
+    # --- road ---------------------------------------------------------------
+    lanes = torch.randint(syn.lanes_min, syn.lanes_max + 1, (b,), generator=g)
+    widths = U(syn.lane_width_min, syn.lane_width_max, _MAX_LANES)
+    lane_ok = torch.arange(_MAX_LANES)[None] < lanes[:, None]
+    widths = widths * lane_ok
+    right_edge = torch.cumsum(widths, 1) - widths       # lateral offset of each lane's right edge
+    centers = right_edge + widths / 2
+    road_width = widths.sum(1)
+
+    curved = torch.rand(b, generator=g) < 0.6
+    k0 = U(-syn.max_curvature, syn.max_curvature) * curved
+    k1 = U(-1, 1) * syn.max_curvature / (_S_MAX - _S_MIN) * curved
+    s = torch.arange(_S_MIN, _S_MAX + _DS / 2, _DS)
+    kappa = (k0[:, None] + k1[:, None] * s[None]).clamp(-syn.max_curvature, syn.max_curvature)
+    i0 = int(round(-_S_MIN / _DS))
+    theta = torch.cumsum(kappa * _DS, 1)
+    theta = theta - theta[:, i0:i0 + 1]                  # road heading 0 at the ego
+    ref = torch.cumsum(torch.stack((torch.cos(theta), torch.sin(theta)), -1) * _DS, 1)
+    ref = ref - ref[:, i0:i0 + 1]
+    normal = torch.stack((-torch.sin(theta), torch.cos(theta)), -1)
+
+    def offset_line(r: Tensor) -> Tensor:               # r: (B,) lateral offset -> (B, S, 2)
+        return ref + r[:, None, None] * normal
+
+    # --- ego ------------------------------------------------------------------
+    current = (torch.rand(b, generator=g) * lanes).long().clamp(max=_MAX_LANES - 1)
+    other = (torch.rand(b, generator=g) * lanes).long()
+    change = (torch.rand(b, generator=g) < 0.5) & (lanes > 1)
+    target = torch.where(change, other, current)
+    cur_w = widths.gather(1, current[:, None])[:, 0]
+    lat = (0.15 * torch.randn(b, generator=g) * cur_w).clamp(-0.4, 0.4) * cur_w
+    ego_r = centers.gather(1, current[:, None])[:, 0] + lat
+    large = torch.rand(b, generator=g) < syn.p_large_heading
+    h_small = (torch.randn(b, generator=g) * math.radians(7)).clamp(-math.radians(20), math.radians(20))
+    h_large = U(-1, 1) * math.radians(syn.max_heading_deg)
+    h0 = torch.where(large, h_large, h_small)
+    v0 = U(0, syn.max_speed)
+    vd = torch.where(torch.rand(b, generator=g) < 0.3, (v0 + torch.randn(b, generator=g)).clamp(0, syn.max_speed),
+                     U(0, syn.max_speed))
+    # the ego sits at s = 0 (road heading 0 there): its pose is (0, r) in this road frame,
+    # and the target centerline's tangent at the nearest point is the road heading, 0.
+    ego_xy = torch.stack((torch.zeros(b), ego_r), -1)
+
+    # --- objects ------------------------------------------------------------------
+    nv = syn.max_vehicles
+    veh_on = (torch.rand(b, nv, generator=g) < 0.7) & (torch.rand(b, 1, generator=g) < syn.p_objects)
+    # no vehicle closer than the ego can react to at v0 (1 s plus a margin)
+    veh_s = (v0[:, None] + 8.0).clamp_min(8.0) + U(0.0, 55.0, nv)
+    veh_lane = (torch.rand(b, nv, generator=g) * lanes[:, None]).long()
+    # bias towards the target lane, where objects matter most
+    veh_lane = torch.where(torch.rand(b, nv, generator=g) < 0.4, target[:, None].expand(b, nv), veh_lane)
+    between = torch.rand(b, nv, generator=g) < 0.2
+    veh_w = widths.gather(1, veh_lane)
+    veh_r = centers.gather(1, veh_lane) + torch.where(
+        between, torch.sign(torch.randn(b, nv, generator=g)) * veh_w / 2, 0.1 * torch.randn(b, nv, generator=g) * veh_w)
+    ppv = syn.points_per_vehicle
+    along = torch.linspace(-1, 1, ppv) * (syn.vehicle_length / 2 - 1.0) if ppv > 1 else torch.zeros(1)
+    pts_s = (veh_s[..., None] + along).reshape(b, nv * ppv)
+    pts_r = veh_r[..., None].expand(b, nv, ppv).reshape(b, nv * ppv)
+    pts_ok = veh_on[..., None].expand(b, nv, ppv).reshape(b, nv * ppv)
+
+    stop = torch.rand(b, generator=g) < syn.p_stop_row
+    n_row = int(math.ceil(_MAX_LANES * syn.lane_width_max / _ROW_SPACING)) + 1
+    # the row stands where a 2.5 m/s^2 stop is possible, so the stop is feasible
+    row_s = (v0 * v0 / 5.0 + 6.0 + U(0.0, 40.0))[:, None].expand(b, n_row)
+    row_r = 0.5 + _ROW_SPACING * torch.arange(n_row, dtype=torch.float32)[None].expand(b, n_row)
+    row_ok = stop[:, None] & (row_r <= road_width[:, None] - 0.5 + 1e-6)
+    vd = torch.where(stop, torch.zeros_like(vd), vd)
+
+    obj_s = torch.cat((pts_s, row_s), 1)
+    obj_r = torch.cat((pts_r, row_r), 1)
+    obj_ok = torch.cat((pts_ok, row_ok), 1)
+    obj_xy = _road_to_xy(obj_s, obj_r, ref, theta)
+
+    # --- into the ego frame -----------------------------------------------------------
+    origin = ego_xy
+    frame_yaw = torch.zeros(b)
+    center_w = offset_line(centers.gather(1, target[:, None])[:, 0])
+    left_w = offset_line(road_width)
+    right_w = offset_line(torch.zeros(b))
+    sc = cfg.scene
+    polys = []
+    for line in (center_w, left_w, right_w):
+        start = geometry.arclength(line)[:, i0] - sc.back
+        polys.append(geometry.to_frame(geometry.resample(line, sc.n_points, sc.spacing, start), origin, frame_yaw))
+    obj_ego = geometry.to_frame(obj_xy, origin, frame_yaw)
+    objects, mask = nearest_k(obj_ego, obj_ok, sc.k_objects)
+
+    state = torch.stack((v0, h0, vd), -1)
+    scene = Scene(state, polys[0], polys[1], polys[2], objects, mask)
+
+    tgt_r = centers.gather(1, target[:, None])
+    tgt_w = widths.gather(1, target[:, None])
+    in_lane = (obj_r - tgt_r).abs() < tgt_w / 2 + 1.0
+    blocked = (obj_ok & in_lane & (obj_s < 30.0)).any(1)
+    info = SceneInfo(lanes, current, target, stop, blocked, tgt_w[:, 0])
+    return scene, info
+
+
+def nearest_k(points: Tensor, valid: Tensor, k: int) -> tuple[Tensor, Tensor]:
+    """Keep the ``k`` valid points nearest the origin, invalid slots zeroed.
+
+    ``points: (B, M, 2)``, ``valid: (B, M)`` -> ``(B, k, 2)``, ``(B, k)`` bool.
+    """
+    b, m = valid.shape
+    if m < k:
+        points = torch.cat((points, torch.zeros(b, k - m, 2)), 1)
+        valid = torch.cat((valid, torch.zeros(b, k - m, dtype=torch.bool)), 1)
+    d = torch.linalg.vector_norm(points, dim=-1).masked_fill(~valid, math.inf)
+    idx = d.topk(k, dim=1, largest=False).indices
+    mask = valid.gather(1, idx)
+    pts = points.gather(1, idx[..., None].expand(b, k, 2)) * mask[..., None]
+    return pts, mask
+
+
+def _road_to_xy(s: Tensor, r: Tensor, ref: Tensor, theta: Tensor) -> Tensor:
+    """Road coordinates (arc length ``s`` [m] from the ego, lateral ``r`` [m]) to road-frame xy. ``(B, M)``."""
+    pos = (s - _S_MIN) / _DS
+    i = pos.floor().long().clamp(0, ref.shape[1] - 2)
+    f = (pos - i)[..., None]
+    base = ref.gather(1, i[..., None].expand(*i.shape, 2)) * (1 - f) + ref.gather(
+        1, (i + 1)[..., None].expand(*i.shape, 2)) * f
+    th = theta.gather(1, i)
+    return base + r[..., None] * torch.stack((-torch.sin(th), torch.cos(th)), -1)

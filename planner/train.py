@@ -1,0 +1,195 @@
+"""Unsupervised training: minimise the driving cost of the network's own rollout.
+
+No demonstrations: each step draws fresh synthetic scenes (seeded by
+``(seed, epoch, step)``, so a resumed run sees exactly the scenes an
+uninterrupted one would), rolls the planned controls through the dynamics and
+back-propagates the cost.
+
+Run folder ``runs/<name>/``: ``config.json`` (resolved TrainRunConfig),
+``metrics.csv`` (one row per epoch), ``checkpoints/last.pt`` (full training
+state, written atomically every ``checkpoint_every`` epochs and at the end),
+``model.pt`` (the planner alone, loadable by :func:`planner.checkpoint.load_planner`).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from pathlib import Path
+import torch
+
+from planner.checkpoint import save_planner
+from planner.config import ConfigError, TrainRunConfig, dumps, from_dict, to_dict
+from planner.cost import TERMS
+from planner.model import PlannerNet, plan_cost
+from planner.scene import Scene
+from planner.synthetic import generate
+
+EVAL_SEED = 987_654_321
+STATE_FORMAT = "rnnplan.trainstate/1"
+FIELDS = ["epoch", "lr", "train_loss", "eval_cost", "eval_log_cost", *[f"eval_{t}" for t in TERMS], "seconds",
+          "rollouts_per_s"]
+
+
+class TrainError(RuntimeError):
+    """Training cannot start or resume (bad run folder, mismatched config)."""
+
+
+def loss_fn(total: torch.Tensor, kind: str, horizon: int) -> torch.Tensor:
+    """Scalar training loss from per-scene costs ``(B,)``.
+
+    ``sum``: the paper's objective, averaged over the batch. ``log``: the mean of
+    ``log(1 + cost / T)``: every scene counts by its *relative* improvement, so
+    a few infeasible scenes with huge costs do not drown the rest.
+    """
+    if kind == "sum":
+        return total.mean()
+    return torch.log1p(total / horizon).mean()
+
+
+def scene_batch(cfg: TrainRunConfig, epoch: int, step: int) -> Scene:
+    """The training scenes of one step; a pure function of the config, epoch and step."""
+    seed = (cfg.train.seed * 1_000_003 + epoch) * 10_007 + step
+    return generate(cfg.train.batch_size, seed, cfg.planner, cfg.synthetic)[0]
+
+
+def evaluate_cost(net: PlannerNet, scenes: Scene) -> dict[str, float]:
+    """Mean cost terms of the network's plans on ``scenes``."""
+    with torch.no_grad():
+        c = plan_cost(scenes, net(scenes), net.cfg)
+    out = {f"eval_{t}": float(c[t].mean()) for t in TERMS}
+    out["eval_cost"] = float(c["total"].mean())
+    out["eval_log_cost"] = float(torch.log1p(c["total"] / net.cfg.dynamics.horizon).mean())
+    return out
+
+
+def lr_at(cfg: TrainRunConfig, epoch: int) -> float:
+    t = cfg.train
+    if t.lr_schedule == "constant" or t.epochs <= 1:
+        return t.lr
+    return t.lr_min + 0.5 * (t.lr - t.lr_min) * (1 + math.cos(math.pi * epoch / (t.epochs - 1)))
+
+
+def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progress: bool = True,
+          stop_after_epochs: int | None = None) -> PlannerNet:
+    """Train (or resume) into ``run_dir``; returns the trained network.
+
+    ``stop_after_epochs`` ends the call early (as if killed after that many
+    epochs of this call) — used by tests of resuming.
+    """
+    cfg.validate()
+    run = Path(run_dir)
+    ckpt_path = run / "checkpoints" / "last.pt"
+    torch.set_num_threads(cfg.train.threads)
+    torch.manual_seed(cfg.train.seed)
+    net = PlannerNet(cfg.planner)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.train.lr)
+    start_epoch = 0
+    if resume:
+        if not ckpt_path.is_file():
+            raise TrainError(f"{run}: nothing to resume (no checkpoints/last.pt)")
+        saved = json.loads((run / "config.json").read_text())
+        if saved != json.loads(dumps(cfg)):
+            raise TrainError(f"{run}: config differs from the run being resumed; rerun with the saved config.json")
+        state = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        if state.get("format") != STATE_FORMAT:
+            raise TrainError(f"{ckpt_path}: not a training state")
+        net.load_state_dict(state["net"])
+        opt.load_state_dict(state["opt"])
+        start_epoch = int(state["epoch"])
+        _truncate_csv(run / "metrics.csv", start_epoch)
+    else:
+        if ckpt_path.exists():
+            raise TrainError(f"{run}: already holds a training run; use --resume or another --name")
+        run.mkdir(parents=True, exist_ok=True)
+        (run / "config.json").write_text(dumps(cfg))
+        with open(run / "metrics.csv", "w", newline="") as f:
+            csv.writer(f).writerow(FIELDS)
+
+    eval_scenes, _ = generate(cfg.train.eval_scenes, EVAL_SEED, cfg.planner, cfg.synthetic)
+    t_cfg = cfg.train
+    total_steps = (t_cfg.epochs - start_epoch) * t_cfg.steps_per_epoch
+    bar = _bar(total_steps, progress)
+    done_epochs = 0
+    for epoch in range(start_epoch, t_cfg.epochs):
+        lr = lr_at(cfg, epoch)
+        for group in opt.param_groups:
+            group["lr"] = lr
+        net.train()
+        t0 = time.perf_counter()
+        losses = []
+        for step in range(t_cfg.steps_per_epoch):
+            scenes = scene_batch(cfg, epoch, step)
+            c = plan_cost(scenes, net(scenes), cfg.planner)
+            loss = loss_fn(c["total"], t_cfg.loss, cfg.planner.dynamics.horizon)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if t_cfg.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(net.parameters(), t_cfg.grad_clip)
+            opt.step()
+            losses.append(float(loss.detach()))
+            bar.update(1, {"epoch": epoch, "loss": losses[-1], "col": float(c["col"].mean()),
+                           "cte": float(c["cte"].mean())})
+        secs = time.perf_counter() - t0
+        net.eval()
+        row = {"epoch": epoch + 1, "lr": lr, "train_loss": sum(losses) / len(losses), **evaluate_cost(net, eval_scenes),
+               "seconds": secs, "rollouts_per_s": t_cfg.steps_per_epoch * t_cfg.batch_size / secs}
+        with open(run / "metrics.csv", "a", newline="") as f:
+            csv.DictWriter(f, FIELDS).writerow(row)
+        last = epoch + 1 == t_cfg.epochs
+        if (epoch + 1) % t_cfg.checkpoint_every == 0 or last:
+            _atomic_save({"format": STATE_FORMAT, "net": net.state_dict(), "opt": opt.state_dict(),
+                          "epoch": epoch + 1}, ckpt_path)
+        done_epochs += 1
+        if stop_after_epochs is not None and done_epochs >= stop_after_epochs and not last:
+            bar.close()
+            return net
+    bar.close()
+    save_planner(net, run / "model.pt", meta={"train_config": to_dict(cfg)})
+    return net
+
+
+def load_run_config(run_dir: str | Path) -> TrainRunConfig:
+    path = Path(run_dir) / "config.json"
+    if not path.is_file():
+        raise TrainError(f"{path}: no such file")
+    try:
+        return from_dict(TrainRunConfig, json.loads(path.read_text()))
+    except (json.JSONDecodeError, ConfigError, TypeError) as e:
+        raise TrainError(f"{path}: not a training config ({e})") from None
+
+
+def _atomic_save(obj, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    tmp.replace(path)
+
+
+def _truncate_csv(path: Path, epochs: int) -> None:
+    """Drop metric rows written after the checkpoint being resumed from."""
+    rows = list(csv.reader(open(path))) if path.exists() else [FIELDS]
+    keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= epochs]
+    with open(path, "w", newline="") as f:
+        csv.writer(f).writerows(keep)
+
+
+class _bar:
+    """tqdm progress bar (rate and ETA) or nothing."""
+
+    def __init__(self, total: int, enabled: bool):
+        self.t = None
+        if enabled:
+            from tqdm import tqdm
+            self.t = tqdm(total=total, unit="step", dynamic_ncols=True)
+
+    def update(self, n: int, post: dict) -> None:
+        if self.t is not None:
+            self.t.update(n)
+            self.t.set_postfix({k: (f"{v:.3g}" if isinstance(v, float) else v) for k, v in post.items()}, refresh=False)
+
+    def close(self) -> None:
+        if self.t is not None:
+            self.t.close()

@@ -1,0 +1,119 @@
+"""``rnnplan bench``: speed figures as one JSON object.
+
+Planner part: plan latency at batch 1 on one thread, batched planning,
+training throughput (T = 30), warm-started control optimisation to within
+2% of the reference cost, and the paper's per-scene fine-tuning. The
+co-simulation part is added by :mod:`sim.bench_cosim`.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from planner.checkpoint import load_planner
+from planner.config import PRESETS, SyntheticConfig, replace_path
+from planner.model import PlannerNet, plan_cost
+from planner.optimize import ControlOptimizer, finetune, reference_cost
+from planner.synthetic import generate
+from planner.train import loss_fn, scene_batch
+
+BENCH_SEED = 424242
+
+
+def _timeit(fn, reps: int) -> np.ndarray:
+    out = np.empty(reps)
+    for i in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        out[i] = time.perf_counter() - t0
+    return out * 1e3
+
+
+def bench_planner(net: PlannerNet, quick: bool = False) -> dict:
+    cfg = net.cfg
+    res: dict = {}
+    torch.set_num_threads(1)
+    one, _ = generate(1, BENCH_SEED, cfg, SyntheticConfig())
+    fast = net.compiled() if hasattr(net, "compiled") else net.plan
+    for _ in range(50):
+        fast(one)
+    lat = _timeit(lambda: fast(one), 200 if quick else 3000)
+    res["plan_ms_p50"] = float(np.percentile(lat, 50))
+    res["plan_ms_p99"] = float(np.percentile(lat, 99))
+
+    big, _ = generate(256, BENCH_SEED + 1, cfg, SyntheticConfig())
+    torch.set_num_threads(2)
+    fast(big)
+    t = _timeit(lambda: fast(big), 5 if quick else 30)
+    res["plan_batch256_scenes_per_s"] = float(256 / (np.median(t) / 1e3))
+
+    res.update(bench_training(quick))
+    res.update(bench_optimizer(net, quick))
+    return res
+
+
+def bench_training(quick: bool) -> dict:
+    """Scene-rollouts per second of the default preset's training step (T = 30, 2 threads)."""
+    cfg = PRESETS["default"]
+    torch.set_num_threads(2)
+    torch.manual_seed(0)
+    train_net = PlannerNet(cfg.planner)
+    opt = torch.optim.Adam(train_net.parameters(), lr=1e-3)
+
+    def step(i: int) -> None:
+        scenes = scene_batch(cfg, 0, i)
+        c = plan_cost(scenes, train_net(scenes), cfg.planner)
+        loss = loss_fn(c["total"], cfg.train.loss, cfg.planner.dynamics.horizon)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    step(0)
+    n = 3 if quick else 20
+    t0 = time.perf_counter()
+    for i in range(n):
+        step(i + 1)
+    secs = time.perf_counter() - t0
+    return {"train_rollouts_per_s": n * cfg.train.batch_size / secs, "train_batch": cfg.train.batch_size,
+            "train_horizon": cfg.planner.dynamics.horizon}
+
+
+def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
+    """Warm-started Newton on the controls, batch 1, until within 2% of the reference cost."""
+    cfg = net.cfg
+    count = 4 if quick else 30
+    scenes, _ = generate(count, BENCH_SEED + 2, cfg, SyntheticConfig())
+    torch.set_num_threads(2)
+    ref = reference_cost(scenes, net, cfg, iterations=60 if quick else 400)
+    torch.set_num_threads(1)
+    opt = ControlOptimizer(cfg, iterations=100, method="newton")
+    iters, ms, reached = [], [], []
+    for i in range(count):
+        s = scenes[i]
+        target = ref[i: i + 1] * 1.02
+        t0 = time.perf_counter()
+        r = opt.optimize(s, net.plan(s), target=target)
+        ms.append((time.perf_counter() - t0) * 1e3)
+        hit = (r.history[:, 0] <= target[0]).nonzero()
+        reached.append(bool(len(hit)))
+        iters.append(int(hit[0, 0]) if len(hit) else r.iterations)
+    res = {"opt_iters_to_2pct": float(np.median(iters)), "opt_iters_to_2pct_p90": float(np.percentile(iters, 90)),
+           "opt_ms_to_2pct": float(np.median(ms)), "opt_reached_2pct_rate": float(np.mean(reached)),
+           "opt_scenes": count, "opt_method": "newton (saddle-free, exact Hessian), warm-started by the network"}
+    fin = [finetune(net, scenes[i], max_iterations=150 if quick else 1000).iterations for i in range(min(count, 3 if quick else 10))]
+    res["paper_opt_iters_to_converge"] = float(np.median(fin))
+    return res
+
+
+def run_bench(args) -> dict:
+    net = load_planner(args.checkpoint)
+    res = bench_planner(net, quick=args.quick)
+    try:
+        from sim.bench_cosim import bench_cosim
+    except ImportError:
+        return res
+    res.update(bench_cosim(net, quick=args.quick))
+    return res

@@ -1,0 +1,227 @@
+"""The ``rnnplan`` command line.
+
+Options of ``train`` are generated from the configuration dataclasses
+(``--train.lr``, ``--planner.model.rnn``, ...): each field's help text is its
+``--help``. Every bad input ends in one ``error: ...`` line and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import typing
+from pathlib import Path
+
+from planner.config import ConfigError, TrainRunConfig, preset, replace_path, PRESETS
+
+RUNS = Path("runs")
+
+
+class UsageError(ValueError):
+    """A command-line value is out of range or inconsistent."""
+
+
+def _known_errors() -> tuple[type[BaseException], ...]:
+    from planner.checkpoint import CheckpointError
+    from planner.scene import SceneError
+    from planner.train import TrainError
+    errs: list[type[BaseException]] = [ConfigError, SceneError, CheckpointError, TrainError, UsageError, OSError]
+    try:
+        from sim.errors import SimError
+        errs.append(SimError)
+    except ImportError:
+        pass
+    return tuple(errs)
+
+
+# ---- dataclass -> argparse ------------------------------------------------------------
+def add_config_args(parser: argparse.ArgumentParser, cls: type, prefix: str = "") -> None:
+    """One ``--a.b.c`` option per leaf field of the (nested) dataclass ``cls``; defaults come from the preset."""
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        name = prefix + f.name
+        ftype = hints[f.name]
+        if dataclasses.is_dataclass(ftype):
+            add_config_args(parser, ftype, name + ".")
+            continue
+        if name == "preset":
+            continue
+        kw: dict = {"dest": "cfg:" + name, "default": None, "help": f.metadata.get("help", "")}
+        if ftype is bool:
+            kw["type"] = _parse_bool
+            kw["metavar"] = "{true,false}"
+        else:
+            kw["type"] = ftype
+        if "choices" in f.metadata:
+            kw["choices"] = f.metadata["choices"]
+        parser.add_argument("--" + name, **kw)
+
+
+def config_from_args(args: argparse.Namespace) -> TrainRunConfig:
+    cfg = preset(args.preset)
+    for key, value in vars(args).items():
+        if key.startswith("cfg:") and value is not None:
+            cfg = replace_path(cfg, key[4:], value)
+    cfg = dataclasses.replace(cfg, preset=args.preset)
+    cfg.validate()
+    return cfg
+
+
+def _parse_bool(s: str) -> bool:
+    if s.lower() in ("1", "true", "yes", "on"):
+        return True
+    if s.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {s!r}")
+
+
+def positive_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {s!r}") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {v}")
+    return v
+
+
+# ---- commands ---------------------------------------------------------------------------
+def cmd_train(args) -> int:
+    from planner.train import load_run_config, train
+    run = RUNS / args.name if args.out is None else Path(args.out)
+    if args.resume:
+        cfg = load_run_config(run)
+    else:
+        cfg = config_from_args(args)
+    train(cfg, run, resume=args.resume, progress=not args.quiet)
+    print(json.dumps({"run": str(run), "model": str(run / "model.pt")}))
+    return 0
+
+
+def cmd_openloop(args) -> int:
+    import torch
+    from planner.checkpoint import load_planner
+    from planner.openloop import evaluate
+    torch.set_num_threads(args.threads)
+    net = load_planner(args.checkpoint)
+    result = evaluate(net, args.count, args.seed, ref_iterations=args.ref_iters)
+    text = json.dumps(result, indent=2)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        _atomic_write(out / "openloop.json", text)
+        from sim.plot_openloop import plot_plans
+        plot_plans(net, args.seed, out / "plans.png")
+    print(text)
+    return 0
+
+
+def cmd_optimize(args) -> int:
+    import time
+    import torch
+    from planner.checkpoint import load_planner
+    from planner.model import plan_cost
+    from planner.optimize import ControlOptimizer, finetune
+    from planner.scene import Scene
+    from planner.synthetic import generate
+    torch.set_num_threads(1)
+    net = load_planner(args.checkpoint)
+    if args.scene:
+        scenes, _ = Scene.load(args.scene)
+        if not 0 <= args.index < scenes.batch:
+            raise UsageError(f"--index {args.index} outside the {scenes.batch} scenes of {args.scene}")
+        scene = scenes[args.index]
+    else:
+        from planner.config import SyntheticConfig
+        scene = generate(1, args.seed, net.cfg, SyntheticConfig())[0]
+    c0 = float(plan_cost(scene, net.plan(scene), net.cfg)["total"])
+    t0 = time.perf_counter()
+    if args.mode == "finetune":
+        r = finetune(net, scene, max_iterations=args.iterations)
+        out = {"mode": "finetune", "network_cost": c0, "optimized_cost": min(r.cost_history),
+               "iterations": r.iterations, "converged": r.converged}
+    else:
+        opt = ControlOptimizer(net.cfg, iterations=args.iterations, method=args.method)
+        r = opt.optimize(scene, net.plan(scene))
+        out = {"mode": "controls", "method": args.method, "network_cost": c0, "optimized_cost": float(r.cost[0]),
+               "iterations": r.iterations}
+    out["seconds"] = time.perf_counter() - t0
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from sim.bench import run_bench
+    print(json.dumps(run_bench(args), indent=2))
+    return 0
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rnnplan", description="RNN motion planner in closed loop with SUMO")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train the planner without demonstrations")
+    t.add_argument("--preset", default="default", help=f"named preset: {', '.join(sorted(PRESETS))}")
+    t.add_argument("--name", default="train", help="run folder runs/<name>/")
+    t.add_argument("--out", default=None, help="run folder (overrides --name)")
+    t.add_argument("--resume", action="store_true", help="continue the run in the folder from its last checkpoint")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_config_args(t, TrainRunConfig)
+    t.set_defaults(func=cmd_train)
+
+    o = sub.add_parser("openloop", help="open-loop figures on fresh synthetic scenes")
+    o.add_argument("--count", type=positive_int, default=1000)
+    o.add_argument("--seed", type=int, default=20261213)
+    o.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
+    o.add_argument("--ref-iters", type=positive_int, default=400, help="reference optimiser iterations")
+    o.add_argument("--threads", type=positive_int, default=2)
+    o.add_argument("--out", default=None, help="also write openloop.json and plans.png here")
+    o.set_defaults(func=cmd_openloop)
+
+    z = sub.add_parser("optimize", help="per-scene optimisation (controls, or the paper's weight fine-tuning)")
+    z.add_argument("--mode", choices=("controls", "finetune"), default="controls")
+    z.add_argument("--method", choices=("newton", "lbfgs"), default="newton", help="control optimiser")
+    z.add_argument("--iterations", type=positive_int, default=25)
+    z.add_argument("--checkpoint", default=None)
+    z.add_argument("--scene", default=None, help="scene file (default: one synthetic scene from --seed)")
+    z.add_argument("--index", type=int, default=0, help="scene index in --scene")
+    z.add_argument("--seed", type=int, default=0)
+    z.set_defaults(func=cmd_optimize)
+
+    b = sub.add_parser("bench", help="print speed figures as one JSON object")
+    b.add_argument("--quick", action="store_true", help="fewer repetitions (for tests)")
+    b.add_argument("--checkpoint", default=None)
+    b.set_defaults(func=cmd_bench)
+
+    try:
+        from sim import cli_episode
+    except ImportError:
+        pass
+    else:
+        cli_episode.register(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except _known_errors() as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

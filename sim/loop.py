@@ -1,0 +1,374 @@
+"""The closed loop (SPEC section 5): SUMO <-> planner, one SUMO step at a time.
+
+Per step (``step_length``, 0.1 s by default):
+
+1. observe: Scene from our own ego state and the cached route geometry;
+   a red/yellow signal ahead (``vehicle.getNextTLS``) adds the stop-line row;
+2. check the current state: our oriented-box collision test against every
+   frozen vehicle, the off-road test (an ego footprint corner more than
+   ``OFFROAD_TOL`` outside a boundary), route end, time limit;
+3. plan ``T`` controls and apply the **first** to our kinematic state with
+   ``planner.dynamics.step`` and ``dt = step_length``;
+4. ``moveToXY(keepRoute=2)`` (front-bumper position, SUMO angle), step SUMO,
+   ``setPreviousSpeed`` so SUMO reports the true speed.
+
+The ego state is ours (rear-axle ``[x, y, yaw, v]`` in the network's frame);
+SUMO only mirrors it, for other tools (FCD, GUI, its collision cross-check).
+All other vehicles are inserted at the start and frozen with ``setSpeed(0)``
+(``--time-to-teleport -1`` keeps SUMO from teleporting them).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from planner import geometry
+from planner.config import PlannerConfig
+from planner.cost import evaluate as cost_evaluate
+from planner.dynamics import initial_state, rollout, step as dyn_step
+from sim import sumo
+from sim.errors import SimError
+from sim.network import RouteGeometry, load_network
+from sim.observe import Observation, Observer, vehicle_points
+from sim.scenario import Scenario, signal_string
+
+OFFROAD_TOL = 0.3  # [m] a footprint corner this far outside a boundary is off-road
+EGO = "ego"
+STOP_STATES = set("ryu")  # SUMO link states that mean stop: red, yellow, red-yellow
+EGO_TYPE, FROZEN_TYPE = "rnnplan_ego", "rnnplan_frozen"
+
+
+# ---- SUMO pose conversions ---------------------------------------------------------
+def to_sumo_pose(x: float, y: float, yaw: float, front_offset: float) -> tuple[float, float, float]:
+    """Rear-axle pose ``(x, y) [m], yaw [rad]`` -> SUMO ``(x_front, y_front) [m], angle [deg]``.
+
+    SUMO positions vehicles by the front-bumper centre; its angle is degrees
+    clockwise from north.
+    """
+    return (x + front_offset * math.cos(yaw), y + front_offset * math.sin(yaw),
+            (90.0 - math.degrees(yaw)) % 360.0)
+
+
+def from_sumo_pose(xf: float, yf: float, angle_deg: float, front_offset: float) -> tuple[float, float, float]:
+    """Inverse of :func:`to_sumo_pose`: SUMO front-bumper pose -> rear-axle ``(x, y, yaw)``, yaw in [-pi, pi)."""
+    yaw = (math.radians(90.0 - angle_deg) + math.pi) % (2 * math.pi) - math.pi
+    return xf - front_offset * math.cos(yaw), yf - front_offset * math.sin(yaw), yaw
+
+
+# ---- collision / clearance -------------------------------------------------------
+class BoxChecker:
+    """Our oriented-box collision test and box-to-box clearance, against frozen boxes.
+
+    ``boxes: (N, 5)`` rows ``[cx m, cy m, yaw rad, length m, width m]``.
+
+    The exact test is :func:`planner.geometry.box_box_distance` (0 on overlap,
+    SAT). It costs ~0.5 ms per call in torch, too much for every step, so a
+    numpy lower bound screens first: the largest gap between the two boxes'
+    projections on the four box axes (SAT). That bound is exact for parallel
+    boxes beside or behind each other (the usual case on a road) and never
+    above the true distance. Boxes with a bound below ``exact_within`` [m] get
+    the exact distance; the clearance recorded is therefore exact whenever it
+    is below ``exact_within`` and a lower bound (>= ``exact_within``) above.
+    """
+
+    def __init__(self, boxes: np.ndarray, ego_length: float, ego_width: float, exact_within: float = 1.0):
+        self.boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
+        self.el, self.ew = ego_length, ego_width
+        self.exact_within = exact_within
+        b = self.boxes
+        self._corners = _corners_np(b[:, 0], b[:, 1], b[:, 2], b[:, 3], b[:, 4])  # (N, 4, 2)
+        self._axes = np.stack((np.cos(b[:, 2]), np.sin(b[:, 2]), -np.sin(b[:, 2]), np.cos(b[:, 2])), -1
+                              ).reshape(-1, 2, 2)  # (N, 2 axes, 2)
+        self._t = torch.from_numpy(b.astype(np.float32))
+
+    def lower_bound(self, cx: float, cy: float, yaw: float) -> np.ndarray:
+        """SAT lower bound on the ego-to-box distances ``(N,) [m]`` (<= 0: the projections overlap on every axis)."""
+        ego = _corners_np(np.array([cx]), np.array([cy]), np.array([yaw]), self.el, self.ew)[0]  # (4, 2)
+        c, s = math.cos(yaw), math.sin(yaw)
+        ego_axes = np.array(((c, s), (-s, c)))
+        axes = np.concatenate((np.broadcast_to(ego_axes, (len(self.boxes), 2, 2)), self._axes), 1)  # (N, 4, 2)
+        pe = np.einsum("nad,cd->nac", axes, ego)  # (N, 4 axes, 4 corners)
+        pb = np.einsum("nad,ncd->nac", axes, self._corners)
+        gap = np.maximum(pb.min(-1) - pe.max(-1), pe.min(-1) - pb.max(-1))  # (N, 4)
+        return gap.max(-1)
+
+    def check(self, cx: float, cy: float, yaw: float) -> tuple[bool, float, int]:
+        """Ego box centre ``(cx, cy) [m]``, heading ``yaw`` -> ``(overlap, clearance [m], nearest box or -1)``."""
+        if len(self.boxes) == 0:
+            return False, math.inf, -1
+        bound = self.lower_bound(cx, cy, yaw)
+        near = np.nonzero(bound < self.exact_within)[0]
+        if len(near) == 0:
+            j = int(np.argmin(bound))
+            return False, float(bound[j]), j
+        b = self._t[torch.from_numpy(near)]
+        dist = geometry.box_box_distance(torch.tensor([cx, cy], dtype=torch.float32),
+                                         torch.tensor(yaw, dtype=torch.float32), self.el, self.ew,
+                                         b[:, :2], b[:, 2], b[:, 3], b[:, 4])
+        j = int(torch.argmin(dist))
+        d = float(dist[j])
+        return d <= 0.0, d, int(near[j])
+
+
+def _corners_np(cx, cy, yaw, length, width) -> np.ndarray:
+    """Box corners ``(N, 4, 2)``, same order as :func:`planner.geometry.box_corners`."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    hl, hw = np.broadcast_to(np.asarray(length, float) / 2, c.shape), np.broadcast_to(np.asarray(width, float) / 2, c.shape)
+    lx = np.stack((hl, -hl, -hl, hl), -1)
+    ly = np.stack((hw, hw, -hw, -hw), -1)
+    return np.stack((cx[:, None] + c[:, None] * lx - s[:, None] * ly,
+                     cy[:, None] + s[:, None] * lx + c[:, None] * ly), -1)
+
+
+def offroad_excess(route: RouteGeometry, s: float, cx: float, cy: float, yaw: float, length: float,
+                   width: float) -> float:
+    """How far [m] the ego footprint's worst corner is outside the road boundaries (<= 0: inside).
+
+    ``(cx, cy)``: ego box centre [m], ``yaw`` [rad]; ``s``: the ego's
+    centerline arc length (to window the boundary search).
+    """
+    corners = _corners_np(np.array([cx]), np.array([cy]), np.array([yaw]), length, width)[0]
+    return float(route.outside(corners, s).max())
+
+
+# ---- the episode -------------------------------------------------------------------
+COLUMNS = ("step", "t", "x", "y", "yaw", "v", "a", "u", "accel", "steer", "vd", "s", "s_front", "lateral",
+           "heading_err", "clearance", "nearest", "collision", "offroad", "offroad_excess", "sumo_collision",
+           "red", "stop_s", "lane", "reversed", "plan_ms", "observe_ms", "sumo_ms",
+           "cost_total", "cost_cte", "cost_he", "cost_ve", "cost_col", "cost_bnd")
+
+
+@dataclass
+class EpisodeRecord:
+    """Everything an episode produced; :mod:`sim.record` writes it to files.
+
+    ``rows``: one dict per step (keys :data:`COLUMNS`); ``meta``: the resolved
+    scenario, planner config, route geometry (world polylines), frozen boxes,
+    end reason; ``plans``: a few planned horizons in the world frame.
+    """
+
+    rows: list[dict] = field(default_factory=list)
+    meta: dict = field(default_factory=dict)
+    plans: list[dict] = field(default_factory=list)
+
+    def columns(self) -> dict[str, np.ndarray]:
+        return {c: np.array([r[c] for r in self.rows]) for c in COLUMNS}
+
+
+class Planner:
+    """What the loop needs from a planner: ``plan(scene) -> controls (B, T, 2)`` in [-1, 1]."""
+
+    def plan(self, scene):  # pragma: no cover - protocol
+        raise NotImplementedError
+
+
+def _setup_sumo(api: Any, sc: Scenario, route: RouteGeometry, cfg: PlannerConfig, net) -> np.ndarray:
+    """Add the ego and the frozen vehicles, set the signals; returns frozen boxes ``(N, 5)``."""
+    veh = cfg.vehicle
+    api.vehicletype.copy("DEFAULT_VEHTYPE", EGO_TYPE)
+    api.vehicletype.setLength(EGO_TYPE, veh.length)
+    api.vehicletype.setWidth(EGO_TYPE, veh.width)
+    api.vehicletype.setMinGap(EGO_TYPE, 0.0)
+    api.vehicletype.copy("DEFAULT_VEHTYPE", FROZEN_TYPE)
+    api.vehicletype.setMinGap(FROZEN_TYPE, 0.0)
+    api.route.add("ego_route", list(sc.route))
+    # insert the ego on its lane; moveToXY puts it at the exact start pose below
+    front = sc.ego_pos + veh.front_offset
+    lane_len = float(np.linalg.norm(np.diff(net.lane_shape(f"{sc.route[0]}_{sc.ego_lane}"), axis=0), axis=1).sum())
+    depart = min(net.sumo_lane_pos(sc.route[0], sc.ego_lane, min(front, lane_len)),
+                 net.edge(sc.route[0]).getLanes()[sc.ego_lane].getLength())
+    api.vehicle.add(EGO, "ego_route", typeID=EGO_TYPE, depart="now", departLane=str(sc.ego_lane),
+                    departPos=f"{depart:.3f}", departSpeed="0")
+    for i, o in enumerate(sc.objects):
+        vid = f"obj{i}"
+        api.route.add(f"route_{vid}", [o.edge])
+        # SUMO's departPos is the front bumper, in (scaled) lane coordinates
+        pos = net.sumo_lane_pos(o.edge, o.lane, o.pos + o.length / 2)
+        api.vehicle.add(vid, f"route_{vid}", typeID=FROZEN_TYPE, depart="now", departLane=str(o.lane),
+                        departPos=f"{pos:.3f}", departSpeed="0")
+        api.vehicle.setLength(vid, o.length)
+        api.vehicle.setWidth(vid, o.width)
+    for s in sc.signals:
+        n_links = len(api.trafficlight.getRedYellowGreenState(s.tls))
+        api.trafficlight.setRedYellowGreenState(s.tls, signal_string(s.state, n_links))
+    api.simulationStep()
+    present = set(api.vehicle.getIDList())
+    missing = [f"obj{i}" for i in range(len(sc.objects)) if f"obj{i}" not in present]
+    if EGO not in present:
+        missing.insert(0, EGO)
+    if missing:
+        raise SimError(f"scenario {sc.name}: SUMO could not insert {', '.join(missing)} "
+                       f"(overlapping vehicles or a position past the lane end?)")
+    api.vehicle.setSpeedMode(EGO, 0)
+    api.vehicle.setLaneChangeMode(EGO, 0)
+    boxes = []
+    for i, o in enumerate(sc.objects):
+        vid = f"obj{i}"
+        api.vehicle.setSpeed(vid, 0.0)
+        api.vehicle.setLaneChangeMode(vid, 0)
+        xf, yf = api.vehicle.getPosition(vid)
+        # box centre: half a length behind the front bumper
+        cx, cy, yaw = from_sumo_pose(xf, yf, api.vehicle.getAngle(vid), o.length / 2)
+        boxes.append((cx, cy, yaw, o.length, o.width))
+    return np.array(boxes, dtype=np.float64).reshape(-1, 5)
+
+
+def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *, gui: bool = False,
+                seed: int = 0, fcd_file: str | Path | None = None, record_cost: bool = True,
+                plans_every: float = 1.0, controller: Callable[[Observation, int], Any] | None = None,
+                max_steps: int | None = None) -> EpisodeRecord:
+    """Run one closed-loop episode of ``sc`` and return its record.
+
+    ``planner.plan(scene) -> (1, T, 2)`` controls in [-1, 1]; ``cfg`` the
+    planner's config (default ``planner.cfg``). ``controller(obs, step)``,
+    when given, replaces the planner's first control (scripted tests); the
+    plan is still computed unless ``planner`` is None. ``plans_every`` [s]:
+    how often a planned horizon is kept for the plot. SUMO is closed on
+    return (also on errors), which flushes ``fcd_file``.
+    """
+    cfg = cfg if cfg is not None else getattr(planner, "cfg", None) or PlannerConfig()
+    veh, dyn = cfg.vehicle, cfg.dynamics
+    net = load_network(sc.network)
+    route = net.route(sc.route, sc.target_lane)
+    dt = sc.step_length
+    api = sumo.start(sc.network, gui=gui, step_length=dt, fcd_file=fcd_file, seed=seed)
+    try:
+        boxes = _setup_sumo(api, sc, route, cfg, net)
+        pts = vehicle_points(boxes[:, :2], boxes[:, 2], boxes[:, 3]) if len(boxes) else None
+        observer = Observer(route, cfg.scene, pts)
+        checker = BoxChecker(boxes, veh.length, veh.width)
+
+        p0, lane_yaw = net.lane_point(sc.route[0], sc.ego_lane, sc.ego_pos, sc.ego_lateral)
+        state = torch.tensor([p0[0], p0[1], lane_yaw + math.radians(sc.h0_deg), sc.v0], dtype=torch.float64)
+        rec = EpisodeRecord()
+        objects_meta = []
+        for (cx, cy, yaw, length, width) in boxes:
+            s_o, lat_o, _ = route.project(np.array((cx, cy)))
+            on_route = -2.0 < s_o < route.length + 2.0 and abs(lat_o) < 15.0
+            objects_meta.append({"x": cx, "y": cy, "yaw": yaw, "length": length, "width": width,
+                                 "s": s_o if on_route else None, "lateral": lat_o})
+        rec.meta = {
+            "scenario": sc.to_dict(), "planner_config": asdict(cfg), "seed": seed, "step_length": dt,
+            "vd": sc.vd, "vehicle": {"length": veh.length, "width": veh.width, "rear_overhang": veh.rear_overhang,
+                                     "wheelbase": veh.wheelbase},
+            "objects": objects_meta, "stop_lines": [s.s for s in route.stop_lines],
+            "route": {"center": route.center.tolist(), "left": route.left.tolist(), "right": route.right.tolist(),
+                      "length": route.length},
+        }
+        sumo_collisions = 0
+        reason = "time_limit"
+        next_plan_keep = 0.0
+        t0 = api.simulation.getTime()
+        k = 0
+        s_prev = route.project(p0)[0]
+        limit_steps = int(round(sc.time_limit / dt))
+        loop_start = time.perf_counter()
+        while True:
+            x, y, yaw, v = (float(z) for z in state)
+            # place the ego where our state says (every step: skip one and SUMO drives it)
+            xf, yf, ang = to_sumo_pose(x, y, yaw, veh.front_offset)
+            piece = route.piece_at(s_prev)
+            tic = time.perf_counter()
+            try:
+                api.vehicle.moveToXY(EGO, piece.edge_id, piece.index, xf, yf, ang, keepRoute=2)
+                api.simulationStep()
+                api.vehicle.setPreviousSpeed(EGO, abs(v))
+            except Exception as e:  # the ego left SUMO (e.g. reached its route's end)
+                reason = f"sumo_error: {' '.join(str(e).split())}"
+                break
+            sumo_ms = (time.perf_counter() - tic) * 1e3
+            coll_ids = api.simulation.getCollidingVehiclesIDList()
+            sumo_hit = EGO in coll_ids
+            sumo_collisions += int(sumo_hit)
+
+            tic = time.perf_counter()
+            stop = _red_stop(api, route, s_prev, veh.front_offset)
+            obs = observer.observe(x, y, yaw, v, sc.vd, stop)
+            s_prev = obs.s
+            observe_ms = (time.perf_counter() - tic) * 1e3
+
+            h0 = float(obs.scene.state[0, 1])
+            cx, cy = x + veh.center_offset * math.cos(yaw), y + veh.center_offset * math.sin(yaw)
+            hit, clearance, nearest = checker.check(cx, cy, yaw)
+            excess = offroad_excess(route, obs.s, cx, cy, yaw, veh.length, veh.width)
+            off = excess > OFFROAD_TOL
+            s_front = obs.s + veh.front_offset * math.cos(h0)
+            t = k * dt
+            row = {"step": k, "t": t, "x": x, "y": y, "yaw": yaw, "v": v, "vd": float(obs.scene.state[0, 2]),
+                   "s": obs.s, "s_front": s_front, "lateral": obs.lateral, "heading_err": h0,
+                   "clearance": clearance, "nearest": nearest, "collision": hit, "offroad": off,
+                   "offroad_excess": excess, "sumo_collision": sumo_hit, "red": stop is not None,
+                   "stop_s": stop.s if stop is not None else math.nan, "lane": api.vehicle.getLaneID(EGO),
+                   "reversed": v < -1e-3, "observe_ms": observe_ms, "sumo_ms": sumo_ms}
+            end = None
+            if hit:
+                end = "collision"
+            elif off:
+                end = "offroad"
+            elif s_front >= route.length - 1.0:
+                end = "route_end"
+            elif k >= limit_steps or (max_steps is not None and k >= max_steps):
+                end = "time_limit"
+            if end is not None:
+                row.update({c: math.nan for c in ("a", "u", "accel", "steer", "plan_ms", "cost_total", "cost_cte",
+                                                  "cost_he", "cost_ve", "cost_col", "cost_bnd")})
+                rec.rows.append(row)
+                reason = end
+                break
+
+            tic = time.perf_counter()
+            controls = planner.plan(obs.scene) if planner is not None else None
+            plan_ms = (time.perf_counter() - tic) * 1e3
+            if controller is not None:
+                u0 = torch.as_tensor(controller(obs, k), dtype=torch.float32).reshape(2)
+            else:
+                u0 = controls[0, 0]
+            row.update({f"cost_{n}": math.nan for n in ("total", "cte", "he", "ve", "col", "bnd")})
+            row.update({"a": float(u0[0]), "u": float(u0[1]), "accel": float(u0[0]) * dyn.max_accel,
+                        "steer": float(u0[1]) * dyn.max_steer, "plan_ms": plan_ms if planner is not None else math.nan})
+            if controls is not None and (record_cost or t >= next_plan_keep):
+                traj = rollout(initial_state(obs.scene.state[:, 0], obs.scene.state[:, 1]), controls, dyn, veh)
+                if record_cost:
+                    with torch.no_grad():
+                        terms = cost_evaluate(obs.scene, traj, cfg.cost, veh)
+                    row.update({f"cost_{n}": float(terms[n][0]) for n in ("total", "cte", "he", "ve", "col", "bnd")})
+                if t >= next_plan_keep:
+                    c, s_ = math.cos(obs.frame_yaw), math.sin(obs.frame_yaw)
+                    local = traj[0, :, :2].numpy().astype(np.float64)
+                    world = local @ np.array(((c, s_), (-s_, c))) + obs.origin
+                    rec.plans.append({"t": t, "xy": world.tolist()})
+                    next_plan_keep = t + plans_every
+            rec.rows.append(row)
+
+            state = dyn_step(state, u0.to(state.dtype), dyn, veh, dt)
+            k += 1
+        rec.meta.update({"reason": reason, "steps": len(rec.rows), "sumo_collisions": sumo_collisions,
+                         "sumo_start_time": t0, "loop_wall_s": time.perf_counter() - loop_start})
+        return rec
+    finally:
+        sumo.close(api)
+
+
+def _red_stop(api: Any, route: RouteGeometry, s: float, front_offset: float):
+    """The route's stop line ahead if SUMO reports a red/yellow signal for the ego's link, else None."""
+    if not route.stop_lines:
+        return None
+    tls = api.vehicle.getNextTLS(EGO)
+    if not tls:
+        return None
+    tls_id, _link, dist, state = tls[0]
+    if state.lower() not in STOP_STATES:
+        return None
+    # pick the route's stop line that SUMO means: nearest to (front bumper + reported distance)
+    s_front = s + front_offset
+    cands = [sl for sl in route.stop_lines if sl.tls_id == tls_id]
+    if not cands:
+        return None
+    return min(cands, key=lambda sl: abs(sl.s - (s_front + dist)))

@@ -1,0 +1,138 @@
+"""Episode plots (matplotlib, Agg backend; imported lazily by the CLI).
+
+:func:`plot_episode` writes one run's figure: road geometry (target
+centerline dashed, road boundaries solid), the frozen vehicles' boxes, the
+stop line when a red light was shown, the ego path coloured by speed with its
+box at the start and end, a few planned horizons; speed and controls over
+time beneath. :func:`plot_suite` puts several runs' trajectory panels side
+by side.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+
+def _mpl():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+    from matplotlib.patches import Polygon
+
+    return plt, LineCollection, Polygon
+
+
+def _box(cx: float, cy: float, yaw: float, length: float, width: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    hl, hw = length / 2, width / 2
+    local = np.array(((hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw)))
+    return local @ np.array(((c, s), (-s, c))) + (cx, cy)
+
+
+def draw_trajectory(ax, rows: dict, meta: dict, plans: Sequence[dict] = (), title: str | None = None,
+                    colorbar: bool = True):
+    """Draw the road, frozen boxes, ego path (coloured by speed) and planned horizons on ``ax``."""
+    plt, LineCollection, Polygon = _mpl()
+    route = meta["route"]
+    center, left, right = (np.asarray(route[k]) for k in ("center", "left", "right"))
+    ax.plot(left[:, 0], left[:, 1], "k-", lw=1.2)
+    ax.plot(right[:, 0], right[:, 1], "k-", lw=1.2)
+    ax.plot(center[:, 0], center[:, 1], "--", color="tab:blue", lw=0.8, label="target centerline")
+    for o in meta.get("objects", []):
+        ax.add_patch(Polygon(_box(o["x"], o["y"], o["yaw"], o["length"], o["width"]), closed=True,
+                             fc="0.6", ec="k", lw=0.8))
+    x, y, v = (np.asarray(rows[k], dtype=float) for k in ("x", "y", "v"))
+    veh = meta["vehicle"]
+    off = veh["length"] / 2 - veh["rear_overhang"]
+    red = np.asarray(rows.get("red", np.zeros(len(x))), dtype=bool)
+    if red.any():
+        stop_s = np.asarray(rows["stop_s"], dtype=float)[red][0]
+        cs = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(center, axis=0), axis=1))))
+        i = int(np.clip(np.searchsorted(cs, stop_s) - 1, 0, len(center) - 2))
+        d = center[i + 1] - center[i]
+        n = np.array((-d[1], d[0])) / np.linalg.norm(d)
+        p = center[i] + (stop_s - cs[i]) / (cs[i + 1] - cs[i]) * d
+        seg = np.array((p - 4 * n, p + 4 * n))
+        ax.plot(seg[:, 0], seg[:, 1], "-", color="red", lw=3, label="red light stop line")
+    for pl in plans:
+        xy = np.asarray(pl["xy"])
+        ax.plot(xy[:, 0], xy[:, 1], "-", color="tab:orange", lw=0.7, alpha=0.7)
+    if len(x) > 1:
+        pts = np.stack((x, y), -1)
+        segs = np.stack((pts[:-1], pts[1:]), 1)
+        lc = LineCollection(segs, cmap="viridis", lw=2.5)
+        lc.set_array(np.abs(v[:-1]))
+        ax.add_collection(lc)
+        if colorbar:
+            plt.colorbar(lc, ax=ax, label="|speed| [m/s]", fraction=0.03)
+    for j, col in ((0, "tab:green"), (len(x) - 1, "tab:red")):
+        if len(x):
+            ax.add_patch(Polygon(_box(x[j] + off * math.cos(rows["yaw"][j]), y[j] + off * math.sin(rows["yaw"][j]),
+                                      rows["yaw"][j], veh["length"], veh["width"]), closed=True, fc="none",
+                                 ec=col, lw=1.2))
+    if len(x):
+        pad = 12.0
+        extra = [np.asarray(p["xy"]) for p in plans] + [np.stack((x, y), -1)]
+        allp = np.concatenate(extra)
+        lo, hi = allp.min(0) - pad, allp.max(0) + pad
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    if title:
+        ax.set_title(title, fontsize=9)
+
+
+def _title(meta: dict, metrics: dict | None) -> str:
+    name = meta["scenario"]["name"]
+    if not metrics:
+        return name
+    return f"{name}: {'PASS' if metrics['passed'] else 'FAIL'} ({metrics['reason']})"
+
+
+def plot_episode(rows: dict, meta: dict, plans: Sequence[dict], path: str | Path, metrics: dict | None = None) -> None:
+    """Write the episode figure to ``path`` (PNG)."""
+    plt, _, _ = _mpl()
+    fig = plt.figure(figsize=(10, 8))
+    gs = fig.add_gridspec(3, 1, height_ratios=(3, 1, 1))
+    ax = fig.add_subplot(gs[0])
+    draw_trajectory(ax, rows, meta, plans, title=_title(meta, metrics))
+    t = np.asarray(rows["t"], dtype=float)
+    a1 = fig.add_subplot(gs[1])
+    a1.plot(t, rows["v"], label="speed")
+    a1.plot(t, rows["vd"], "--", label="desired")
+    a1.set_ylabel("m/s")
+    a1.legend(fontsize=8, loc="best")
+    a1.grid(alpha=0.3)
+    a2 = fig.add_subplot(gs[2], sharex=a1)
+    a2.plot(t, rows["accel"], label="accel [m/s²]")
+    a2.plot(t, np.degrees(np.asarray(rows["steer"], dtype=float)), label="steer/heading-rate [deg]")
+    a2.set_xlabel("t [s]")
+    a2.legend(fontsize=8, loc="best")
+    a2.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_suite(runs: Sequence[tuple[dict, dict, Sequence[dict], dict | None]], path: str | Path,
+               cols: int = 4) -> None:
+    """One figure with each run's trajectory panel: ``runs = [(rows, meta, plans, metrics), ...]``."""
+    plt, _, _ = _mpl()
+    n = len(runs)
+    r = max(1, math.ceil(n / cols))
+    fig, axes = plt.subplots(r, min(cols, n), figsize=(4.5 * min(cols, n), 4.2 * r), squeeze=False)
+    for ax, (rows, meta, plans, metrics) in zip(axes.flat, runs):
+        draw_trajectory(ax, rows, meta, plans, title=_title(meta, metrics), colorbar=False)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,188 @@
+"""Episode records on disk and the metrics computed from them.
+
+A run folder holds:
+
+- ``trajectory.csv``: one row per SUMO step, columns :data:`sim.loop.COLUMNS`
+  (SI units, radians; booleans 0/1; ``lane`` is SUMO's lane id);
+- ``config.json``: the resolved scenario, planner config, seed, vehicle,
+  frozen boxes, route geometry (world polylines), end reason;
+- ``plans.json``: a few planned horizons (world frame) for the plot;
+- ``metrics.json``: :func:`compute_metrics` of the two above;
+- ``fcd.xml``: SUMO's FCD output (``sumo-gui -n NET --fcd-input``... or any
+  FCD tool can replay it);
+- ``plot.png``: :func:`sim.plot.plot_episode`.
+
+Metrics are pure functions of ``trajectory.csv`` + ``config.json``
+(:func:`load_record` then :func:`compute_metrics`), never live SUMO queries.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import shutil
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from sim import criteria
+from sim.loop import COLUMNS, EpisodeRecord
+
+STRING_COLUMNS = ("lane",)
+BOOL_COLUMNS = ("collision", "offroad", "sumo_collision", "red", "reversed")
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        x = float(x)
+        return x if math.isfinite(x) else None
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    return x
+
+
+def write_json(path: Path, data) -> None:
+    Path(path).write_text(json.dumps(_jsonable(data), indent=2) + "\n")
+
+
+def _pct(a: np.ndarray, q: float) -> float | None:
+    a = np.asarray(a, dtype=float)
+    a = a[np.isfinite(a)]
+    return float(np.percentile(a, q)) if len(a) else None
+
+
+def compute_metrics(rows: dict[str, np.ndarray], meta: dict) -> dict:
+    """Episode metrics from the record columns and metadata (pure).
+
+    Keys: passed, collision, offroad, reason, steps, duration_s, distance_m,
+    plan_ms_p50/p95/max, observe_ms_p50, sumo_step_ms_p50, cte_mean/p95 [m],
+    heading_err_mean/p95 [deg], speed_err_mean [m/s], min_clearance [m],
+    reversed, sumo_collision_steps, cost_mean, criteria (per-criterion checks).
+    """
+    t = np.asarray(rows["t"], dtype=float)
+    cte = np.abs(np.asarray(rows["lateral"], dtype=float))
+    he = np.degrees(np.abs(np.asarray(rows["heading_err"], dtype=float)))
+    v = np.asarray(rows["v"], dtype=float)
+    vd = np.asarray(rows["vd"], dtype=float)
+    xy = np.stack((np.asarray(rows["x"], float), np.asarray(rows["y"], float)), -1)
+    crit = criteria.evaluate_all(rows, meta, meta["scenario"]["criterion"])
+    clear = np.asarray(rows["clearance"], dtype=float)
+    return {
+        "scenario": meta["scenario"]["name"],
+        "passed": bool(crit["passed"]),
+        "collision": bool(np.any(np.asarray(rows["collision"], bool))),
+        "offroad": bool(np.any(np.asarray(rows["offroad"], bool))),
+        "reason": meta.get("reason"),
+        "steps": int(len(t)),
+        "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
+        "distance_m": float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(t) > 1 else 0.0,
+        "plan_ms_p50": _pct(rows["plan_ms"], 50), "plan_ms_p95": _pct(rows["plan_ms"], 95),
+        "plan_ms_max": _pct(rows["plan_ms"], 100),
+        "observe_ms_p50": _pct(rows["observe_ms"], 50), "sumo_step_ms_p50": _pct(rows["sumo_ms"], 50),
+        "cte_mean": float(cte.mean()) if len(t) else None, "cte_p95": _pct(cte, 95),
+        "heading_err_mean_deg": float(he.mean()) if len(t) else None, "heading_err_p95_deg": _pct(he, 95),
+        "speed_err_mean": float(np.abs(v - vd).mean()) if len(t) else None,
+        "min_clearance": float(clear.min()) if len(t) and np.isfinite(clear).any() else None,
+        "final_speed": float(v[-1]) if len(t) else None,
+        "reversed": bool(np.any(v < -1e-3)),
+        "sumo_collision_steps": int(np.sum(np.asarray(rows["sumo_collision"], bool))),
+        "cost_mean": _pct(rows["cost_total"], 50) if np.isfinite(np.asarray(rows["cost_total"], float)).any()
+        else None,
+        "criteria": crit["criteria"],
+    }
+
+
+def write_csv(path: Path, rec: EpisodeRecord) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(COLUMNS)
+        for r in rec.rows:
+            out = []
+            for c in COLUMNS:
+                val = r[c]
+                if c in BOOL_COLUMNS:
+                    out.append(int(bool(val)))
+                elif isinstance(val, str):
+                    out.append(val)
+                elif isinstance(val, (int, np.integer)) and not isinstance(val, bool):
+                    out.append(int(val))
+                else:
+                    out.append(repr(float(val)))
+            w.writerow(out)
+
+
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    """``trajectory.csv`` -> ``{column: (S,) array}`` (floats, bools, strings for ``lane``)."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    out = {}
+    for c in COLUMNS:
+        vals = [r[c] for r in rows]
+        if c in STRING_COLUMNS:
+            out[c] = np.array(vals, dtype=object)
+        elif c in BOOL_COLUMNS:
+            out[c] = np.array([v not in ("0", "", "False") for v in vals], dtype=bool)
+        else:
+            out[c] = np.array([float(v) for v in vals], dtype=float)
+    return out
+
+
+def load_record(run_dir: str | Path) -> tuple[dict[str, np.ndarray], dict, list]:
+    """``(columns, meta, plans)`` of a run folder, for recomputing metrics and plots."""
+    d = Path(run_dir)
+    meta = json.loads((d / "config.json").read_text())
+    plans = json.loads((d / "plans.json").read_text()) if (d / "plans.json").is_file() else []
+    return read_csv(d / "trajectory.csv"), meta, plans
+
+
+def save_episode(rec: EpisodeRecord, run_dir: str | Path, extra_config: dict | None = None,
+                 plot: bool = True) -> dict:
+    """Write trajectory.csv, config.json, plans.json, metrics.json (and plot.png) into ``run_dir``; returns metrics."""
+    d = Path(run_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    write_csv(d / "trajectory.csv", rec)
+    meta = {**rec.meta, **(extra_config or {})}
+    write_json(d / "config.json", meta)
+    write_json(d / "plans.json", rec.plans)
+    metrics = compute_metrics(rec.columns(), meta)
+    write_json(d / "metrics.json", metrics)
+    if plot:
+        from sim.plot import plot_episode
+        plot_episode(rec.columns(), meta, rec.plans, d / "plot.png", metrics=metrics)
+    return metrics
+
+
+@contextmanager
+def atomic_dir(final: str | Path) -> Iterator[Path]:
+    """Yield a temporary folder beside ``final``; on success it replaces ``final``, on error it is removed.
+
+    So a failed run never leaves a half-written run folder.
+    """
+    final = Path(final).resolve()
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    old = None
+    if final.exists():
+        old = final.with_name(f".{final.name}.old.{os.getpid()}")
+        final.rename(old)
+    tmp.rename(final)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)

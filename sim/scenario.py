@@ -1,0 +1,204 @@
+"""Scenarios as data: one JSON file per scenario.
+
+Format (all lengths metres, speeds m/s, angles degrees, times seconds)::
+
+    {
+      "name": "follow_lane",                       # defaults to the file name
+      "description": "free text",
+      "network": "straight",                       # see "Network paths" below
+      "route": ["S0", "S1"],                       # edge ids, in driving order
+      "target_lane": 1,                            # lane index the planner is asked to follow
+                                                   #   (0 = rightmost; clamped at lane drops)
+      "ego": {"lane": 1,                           # lane index on route[0]
+              "pos": 20.0,                         # rear-axle arc length along that lane's shape
+              "lateral": 0.0,                      # rear-axle offset from the lane centre (+left)
+              "v0": 5.0, "h0_deg": 0.0},           # initial speed; heading relative to the lane
+      "vd": 5.0,                                   # desired speed (0 is forced while a light is red)
+      "objects": [{"edge": "S0", "lane": 1, "pos": 60.0,   # box centre, arc length along the lane
+                   "length": 5.0, "width": 1.8}],          # optional, these are the defaults
+      "signals": [{"tls": "J", "state": "red"}],  # held for the whole episode: red, yellow, green,
+                                                   #   or a full SUMO state string ("rrGG...")
+      "time_limit": 12.0,
+      "step_length": 0.1,                          # SUMO step (optional)
+      "criterion": {"kind": "follow_lane", ...}    # see sim/criteria.py for kinds and thresholds;
+                                                   #   a list of such objects: all must pass
+    }
+
+Network paths: an absolute path; or a path relative to the scenario file's
+folder; or a name in the repository's ``networks/`` folder (``.net.xml`` may
+be left off). Objects are added to SUMO as vehicles and frozen for the whole
+episode.
+
+Positions are arc lengths along the lane *shape*, not SUMO lane positions
+(which SUMO scales on curves); :mod:`sim.loop` converts.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from sim.criteria import check_criterion_spec
+from sim.errors import SimError
+from sim.network import load_network
+
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+NETWORK_DIR = Path(__file__).resolve().parents[1] / "networks"
+
+PAPER_SUITE = (
+    "follow_lane", "lane_change_left_to_right", "around_object", "lane_change_avoid_object",
+    "lane_change_slow", "right_to_left_avoid_objects", "reverse_then_forward", "red_light_stop",
+)
+
+SIGNAL_WORDS = {"red": "r", "yellow": "y", "green": "G"}
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """A frozen vehicle: box centre at arc length ``pos`` [m] along lane ``lane`` of ``edge``."""
+
+    edge: str
+    lane: int
+    pos: float
+    length: float = 5.0
+    width: float = 1.8
+
+
+@dataclass(frozen=True)
+class SignalSpec:
+    tls: str
+    state: str  # "red" | "yellow" | "green" | a SUMO state string
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A loaded, validated scenario (see the module docstring for the file format)."""
+
+    name: str
+    network: str
+    route: tuple[str, ...]
+    target_lane: int
+    ego_lane: int
+    ego_pos: float
+    ego_lateral: float
+    v0: float
+    h0_deg: float
+    vd: float
+    time_limit: float
+    criterion: tuple[dict, ...]
+    objects: tuple[ObjectSpec, ...] = ()
+    signals: tuple[SignalSpec, ...] = ()
+    step_length: float = 0.1
+    description: str = ""
+    source: str = ""
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["route"] = list(self.route)
+        d["criterion"] = list(self.criterion)
+        return d
+
+
+def shipped() -> list[str]:
+    """Names of the scenarios shipped in ``sim/scenarios``."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.json"))
+
+
+def resolve_network(ref: str, base: Path) -> Path:
+    p = Path(ref)
+    if p.is_absolute():
+        return p
+    for cand in (base / p, NETWORK_DIR / p, NETWORK_DIR / f"{ref}.net.xml"):
+        if cand.is_file():
+            return cand.resolve()
+    return (base / p).resolve()
+
+
+def load_scenario(ref: str | Path) -> Scenario:
+    """A shipped scenario by name, or a scenario file by path; validated against its network.
+
+    Raises :class:`SimError` with one line for: unknown name, unreadable or
+    malformed file, missing/non-XML network, network without drivable
+    lanes, unknown edges, a route that does not connect, bad positions.
+    """
+    ref = str(ref)
+    path = Path(ref)
+    if not (path.suffix == ".json" or path.is_file()):
+        path = SCENARIO_DIR / f"{ref}.json"
+        if not path.is_file():
+            raise SimError(f"unknown scenario {ref!r}; shipped: {', '.join(shipped())} (or give a .json path)")
+    if not path.is_file():
+        raise SimError(f"scenario file not found: {ref}")
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise SimError(f"{path}: not a readable scenario file ({e})") from None
+    return from_dict(data, base=path.parent, name=path.stem, source=str(path))
+
+
+def from_dict(data: dict, base: Path = Path("."), name: str = "scenario", source: str = "") -> Scenario:
+    """Build and validate a :class:`Scenario` from its JSON mapping."""
+    where = source or name
+    if not isinstance(data, dict):
+        raise SimError(f"{where}: a scenario must be a JSON object")
+    known = {"name", "description", "network", "route", "target_lane", "ego", "vd", "objects", "signals",
+             "time_limit", "step_length", "criterion"}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise SimError(f"{where}: unknown key(s) {', '.join(unknown)}")
+    for key in ("network", "route", "ego", "vd", "time_limit", "criterion"):
+        if key not in data:
+            raise SimError(f"{where}: missing key {key!r}")
+    ego = data["ego"]
+    if not isinstance(ego, dict):
+        raise SimError(f"{where}: 'ego' must be an object")
+    try:
+        route = tuple(str(e) for e in data["route"])
+        objects = tuple(ObjectSpec(str(o["edge"]), int(o["lane"]), float(o["pos"]), float(o.get("length", 5.0)),
+                                   float(o.get("width", 1.8))) for o in data.get("objects", []))
+        signals = tuple(SignalSpec(str(s["tls"]), str(s["state"])) for s in data.get("signals", []))
+        sc = Scenario(
+            name=str(data.get("name", name)), network=str(resolve_network(str(data["network"]), base)),
+            route=route, target_lane=int(data.get("target_lane", ego.get("lane", 0))),
+            ego_lane=int(ego.get("lane", 0)), ego_pos=float(ego.get("pos", 0.0)),
+            ego_lateral=float(ego.get("lateral", 0.0)), v0=float(ego.get("v0", 0.0)),
+            h0_deg=float(ego.get("h0_deg", 0.0)), vd=float(data["vd"]), time_limit=float(data["time_limit"]),
+            criterion=tuple(dict(c) for c in (data["criterion"] if isinstance(data["criterion"], list)
+                                               else [data["criterion"]])), objects=objects, signals=signals,
+            step_length=float(data.get("step_length", 0.1)), description=str(data.get("description", "")),
+            source=source)
+    except (KeyError, TypeError, ValueError) as e:
+        raise SimError(f"{where}: malformed scenario ({type(e).__name__}: {e})") from None
+    if not route:
+        raise SimError(f"{where}: empty route")
+    if sc.time_limit <= 0 or sc.step_length <= 0:
+        raise SimError(f"{where}: time_limit and step_length must be > 0")
+    if not sc.criterion:
+        raise SimError(f"{where}: empty criterion list")
+    for spec in sc.criterion:
+        check_criterion_spec(spec, where)
+    for s in signals:
+        if s.state not in SIGNAL_WORDS and not set(s.state) <= set("rRyYgGsuoO"):
+            raise SimError(f"{where}: signal state {s.state!r} is not red/yellow/green or a SUMO state string")
+
+    net = load_network(sc.network)  # SimError for missing / non-XML / no drivable lanes
+    for e in route:
+        net.edge(e)
+    net.route(route, sc.target_lane)  # SimError if the route does not connect
+    net.lane_point(route[0], sc.ego_lane, sc.ego_pos, sc.ego_lateral)
+    for o in objects:
+        net.lane_point(o.edge, o.lane, o.pos)
+    for s in signals:
+        if s.tls not in {t.getID() for t in net.net.getTrafficLights()}:
+            raise SimError(f"{where}: no traffic light {s.tls!r} in {Path(sc.network).name}")
+    return sc
+
+
+def signal_string(state: str, n_links: int) -> str:
+    """A full SUMO state string for a word (all links the same) or a string given as is."""
+    if state in SIGNAL_WORDS:
+        return SIGNAL_WORDS[state] * n_links
+    if len(state) != n_links:
+        raise SimError(f"signal state {state!r} has {len(state)} links, the traffic light has {n_links}")
+    return state

@@ -1,0 +1,89 @@
+"""Route-ahead geometry: chaining through junctions, boundaries, fallbacks, arc length."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sim.errors import SimError
+from sim.network import load_network
+from sim.scenario import NETWORK_DIR
+
+JUNCTION = NETWORK_DIR / "junction.net.xml"
+
+
+def _max_jump(route) -> float:
+    """Largest gap between consecutive lane pieces (end of one shape to start of the next)."""
+    net = load_network(JUNCTION)
+    gaps = []
+    for a, b in zip(route.pieces[:-1], route.pieces[1:]):
+        gaps.append(float(np.linalg.norm(net.lane_shape(a.lane_id)[-1] - net.lane_shape(b.lane_id)[0])))
+    return max(gaps)
+
+
+@pytest.mark.parametrize("edges,lane", [(["W2J", "J2E"], 0), (["W2J", "J2E"], 1), (["W2J", "J2N"], 1),
+                                        (["S2J", "J2W"], 1), (["N2J", "J2W"], 0)])
+def test_junction_chaining_is_continuous(edges, lane):
+    r = load_network(JUNCTION).route(edges, lane)
+    kinds = [p.lane_id.startswith(":") for p in r.pieces]
+    assert kinds[0] is False and kinds[-1] is False and any(kinds)  # lane, internal lane(s), lane
+    assert _max_jump(r) < 0.05
+    # arc length is continuous and matches the pieces
+    assert r.pieces[0].s0 == 0.0 and r.pieces[-1].s1 == pytest.approx(r.length, abs=1e-6)
+    for a, b in zip(r.pieces[:-1], r.pieces[1:]):
+        assert a.s1 == pytest.approx(b.s0)
+    # the heading turns smoothly: no segment direction flips
+    d = np.diff(r.center, axis=0)
+    h = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    assert np.all(np.abs(np.diff(h)) < math.radians(35))
+
+
+def test_left_turn_uses_split_internal_lanes():
+    r = load_network(JUNCTION).route(["W2J", "J2N"], 1)
+    internal = [p.lane_id for p in r.pieces if p.lane_id.startswith(":")]
+    assert len(internal) == 2  # the left turn's internal lane is split at the internal junction
+    end = r.center[-1]
+    assert end == pytest.approx(np.array([1.75, 150.0]), abs=0.05)
+
+
+def test_missing_link_falls_back_to_a_neighbouring_lane():
+    # only lane 1 of W2J turns left: asking for lane 0 follows lane 1
+    r = load_network(JUNCTION).route(["W2J", "J2N"], 0)
+    assert r.pieces[0].lane_id == "W2J_1"
+
+
+def test_boundaries_are_the_outer_lane_edges():
+    r = load_network(JUNCTION).route(["W2J", "J2E"], 0)
+    before = r.left[:, 0] < -12
+    assert r.left[before, 1] == pytest.approx(0.0, abs=1e-6)  # road centre line: leftmost lane's left edge
+    assert r.right[r.right[:, 0] < -12, 1] == pytest.approx(-7.0, abs=1e-6)
+    assert [s.tls_id for s in r.stop_lines] == ["J"]
+    assert r.stop_lines[0].s == pytest.approx(139.0, abs=0.01)
+
+
+def test_curve_arc_length_and_lateral_offset():
+    r = load_network(NETWORK_DIR / "curved.net.xml").route(["C0", "C1", "C2"], 0)
+    net = load_network(NETWORK_DIR / "curved.net.xml")
+    # lane 0 is the outer lane of this left curve; SUMO spreads lanes to the right of the edge's
+    # reference line, so its centre is 2.5 lane widths outside the 150 m reference arc
+    arc = r.pieces[2].s1 - r.pieces[2].s0
+    assert arc == pytest.approx(math.pi / 2 * (150 + 2.5 * 3.5), rel=0.01)
+    # SUMO gives every lane of the edge the same (scaled) length; we use shape arc length
+    sumo_len = net.net.getLane("C1_0").getLength()
+    assert abs(sumo_len - arc) > 4.0
+    assert net.sumo_lane_pos("C1", 0, arc) == pytest.approx(sumo_len)
+    s, lat, seg = r.project(r.point(200.0) + 0.7 * np.array([-math.sin(r.heading(r.project(r.point(200.0))[2])),
+                                                             math.cos(r.heading(r.project(r.point(200.0))[2]))]))
+    assert s == pytest.approx(200.0, abs=0.05) and lat == pytest.approx(0.7, abs=0.01)
+
+
+def test_route_that_does_not_connect():
+    with pytest.raises(SimError, match="route does not connect"):
+        load_network(JUNCTION).route(["W2J", "J2W"], 0)  # no U-turns
+
+
+def test_unknown_edge():
+    with pytest.raises(SimError, match="no edge 'nope'"):
+        load_network(JUNCTION).route(["W2J", "nope"], 0)
