@@ -1,0 +1,62 @@
+"""Tier 2: a tiny training run lowers the cost; resuming equals an uninterrupted run."""
+
+import csv
+import json
+
+import pytest
+import torch
+
+from planner.checkpoint import load_planner
+from planner.config import PRESETS, replace_path
+from planner.model import PlannerNet
+from planner.synthetic import generate
+from planner.train import EVAL_SEED, TrainError, evaluate_cost, train
+
+
+def tiny(epochs=4, **over):
+    cfg = PRESETS["default"]
+    for k, v in {"train.epochs": epochs, "train.steps_per_epoch": 4, "train.batch_size": 64,
+                 "train.eval_scenes": 64, "train.checkpoint_every": 1, "train.lr": 1e-2,
+                 "planner.model.hidden": 16, "planner.model.poly_embed": 32, "planner.model.obj_embed": 16,
+                 **over}.items():
+        cfg = replace_path(cfg, k, v)
+    return cfg
+
+
+def test_tiny_training_reduces_cost(tmp_path):
+    cfg = tiny(epochs=6)
+    torch.manual_seed(cfg.train.seed)
+    untrained = PlannerNet(cfg.planner)
+    scenes, _ = generate(cfg.train.eval_scenes, EVAL_SEED, cfg.planner, cfg.synthetic)
+    before = evaluate_cost(untrained, scenes)["eval_log_cost"]
+    net = train(cfg, tmp_path / "run", progress=False)
+    after = evaluate_cost(net, scenes)["eval_log_cost"]
+    assert after < before - 0.1
+    rows = list(csv.DictReader(open(tmp_path / "run" / "metrics.csv")))
+    assert [int(r["epoch"]) for r in rows] == list(range(1, 7))
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["train"]["epochs"] == 6
+    loaded = load_planner(tmp_path / "run" / "model.pt")
+    assert torch.equal(loaded.plan(scenes[:3]), net.plan(scenes[:3]))
+
+
+def test_resume_equals_uninterrupted(tmp_path):
+    cfg = tiny(epochs=4)
+    full = train(cfg, tmp_path / "full", progress=False)
+    train(cfg, tmp_path / "cut", progress=False, stop_after_epochs=2)  # "killed" after epoch 2
+    resumed = train(cfg, tmp_path / "cut", resume=True, progress=False)
+    for a, b in zip(full.state_dict().values(), resumed.state_dict().values()):
+        assert torch.equal(a, b)
+    rows_full = list(csv.DictReader(open(tmp_path / "full" / "metrics.csv")))
+    rows_cut = list(csv.DictReader(open(tmp_path / "cut" / "metrics.csv")))
+    assert [r["eval_cost"] for r in rows_full] == [r["eval_cost"] for r in rows_cut]
+
+
+def test_resume_refuses_other_config_and_fresh_run_refuses_existing(tmp_path):
+    cfg = tiny(epochs=2)
+    train(cfg, tmp_path / "r", progress=False, stop_after_epochs=1)
+    with pytest.raises(TrainError, match="config differs"):
+        train(tiny(epochs=3), tmp_path / "r", resume=True, progress=False)
+    with pytest.raises(TrainError, match="already holds"):
+        train(cfg, tmp_path / "r", progress=False)
+    with pytest.raises(TrainError, match="nothing to resume"):
+        train(cfg, tmp_path / "empty", resume=True, progress=False)

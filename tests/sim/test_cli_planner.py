@@ -1,0 +1,75 @@
+"""Tier 3: the planner commands of the CLI, for real, through the installed entry point."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from planner.checkpoint import save_planner
+from planner.config import PlannerConfig
+from planner.model import PlannerNet
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "sim.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+def one_error_line(proc):
+    assert proc.returncode == 2, proc.stderr
+    lines = [l for l in proc.stderr.strip().splitlines() if l.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    assert "Traceback" not in proc.stderr
+    return lines[0]
+
+
+def test_unknown_preset(tmp_path):
+    assert "unknown preset 'nope'" in one_error_line(run("train", "--preset", "nope", "--out", str(tmp_path / "r")))
+    assert not (tmp_path / "r").exists()
+
+
+def test_out_of_range_option(tmp_path):
+    line = one_error_line(run("train", "--train.lr", "-1", "--out", str(tmp_path / "r")))
+    assert "train.lr" in line and not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("content", [b"garbage", b""])
+def test_corrupt_checkpoint(tmp_path, content):
+    p = tmp_path / "bad.pt"
+    p.write_bytes(content)
+    assert "not a readable checkpoint" in one_error_line(run("optimize", "--checkpoint", str(p)))
+
+
+def test_missing_checkpoint(tmp_path):
+    assert "no such checkpoint" in one_error_line(run("openloop", "--count", "5", "--checkpoint", str(tmp_path / "x.pt")))
+
+
+def test_bad_count_rejected_by_argparse():
+    p = run("openloop", "--count", "0")
+    assert p.returncode == 2 and "must be > 0" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_train_resume_cli_and_optimize(tmp_path):
+    out = tmp_path / "run"
+    common = ["--out", str(out), "--quiet", "--train.epochs", "2", "--train.steps_per_epoch", "2",
+              "--train.batch_size", "32", "--train.eval_scenes", "16", "--planner.model.hidden", "16"]
+    p = run("train", *common)
+    assert p.returncode == 0, p.stderr
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["train"]["epochs"] == 2 and cfg["planner"]["model"]["hidden"] == 16 and cfg["preset"] == "default"
+    assert "already holds" in one_error_line(run("train", *common))
+    p = run("train", "--out", str(out), "--resume", "--quiet")
+    assert p.returncode == 0, p.stderr
+    for mode in ("controls", "finetune"):
+        p = run("optimize", "--checkpoint", str(out / "model.pt"), "--mode", mode, "--iterations", "5")
+        assert p.returncode == 0, p.stderr
+        r = json.loads(p.stdout)
+        assert r["optimized_cost"] <= r["network_cost"] + 1e-6
+
+
+def test_scene_file_input_errors(tmp_path):
+    net = PlannerNet(PlannerConfig())
+    save_planner(net, tmp_path / "m.pt")
+    (tmp_path / "s.pt").write_text("not a scene")
+    line = one_error_line(run("optimize", "--checkpoint", str(tmp_path / "m.pt"), "--scene", str(tmp_path / "s.pt")))
+    assert "scene file" in line
