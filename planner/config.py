@@ -55,7 +55,7 @@ class VehicleConfig:
 @dataclass(frozen=True)
 class SceneConfig:
     n_points: int = fld(20, "points per polyline (centerline, left, right)")
-    spacing: float = fld(5.0, "arc-length spacing of polyline points [m]")
+    spacing: float = fld(3.0, "arc-length spacing of polyline points [m]")
     back: float = fld(5.0, "polylines start this far behind the ego's projection [m]")
     k_objects: int = fld(20, "object slots (nearest k object points)")
 
@@ -73,7 +73,7 @@ class SceneConfig:
 class DynamicsConfig:
     model: str = fld("bicycle", "kinematic model: bicycle (accel, steering angle) or unicycle (accel, heading rate)",
                      choices=("bicycle", "unicycle"))
-    dt: float = fld(0.2, "planning step [s]")
+    dt: float = fld(0.1, "planning step [s]")
     horizon: int = fld(30, "planned steps T")
     max_accel: float = fld(3.0, "acceleration limit [m/s^2]; control a in [-1,1] is scaled by it")
     max_steer_deg: float = fld(40.0, "steering-angle limit [deg] (bicycle) or heading-rate limit [deg/s] (unicycle)")
@@ -216,10 +216,14 @@ def _positive(obj: Any, *names: str) -> None:
 
 
 PRESETS: dict[str, TrainRunConfig] = {
-    "default": TrainRunConfig(preset="default"),
+    # d0 = 2 m to the ego box: with the paper's 5 m, passing a vehicle one lane
+    # over costs more than stopping behind it for good (measured with the
+    # control optimiser on an around-object scene: it brakes at 20 m and
+    # swerves onto the boundary at 12 m; with 2 m it moves one lane over)
+    "default": TrainRunConfig(preset="default", planner=PlannerConfig(cost=CostConfig(collision_radius=2.0))),
     "paper": TrainRunConfig(
         preset="paper",
-        planner=PlannerConfig(cost=CostConfig(cte="midpoint")),
+        planner=PlannerConfig(cost=CostConfig(cte="midpoint", collision_radius=5.0)),
         train=TrainConfig(lr=1e-5, lr_schedule="constant", epochs=500, grad_clip=0.0, loss="sum"),
     ),
 }

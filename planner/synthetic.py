@@ -89,6 +89,7 @@ def generate(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConfig) ->
                      U(0, syn.max_speed))
     # the ego sits at s = 0 (road heading 0 there): its pose is (0, r) in this road frame,
     # and the target centerline's tangent at the nearest point is the road heading, 0.
+    ego_r = _keep_box_on_road(ego_r, h0, road_width, cfg)
     ego_xy = torch.stack((torch.zeros(b), ego_r), -1)
 
     # --- objects ------------------------------------------------------------------
@@ -145,6 +146,22 @@ def generate(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConfig) ->
     blocked = (obj_ok & in_lane & (obj_s < 30.0)).any(1)
     info = SceneInfo(lanes, current, target, stop, blocked, tgt_w[:, 0])
     return scene, info
+
+
+def _keep_box_on_road(r: Tensor, h: Tensor, width: Tensor, cfg: PlannerConfig, margin: float = 0.2) -> Tensor:
+    """Shift the ego laterally so its whole box starts on the road (where the road is wide enough).
+
+    A car turned across the road reaches ``front_offset * sin h`` to one side
+    and ``rear_overhang * sin h`` to the other, plus its half width. ``(B,)`` tensors [m, rad].
+    """
+    veh = cfg.vehicle
+    sn, cs = torch.sin(h), torch.cos(h).abs()
+    hw = veh.width / 2 * cs
+    reach_left = torch.maximum(veh.front_offset * sn, -veh.rear_overhang * sn) + hw
+    reach_right = torch.maximum(-veh.front_offset * sn, veh.rear_overhang * sn) + hw
+    lo = reach_right + margin
+    hi = width - reach_left - margin
+    return torch.where(lo <= hi, torch.minimum(torch.maximum(r, lo), hi), r)
 
 
 def nearest_k(points: Tensor, valid: Tensor, k: int) -> tuple[Tensor, Tensor]:

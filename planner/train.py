@@ -130,8 +130,8 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
                 torch.nn.utils.clip_grad_norm_(net.parameters(), t_cfg.grad_clip)
             opt.step()
             losses.append(float(loss.detach()))
-            bar.update(1, {"epoch": epoch, "loss": losses[-1], "col": float(c["col"].mean()),
-                           "cte": float(c["cte"].mean())})
+            bar.update(1, {"epoch": epoch, "loss": losses[-1], "col": float(c["col"].detach().mean()),
+                           "cte": float(c["cte"].detach().mean())})
         secs = time.perf_counter() - t0
         net.eval()
         row = {"epoch": epoch + 1, "lr": lr, "train_loss": sum(losses) / len(losses), **evaluate_cost(net, eval_scenes),

@@ -7,7 +7,6 @@ reports the loop's throughput and its split, all measured inside the loop.
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import numpy as np
@@ -31,25 +30,55 @@ def bench_scenario(n_vehicles: int = 50, steps: int = 500, vd: float = 5.0):
     return from_dict(data, name="bench_cosim")
 
 
-def bench_cosim(planner: Any, steps: int = 500, n_vehicles: int = 50, record_cost: bool = False) -> dict:
-    """``{"cosim_steps_per_s", "sumo_step_ms_p50", "observe_ms_p50", "plan_ms_p50", "steps", "n_vehicles"}``.
+def bench_cosim(planner: Any, steps: int = 500, n_vehicles: int = 50, record_cost: bool = False,
+                quick: bool = False) -> dict:
+    """``{"cosim_steps_per_s", "sumo_step_ms_p50", "observe_ms_p50", "plan_ms_p50", "cosim_steps", ...}``.
 
     Throughput counts the whole loop (SUMO step, observation, plan, checks,
     record) but not SUMO's start-up. ``record_cost`` adds the per-step cost
     terms of the plan (a diagnostic of the record, off by default).
+    ``planner``: a PlannerNet (its TorchScript ``compiled()`` plan is used, as
+    in ``rnnplan episode``) or any object with ``plan(scene)`` and ``cfg``.
+    ``quick``: 150 steps (for tests).
     """
+    import torch
+
+    from sim.cli_episode import NetPlanner
     from sim.loop import run_episode
 
+    if quick:
+        steps = min(steps, 150)
+    if hasattr(planner, "compiled"):
+        planner = NetPlanner(planner)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the planner runs on one thread (issue 3's speed target)
+
     sc = bench_scenario(n_vehicles, steps)
-    rec = run_episode(sc, planner, record_cost=record_cost, plans_every=1e9)
-    cols = rec.columns()
-    n = len(rec.rows)
+    # an episode that ends early (off-road, collision) is restarted, so every
+    # planner is measured over the same number of steps
+    n, wall, ends = 0, 0.0, []
+    cols: dict[str, list] = {"sumo_ms": [], "observe_ms": [], "plan_ms": []}
+    try:
+        for _ in range(50):
+            rec = run_episode(sc, planner, record_cost=record_cost, plans_every=1e9, max_steps=steps - n)
+            c = rec.columns()
+            for key in cols:
+                cols[key].append(c[key])
+            n += len(rec.rows)
+            wall += rec.meta["loop_wall_s"]
+            ends.append(rec.meta["reason"])
+            if n >= steps:
+                break
+    finally:
+        torch.set_num_threads(threads)
+    med = {k: float(np.nanmedian(np.concatenate(v))) for k, v in cols.items()}
     return {
-        "cosim_steps_per_s": n / rec.meta["loop_wall_s"],
-        "sumo_step_ms_p50": float(np.nanmedian(cols["sumo_ms"])),
-        "observe_ms_p50": float(np.nanmedian(cols["observe_ms"])),
-        "plan_ms_p50": float(np.nanmedian(cols["plan_ms"])),
-        "steps": n,
-        "n_vehicles": n_vehicles,
-        "end": rec.meta["reason"],
+        "cosim_steps_per_s": n / wall,
+        "sumo_step_ms_p50": med["sumo_ms"],
+        "observe_ms_p50": med["observe_ms"],
+        "plan_ms_p50": med["plan_ms"],
+        "cosim_steps": n,
+        "cosim_vehicles": n_vehicles,
+        "cosim_episodes": len(ends),
+        "cosim_early_ends": sum(e not in ("time_limit",) for e in ends),
     }

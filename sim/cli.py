@@ -152,6 +152,12 @@ def cmd_optimize(args) -> int:
     return 0
 
 
+def cmd_curve(args) -> int:
+    from sim.plot_training import plot_training
+    print(plot_training(args.run, args.out or Path(args.run) / "training_curve.png"))
+    return 0
+
+
 def cmd_bench(args) -> int:
     from sim.bench import run_bench
     print(json.dumps(run_bench(args), indent=2))
@@ -195,6 +201,11 @@ def build_parser() -> argparse.ArgumentParser:
     z.add_argument("--index", type=int, default=0, help="scene index in --scene")
     z.add_argument("--seed", type=int, default=0)
     z.set_defaults(func=cmd_optimize)
+
+    c = sub.add_parser("curve", help="plot a training run's curve from its metrics.csv")
+    c.add_argument("run", help="training run folder")
+    c.add_argument("--out", default=None, help="image path (default RUN/training_curve.png)")
+    c.set_defaults(func=cmd_curve)
 
     b = sub.add_parser("bench", help="print speed figures as one JSON object")
     b.add_argument("--quick", action="store_true", help="fewer repetitions (for tests)")

@@ -34,6 +34,18 @@ class OptimizerPlanner:
         return self.opt.plan(scene, init=init)
 
 
+class NetPlanner:
+    """The ``rnn`` planner: the network's fastest ``plan`` (TorchScript-frozen where available)."""
+
+    def __init__(self, net: Any):
+        self.net = net
+        self.cfg = net.cfg
+        self._plan = net.compiled() if hasattr(net, "compiled") else net.plan
+
+    def plan(self, scene):
+        return self._plan(scene)
+
+
 def make_planner(kind: str, checkpoint: str | None = None) -> Any:
     """``rnn``: the network from ``checkpoint`` (None: the shipped model); ``optimizer``: see :class:`OptimizerPlanner`."""
     from planner.checkpoint import CheckpointError, load_planner
@@ -43,7 +55,7 @@ def make_planner(kind: str, checkpoint: str | None = None) -> Any:
     except CheckpointError as e:
         raise SimError(str(e)) from None
     if kind == "rnn":
-        return net
+        return NetPlanner(net)
     if kind == "optimizer":
         return OptimizerPlanner(net, net.cfg)
     raise SimError(f"unknown planner {kind!r}; expected rnn or optimizer")
@@ -68,7 +80,10 @@ def run_one(scenario: str, planner: Any, out: Path, *, gui: bool = False, seed: 
 def cmd_episode(args: argparse.Namespace) -> int:
     import torch
 
+    from sim.scenario import load_scenario
+
     torch.set_num_threads(1)  # one thread is fastest for a batch-1 plan
+    load_scenario(args.scenario)  # bad scenarios fail before the (slower) planner load
     planner = make_planner(args.planner, args.checkpoint)
     name = Path(args.scenario).stem
     out = Path(args.out) if args.out else DEFAULT_RUNS / f"{name}-{args.planner}"
@@ -110,6 +125,7 @@ def evaluate_suite(suite: str, planner: Any, out: Path, *, seed: int = 0, planne
             panels.append((rows, meta, plans, m))
         summary["passed"] = sum(v["passed"] for v in summary["scenarios"].values())
         summary["total"] = len(names)
+        summary["figure"] = "paper_suite.png"
         write_json(tmp / "summary.json", summary)
         plot_suite(panels, tmp / "paper_suite.png")
     return summary
@@ -119,6 +135,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     import torch
 
     torch.set_num_threads(1)
+    if args.suite not in SUITES:
+        raise SimError(f"unknown suite {args.suite!r}; known: {', '.join(SUITES)}")
     planner = make_planner(args.planner, args.checkpoint)
     out = Path(args.out) if args.out else DEFAULT_RUNS / f"suite-{args.suite}-{args.planner}"
     s = evaluate_suite(args.suite, planner, out, seed=args.seed, planner_name=args.planner,

@@ -162,22 +162,24 @@ class EpisodeRecord:
         return {c: np.array([r[c] for r in self.rows]) for c in COLUMNS}
 
 
-class Planner:
-    """What the loop needs from a planner: ``plan(scene) -> controls (B, T, 2)`` in [-1, 1]."""
-
-    def plan(self, scene):  # pragma: no cover - protocol
-        raise NotImplementedError
-
-
-def _setup_sumo(api: Any, sc: Scenario, route: RouteGeometry, cfg: PlannerConfig, net) -> np.ndarray:
+def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net) -> np.ndarray:
     """Add the ego and the frozen vehicles, set the signals; returns frozen boxes ``(N, 5)``."""
     veh = cfg.vehicle
     api.vehicletype.copy("DEFAULT_VEHTYPE", EGO_TYPE)
     api.vehicletype.setLength(EGO_TYPE, veh.length)
     api.vehicletype.setWidth(EGO_TYPE, veh.width)
     api.vehicletype.setMinGap(EGO_TYPE, 0.0)
-    api.vehicletype.copy("DEFAULT_VEHTYPE", FROZEN_TYPE)
-    api.vehicletype.setMinGap(FROZEN_TYPE, 0.0)
+    # one vehicle type per distinct frozen-vehicle size (not vehicle.setLength, which makes
+    # per-vehicle types that an FCD replay cannot resolve)
+    sizes = sorted({(o.length, o.width) for o in sc.objects})
+    type_of = {}
+    for j, (length, width) in enumerate(sizes):
+        tid = f"{FROZEN_TYPE}{j}"
+        api.vehicletype.copy("DEFAULT_VEHTYPE", tid)
+        api.vehicletype.setMinGap(tid, 0.0)
+        api.vehicletype.setLength(tid, length)
+        api.vehicletype.setWidth(tid, width)
+        type_of[(length, width)] = tid
     api.route.add("ego_route", list(sc.route))
     # insert the ego on its lane; moveToXY puts it at the exact start pose below
     front = sc.ego_pos + veh.front_offset
@@ -191,10 +193,8 @@ def _setup_sumo(api: Any, sc: Scenario, route: RouteGeometry, cfg: PlannerConfig
         api.route.add(f"route_{vid}", [o.edge])
         # SUMO's departPos is the front bumper, in (scaled) lane coordinates
         pos = net.sumo_lane_pos(o.edge, o.lane, o.pos + o.length / 2)
-        api.vehicle.add(vid, f"route_{vid}", typeID=FROZEN_TYPE, depart="now", departLane=str(o.lane),
-                        departPos=f"{pos:.3f}", departSpeed="0")
-        api.vehicle.setLength(vid, o.length)
-        api.vehicle.setWidth(vid, o.width)
+        api.vehicle.add(vid, f"route_{vid}", typeID=type_of[(o.length, o.width)], depart="now",
+                        departLane=str(o.lane), departPos=f"{pos:.3f}", departSpeed="0")
     for s in sc.signals:
         n_links = len(api.trafficlight.getRedYellowGreenState(s.tls))
         api.trafficlight.setRedYellowGreenState(s.tls, signal_string(s.state, n_links))
@@ -240,7 +240,12 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
     dt = sc.step_length
     api = sumo.start(sc.network, gui=gui, step_length=dt, fcd_file=fcd_file, seed=seed)
     try:
-        boxes = _setup_sumo(api, sc, route, cfg, net)
+        boxes = _setup_sumo(api, sc, cfg, net)
+        if gui:
+            try:  # follow the ego in sumo-gui's main view
+                api.gui.trackVehicle("View #0", EGO)
+            except Exception:  # the view name differs in some setups; watching still works
+                pass
         pts = vehicle_points(boxes[:, :2], boxes[:, 2], boxes[:, 3]) if len(boxes) else None
         observer = Observer(route, cfg.scene, pts)
         checker = BoxChecker(boxes, veh.length, veh.width)

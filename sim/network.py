@@ -74,6 +74,33 @@ def chain(pieces: Sequence[np.ndarray], eps: float = 1e-3) -> np.ndarray:
     return pts[keep]
 
 
+def clean(poly: np.ndarray, min_seg: float = 0.1) -> np.ndarray:
+    """Remove near-duplicate points and backward spikes from a chained polyline ``(N, 2)``.
+
+    Where two lane shapes (or their offsets) meet, SUMO's geometry can
+    overlap by centimetres, producing a tiny segment that points backwards;
+    its flipped normal would put points on the wrong side of the boundary.
+    Drops points closer than ``min_seg`` [m] to the previous kept one (never
+    the last point) and every interior point where the path reverses (> 90 deg).
+    """
+    pts = [p for p in np.asarray(poly, dtype=np.float64)]
+    keep = [pts[0]]
+    for i, p in enumerate(pts[1:], 1):
+        if np.linalg.norm(p - keep[-1]) >= min_seg or i == len(pts) - 1:
+            keep.append(p)
+    if len(keep) >= 2 and np.linalg.norm(keep[-1] - keep[-2]) < min_seg and len(keep) > 2:
+        del keep[-2]
+    changed = True
+    while changed and len(keep) > 2:
+        changed = False
+        for i in range(1, len(keep) - 1):
+            if np.dot(keep[i] - keep[i - 1], keep[i + 1] - keep[i]) < 0:
+                del keep[i]
+                changed = True
+                break
+    return np.array(keep)
+
+
 def sample(poly: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Points at arc lengths ``s (M,) [m]`` along ``poly (N, 2)`` with cumulative length ``cum (N,)``.
 
@@ -395,8 +422,8 @@ class Network:
                 for via in self.via_chain(c):
                     parts.append(self.lane_side(via, side))
 
-        geom = RouteGeometry(edges=edges, target_lane=int(target_lane), center=chain(center_parts),
-                             left=chain(left_parts), right=chain(right_parts), pieces=pieces, stop_lines=stops,
+        geom = RouteGeometry(edges=edges, target_lane=int(target_lane), center=clean(chain(center_parts)),
+                             left=clean(chain(left_parts)), right=clean(chain(right_parts)), pieces=pieces, stop_lines=stops,
                              edge_s=edge_s)
         self._routes[key] = geom
         return geom

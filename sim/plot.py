@@ -78,12 +78,18 @@ def draw_trajectory(ax, rows: dict, meta: dict, plans: Sequence[dict] = (), titl
                                  ec=col, lw=1.2))
     if len(x):
         pad = 12.0
-        extra = [np.asarray(p["xy"]) for p in plans] + [np.stack((x, y), -1)]
+        path = np.stack((x, y), -1)
+        extra = [np.asarray(p["xy"]) for p in plans] + [path]
+        if red.any():
+            extra.append(seg)  # keep the stop line in view
+        for o in meta.get("objects", []):  # and the vehicles near the path
+            if np.min(np.hypot(path[:, 0] - o["x"], path[:, 1] - o["y"])) < 30.0:
+                extra.append(_box(o["x"], o["y"], o["yaw"], o["length"], o["width"]))
         allp = np.concatenate(extra)
         lo, hi = allp.min(0) - pad, allp.max(0) + pad
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     if title:

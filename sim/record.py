@@ -8,8 +8,9 @@ A run folder holds:
   frozen boxes, route geometry (world polylines), end reason;
 - ``plans.json``: a few planned horizons (world frame) for the plot;
 - ``metrics.json``: :func:`compute_metrics` of the two above;
-- ``fcd.xml``: SUMO's FCD output (``sumo-gui -n NET --fcd-input``... or any
-  FCD tool can replay it);
+- ``fcd.xml``: SUMO's FCD output, and ``vtypes.add.xml`` with the vehicle
+  types it refers to; replay in the GUI with
+  ``sumo-gui -n NET -a vtypes.add.xml --device.fcd-replay.file fcd.xml --step-length 0.1``;
 - ``plot.png``: :func:`sim.plot.plot_episode`.
 
 Metrics are pure functions of ``trajectory.csv`` + ``config.json``
@@ -157,12 +158,25 @@ def save_episode(rec: EpisodeRecord, run_dir: str | Path, extra_config: dict | N
     meta = {**rec.meta, **(extra_config or {})}
     write_json(d / "config.json", meta)
     write_json(d / "plans.json", rec.plans)
+    write_vtypes(d / "vtypes.add.xml", meta)
     metrics = compute_metrics(rec.columns(), meta)
     write_json(d / "metrics.json", metrics)
     if plot:
         from sim.plot import plot_episode
         plot_episode(rec.columns(), meta, rec.plans, d / "plot.png", metrics=metrics)
     return metrics
+
+
+def write_vtypes(path: Path, meta: dict) -> None:
+    """The vehicle types ``fcd.xml`` refers to, so ``--device.fcd-replay.file`` can replay it."""
+    from sim.loop import EGO_TYPE, FROZEN_TYPE
+
+    veh = meta["vehicle"]
+    sizes = sorted({(o["length"], o["width"]) for o in meta.get("objects", [])})  # as in sim.loop._setup_sumo
+    lines = [f'    <vType id="{EGO_TYPE}" length="{veh["length"]}" width="{veh["width"]}" minGap="0" color="red"/>']
+    lines += [f'    <vType id="{FROZEN_TYPE}{j}" length="{length}" width="{width}" minGap="0" color="grey"/>'
+              for j, (length, width) in enumerate(sizes)]
+    Path(path).write_text("<additional>\n" + "\n".join(lines) + "\n</additional>\n")
 
 
 @contextmanager

@@ -36,7 +36,7 @@ Positions are arc lengths along the lane *shape*, not SUMO lane positions
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from sim.criteria import check_criterion_spec

@@ -72,7 +72,8 @@ def sumo_command(net_file: str | Path, *, gui: bool = False, step_length: float 
         cmd += ["--fcd-output", str(fcd_file)]
     if gui:
         # start running and do not wait for the user to press play
-        cmd += ["--start", "true", "--quit-on-end", "true"]
+        # start running, close with the episode, and play at about real time (0.1 s steps)
+        cmd += ["--start", "true", "--quit-on-end", "true", "--delay", "100"]
     return [*cmd, *extra]
 
 

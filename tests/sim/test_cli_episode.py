@@ -29,7 +29,7 @@ def test_short_scenario_passes_end_to_end(tmp_path: Path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["passed"] and not m["collision"] and not m["offroad"] and m["reason"] == "time_limit"
     assert m["steps"] == 21 and m["plan_ms_p50"] > 0
-    for f in ("trajectory.csv", "fcd.xml", "plot.png", "config.json"):
+    for f in ("trajectory.csv", "fcd.xml", "plot.png", "config.json", "vtypes.add.xml", "plans.json"):
         assert (out / f).stat().st_size > 0
     # metrics are recomputable from the files alone
     rows, meta, _ = load_record(out)

@@ -87,3 +87,18 @@ def test_route_that_does_not_connect():
 def test_unknown_edge():
     with pytest.raises(SimError, match="no edge 'nope'"):
         load_network(JUNCTION).route(["W2J", "nope"], 0)
+
+
+@pytest.mark.parametrize("net,edges", [("curved", ["C0", "C1", "C2"]), ("junction", ["W2J", "J2N"]),
+                                       ("junction", ["S2J", "J2E"]), ("straight", ["S0", "S1"])])
+def test_polylines_never_turn_back_and_lanes_lie_inside_the_road(net, edges):
+    n = load_network(NETWORK_DIR / f"{net}.net.xml")
+    for lane in range(3):
+        r = n.route(edges, lane)
+        for poly in (r.center, r.left, r.right):
+            d = np.diff(poly, axis=0)
+            assert ((d[1:] * d[:-1]).sum(1) > 0).all()  # no backward spikes where lane shapes meet
+        s = np.arange(0.0, r.length, 0.5)
+        pts = np.array([r.point(x) for x in s])
+        # every centerline point is inside the road by at least half a lane (1.75 m - a little)
+        assert max(float(r.outside(p[None], x)[0]) for p, x in zip(pts, s)) < -1.5

@@ -120,3 +120,35 @@ def test_box_checker_bound_matches_planner_geometry():
     assert not hit and j == 1 and 0 < d < 1.7
     hit, d, j = chk.check(6.0, 0.0, 0.0)
     assert hit and d == 0.0 and j == 0
+
+
+@pytest.mark.parametrize("name,steps", [("lane_change_slow", 60), ("right_to_left_avoid_objects", 5),
+                                        ("red_light_stop", 3)])
+def test_fast_observation_matches_the_reference_scene_constructor(name, steps):
+    """The loop's cached, numpy observation equals planner.scene.Scene.from_polylines on the raw geometry."""
+    import torch
+
+    from planner.config import SceneConfig
+    from planner.scene import Scene
+    from sim.network import load_network
+    from sim.observe import stop_row, vehicle_points
+
+    seen = []
+    sc = load_scenario(name)
+    rec = run_episode(sc, None, controller=lambda obs, k: seen.append(obs) or (0.0, 0.05), max_steps=steps)
+    route = load_network(sc.network).route(sc.route, sc.target_lane)
+    cfg = SceneConfig()
+    boxes = np.array([[o["x"], o["y"], o["yaw"], o["length"], o["width"]] for o in rec.meta["objects"]]).reshape(-1, 5)
+    for obs in seen[:: max(1, len(seen) // 4)]:
+        c, s = math.cos(obs.frame_yaw), math.sin(obs.frame_yaw)
+        rot = np.array(((c, -s), (s, c)))
+        local = [(p - obs.origin) @ rot for p in (route.center, route.left, route.right)]
+        pts = vehicle_points(boxes[:, :2], boxes[:, 2], boxes[:, 3]) if len(boxes) else np.zeros((0, 2))
+        if obs.stop is not None:
+            pts = np.concatenate((pts, stop_row(obs.stop)))
+        ref = Scene.from_polylines(obs.scene.state[0].tolist(), *local, objects=(pts - obs.origin) @ rot,
+                                   n=cfg.n_points, spacing=cfg.spacing, k=cfg.k_objects, back=cfg.back)
+        for key in ("centerline", "left", "right"):
+            assert torch.allclose(getattr(obs.scene, key), getattr(ref, key), atol=0.02), key
+        assert torch.equal(obs.scene.object_mask, ref.object_mask)
+        assert torch.allclose(obs.scene.objects, ref.objects, atol=1e-3)
