@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: setup
-	$(RNNPLAN) openloop --count 200 --seed 7 --out runs/demo
+	$(RNNPLAN) evaluate --suite paper --out runs/demo
 
 test: setup
 	$(PY) -m pytest -q tests

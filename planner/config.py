@@ -99,12 +99,15 @@ class CostConfig:
     cte: str = fld("exact", "cross-track error: midpoint (paper) or exact (point-to-segment)",
                    choices=("midpoint", "exact"))
     time_weighting: bool = fld(True, "weight step t by t (paper); off: uniform weights")
-    collision_radius: float = fld(5.0, "d0 in exp(d0 - d) [m]")
+    collision_radius: float = fld(5.0, "d0 in exp((d0 - d) / s) [m]")
+    collision_scale: float = fld(1.0, "s in exp((d0 - d) / s) [m] (paper: 1)")
     boundary_margin: float = fld(0.25, "extra clearance beyond the half width before the boundary term rises [m]")
 
     def validate(self) -> None:
         if self.cte not in ("midpoint", "exact"):
             raise ConfigError(f"cost.cte={self.cte!r}: expected midpoint or exact")
+        if not self.collision_scale > 0:
+            raise ConfigError(f"cost.collision_scale={self.collision_scale} must be > 0")
         for name in ("alpha", "beta", "gamma", "mu", "rho", "boundary_margin"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"cost.{name}={getattr(self, name)} must be >= 0")
@@ -149,7 +152,7 @@ class SyntheticConfig:
     max_curvature: float = fld(0.02, "largest |curvature| of a road [1/m]")
     max_speed: float = fld(15.0, "initial and desired speeds are drawn from [0, max_speed] [m/s]")
     max_heading_deg: float = fld(90.0, "largest |h0| from the road [deg]")
-    p_large_heading: float = fld(0.15, "share of scenes with |h0| drawn up to max_heading_deg (the rest within 20 deg)")
+    p_large_heading: float = fld(0.25, "share of scenes with |h0| drawn up to max_heading_deg (the rest within 20 deg)")
     p_stop_row: float = fld(0.12, "share of scenes with a red-light row across the road and vd = 0")
     p_objects: float = fld(0.6, "share of scenes with static vehicles")
     max_vehicles: int = fld(5, "most static vehicles per scene")
@@ -183,6 +186,8 @@ class TrainConfig:
     checkpoint_every: int = fld(5, "epochs between checkpoints")
     threads: int = fld(2, "torch threads")
     eval_scenes: int = fld(512, "held-out scenes evaluated at each epoch end")
+    scene_files: tuple = fld((), "Scene files (rnnplan scenes) mixed into every batch; set with --scenes", cli=False)
+    real_fraction: float = fld(0.5, "share of each batch drawn from scene_files (ignored without them)")
 
     def validate(self) -> None:
         _positive(self, "lr", "epochs", "steps_per_epoch", "batch_size", "checkpoint_every", "threads")
@@ -190,6 +195,8 @@ class TrainConfig:
             raise ConfigError(f"train.lr_schedule={self.lr_schedule!r}: expected constant or cosine")
         if self.loss not in ("sum", "log"):
             raise ConfigError(f"train.loss={self.loss!r}: expected sum or log")
+        if not 0.0 <= self.real_fraction <= 1.0:
+            raise ConfigError(f"train.real_fraction={self.real_fraction} must be in [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -216,11 +223,14 @@ def _positive(obj: Any, *names: str) -> None:
 
 
 PRESETS: dict[str, TrainRunConfig] = {
-    # d0 = 2 m to the ego box: with the paper's 5 m, passing a vehicle one lane
-    # over costs more than stopping behind it for good (measured with the
-    # control optimiser on an around-object scene: it brakes at 20 m and
-    # swerves onto the boundary at 12 m; with 2 m it moves one lane over)
-    "default": TrainRunConfig(preset="default", planner=PlannerConfig(cost=CostConfig(collision_radius=2.0))),
+    # A sharper collision barrier than the paper's exp(5 - d): exp((1.5 - d) / 0.5)
+    # with d measured to the ego box. With the paper's form, driving past a
+    # vehicle one lane over (2.6 m from the box) costs more per step than
+    # standing still short of it (11 * vd), so both the optimiser and the
+    # network stop for good; here that pass costs ~11 per point and step while
+    # contact still costs 100 * e^3 per point and step.
+    "default": TrainRunConfig(preset="default", planner=PlannerConfig(
+        cost=CostConfig(collision_radius=1.5, collision_scale=0.5))),
     "paper": TrainRunConfig(
         preset="paper",
         planner=PlannerConfig(cost=CostConfig(cte="midpoint", collision_radius=5.0)),
@@ -251,6 +261,8 @@ def from_dict(cls: type, data: dict) -> Any:
             raise ConfigError(f"{cls.__name__}: unknown key {key!r}")
         ftype = fields[key].type
         sub = _NESTED.get(ftype if isinstance(ftype, str) else getattr(ftype, "__name__", ""))
+        if isinstance(value, list) and isinstance(fields[key].default, tuple):
+            value = tuple(value)  # JSON has no tuples
         kwargs[key] = from_dict(sub, value) if sub else value
     return cls(**kwargs)
 

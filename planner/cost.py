@@ -9,10 +9,10 @@
   polyline's end is measured against the line, not the end point).
 - ``E_he``: wrapped |yaw - heading of the segment E_cte chose|.
 - ``E_ve``: |v - vd|.
-- ``E_col = sum_o exp(d0 - d_o)`` over valid objects, ``d_o`` the distance from
-  the object point to the ego *box* (0 on contact, d0 = 5 m). The paper leaves
-  the ego point unspecified; the box makes the penalty as large at a side
-  contact as at a front contact.
+- ``E_col = sum_o exp((d0 - d_o) / s)`` over valid objects, ``d_o`` the
+  distance from the object point to the ego *box* (0 on contact); the paper's
+  form is d0 = 5 m, s = 1 m. The paper leaves the ego point unspecified; the
+  box makes the penalty as large at a side contact as at a front contact.
 - ``E_bnd`` (not defined in the paper): for each boundary, with ``d`` the
   distance of the ego box's outermost corner *inside* that boundary
   (negative outside), ``h = relu(m - d)`` and the term adds ``h + h^2``;
@@ -58,7 +58,7 @@ def step_terms(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig
 
     center = box_center(states, veh)
     d_obj = geometry.point_box_distance(scene.objects[:, None], center, yaw, veh.length, veh.width)  # (B,T,k)
-    col = (torch.exp(cfg.collision_radius - d_obj) * scene.object_mask[:, None, :]).sum(-1)
+    col = (torch.exp((cfg.collision_radius - d_obj) / cfg.collision_scale) * scene.object_mask[:, None, :]).sum(-1)
     bnd = boundary_term(scene, lat, near, yaw - hd.gather(-1, near), cfg, veh)
     return {"cte": cte, "he": he, "ve": ve, "col": col, "bnd": bnd}
 

@@ -102,7 +102,7 @@ class ControlOptimizer:
         f, g = self._value_grad(z, scene)
         history = [f.clone()]
         st = {"damp": torch.full((b,), 1e-3), "S": [], "Y": []}
-        stalled = torch.zeros(b, dtype=torch.bool)
+        fails = torch.zeros(b, dtype=torch.long)  # consecutive iterations without progress
         done = 0
         for it in range(iters):
             z_new, f_new = step(z, f, g, scene, st)
@@ -116,11 +116,19 @@ class ControlOptimizer:
                 if len(st["S"]) > self.memory:
                     st["S"].pop(0)
                     st["Y"].pop(0)
-            stalled = stalled | ~improved
+            # a failed step raises the damping (Newton) or resets to the gradient (L-BFGS);
+            # three in a row mean no step length helps any more
+            fails = torch.where(improved, torch.zeros_like(fails), fails + 1)
+            if self.method == "lbfgs":
+                stuck = ~improved
+                if bool(stuck.any()):
+                    st["S"] = [torch.where(stuck[:, None], 0.0, x) for x in st["S"]]
+                    st["Y"] = [torch.where(stuck[:, None], 0.0, x) for x in st["Y"]]
+            stalled = fails >= 3
             z, f, g = z_new, f_new, g_new
             history.append(f.clone())
             done = it + 1
-            conv = (stalled | (rel < self.tol)) if target is None else (f <= target)
+            conv = (stalled | (improved & (rel < self.tol))) if target is None else (f <= target) | stalled
             if bool(conv.all()):
                 break
         return OptResult(torch.tanh(z).reshape(b, t, 2), f, torch.stack(history), done)
@@ -161,7 +169,7 @@ class ControlOptimizer:
         if pairs:
             s, y = pairs[-1]
             sy, yy = (s * y).sum(-1), (y * y).sum(-1)
-            gamma = torch.where(sy > 1e-10, sy / yy.clamp_min(1e-12), torch.full_like(sy, 1e-3))
+            gamma = torch.where(sy > 1e-10, sy / yy.clamp_min(1e-12), 1.0 / g.norm(dim=-1).clamp_min(1e-8))
         else:
             gamma = 1.0 / g.norm(dim=-1).clamp_min(1e-8)  # first step: unit-length gradient step
         r = gamma[:, None] * q

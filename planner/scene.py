@@ -137,8 +137,12 @@ class Scene:
         tmp = path.with_name(path.name + ".tmp")
         payload = {"format": FORMAT, "meta": meta or {}, "digest": self.digest(),
                    **{k: v.detach().cpu() for k, v in self.tensors().items()}}
-        torch.save(payload, tmp)
-        tmp.replace(path)
+        try:
+            torch.save(payload, tmp)
+            tmp.replace(path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)  # never leave a half-written file behind
+            raise
 
     @staticmethod
     def load(path: str | Path) -> tuple["Scene", dict]:

@@ -3,7 +3,11 @@
 No demonstrations: each step draws fresh synthetic scenes (seeded by
 ``(seed, epoch, step)``, so a resumed run sees exactly the scenes an
 uninterrupted one would), rolls the planned controls through the dynamics and
-back-propagates the cost.
+back-propagates the cost. With ``train.scene_files`` (Scene files generated
+from real road geometry by ``rnnplan scenes``), a ``train.real_fraction``
+share of every batch is a seeded random subset of those scenes instead; the
+run folder's ``scene_files.json`` records their digests, and resuming checks
+them, so a resumed run trains on the same scenes.
 
 Run folder ``runs/<name>/``: ``config.json`` (resolved TrainRunConfig),
 ``metrics.csv`` (one row per epoch), ``checkpoints/last.pt`` (full training
@@ -24,7 +28,7 @@ from planner.checkpoint import save_planner
 from planner.config import ConfigError, TrainRunConfig, dumps, from_dict, to_dict
 from planner.cost import TERMS
 from planner.model import PlannerNet, plan_cost
-from planner.scene import Scene
+from planner.scene import Scene, SceneError
 from planner.synthetic import generate
 
 EVAL_SEED = 987_654_321
@@ -49,10 +53,46 @@ def loss_fn(total: torch.Tensor, kind: str, horizon: int) -> torch.Tensor:
     return torch.log1p(total / horizon).mean()
 
 
-def scene_batch(cfg: TrainRunConfig, epoch: int, step: int) -> Scene:
-    """The training scenes of one step; a pure function of the config, epoch and step."""
+def scene_batch(cfg: TrainRunConfig, epoch: int, step: int, real: Scene | None = None) -> Scene:
+    """The training scenes of one step; a pure function of the config, epoch, step (and ``real``).
+
+    ``real``: the scenes of ``cfg.train.scene_files`` (:func:`load_scene_files`);
+    ``round(real_fraction * batch_size)`` of them are drawn with replacement,
+    seeded like the synthetic ones, and put after the synthetic scenes.
+    """
     seed = (cfg.train.seed * 1_000_003 + epoch) * 10_007 + step
-    return generate(cfg.train.batch_size, seed, cfg.planner, cfg.synthetic)[0]
+    n_real = round(cfg.train.real_fraction * cfg.train.batch_size) if real is not None else 0
+    parts = []
+    if n_real < cfg.train.batch_size:
+        parts.append(generate(cfg.train.batch_size - n_real, seed, cfg.planner, cfg.synthetic)[0])
+    if n_real:
+        g = torch.Generator().manual_seed(seed)
+        parts.append(real[torch.randint(real.batch, (n_real,), generator=g)])
+    return parts[0] if len(parts) == 1 else Scene.cat(parts)
+
+
+def load_scene_files(cfg: TrainRunConfig) -> tuple[Scene | None, list[dict]]:
+    """All scenes of ``cfg.train.scene_files`` as one batch (None without files) and ``[{path, digest, scenes}]``.
+
+    Raises TrainError when a file is unreadable or its scene size (points,
+    objects) differs from the planner's.
+    """
+    files = cfg.train.scene_files
+    if not files:
+        return None, []
+    scenes, info = [], []
+    sc = cfg.planner.scene
+    for path in files:
+        try:
+            s, _ = Scene.load(path)
+        except SceneError as e:
+            raise TrainError(str(e)) from None
+        if s.n_points != sc.n_points or s.k_objects != sc.k_objects:
+            raise TrainError(f"{path}: scenes have n={s.n_points}, k={s.k_objects}; the planner needs "
+                             f"n={sc.n_points}, k={sc.k_objects}")
+        scenes.append(s)
+        info.append({"path": str(path), "digest": s.digest(), "scenes": s.batch})
+    return Scene.cat(scenes), info
 
 
 def evaluate_cost(net: PlannerNet, scenes: Scene) -> dict[str, float]:
@@ -87,11 +127,13 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
     net = PlannerNet(cfg.planner)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.train.lr)
     start_epoch = 0
+    real, real_info = load_scene_files(cfg)
     if resume:
         if not ckpt_path.is_file():
             raise TrainError(f"{run}: nothing to resume (no checkpoints/last.pt)")
         saved = json.loads((run / "config.json").read_text())
-        if saved != json.loads(dumps(cfg)):
+        # compare as configs, so a run saved before a field was added (with its default) still resumes
+        if _as_config(saved) != cfg:
             raise TrainError(f"{run}: config differs from the run being resumed; rerun with the saved config.json")
         state = torch.load(ckpt_path, map_location="cpu", weights_only=True)
         if state.get("format") != STATE_FORMAT:
@@ -99,12 +141,17 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
         net.load_state_dict(state["net"])
         opt.load_state_dict(state["opt"])
         start_epoch = int(state["epoch"])
+        saved_files = run / "scene_files.json"
+        if real_info and (not saved_files.is_file() or json.loads(saved_files.read_text()) != real_info):
+            raise TrainError(f"{run}: the scene files differ from those the run started with (scene_files.json)")
         _truncate_csv(run / "metrics.csv", start_epoch)
     else:
         if ckpt_path.exists():
             raise TrainError(f"{run}: already holds a training run; use --resume or another --name")
         run.mkdir(parents=True, exist_ok=True)
         (run / "config.json").write_text(dumps(cfg))
+        if real_info:
+            (run / "scene_files.json").write_text(json.dumps(real_info, indent=2))
         with open(run / "metrics.csv", "w", newline="") as f:
             csv.writer(f).writerow(FIELDS)
 
@@ -121,7 +168,7 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
         t0 = time.perf_counter()
         losses = []
         for step in range(t_cfg.steps_per_epoch):
-            scenes = scene_batch(cfg, epoch, step)
+            scenes = scene_batch(cfg, epoch, step, real)
             c = plan_cost(scenes, net(scenes), cfg.planner)
             loss = loss_fn(c["total"], t_cfg.loss, cfg.planner.dynamics.horizon)
             opt.zero_grad(set_to_none=True)
@@ -149,6 +196,13 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
     bar.close()
     save_planner(net, run / "model.pt", meta={"train_config": to_dict(cfg)})
     return net
+
+
+def _as_config(data: dict) -> TrainRunConfig | None:
+    try:
+        return from_dict(TrainRunConfig, data)
+    except (ConfigError, TypeError):
+        return None
 
 
 def load_run_config(run_dir: str | Path) -> TrainRunConfig:

@@ -100,3 +100,14 @@ def test_total_is_sum_of_terms():
     out = plan_cost(scene, u, cfg)
     assert out["total"].item() == pytest.approx(sum(out[k].item() for k in C.TERMS), rel=1e-5)
     assert trajectory(scene, u, cfg).shape == (1, 30, 4)
+
+
+def test_sharper_collision_barrier_of_default_preset():
+    from planner.config import PRESETS
+    cfg = PRESETS["default"].planner.cost
+    front = VEH.front_offset
+    st = states_at(torch.zeros(30))
+    at = lambda d: C.step_terms(road(objects=[[front + d, 0.0]]), st, cfg, VEH)["col"][0, 0].item()
+    assert at(cfg.collision_radius) == pytest.approx(1.0, rel=1e-4)
+    assert at(0.0) == pytest.approx(math.exp(cfg.collision_radius / cfg.collision_scale), rel=1e-4)
+    assert at(2.6) < 0.15  # one lane over: cheap
