@@ -109,11 +109,17 @@ def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
 
 
 def run_bench(args) -> dict:
+    """All parts, one flat JSON object. The closed loop's own split (SUMO step,
+    observation, plan inside the loop) is also given nested under ``cosim``,
+    since ``plan_ms_p50`` at top level is the planner part's batch-1 figure."""
+    from sim.bench_cosim import bench_cosim
+    from sim.bench_scenes import bench_scenes
+
     net = load_planner(args.checkpoint)
     res = bench_planner(net, quick=args.quick)
-    try:
-        from sim.bench_cosim import bench_cosim
-    except ImportError:
-        return res
-    res.update(bench_cosim(net, quick=args.quick))
+    cosim = bench_cosim(net, quick=args.quick)
+    res["cosim"] = {k: cosim[k] for k in ("sumo_step_ms_p50", "observe_ms_p50", "plan_ms_p50")}
+    res["cosim_plan_ms_p50"] = cosim.pop("plan_ms_p50")
+    res.update(cosim)
+    res.update(bench_scenes(net.cfg, quick=args.quick))
     return res

@@ -46,7 +46,7 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, prefix: str = ""
         if dataclasses.is_dataclass(ftype):
             add_config_args(parser, ftype, name + ".")
             continue
-        if name == "preset":
+        if name == "preset" or f.metadata.get("cli") is False:
             continue
         kw: dict = {"dest": "cfg:" + name, "default": None, "help": f.metadata.get("help", "")}
         if ftype is bool:
@@ -95,6 +95,8 @@ def cmd_train(args) -> int:
         cfg = load_run_config(run)
     else:
         cfg = config_from_args(args)
+        if args.scenes:
+            cfg = replace_path(cfg, "train.scene_files", tuple(str(Path(p).resolve()) for p in args.scenes))
     train(cfg, run, resume=args.resume, progress=not args.quiet)
     print(json.dumps({"run": str(run), "model": str(run / "model.pt")}))
     return 0
@@ -158,6 +160,30 @@ def cmd_curve(args) -> int:
     return 0
 
 
+def cmd_scenes(args) -> int:
+    """``rnnplan scenes``: training scenes from real networks into one Scene file (see :mod:`sim.scenes`)."""
+    import os
+
+    from planner.config import PRESETS
+    from sim.errors import SimError
+    from sim.scenes import generate
+
+    out = Path(args.out)
+    parent = out.resolve().parent
+    if out.is_dir() or not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise SimError(f"cannot write the scene file {out}: "
+                       f"{'it is a folder' if out.is_dir() else 'its folder is missing or not writable'}")
+    cfg = PRESETS[args.preset].planner if args.preset in PRESETS else None
+    if cfg is None:
+        raise UsageError(f"unknown preset {args.preset!r}; known: {', '.join(sorted(PRESETS))}")
+    scene, meta = generate(args.net, args.count, args.seed, cfg)
+    scene.save(out, meta=meta)
+    per_net = {Path(n).name: sum(1 for m in meta["scenes"] if m["net"] == i) for i, n in enumerate(meta["networks"])}
+    print(json.dumps({"out": str(out), "scenes": scene.batch, "scenes_per_s": round(meta["scenes_per_s"], 1),
+                      "per_network": per_net, "skips": {Path(k).name: v for k, v in meta["skips"].items()}}))
+    return 0
+
+
 def cmd_bench(args) -> int:
     from sim.bench import run_bench
     print(json.dumps(run_bench(args), indent=2))
@@ -180,6 +206,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", default=None, help="run folder (overrides --name)")
     t.add_argument("--resume", action="store_true", help="continue the run in the folder from its last checkpoint")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument("--scenes", action="append", default=[], metavar="FILE",
+                   help="Scene file from 'rnnplan scenes' (repeatable): --train.real_fraction of every batch "
+                        "is drawn from them, the rest is synthetic")
     add_config_args(t, TrainRunConfig)
     t.set_defaults(func=cmd_train)
 
@@ -206,6 +235,16 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("run", help="training run folder")
     c.add_argument("--out", default=None, help="image path (default RUN/training_curve.png)")
     c.set_defaults(func=cmd_curve)
+
+    g = sub.add_parser("scenes", help="sample training scenes from real road geometry (.net.xml)",
+                       description="Sample Scenes from SUMO networks with the closed loop's own geometry and "
+                                   "observation code; writes one Scene file with per-scene meta.")
+    g.add_argument("--net", action="append", required=True, metavar="PATH", help="a .net.xml (repeatable)")
+    g.add_argument("--count", type=int, required=True, help="scenes in all, spread evenly over the networks")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--out", required=True, help="Scene file to write")
+    g.add_argument("--preset", default="default", help="planner preset whose scene size (n, spacing, k) to use")
+    g.set_defaults(func=cmd_scenes)
 
     b = sub.add_parser("bench", help="print speed figures as one JSON object")
     b.add_argument("--quick", action="store_true", help="fewer repetitions (for tests)")

@@ -24,6 +24,11 @@ Kinds and their thresholds (defaults are issue 3's numbers):
   reversed is reported.
 - ``stop_at_line``: the front bumper never passes the stop line, final
   |speed| <= ``max_final_speed`` (0.2 m/s), clearance always > 0 (no contact).
+- ``progress`` (random episodes, :mod:`sim.random_episode`): making
+  progress: the route's end is reached, or the ego advances at least
+  ``min_progress`` (5 m) along the route, or it had a reason to stay: a
+  frozen vehicle on the route within ``blocked_within`` (15 m) ahead of the
+  progress target, or a red light shown at some step.
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ DEFAULTS: dict[str, dict[str, float]] = {
     "avoid_objects": {"min_clearance": 0.5, "final_cte": 0.5},
     "recover_heading": {"min_final_speed": 3.0, "max_final_heading_deg": 10.0},
     "stop_at_line": {"max_final_speed": 0.2},
+    "progress": {"min_progress": 5.0, "blocked_within": 15.0},
 }
 KINDS = tuple(DEFAULTS)
 GOOD_ENDINGS = ("time_limit", "route_end")
@@ -138,6 +144,16 @@ def evaluate(rows: dict[str, np.ndarray], meta: dict, spec: dict) -> dict:
         _check(checks, "final_speed", abs(v[-1]), th["max_final_speed"], abs(v[-1]) <= th["max_final_speed"])
         mc = float(np.min(clear))
         _check(checks, "min_clearance", mc, 0.0, mc > 0.0)
+    elif kind == "progress":
+        s = np.asarray(rows["s"], dtype=float)
+        progress = float(s[-1] - s[0])
+        reach = float(rows["s_front"][0]) + th["min_progress"] + th["blocked_within"]
+        blocked = any(o.get("s") is not None and abs(o.get("lateral", 0.0)) < 2.5 and s[0] < o["s"] <= reach
+                      for o in meta.get("objects", []))
+        red = bool(np.any(np.asarray(rows["red"], dtype=bool)))
+        ok = reason == "route_end" or progress >= th["min_progress"] or blocked or red
+        _check(checks, "progress", progress, th["min_progress"], ok)
+        out.update({"blocked": blocked, "red": red})
     out["passed"] = all(c["ok"] for c in checks.values())
     return out
 

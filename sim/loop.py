@@ -162,8 +162,13 @@ class EpisodeRecord:
         return {c: np.array([r[c] for r in self.rows]) for c in COLUMNS}
 
 
-def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net) -> np.ndarray:
-    """Add the ego and the frozen vehicles, set the signals; returns frozen boxes ``(N, 5)``."""
+def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net, drop_uninsertable: bool = False) -> np.ndarray:
+    """Add the ego and the frozen vehicles, set the signals; returns frozen boxes ``(N, 5)``.
+
+    ``drop_uninsertable``: frozen vehicles SUMO refuses to insert (e.g. warm-up
+    traffic standing closer than SUMO's insertion gap) are left out instead of
+    failing the episode.
+    """
     veh = cfg.vehicle
     api.vehicletype.copy("DEFAULT_VEHTYPE", EGO_TYPE)
     api.vehicletype.setLength(EGO_TYPE, veh.length)
@@ -201,6 +206,10 @@ def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net) -> np.ndarray:
     api.simulationStep()
     present = set(api.vehicle.getIDList())
     missing = [f"obj{i}" for i in range(len(sc.objects)) if f"obj{i}" not in present]
+    if drop_uninsertable:
+        for vid in missing:
+            api.vehicle.remove(vid)  # still waiting for insertion: withdraw it
+        missing = []
     if EGO not in present:
         missing.insert(0, EGO)
     if missing:
@@ -211,6 +220,8 @@ def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net) -> np.ndarray:
     boxes = []
     for i, o in enumerate(sc.objects):
         vid = f"obj{i}"
+        if vid not in present:
+            continue
         api.vehicle.setSpeed(vid, 0.0)
         api.vehicle.setLaneChangeMode(vid, 0)
         xf, yf = api.vehicle.getPosition(vid)
@@ -223,7 +234,7 @@ def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net) -> np.ndarray:
 def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *, gui: bool = False,
                 seed: int = 0, fcd_file: str | Path | None = None, record_cost: bool = True,
                 plans_every: float = 1.0, controller: Callable[[Observation, int], Any] | None = None,
-                max_steps: int | None = None) -> EpisodeRecord:
+                max_steps: int | None = None, drop_uninsertable: bool = False) -> EpisodeRecord:
     """Run one closed-loop episode of ``sc`` and return its record.
 
     ``planner.plan(scene) -> (1, T, 2)`` controls in [-1, 1]; ``cfg`` the
@@ -231,7 +242,7 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
     when given, replaces the planner's first control (scripted tests); the
     plan is still computed unless ``planner`` is None. ``plans_every`` [s]:
     how often a planned horizon is kept for the plot. SUMO is closed on
-    return (also on errors), which flushes ``fcd_file``.
+    return (also on errors), which flushes ``fcd_file``. ``drop_uninsertable``: see :func:`_setup_sumo`.
     """
     cfg = cfg if cfg is not None else getattr(planner, "cfg", None) or PlannerConfig()
     veh, dyn = cfg.vehicle, cfg.dynamics
@@ -240,7 +251,7 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
     dt = sc.step_length
     api = sumo.start(sc.network, gui=gui, step_length=dt, fcd_file=fcd_file, seed=seed)
     try:
-        boxes = _setup_sumo(api, sc, cfg, net)
+        boxes = _setup_sumo(api, sc, cfg, net, drop_uninsertable)
         if gui:
             try:  # follow the ego in sumo-gui's main view
                 api.gui.trackVehicle("View #0", EGO)

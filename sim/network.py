@@ -112,41 +112,18 @@ def sample(poly: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
     return poly[i] + f[:, None] * (poly[i + 1] - poly[i])
 
 
-def project(poly: np.ndarray, cum: np.ndarray, p: np.ndarray, lo: int = 0, hi: int | None = None
-            ) -> tuple[float, float, int]:
-    """Foot of point ``p (2,)`` on segments ``lo..hi`` of ``poly``: ``(s [m], signed offset [m, +left], segment)``.
+def project_many(poly: np.ndarray, cum: np.ndarray, pts: np.ndarray, lo: int = 0, hi: int | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Feet of points ``pts (P, 2)`` on segments ``lo..hi`` of ``poly (N, 2)`` (cumulative length ``cum (N,)``).
 
-    The first and last segments of the whole polyline are extended, so points
-    before the start or past the end still project.
+    Returns ``(s (P,) [m], signed offset (P,) [m, +left], segment (P,) int)``;
+    each point uses its nearest segment. The first and last segments of the
+    whole polyline are extended, so points before the start or past the end
+    still project. The closed loop (one point per step) and the scene
+    generator (a batch) both project through here, so they agree bit for bit.
     """
     hi = len(poly) - 1 if hi is None else min(hi, len(poly) - 1)
-    a = poly[lo:hi]
-    ab = poly[lo + 1:hi + 1] - a
-    ap = p - a
-    t = (ap * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12)
-    tmin = np.zeros_like(t)
-    tmax = np.ones_like(t)
-    if lo == 0:
-        tmin[0] = -np.inf
-    if hi == len(poly) - 1:
-        tmax[-1] = np.inf
-    t = np.minimum(np.maximum(t, tmin), tmax)
-    foot = a + t[:, None] * ab
-    d2 = ((p - foot) ** 2).sum(1)
-    j = int(np.argmin(d2))
-    cross = ab[j, 0] * ap[j, 1] - ab[j, 1] * ap[j, 0]
-    seg = lo + j
-    s = cum[seg] + t[j] * (cum[seg + 1] - cum[seg])
-    return float(s), float(math.copysign(math.sqrt(d2[j]), cross)), seg
-
-
-def offsets_many(poly: np.ndarray, pts: np.ndarray, lo: int = 0, hi: int | None = None) -> np.ndarray:
-    """Signed lateral offsets [m, +left] of points ``pts (P, 2)`` from segments ``lo..hi`` of ``poly (N, 2)``.
-
-    Each point uses its nearest segment; the polyline's end segments are
-    extended (as in :func:`project`). -> ``(P,)``.
-    """
-    hi = len(poly) - 1 if hi is None else min(hi, len(poly) - 1)
+    lo = max(min(lo, hi - 1), 0)  # a window past the end (extrapolated arc length) keeps the last segment
     a = poly[lo:hi]
     ab = poly[lo + 1:hi + 1] - a  # (S, 2)
     ap = pts[:, None, :] - a[None]  # (P, S, 2)
@@ -163,7 +140,22 @@ def offsets_many(poly: np.ndarray, pts: np.ndarray, lo: int = 0, hi: int | None 
     j = d2.argmin(1)
     rows = np.arange(len(pts))
     cross = ab[j, 0] * ap[rows, j, 1] - ab[j, 1] * ap[rows, j, 0]
-    return np.copysign(np.sqrt(d2[rows, j]), cross)
+    seg = lo + j
+    s = cum[seg] + t[rows, j] * (cum[seg + 1] - cum[seg])
+    return s, np.copysign(np.sqrt(d2[rows, j]), cross), seg
+
+
+def project(poly: np.ndarray, cum: np.ndarray, p: np.ndarray, lo: int = 0, hi: int | None = None
+            ) -> tuple[float, float, int]:
+    """:func:`project_many` for one point ``p (2,)``: ``(s [m], signed offset [m, +left], segment)``."""
+    s, off, seg = project_many(poly, cum, np.asarray(p, dtype=np.float64).reshape(1, 2), lo, hi)
+    return float(s[0]), float(off[0]), int(seg[0])
+
+
+def project_chunked(poly: np.ndarray, cum: np.ndarray, pts: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """Arc lengths ``(P,) [m]`` of the feet of ``pts (P, 2)`` on the whole of ``poly``, in bounded-memory chunks."""
+    return np.concatenate([project_many(poly, cum, pts[i:i + chunk])[0] for i in range(0, len(pts), chunk)]
+                          or [np.zeros(0)])
 
 
 @dataclass
@@ -219,8 +211,8 @@ class RouteGeometry:
         grid = np.arange(0.0, self.length + 0.5, 0.5)
         pts = sample(self.center, self.center_s, grid)
         self._grid = grid
-        self._left_at = np.array([project(self.left, self.left_s, p)[0] for p in pts])
-        self._right_at = np.array([project(self.right, self.right_s, p)[0] for p in pts])
+        self._left_at = project_chunked(self.left, self.left_s, pts)
+        self._right_at = project_chunked(self.right, self.right_s, pts)
 
     @property
     def length(self) -> float:
@@ -232,9 +224,19 @@ class RouteGeometry:
 
         Extrapolated with slope 1 beyond the route's ends.
         """
+        sl, sr = self.boundary_s_many(np.array([s], dtype=np.float64))
+        return float(sl[0]), float(sr[0])
+
+    def boundary_s_many(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`boundary_s` for an array of centerline arc lengths ``s (B,) [m]`` -> two ``(B,)``."""
         g = self._grid
-        extra = s - g[0] if s < g[0] else (s - g[-1] if s > g[-1] else 0.0)
-        return (float(np.interp(s, g, self._left_at)) + extra, float(np.interp(s, g, self._right_at)) + extra)
+        extra = np.where(s < g[0], s - g[0], np.where(s > g[-1], s - g[-1], 0.0))
+        return np.interp(s, g, self._left_at) + extra, np.interp(s, g, self._right_at) + extra
+
+    def window(self, s_lo: float, s_hi: float) -> tuple[int, int]:
+        """Segment range ``(lo, hi)`` covering centerline arc lengths ``s_lo..s_hi`` [m] (for :func:`project_many`)."""
+        return (max(int(np.searchsorted(self.center_s, s_lo)) - 1, 0),
+                int(np.searchsorted(self.center_s, s_hi)) + 1)
 
     def project(self, xy: np.ndarray, s_hint: float | None = None, window: float = 60.0
                 ) -> tuple[float, float, int]:
@@ -246,8 +248,7 @@ class RouteGeometry:
         """
         if s_hint is None:
             return project(self.center, self.center_s, np.asarray(xy, dtype=np.float64))
-        lo = max(int(np.searchsorted(self.center_s, s_hint - window)) - 1, 0)
-        hi = int(np.searchsorted(self.center_s, s_hint + window)) + 1
+        lo, hi = self.window(s_hint - window, s_hint + window)
         return project(self.center, self.center_s, np.asarray(xy, dtype=np.float64), lo, hi)
 
     def outside(self, pts: np.ndarray, s: float, window: float = 30.0) -> np.ndarray:
@@ -261,13 +262,25 @@ class RouteGeometry:
         for poly, cum, sb, sign in ((self.left, self.left_s, sl, 1.0), (self.right, self.right_s, sr, -1.0)):
             lo = max(int(np.searchsorted(cum, sb - window)) - 1, 0)
             hi = int(np.searchsorted(cum, sb + window)) + 1
-            out.append(sign * offsets_many(poly, pts, lo, hi))
+            out.append(sign * project_many(poly, cum, pts, lo, hi)[1])
+        return np.maximum(out[0], out[1])
+
+    def distance_outside(self, pts: np.ndarray) -> np.ndarray:
+        """Like :meth:`outside` for points anywhere along the route (nearest boundary segments, no window): ``(P,) [m]``."""
+        out = []
+        for poly, cum, sign in ((self.left, self.left_s, 1.0), (self.right, self.right_s, -1.0)):
+            out.append(sign * np.concatenate([project_many(poly, cum, pts[i:i + 256])[1]
+                                              for i in range(0, len(pts), 256)] or [np.zeros(0)]))
         return np.maximum(out[0], out[1])
 
     def heading(self, seg: int) -> float:
         """Heading of centerline segment ``seg`` [rad]."""
+        return float(self.headings(np.array([seg]))[0])
+
+    def headings(self, seg: np.ndarray) -> np.ndarray:
+        """Headings ``(B,) [rad]`` of centerline segments ``seg (B,)``."""
         d = self.center[seg + 1] - self.center[seg]
-        return math.atan2(d[1], d[0])
+        return np.arctan2(d[:, 1], d[:, 0])
 
     def point(self, s: float) -> np.ndarray:
         """Centerline point at arc length ``s`` [m] -> ``(2,)``."""
@@ -302,6 +315,7 @@ class Network:
         if not self.drivable:
             raise SimError(f"{self.path} has no lanes that allow {VCLASS} vehicles")
         self._offsets: dict[tuple[str, float], np.ndarray] = {}
+        self._shapes: dict[str, np.ndarray] = {}
         self._routes: dict[tuple[tuple[str, ...], int], RouteGeometry] = {}
 
     # ---- lanes -------------------------------------------------------------
@@ -318,7 +332,14 @@ class Network:
         return lanes
 
     def lane_shape(self, lane_id: str) -> np.ndarray:
-        return np.asarray(self.net.getLane(lane_id).getShape(), dtype=np.float64)
+        """A lane's shape ``(N, 2) [m]`` (cached; do not modify)."""
+        shp = self._shapes.get(lane_id)
+        if shp is None:
+            shp = np.asarray(self.net.getLane(lane_id).getShape(), dtype=np.float64).reshape(-1, 2)
+            if len(shp) > 1:  # repeated shape points would give zero-length segments (division by zero)
+                shp = shp[np.concatenate(([True], np.linalg.norm(np.diff(shp, axis=0), axis=1) > 1e-6))]
+            self._shapes[lane_id] = shp
+        return shp
 
     def lane_side(self, lane_id: str, side: float) -> np.ndarray:
         """Left (side=+1) or right (side=-1) edge of a lane, ``(N, 2) [m]``, cached per lane."""
@@ -372,16 +393,16 @@ class Network:
             conns.append(c)
 
         # choose the lane on each edge and the connection into the next one
-        cur = min(max(int(target_lane), 0), len(lanes_of[0]) - 1)
+        cur = _nearest_lane(lanes_of[0], int(target_lane)).getIndex()
         chosen_lane, chosen_conn = [], []
         for i in range(len(edges)):
             if i == len(edges) - 1:
-                chosen_lane.append(lanes_of[i][min(cur, len(lanes_of[i]) - 1)])
+                chosen_lane.append(_nearest_lane(lanes_of[i], cur))
                 break
             from_idx = sorted({c.getFromLane().getIndex() for c in conns[i]})
             if cur not in from_idx:
                 cur = min(from_idx, key=lambda j: (abs(j - cur), j))
-            want = min(max(int(target_lane), 0), len(lanes_of[i + 1]) - 1)
+            want = _nearest_lane(lanes_of[i + 1], int(target_lane)).getIndex()
             cands = [c for c in conns[i] if c.getFromLane().getIndex() == cur]
             c = min(cands, key=lambda c: (abs(c.getToLane().getIndex() - want), c.getToLane().getIndex()))
             chosen_lane.append(c.getFromLane())
@@ -436,14 +457,24 @@ class Network:
         if not 0 <= lane_index < len(lanes):
             raise SimError(f"{self.path.name}: edge {edge_id!r} has no lane {lane_index} "
                            f"(it has {len(lanes)})")
-        shp = self.lane_shape(lanes[lane_index].getID())
+        length = float(arclength(self.lane_shape(lanes[lane_index].getID()))[-1])
+        if not 0.0 <= pos <= length:
+            raise SimError(f"position {pos} m is outside lane {edge_id}_{lane_index} (length {length:.1f} m)")
+        p, yaw = self.lane_points(lanes[lane_index].getID(), np.array([pos]), np.array([lateral]))
+        return p[0], float(yaw[0])
+
+    def lane_points(self, lane_id: str, pos: np.ndarray, lateral: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Batched :meth:`lane_point` without range checks: ``pos, lateral (B,) [m]`` -> ``xy (B, 2) [m]``, ``yaw (B,) [rad]``.
+
+        ``yaw`` is the heading of the shape segment holding ``pos``; the
+        lateral shift is along that segment's left normal.
+        """
+        shp = self.lane_shape(lane_id)
         cum = arclength(shp)
-        if not 0.0 <= pos <= cum[-1]:
-            raise SimError(f"position {pos} m is outside lane {edge_id}_{lane_index} (length {cum[-1]:.1f} m)")
-        i = int(np.clip(np.searchsorted(cum, pos, side="right") - 1, 0, len(cum) - 2))
+        i = np.clip(np.searchsorted(cum, pos, side="right") - 1, 0, len(cum) - 2)
         d = shp[i + 1] - shp[i]
-        yaw = math.atan2(d[1], d[0])
-        p = sample(shp, cum, np.array([pos]))[0] + lateral * np.array([-math.sin(yaw), math.cos(yaw)])
+        yaw = np.arctan2(d[:, 1], d[:, 0])
+        p = sample(shp, cum, pos) + lateral[:, None] * np.stack((-np.sin(yaw), np.cos(yaw)), -1)
         return p, yaw
 
     def sumo_lane_pos(self, edge_id: str, lane_index: int, pos: float) -> float:
@@ -451,6 +482,15 @@ class Network:
         lane = self.edge(edge_id).getLanes()[lane_index]
         shape_len = float(arclength(self.lane_shape(lane.getID()))[-1])
         return pos * lane.getLength() / shape_len if shape_len > 0 else pos
+
+
+def _nearest_lane(lanes: list, index: int):
+    """The lane of ``lanes`` whose SUMO index is nearest ``index`` (ties: the lower index).
+
+    Route edges may have lanes closed to cars (bus, bicycle), so the car
+    lanes' indices need not be ``0..n-1``.
+    """
+    return min(lanes, key=lambda lane: (abs(lane.getIndex() - index), lane.getIndex()))
 
 
 @functools.lru_cache(maxsize=16)

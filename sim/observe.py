@@ -35,6 +35,7 @@ from sim.network import RouteGeometry, StopLine, sample
 
 ROW_SPACING = 1.5  # [m] red-light row point spacing; matches planner.synthetic
 ROW_INSET = 0.5  # [m] first/last row point inside the boundaries; matches planner.synthetic
+OBSERVE_OUTSIDE = 3.0  # [m] object points further outside the road boundaries are not observed
 
 
 def vehicle_points(center: np.ndarray, yaw: np.ndarray, length: np.ndarray, n: int = 3) -> np.ndarray:
@@ -78,13 +79,20 @@ class Observer:
     """Builds Scenes for one route and one set of frozen vehicles.
 
     ``object_points: (M, 2) [m]`` world-frame points of the frozen vehicles.
+    :meth:`observe` serves the closed loop (one pose per step);
+    :meth:`build` is the batched core that both it and the scene generator
+    (:mod:`sim.scenes`) use, so a training scene and a closed-loop
+    observation at the same pose are the same arrays.
     """
 
     def __init__(self, route: RouteGeometry, cfg: SceneConfig, object_points: np.ndarray | None = None):
         self.route = route
         self.cfg = cfg
-        self.points = (np.zeros((0, 2)) if object_points is None
-                       else np.asarray(object_points, dtype=np.float64).reshape(-1, 2))
+        pts = (np.zeros((0, 2)) if object_points is None
+               else np.asarray(object_points, dtype=np.float64).reshape(-1, 2))
+        # vehicles far off this road (another carriageway, a parallel street) are not observed:
+        # an ego on the road cannot touch them, and the planner never saw such points in training
+        self.points = pts[route.distance_outside(pts) <= OBSERVE_OUTSIDE] if len(pts) else pts
         self._offsets = cfg.spacing * np.arange(cfg.n_points)
         self._rows = {id(sl): stop_row(sl) for sl in route.stop_lines}
         self._s_hint: float | None = None
@@ -99,47 +107,73 @@ class Observer:
         ``vd`` [m/s] is the desired speed; with ``stop`` (a red/yellow stop
         line ahead) its row of points is added and ``vd`` becomes 0.
         """
-        r = self.route
         p = np.array((x, y))
-        s, lat, seg = r.project(p, self._s_hint)
+        s, lat, seg = self.route.project(p, self._s_hint)
         self._s_hint = s
-        fy = r.heading(seg)
-        c, sn = math.cos(fy), math.sin(fy)
-        rot = np.array(((c, -sn), (sn, c)))  # world = rot @ local; local = (world - p) @ rot
-
-        s0 = s - self.cfg.back
-        sl, sr = r.boundary_s(s0)
-        polys = np.stack((
-            sample(r.center, r.center_s, s0 + self._offsets),
-            sample(r.left, r.left_s, sl + self._offsets),
-            sample(r.right, r.right_s, sr + self._offsets),
-        ))  # (3, n, 2) world
-        polys = (polys - p) @ rot
-
         pts = self.points
         if stop is not None:
             pts = np.concatenate((pts, self._rows.get(id(stop), stop_row(stop))))
-            vd = 0.0
+        arrays, fy, ok = self.build(p[None], np.array([yaw]), np.array([v]), np.array([vd]), np.array([s]),
+                                    np.array([seg]), pts[None], np.ones((1, len(pts)), dtype=bool),
+                                    np.array([stop is not None]))
+        if not ok[0]:
+            raise SimError(f"non-finite observation at ego pose ({x}, {y}, {yaw}), speed {v}")
+        # validated in numpy by build (cheaper than Scene's torch checks, which cost ~70 us per step)
+        scene = Scene.unchecked(*(torch.from_numpy(a) for a in arrays))
+        return Observation(scene, s, lat, float(fy[0]), p, seg, stop)
+
+    def build(self, xy: np.ndarray, yaw: np.ndarray, v: np.ndarray, vd: np.ndarray, s: np.ndarray,
+              seg: np.ndarray, points: np.ndarray, valid: np.ndarray, stopped: np.ndarray
+              ) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
+        """Scene arrays for ``B`` ego poses on this route (the batched core).
+
+        Args:
+            xy: ``(B, 2) [m]`` rear-axle positions (world); ``yaw, v, vd``: ``(B,)`` [rad, m/s, m/s].
+            s, seg: ``(B,)`` the poses' centerline arc length [m] and segment (from
+                :func:`sim.network.project_many`).
+            points: ``(B, M, 2) [m]`` world object points (vehicles, stop rows); ``valid (B, M)`` bool.
+            stopped: ``(B,)`` bool, a red-light row is among the points: ``vd = 0``.
+
+        Returns ``((state, centerline, left, right, objects, mask), frame_yaw (B,), finite (B,))``:
+        float32 Scene tensors as numpy arrays in :class:`planner.scene.Scene` field order, the
+        world heading of each ego frame's +x axis, and which entries are all finite.
+        """
+        r = self.route
+        b, n = len(xy), len(self._offsets)
+        fy = r.headings(seg)
+        c, sn = np.cos(fy)[:, None], np.sin(fy)[:, None]
+
+        s0 = s - self.cfg.back
+        sl, sr = r.boundary_s_many(s0)
+        off = self._offsets[None]
+        polys = np.stack((
+            sample(r.center, r.center_s, (s0[:, None] + off).ravel()),
+            sample(r.left, r.left_s, (sl[:, None] + off).ravel()),
+            sample(r.right, r.right_s, (sr[:, None] + off).ravel()),
+        )).reshape(3, b, n, 2) - xy[None, :, None, :]
+        # rotate into the ego frame: local = R(-fy) (world - origin)
+        px, py = polys[..., 0], polys[..., 1]
+        polys = np.stack((px * c + py * sn, py * c - px * sn), -1)
+
         k = self.cfg.k_objects
-        objects = np.zeros((1, k, 2), dtype=np.float32)
-        mask = np.zeros((1, k), dtype=bool)
-        if len(pts):
-            local = (pts - p) @ rot
-            d2 = (local * local).sum(1)
-            if len(d2) > k:
-                idx = np.argpartition(d2, k)[:k]
-                idx = idx[np.argsort(d2[idx])]
+        objects = np.zeros((b, k, 2), dtype=np.float32)
+        mask = np.zeros((b, k), dtype=bool)
+        if points.shape[1]:
+            rel = points - xy[:, None, :]
+            local = np.stack((rel[..., 0] * c + rel[..., 1] * sn, rel[..., 1] * c - rel[..., 0] * sn), -1)
+            d2 = np.where(valid, (local * local).sum(-1), np.inf)
+            if d2.shape[1] > k:
+                idx = np.argpartition(d2, k, axis=1)[:, :k]
+                idx = np.take_along_axis(idx, np.argsort(np.take_along_axis(d2, idx, 1), axis=1), 1)
             else:
-                idx = np.argsort(d2)
-            objects[0, :len(idx)] = local[idx]
-            mask[0, :len(idx)] = True
+                idx = np.argsort(d2, axis=1)
+            m = min(k, d2.shape[1])
+            keep = np.isfinite(np.take_along_axis(d2, idx, 1))
+            objects[:, :m] = np.take_along_axis(local, idx[..., None], 1) * keep[..., None]
+            mask[:, :m] = keep
 
         h0 = (yaw - fy + math.pi) % (2 * math.pi) - math.pi
-        state = np.array([[v, h0, vd]], dtype=np.float32)
-        polys32 = polys.astype(np.float32)[:, None]  # (3, 1, n, 2)
-        if not (np.isfinite(state).all() and np.isfinite(polys32).all() and np.isfinite(objects).all()):
-            raise SimError(f"non-finite observation at ego pose ({x}, {y}, {yaw}), speed {v}")
-        # validated above in numpy (cheaper than Scene's torch checks, which cost ~70 us per step)
-        scene = Scene.unchecked(torch.from_numpy(state), torch.from_numpy(polys32[0]), torch.from_numpy(polys32[1]),
-                                torch.from_numpy(polys32[2]), torch.from_numpy(objects), torch.from_numpy(mask))
-        return Observation(scene, s, lat, fy, p, seg, stop)
+        state = np.stack((v, h0, np.where(stopped, 0.0, vd)), -1).astype(np.float32)
+        polys32 = polys.astype(np.float32)
+        finite = (np.isfinite(state).all(1) & np.isfinite(polys32).all((0, 2, 3)) & np.isfinite(objects).all((1, 2)))
+        return (state, polys32[0], polys32[1], polys32[2], objects, mask), fy, finite

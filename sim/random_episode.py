@@ -1,0 +1,156 @@
+"""Random closed-loop episodes on any SUMO network.
+
+:func:`random_scenario` turns ``(network, seed)`` into an ordinary
+:class:`sim.scenario.Scenario`, which :func:`sim.loop.run_episode` runs:
+
+1. a start lane (passenger, drawn by length, as :mod:`sim.scenes`) and a
+   random route from it through the network's connections
+   (:meth:`sim.scenes.NetworkSampler.random_route`), long enough for the time
+   limit at the desired speed;
+2. traffic: ``vehicles`` cars on random routes depart over the first 70% of a
+   ``warmup`` period (SUMO at 0.5 s steps, signals running their programs);
+3. at the end of the warm-up every car on a normal lane becomes a frozen
+   object where it stands (cars inside junctions are dropped: a frozen
+   vehicle needs an edge to stand on), those near the ego's start box (1 m)
+   or on its path within ``v0 + 8`` m ahead are removed (as training scenes
+   leave that space free), and the ego is inserted with speed
+   ``v0 = v0_fraction * vd``, ``vd`` = the start lane's speed limit, capped at
+   ``vd_cap``; signals keep running their programs in the episode and a red
+   or yellow one ahead becomes the loop's stop-line row.
+
+The episode passes (criterion ``progress``, see :mod:`sim.criteria`) with no
+collision, no off-road, the route's end or the time limit reached, and
+progress along the route unless blocked.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from planner.config import PlannerConfig
+from sim import sumo
+from sim.errors import SimError
+from sim.network import VCLASS, arclength
+from sim.scenario import Scenario, from_dict
+from sim.scenes import NetworkSampler, check_network_path
+
+WARMUP_STEP = 0.5  # [s] SUMO step during the warm-up (only the traffic's end positions matter)
+MIN_START_LANE = 10.0  # [m]
+MIN_ROUTE_AHEAD = 60.0  # [m] route needed ahead of the ego's start
+MAX_TRIES = 50
+
+
+@dataclass(frozen=True)
+class RandomEpisodeConfig:
+    time_limit: float = 30.0  # [s] simulated time of the closed loop
+    vd_cap: float = 15.0  # [m/s] desired speed = min(lane speed limit, vd_cap)
+    warmup: float = 60.0  # [s] traffic warm-up before freezing
+    vehicles_per_km: float = 25.0  # traffic: cars per km of passenger lane (capped by max_vehicles)
+    max_vehicles: int = 150
+    v0_fraction: float = 0.5  # ego's initial speed as a share of vd
+
+
+def random_scenario(net_path: str | Path, seed: int, cfg: PlannerConfig,
+                    rc: RandomEpisodeConfig = RandomEpisodeConfig()) -> Scenario:
+    """A random episode on ``net_path`` (see the module docstring); deterministic in ``seed``."""
+    net = check_network_path(net_path)
+    sampler = NetworkSampler(net, cfg)
+    rng = np.random.default_rng(seed)
+    starts = [i for i, s in enumerate(sampler.starts) if s[3] >= MIN_START_LANE]
+    if not starts:
+        raise SimError(f"{net.path}: no {VCLASS} lane of at least {MIN_START_LANE} m to start on")
+    w = np.array([sampler.starts[i][3] for i in starts])
+    veh = cfg.vehicle
+    for _ in range(MAX_TRIES):  # a start whose route runs on for MIN_ROUTE_AHEAD (not into a dead end)
+        st = starts[int(rng.choice(len(starts), p=w / w.sum()))]
+        edge_id, index, lane_id, length, _width, speed = sampler.starts[st]
+        vd = float(min(speed, rc.vd_cap))
+        route = sampler.random_route(edge_id, rng, length + vd * rc.time_limit + 30.0)
+        pos = float(rng.uniform(0.0, max(length - veh.front_offset - 0.5, 0.0)))
+        try:
+            ahead = net.route(route, index).length - pos
+        except SimError:
+            continue
+        if ahead >= MIN_ROUTE_AHEAD:
+            break
+    else:
+        raise SimError(f"{net.path}: no start found with {MIN_ROUTE_AHEAD:.0f} m of route ahead")
+
+    objects = _warmup_traffic(net, sampler, rng, seed, rc)
+    objects = _clear_start(net, objects, route, index, pos, rc.v0_fraction * vd, cfg)
+    data = {"name": f"random-{Path(net_path).name.split('.')[0]}-{seed}",
+            "description": f"random episode on {net.path} (seed {seed})", "network": str(net.path),
+            "route": list(route), "target_lane": index,
+            "ego": {"lane": index, "pos": pos, "lateral": 0.0, "v0": rc.v0_fraction * vd, "h0_deg": 0.0},
+            "vd": vd, "objects": objects, "time_limit": rc.time_limit, "criterion": {"kind": "progress"}}
+    return from_dict(data, name=data["name"], source=str(net.path))
+
+
+def _warmup_traffic(net, sampler: NetworkSampler, rng: np.random.Generator, seed: int,
+                    rc: RandomEpisodeConfig) -> list[dict]:
+    """Run random traffic for ``rc.warmup`` s; the cars on normal lanes at its end as object specs."""
+    lane_km = sum(s[3] for s in sampler.starts) / 1000.0
+    n = int(min(rc.max_vehicles, max(3, round(rc.vehicles_per_km * lane_km))))
+    api = sumo.start(net.path, step_length=WARMUP_STEP, seed=seed)
+    try:
+        w = np.array([s[3] for s in sampler.starts])
+        for i in range(n):
+            edge_id = sampler.starts[int(rng.choice(len(sampler.starts), p=w / w.sum()))][0]
+            edges = sampler.random_route(edge_id, rng, 2000.0)
+            api.route.add(f"w{i}", list(edges))
+            api.vehicle.add(f"t{i}", f"w{i}", depart=f"{rng.uniform(0.0, 0.7 * rc.warmup):.1f}",
+                            departLane="best", departPos="random", departSpeed="max")
+        while api.simulation.getTime() < rc.warmup:
+            api.simulationStep()
+        out = []
+        for vid in api.vehicle.getIDList():
+            lane = api.vehicle.getLaneID(vid)
+            if not lane or lane.startswith(":"):
+                continue
+            e, idx = lane.rsplit("_", 1)
+            shape_len = float(arclength(net.lane_shape(lane))[-1])
+            sumo_len = net.edge(e).getLanes()[int(idx)].getLength()
+            length = api.vehicle.getLength(vid)
+            # SUMO's lane position is the front bumper in (scaled) lane coordinates; objects are box centres
+            front = api.vehicle.getLanePosition(vid) * (shape_len / sumo_len if sumo_len > 0 else 1.0)
+            centre = min(max(front - length / 2, length / 2), shape_len - length / 2)
+            if centre < length / 2:  # lane shorter than the car
+                continue
+            out.append({"edge": e, "lane": int(idx), "pos": float(centre), "length": float(length),
+                        "width": float(api.vehicle.getWidth(vid))})
+        return out
+    finally:
+        sumo.close(api)
+
+
+def _clear_start(net, objects: list[dict], route: tuple[str, ...], index: int, pos: float, v0: float,
+                 cfg: PlannerConfig) -> list[dict]:
+    """Make room for the ego: drop the objects on its path from 8 m behind its rear axle to ``v0 + 8`` m
+    ahead of its front bumper (the free space that training scenes leave, :mod:`planner.synthetic`),
+    and any other whose box comes within 1 m of the ego's start box."""
+    from sim.loop import BoxChecker
+
+    if not objects:
+        return objects
+    geom = net.route(route, index)
+    veh = cfg.vehicle
+    p0, yaw0 = net.lane_point(route[0], index, pos)
+    s0 = geom.project(p0)[0]
+    c = p0 + veh.center_offset * np.array((math.cos(yaw0), math.sin(yaw0)))
+    boxes = []
+    for o in objects:
+        p, yaw = net.lane_point(o["edge"], o["lane"], o["pos"])
+        boxes.append((p[0], p[1], yaw, o["length"], o["width"]))
+    boxes = np.array(boxes)
+    gap = BoxChecker(boxes, veh.length + 2.0, veh.width + 2.0).lower_bound(c[0], c[1], yaw0)
+    keep = []
+    for o, b, g in zip(objects, boxes, gap):
+        s, lat, _ = geom.project(b[:2], s0)
+        on_path = abs(lat) < 2.5 and s0 - 8.0 < s - o["length"] / 2 < s0 + veh.front_offset + v0 + 8.0
+        if g > 0.0 and not on_path:
+            keep.append(o)
+    return keep
