@@ -6,16 +6,25 @@ the world frame of the network:
 - the target-lane **centerline**, chained lane -> junction-internal lane(s)
   (``via``; an internal lane may be split in several, each pointing ``via``
   to the next) -> lane, continuous through every junction;
-- the **left** and **right road boundaries**: the outer edges of the leftmost
-  and rightmost passenger lanes (lane shape offset by +-width/2), through
-  junctions along the leftmost/rightmost connection between the two route
-  edges;
+- the **left** and **right road boundaries**: the chained centerline offset
+  by the road's half-widths beside it. On a normal edge these are the
+  distances from the followed lane to the outer edges of the leftmost and
+  rightmost passenger lanes (sums of SUMO lane widths, so the offset
+  reproduces the outer lane edges); across a junction they are interpolated
+  linearly in arc length from the incoming to the outgoing edge. The
+  boundaries therefore follow the centerline through every junction, never
+  cross it, and never jump across the road where the lane counts of the two
+  edges differ (turning lanes); on the inside of turns tighter than the
+  half-width the offset's loops are cut out (:func:`remove_loops`);
+- where the followed lane has no connection onward (missing link), the
+  centerline changes lane gradually along the edge (a blend of the two lane
+  shapes), not by a sideways jump at the edge's end;
 - the arc length of every polyline (never SUMO lane positions, which are
   scaled on curves), the lane under every stretch of centerline, and the stop
   lines of signalised junctions along the route.
 
 Networks are parsed once per file (cache keyed on path and mtime) and lane
-offsets are cached per lane. Everything is numpy; nothing here touches a
+lane shapes are cached per lane. Everything is numpy; nothing here touches a
 running simulation.
 """
 
@@ -33,30 +42,58 @@ import numpy as np
 from sim.errors import SimError
 
 VCLASS = "passenger"
+BOUNDARY_STEP = 1.0  # [m] largest spacing of the boundary polylines' vertices
+TANGENT_SPAN = 2.0  # [m] the boundaries' normals: centerline tangent over +- this
 
 
-def offset_polyline(poly: np.ndarray, amount: float) -> np.ndarray:
-    """Polyline shifted sideways by ``amount`` [m] (positive = left of travel), mitred joints.
+def remove_loops(poly: np.ndarray, along: np.ndarray, span: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cut the small loops out of an offset polyline ``poly (N, 2) [m]``.
 
-    ``poly: (N, 2) [m]`` -> ``(M, 2) [m]``, ``M <= N`` (repeated points dropped; empty if degenerate).
+    On the inside of a bend tighter than the offset (or at a sideways jog
+    where two lane shapes meet) the offset polyline crosses itself; the part
+    between the crossing segments is replaced by the crossing point. Only
+    loops whose vertices ``i..k`` satisfy ``along[k] - along[i] <= span[i]``
+    are cut (``along (N,) [m]``: the source polyline's arc length; ``span (N,)
+    [m]``: a bend of radius below the offset ``w`` turns back within ``pi w``),
+    so that two stretches of a route that run beside each other further on
+    (there and back around a median) are left alone. Returns the new
+    polyline ``(N, 2)`` (same vertex count: the cut vertices all move onto
+    the crossing point, so the vertex-to-vertex correspondence with the
+    source polyline is kept) and ``(N,)`` bool, which vertices were moved.
     """
-    poly = np.asarray(poly, dtype=np.float64)
-    if len(poly):
-        poly = poly[np.concatenate(([True], np.linalg.norm(np.diff(poly, axis=0), axis=1) > 1e-6))]
-    if len(poly) < 2:  # degenerate (zero-length internal lane): contributes no boundary points
-        return np.zeros((0, 2))
-    d = np.diff(poly, axis=0)
-    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
-    nrm = np.stack((-d[:, 1], d[:, 0]), axis=1)  # left normals of the segments, (N-1, 2)
-    vn = np.empty_like(poly)
-    vn[0], vn[-1] = nrm[0], nrm[-1]
-    if len(poly) > 2:
-        m = nrm[:-1] + nrm[1:]
-        m /= np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-12)
-        # mitre: scale so that the offset is `amount` from both adjacent segments
-        cos_half = np.clip((m * nrm[1:]).sum(1, keepdims=True), 0.3, 1.0)
-        vn[1:-1] = m / cos_half
-    return poly + amount * vn
+    pts = np.array(poly, dtype=np.float64)
+    moved = np.zeros(len(pts), dtype=bool)
+    n = len(pts)
+    i = 0
+    while i < n - 3:
+        j = np.arange(i + 2, max(int(np.searchsorted(along, along[i] + span[i], side="right")), i + 2))
+        j = j[j < n - 1]
+        p, r = pts[i], pts[i + 1] - pts[i]
+        q, sv = pts[j], pts[j + 1] - pts[j]
+        den = r[0] * sv[:, 1] - r[1] * sv[:, 0]
+        qp = q - p
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (qp[:, 0] * sv[:, 1] - qp[:, 1] * sv[:, 0]) / den
+            u = (qp[:, 0] * r[1] - qp[:, 1] * r[0]) / den
+        hit = np.flatnonzero((np.abs(den) > 1e-12) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1))
+        if len(hit):
+            k = int(j[hit[-1]])  # the farthest crossing: cut the whole loop
+            pts[i + 1:k + 1] = p + t[hit[-1]] * r
+            moved[i + 1:k + 1] = True
+            i = k
+        else:
+            i += 1
+    return pts, moved
+
+
+def _turned_back(moved: np.ndarray, tangent: np.ndarray) -> np.ndarray:
+    """``(N,)`` bool: the points of runs of ``moved (N,)`` across which ``tangent (N, 2)`` turns by more than 90 deg."""
+    out = np.zeros(len(moved), dtype=bool)
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], moved.astype(np.int8), [0]))))
+    for a, b in zip(edges[::2], edges[1::2]):  # run moved[a:b]
+        if np.dot(tangent[max(a - 1, 0)], tangent[min(b, len(moved) - 1)]) < 0:
+            out[a:b] = True
+    return out
 
 
 def arclength(poly: np.ndarray) -> np.ndarray:
@@ -64,41 +101,59 @@ def arclength(poly: np.ndarray) -> np.ndarray:
     return np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))))
 
 
-def chain(pieces: Sequence[np.ndarray], eps: float = 1e-3) -> np.ndarray:
-    """Concatenate polylines, dropping points closer than ``eps`` [m] to their predecessor."""
-    pts = np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in pieces])
+def _chain_keep(pts: np.ndarray, eps: float = 1e-3) -> list[int]:
+    """Indices of the points of concatenated polylines ``pts (N, 2)`` that are more than ``eps`` [m]
+    from their kept predecessor."""
     keep = [0]
     for i in range(1, len(pts)):
         if np.linalg.norm(pts[i] - pts[keep[-1]]) > eps:
             keep.append(i)
-    return pts[keep]
+    return keep
 
 
-def clean(poly: np.ndarray, min_seg: float = 0.1) -> np.ndarray:
-    """Remove near-duplicate points and backward spikes from a chained polyline ``(N, 2)``.
+def _clean_keep(pts: np.ndarray, min_seg: float = 0.1, protect: np.ndarray | None = None) -> list[int]:
+    """Indices of the points of a chained polyline ``pts (N, 2)`` kept once near-duplicates and backward
+    spikes are removed.
 
-    Where two lane shapes (or their offsets) meet, SUMO's geometry can
-    overlap by centimetres, producing a tiny segment that points backwards;
-    its flipped normal would put points on the wrong side of the boundary.
-    Drops points closer than ``min_seg`` [m] to the previous kept one (never
-    the last point) and every interior point where the path reverses (> 90 deg).
+    Where two lane shapes meet, SUMO's geometry can overlap by centimetres,
+    producing a tiny segment that points backwards; its flipped normal would
+    put points on the wrong side of the boundary. Drops points closer than
+    ``min_seg`` [m] to the previous kept one (never the last point) and every
+    interior point where the path reverses (> 90 deg), except those with
+    ``protect (N,)`` set (a cusp that belongs there).
     """
-    pts = [p for p in np.asarray(poly, dtype=np.float64)]
-    keep = [pts[0]]
-    for i, p in enumerate(pts[1:], 1):
-        if np.linalg.norm(p - keep[-1]) >= min_seg or i == len(pts) - 1:
-            keep.append(p)
-    if len(keep) >= 2 and np.linalg.norm(keep[-1] - keep[-2]) < min_seg and len(keep) > 2:
+    keep = [0]
+    for i in range(1, len(pts)):
+        if np.linalg.norm(pts[i] - pts[keep[-1]]) >= min_seg or i == len(pts) - 1:
+            keep.append(i)
+    if len(keep) > 2 and np.linalg.norm(pts[keep[-1]] - pts[keep[-2]]) < min_seg:
         del keep[-2]
     changed = True
     while changed and len(keep) > 2:
         changed = False
         for i in range(1, len(keep) - 1):
-            if np.dot(keep[i] - keep[i - 1], keep[i + 1] - keep[i]) < 0:
+            if (protect is None or not protect[keep[i]]) \
+                    and np.dot(pts[keep[i]] - pts[keep[i - 1]], pts[keep[i + 1]] - pts[keep[i]]) < 0:
                 del keep[i]
                 changed = True
                 break
-    return np.array(keep)
+    return keep
+
+
+def blend(a: np.ndarray, b: np.ndarray, step: float = 2.0) -> np.ndarray:
+    """A path ``(M, 2) [m]`` that starts on polyline ``a (N, 2)`` and ends on ``b (K, 2)`` (two lanes of one edge).
+
+    Both are sampled at the same fractions of their lengths (their vertices'
+    and every ``step`` metres) and mixed with a smoothstep weight, so the
+    path leaves ``a`` and joins ``b`` tangentially.
+    """
+    ca, cb = arclength(a), arclength(b)
+    if ca[-1] <= 0 or cb[-1] <= 0:
+        return b
+    n = int(max(ca[-1], cb[-1]) / step) + 2
+    f = np.unique(np.concatenate((ca / ca[-1], cb / cb[-1], np.linspace(0.0, 1.0, n))))
+    w = (f * f * (3.0 - 2.0 * f))[:, None]
+    return (1.0 - w) * sample(a, ca, f * ca[-1]) + w * sample(b, cb, f * cb[-1])
 
 
 def sample(poly: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -152,12 +207,6 @@ def project(poly: np.ndarray, cum: np.ndarray, p: np.ndarray, lo: int = 0, hi: i
     return float(s[0]), float(off[0]), int(seg[0])
 
 
-def project_chunked(poly: np.ndarray, cum: np.ndarray, pts: np.ndarray, chunk: int = 256) -> np.ndarray:
-    """Arc lengths ``(P,) [m]`` of the feet of ``pts (P, 2)`` on the whole of ``poly``, in bounded-memory chunks."""
-    return np.concatenate([project_many(poly, cum, pts[i:i + chunk])[0] for i in range(0, len(pts), chunk)]
-                          or [np.zeros(0)])
-
-
 @dataclass
 class Piece:
     """One lane's stretch of the chained centerline, ``s0 <= s < s1`` [m]."""
@@ -187,7 +236,12 @@ class RouteGeometry:
     ``center/left/right: (N, 2) [m]`` polylines in the direction of travel;
     ``*_s: (N,) [m]`` their cumulative arc lengths; ``pieces`` the lanes under
     the centerline; ``stop_lines`` signalised stop lines in route order;
-    ``edge_s`` the centerline arc length at the start of each route edge.
+    ``edge_s`` the centerline arc length at the start of each route edge;
+    ``grid: (M,) [m]`` centerline arc lengths at which the boundaries were
+    built, ``widths: (M, 2) [m]`` the road's left and right half-widths
+    there (the boundaries are the centerline offset by them) and ``beside:
+    (M, 2) [m]`` the arc lengths on the left and right boundaries of the
+    boundary points beside them.
     """
 
     edges: tuple[str, ...]
@@ -198,6 +252,9 @@ class RouteGeometry:
     pieces: list[Piece]
     stop_lines: list[StopLine]
     edge_s: dict[str, float]
+    grid: np.ndarray
+    widths: np.ndarray
+    beside: np.ndarray
     center_s: np.ndarray = field(init=False)
     left_s: np.ndarray = field(init=False)
     right_s: np.ndarray = field(init=False)
@@ -206,13 +263,6 @@ class RouteGeometry:
         self.center_s = arclength(self.center)
         self.left_s = arclength(self.left)
         self.right_s = arclength(self.right)
-        # centerline arc length -> boundary arc length of the boundary point
-        # beside it, tabulated once so that observations only interpolate
-        grid = np.arange(0.0, self.length + 0.5, 0.5)
-        pts = sample(self.center, self.center_s, grid)
-        self._grid = grid
-        self._left_at = project_chunked(self.left, self.left_s, pts)
-        self._right_at = project_chunked(self.right, self.right_s, pts)
 
     @property
     def length(self) -> float:
@@ -228,10 +278,19 @@ class RouteGeometry:
         return float(sl[0]), float(sr[0])
 
     def boundary_s_many(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`boundary_s` for an array of centerline arc lengths ``s (B,) [m]`` -> two ``(B,)``."""
-        g = self._grid
+        """:meth:`boundary_s` for an array of centerline arc lengths ``s (B,) [m]`` -> two ``(B,)``.
+
+        The boundaries are built from points of the centerline, so the
+        correspondence is tabulated and monotone (no projection that could land
+        on another stretch of a route that comes back near itself).
+        """
+        g = self.grid
         extra = np.where(s < g[0], s - g[0], np.where(s > g[-1], s - g[-1], 0.0))
-        return np.interp(s, g, self._left_at) + extra, np.interp(s, g, self._right_at) + extra
+        return np.interp(s, g, self.beside[:, 0]) + extra, np.interp(s, g, self.beside[:, 1]) + extra
+
+    def half_widths(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Left and right half-widths ``(B,) [m]`` of the road at centerline arc lengths ``s (B,) [m]``."""
+        return np.interp(s, self.grid, self.widths[:, 0]), np.interp(s, self.grid, self.widths[:, 1])
 
     def window(self, s_lo: float, s_hi: float) -> tuple[int, int]:
         """Segment range ``(lo, hi)`` covering centerline arc lengths ``s_lo..s_hi`` [m] (for :func:`project_many`)."""
@@ -254,16 +313,18 @@ class RouteGeometry:
     def outside(self, pts: np.ndarray, s: float, window: float = 30.0) -> np.ndarray:
         """How far [m] each point ``(P, 2)`` lies outside the road (> 0: beyond the left or right boundary).
 
-        Only boundary stretches within ``window`` metres of centerline arc
-        length ``s`` are searched.
+        Each point is projected on the centerline, searching only within
+        ``window`` metres of centerline arc length ``s``, and its lateral
+        offset compared with the road's half-widths there (the boundaries
+        are the centerline offset by them). Through the centerline rather
+        than the boundary polylines, so that where a route comes back beside
+        itself (a U-turn around a median) a point cannot be measured against
+        the other carriageway's boundary.
         """
-        sl, sr = self.boundary_s(s)
-        out = []
-        for poly, cum, sb, sign in ((self.left, self.left_s, sl, 1.0), (self.right, self.right_s, sr, -1.0)):
-            lo = max(int(np.searchsorted(cum, sb - window)) - 1, 0)
-            hi = int(np.searchsorted(cum, sb + window)) + 1
-            out.append(sign * project_many(poly, cum, pts, lo, hi)[1])
-        return np.maximum(out[0], out[1])
+        lo, hi = self.window(s - window, s + window)
+        sp, lat, _ = project_many(self.center, self.center_s, np.asarray(pts, dtype=np.float64).reshape(-1, 2), lo, hi)
+        wl, wr = self.half_widths(sp)
+        return np.maximum(lat - wl, -lat - wr)
 
     def distance_outside(self, pts: np.ndarray) -> np.ndarray:
         """Like :meth:`outside` for points anywhere along the route (nearest boundary segments, no window): ``(P,) [m]``."""
@@ -314,7 +375,6 @@ class Network:
                          if any(lane.allows(VCLASS) for lane in e.getLanes())]
         if not self.drivable:
             raise SimError(f"{self.path} has no lanes that allow {VCLASS} vehicles")
-        self._offsets: dict[tuple[str, float], np.ndarray] = {}
         self._shapes: dict[str, np.ndarray] = {}
         self._routes: dict[tuple[tuple[str, ...], int], RouteGeometry] = {}
 
@@ -341,14 +401,6 @@ class Network:
             self._shapes[lane_id] = shp
         return shp
 
-    def lane_side(self, lane_id: str, side: float) -> np.ndarray:
-        """Left (side=+1) or right (side=-1) edge of a lane, ``(N, 2) [m]``, cached per lane."""
-        key = (lane_id, side)
-        if key not in self._offsets:
-            lane = self.net.getLane(lane_id)
-            self._offsets[key] = offset_polyline(self.lane_shape(lane_id), side * lane.getWidth() / 2.0)
-        return self._offsets[key]
-
     def via_chain(self, conn) -> list[str]:
         """Internal lanes of a connection in driving order (internal lanes can be split)."""
         out = []
@@ -368,15 +420,24 @@ class Network:
         conns = e_from.getOutgoing().get(e_to, [])
         return [c for c in conns if c.getFromLane().allows(VCLASS) and c.getToLane().allows(VCLASS)]
 
+    def half_widths(self, edge_id: str, lane_index: int) -> np.ndarray:
+        """``(left, right) [m]``: from the centre of lane ``lane_index`` to the outer edges of the edge's
+        leftmost and rightmost passenger lanes (every lane between counts, whatever its class)."""
+        lanes = self.edge(edge_id).getLanes()
+        car = [lane.getIndex() for lane in self.car_lanes(edge_id)]
+        w = np.array([lane.getWidth() for lane in lanes])
+        j = lane_index
+        return np.array((w[j] / 2.0 + w[j + 1:max(car) + 1].sum(), w[j] / 2.0 + w[min(car):j].sum()))
+
     # ---- routes ------------------------------------------------------------
     def route(self, edges: Sequence[str], target_lane: int) -> RouteGeometry:
         """Geometry of ``edges`` with the centerline on lane index ``target_lane`` (0 = rightmost).
 
         The index is clamped to each edge's lanes (lane drops); where the lane
         followed so far has no connection to the next route edge the
-        centerline moves to the nearest lane of the edge that has one
-        (missing links). Raises :class:`SimError` when consecutive edges do
-        not connect.
+        centerline changes, gradually along that edge, to the nearest lane
+        of the edge that has one (missing links). Raises :class:`SimError`
+        when consecutive edges do not connect.
         """
         edges = tuple(edges)
         key = (edges, int(target_lane))
@@ -409,43 +470,92 @@ class Network:
             chosen_conn.append(c)
             cur = c.getToLane().getIndex()
 
-        center_parts, left_parts, right_parts, pieces, stops = [], [], [], [], []
+        # the lane each edge is entered on (the previous connection's target; the start lane on the first)
+        entered = [_nearest_lane(lanes_of[0], int(target_lane))] + [c.getToLane() for c in chosen_conn]
+        center_parts, width_parts, pieces, stop_at = [], [], [], []
         edge_s: dict[str, float] = {}
         s = 0.0
 
-        def add(lane_id: str, edge_id: str, index: int) -> None:
+        def add(lane_id: str, edge_id: str, index: int, shp: np.ndarray, widths: np.ndarray) -> None:
             nonlocal s
-            shp = self.lane_shape(lane_id)
             # the gap to the previous piece's end (shapes meet to ~cm) counts to this piece
             pts = np.vstack((center_parts[-1][-1:], shp)) if center_parts else shp
             length = float(arclength(pts)[-1])
             center_parts.append(shp)
+            width_parts.append(widths)
             pieces.append(Piece(lane_id, edge_id, index, s, s + length))
             s += length
 
         for i, e in enumerate(edges):
-            lanes = lanes_of[i]
             edge_s[e] = s
-            lane = chosen_lane[i]
-            add(lane.getID(), e, lane.getIndex())
-            left_parts.append(self.lane_side(lanes[-1].getID(), +1.0))
-            right_parts.append(self.lane_side(lanes[0].getID(), -1.0))
+            a, b = entered[i], chosen_lane[i]
+            wa, wb = self.half_widths(e, a.getIndex()), self.half_widths(e, b.getIndex())
+            if a.getIndex() == b.getIndex():
+                shp = self.lane_shape(b.getID())
+                widths = np.tile(wb, (len(shp), 1))
+            else:  # missing link: change lane along the edge
+                shp = blend(self.lane_shape(a.getID()), self.lane_shape(b.getID()))
+                f = arclength(shp) / max(float(arclength(shp)[-1]), 1e-9)
+                f = (f * f * (3.0 - 2.0 * f))[:, None]
+                widths = (1.0 - f) * wa + f * wb
+            add(b.getID(), e, b.getIndex(), shp, widths)
             if i == len(edges) - 1:
                 break
             tls = chosen_conn[i].getTLSID()
             if tls:
-                stops.append(StopLine(tls, s, right_parts[-1][-1].copy(), left_parts[-1][-1].copy(), e))
-            for via in self.via_chain(chosen_conn[i]):
-                add(via, via.rsplit("_", 1)[0], int(via.rsplit("_", 1)[1]))
-            # junction boundaries: outer edges of the outermost connections between the two edges
-            order = sorted(conns[i], key=lambda c: (c.getFromLane().getIndex(), c.getToLane().getIndex()))
-            for c, side, parts in ((order[-1], +1.0, left_parts), (order[0], -1.0, right_parts)):
-                for via in self.via_chain(c):
-                    parts.append(self.lane_side(via, side))
+                stop_at.append((tls, s, e))
+            # across the junction the half-widths go linearly from this edge's to the next edge's
+            w_in, w_out = wb, self.half_widths(edges[i + 1], entered[i + 1].getIndex())
+            vias = [(v, self.lane_shape(v)) for v in self.via_chain(chosen_conn[i])]
+            total = sum(float(arclength(shp)[-1]) for _, shp in vias)
+            done = 0.0
+            for via, shp in vias:
+                f = (done + arclength(shp)) / max(total, 1e-9)
+                done += float(arclength(shp)[-1])
+                add(via, via.rsplit("_", 1)[0], int(via.rsplit("_", 1)[1]), shp,
+                    (1.0 - f)[:, None] * w_in + f[:, None] * w_out)
 
-        geom = RouteGeometry(edges=edges, target_lane=int(target_lane), center=clean(chain(center_parts)),
-                             left=clean(chain(left_parts)), right=clean(chain(right_parts)), pieces=pieces, stop_lines=stops,
-                             edge_s=edge_s)
+        pts = np.concatenate(center_parts)
+        widths = np.concatenate(width_parts)
+        keep = _chain_keep(pts)
+        pts, widths = pts[keep], widths[keep]
+        keep = _clean_keep(pts)
+        center, widths = pts[keep], widths[keep]
+        # boundaries: the centerline, sampled at its vertices and every BOUNDARY_STEP metres, offset by the
+        # half-widths along normals of its tangent smoothed over +-TANGENT_SPAN (the centerline has
+        # sideways steps and S-bends of decimetres where lane shapes meet, which a plain offset by many
+        # metres would turn into zigzags)
+        cs = arclength(center)
+        grid = np.unique(np.concatenate((cs, np.arange(0.0, cs[-1], BOUNDARY_STEP))))
+        mid = sample(center, cs, grid)
+        tan = sample(center, cs, grid + TANGENT_SPAN) - sample(center, cs, grid - TANGENT_SPAN)
+        tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-12)
+        normals = np.stack((-tan[:, 1], tan[:, 0]), 1)
+        gw = np.stack((np.interp(grid, cs, widths[:, 0]), np.interp(grid, cs, widths[:, 1])), 1)
+        beside, bounds = [], []
+        for col, side in ((0, +1.0), (1, -1.0)):
+            # on the inside of bends tighter than the half-width the offset would fold: cut its loops,
+            # and narrow the road there to the distance from the centerline to the cut boundary
+            raw, moved = remove_loops(mid + side * gw[:, col:col + 1] * normals, grid, np.pi * gw[:, col] + 1.0)
+            gw[moved, col] = np.linalg.norm(raw[moved] - mid[moved], axis=1)
+            # where the cut spans a U-turn the boundary has a cusp that belongs there: dropping it as a
+            # reversal would make the next point one, and so on through the whole leg
+            keep = _clean_keep(raw, protect=_turned_back(moved, tan))
+            bounds.append(raw[keep])
+            # arc length of the boundary beside every grid point (dropped ones interpolated)
+            beside.append(np.interp(np.arange(len(grid)), keep, arclength(raw[keep])))
+        # stop lines: across the road at the end of the incoming lane, between the two boundaries
+        stops = []
+        for tls, s_stop, e in stop_at:
+            j = min(max(int(np.searchsorted(cs, s_stop - 1e-6)), 1), len(center) - 1)
+            c = sample(center, cs, np.array([s_stop]))[0]
+            d = center[j] - center[j - 1]
+            n = np.array((-d[1], d[0])) / max(float(np.linalg.norm(d)), 1e-12)
+            wl, wr = np.interp(s_stop, grid, gw[:, 0]), np.interp(s_stop, grid, gw[:, 1])
+            stops.append(StopLine(tls, s_stop, c - wr * n, c + wl * n, e))
+        geom = RouteGeometry(edges=edges, target_lane=int(target_lane), center=center, left=bounds[0],
+                             right=bounds[1], pieces=pieces, stop_lines=stops, edge_s=edge_s, grid=grid,
+                             widths=gw, beside=np.stack(beside, 1))
         self._routes[key] = geom
         return geom
 

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from sim.errors import SimError
-from sim.network import load_network
+from sim.network import load_network, sample
 from sim.scenario import NETWORK_DIR
 
 JUNCTION = NETWORK_DIR / "junction.net.xml"
@@ -102,3 +105,50 @@ def test_polylines_never_turn_back_and_lanes_lie_inside_the_road(net, edges):
         pts = np.array([r.point(x) for x in s])
         # every centerline point is inside the road by at least half a lane (1.75 m - a little)
         assert max(float(r.outside(p[None], x)[0]) for p, x in zip(pts, s)) < -1.5
+
+
+TURNS = Path(__file__).parent / "nets" / "turns"
+TURN_ROUTES = [(["W2J", "J2N"], 3), (["W2J", "J2N"], 0), (["W2J", "J2S"], 0), (["W2J", "J2S"], 3),
+               (["W2J", "J2E"], 3), (["W2J", "J2E"], 0), (["S2J", "J2E"], 0), (["S2J", "J2N"], 0)]
+
+
+@pytest.fixture(scope="module")
+def turns(tmp_path_factory) -> Path:
+    """tests/sim/nets/turns.*: a junction with 4/2/1/3/1-lane arms, turning lanes and one-lane turns."""
+    spec = importlib.util.spec_from_file_location("networks_build_geometry", NETWORK_DIR / "build.py")
+    build = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(build)
+    path = tmp_path_factory.mktemp("turns") / "turns.net.xml"
+    subprocess.run([build.netconvert(), "--node-files", f"{TURNS}.nod.xml", "--edge-files", f"{TURNS}.edg.xml",
+                    "--connection-files", f"{TURNS}.con.xml", "--output-file", str(path),
+                    "--no-turnarounds", "true", "--no-warnings", "true"], check=True, capture_output=True)
+    return path
+
+
+@pytest.mark.parametrize("edges,lane", TURN_ROUTES)
+def test_boundaries_follow_the_centerline_through_turning_lanes(turns, edges, lane):
+    """Regression: where the two edges' lane counts differ (4 lanes into a 1-lane turn), the boundaries
+    used to jump across the road at the stop line (the outer lane edge of the incoming road, then of
+    the outermost connection), putting a boundary on the wrong side of an ego on its lane."""
+    r = load_network(turns).route(edges, lane)
+    s = np.arange(0.0, r.length, 0.5)
+    c = sample(r.center, r.center_s, s)
+    sl, sr = r.boundary_s_many(s)
+    seg = np.minimum(np.searchsorted(r.center_s, s, side="right") - 1, len(r.center) - 2)
+    t = r.center[seg + 1] - r.center[seg]
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    for b, bs, sb, sign in ((r.left, r.left_s, sl, 1.0), (r.right, r.right_s, sr, -1.0)):
+        rel = sample(b, bs, np.clip(sb, 0.0, bs[-1])) - c
+        side = sign * (t[:, 0] * rel[:, 1] - t[:, 1] * rel[:, 0])
+        dist = np.linalg.norm(rel, axis=1)
+        assert (side > 0.9 * dist).all(), "boundary point beside the centerline is not to its side"
+        # plausible widths: at least the followed lane's half-width, at most the widest road (4 x 3.2 m)
+        assert dist.min() > 1.5 and dist.max() < 4 * 3.2 + 0.5
+        assert np.all(np.diff(sb) >= -1e-9)  # the correspondence runs forward
+        d = np.diff(b, axis=0)
+        assert ((d[1:] * d[:-1]).sum(1) > 0).all()  # never folds back
+    # an ego on its lane (or a metre beside the centerline) is on the road
+    nrm = np.stack((-t[:, 1], t[:, 0]), 1)
+    for lat in (-1.0, 0.0, 1.0):
+        out = np.array([r.outside((p + lat * n)[None], x)[0] for p, n, x in zip(c, nrm, s)])
+        assert out.max() < -0.5
