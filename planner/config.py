@@ -55,7 +55,7 @@ class VehicleConfig:
 @dataclass(frozen=True)
 class SceneConfig:
     n_points: int = fld(20, "points per polyline (centerline, left, right)")
-    spacing: float = fld(3.0, "arc-length spacing of polyline points [m]")
+    spacing: float = fld(5.0, "arc-length spacing of polyline points [m]")
     back: float = fld(5.0, "polylines start this far behind the ego's projection [m]")
     k_objects: int = fld(20, "object slots (nearest k object points)")
 
@@ -73,7 +73,7 @@ class SceneConfig:
 class DynamicsConfig:
     model: str = fld("bicycle", "kinematic model: bicycle (accel, steering angle) or unicycle (accel, heading rate)",
                      choices=("bicycle", "unicycle"))
-    dt: float = fld(0.1, "planning step [s]")
+    dt: float = fld(0.2, "planning step [s]")
     horizon: int = fld(30, "planned steps T")
     max_accel: float = fld(3.0, "acceleration limit [m/s^2]; control a in [-1,1] is scaled by it")
     max_steer_deg: float = fld(40.0, "steering-angle limit [deg] (bicycle) or heading-rate limit [deg/s] (unicycle)")
@@ -176,7 +176,7 @@ class TrainConfig:
     lr: float = fld(3e-3, "Adam learning rate")
     lr_schedule: str = fld("cosine", "constant or cosine (to lr_min at the last epoch)", choices=("constant", "cosine"))
     lr_min: float = fld(5e-5, "final learning rate of the cosine schedule")
-    epochs: int = fld(60, "epochs")
+    epochs: int = fld(100, "epochs")
     steps_per_epoch: int = fld(100, "optimizer steps per epoch (fresh synthetic scenes each step)")
     batch_size: int = fld(512, "scenes per step")
     grad_clip: float = fld(1.0, "gradient-norm clip (0: off)")

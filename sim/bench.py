@@ -82,28 +82,47 @@ def bench_training(quick: bool) -> dict:
 
 
 def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
-    """Warm-started Newton on the controls, batch 1, until within 2% of the reference cost."""
+    """Warm-started control optimisation at batch 1 until within 2% of the reference cost.
+
+    The reference is :func:`planner.optimize.reference_cost` (better of a cold and
+    a warm-started 400-iteration L-BFGS). Both methods are measured; a scene
+    that never gets within 2% in ``cap`` iterations counts as ``cap + 1``.
+    ``opt_iters_to_2pct`` / ``opt_ms_to_2pct`` are the medians of the faster
+    method (by median time); ``paper_opt_iters_to_converge`` is the paper's
+    weight fine-tuning.
+    """
     cfg = net.cfg
     count = 4 if quick else 30
+    cap = 100
     scenes, _ = generate(count, BENCH_SEED + 2, cfg, SyntheticConfig())
     torch.set_num_threads(2)
     ref = reference_cost(scenes, net, cfg, iterations=60 if quick else 400)
     torch.set_num_threads(1)
-    opt = ControlOptimizer(cfg, iterations=100, method="newton")
-    iters, ms, reached = [], [], []
-    for i in range(count):
-        s = scenes[i]
-        target = ref[i: i + 1] * 1.02
-        t0 = time.perf_counter()
-        r = opt.optimize(s, net.plan(s), target=target)
-        ms.append((time.perf_counter() - t0) * 1e3)
-        hit = (r.history[:, 0] <= target[0]).nonzero()
-        reached.append(bool(len(hit)))
-        iters.append(int(hit[0, 0]) if len(hit) else r.iterations)
-    res = {"opt_iters_to_2pct": float(np.median(iters)), "opt_iters_to_2pct_p90": float(np.percentile(iters, 90)),
-           "opt_ms_to_2pct": float(np.median(ms)), "opt_reached_2pct_rate": float(np.mean(reached)),
-           "opt_scenes": count, "opt_method": "newton (saddle-free, exact Hessian), warm-started by the network"}
-    fin = [finetune(net, scenes[i], max_iterations=150 if quick else 1000).iterations for i in range(min(count, 3 if quick else 10))]
+    res: dict = {"opt_scenes": count, "opt_cap": cap}
+    best = None
+    for method in ("newton", "lbfgs"):
+        opt = ControlOptimizer(cfg, iterations=cap, method=method)
+        iters, ms = [], []
+        for i in range(count):
+            s = scenes[i]
+            target = ref[i: i + 1] * 1.02
+            t0 = time.perf_counter()
+            r = opt.optimize(s, net.plan(s), target=target)
+            ms.append((time.perf_counter() - t0) * 1e3)
+            hit = (r.history[:, 0] <= target[0]).nonzero()
+            iters.append(int(hit[0, 0]) if len(hit) else cap + 1)
+        it, ms = np.array(iters), np.array(ms)
+        res[f"{method}_iters_to_2pct_median"] = float(np.median(it))
+        res[f"{method}_reached_2pct_in_25_rate"] = float(np.mean(it <= 25))
+        res[f"{method}_reached_2pct_rate"] = float(np.mean(it <= cap))
+        res[f"{method}_ms_median"] = float(np.median(ms))
+        if best is None or np.median(ms) < best[2]:
+            best = (method, float(np.median(it)), float(np.median(ms)))
+    res["opt_method"] = best[0]
+    res["opt_iters_to_2pct"] = best[1]
+    res["opt_ms_to_2pct"] = best[2]
+    fin = [finetune(net, scenes[i], max_iterations=150 if quick else 1000).iterations
+           for i in range(min(count, 3 if quick else 10))]
     res["paper_opt_iters_to_converge"] = float(np.median(fin))
     return res
 

@@ -73,3 +73,22 @@ def test_scene_file_input_errors(tmp_path):
     (tmp_path / "s.pt").write_text("not a scene")
     line = one_error_line(run("optimize", "--checkpoint", str(tmp_path / "m.pt"), "--scene", str(tmp_path / "s.pt")))
     assert "scene file" in line
+
+
+def test_non_finite_and_wrong_shape_scene_files(tmp_path):
+    import torch
+
+    from planner.scene import FORMAT, Scene
+    net = PlannerNet(PlannerConfig())
+    save_planner(net, tmp_path / "m.pt")
+    good = Scene.from_polylines([5, 0, 5], [[0, 0], [50, 0]], [[0, 2], [50, 2]], [[0, -2], [50, -2]], [])
+    t = {k: v.clone() for k, v in good.tensors().items()}
+    t["centerline"][0, 3, 0] = float("nan")
+    torch.save({"format": FORMAT, "meta": {}, "digest": "x", **t}, tmp_path / "nan.pt")
+    line = one_error_line(run("optimize", "--checkpoint", str(tmp_path / "m.pt"), "--scene", str(tmp_path / "nan.pt")))
+    assert "centerline has non-finite values" in line
+    t = {k: v.clone() for k, v in good.tensors().items()}
+    t["objects"] = torch.zeros(1, 20, 3)
+    torch.save({"format": FORMAT, "meta": {}, "digest": "x", **t}, tmp_path / "shape.pt")
+    line = one_error_line(run("optimize", "--checkpoint", str(tmp_path / "m.pt"), "--scene", str(tmp_path / "shape.pt")))
+    assert "objects must be" in line
