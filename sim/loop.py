@@ -78,7 +78,9 @@ class BoxChecker:
     is below ``exact_within`` and a lower bound (>= ``exact_within``) above.
     """
 
-    def __init__(self, boxes: np.ndarray, ego_length: float, ego_width: float, exact_within: float = 1.0):
+    # 0.6 m: above the 0.5 m clearance the avoid-object criterion tests, so every
+    # pass/fail decision uses exact distances; beside parallel boxes the bound is exact anyway
+    def __init__(self, boxes: np.ndarray, ego_length: float, ego_width: float, exact_within: float = 0.6):
         self.boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
         self.el, self.ew = ego_length, ego_width
         self.exact_within = exact_within
