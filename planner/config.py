@@ -188,6 +188,7 @@ class TrainConfig:
     eval_scenes: int = fld(512, "held-out scenes evaluated at each epoch end")
     scene_files: tuple = fld((), "Scene files (rnnplan scenes) mixed into every batch; set with --scenes", cli=False)
     real_fraction: float = fld(0.5, "share of each batch drawn from scene_files (ignored without them)")
+    init: str = fld("", "start from this planner checkpoint's weights (its planner config must equal this run's); empty: random")
 
     def validate(self) -> None:
         _positive(self, "lr", "epochs", "steps_per_epoch", "batch_size", "checkpoint_every", "threads")

@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 import torch
 
-from planner.checkpoint import save_planner
+from planner.checkpoint import CheckpointError, load_planner, save_planner
 from planner.config import ConfigError, TrainRunConfig, dumps, from_dict, to_dict
 from planner.cost import TERMS
 from planner.model import PlannerNet, plan_cost
@@ -125,6 +125,8 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
     torch.set_num_threads(cfg.train.threads)
     torch.manual_seed(cfg.train.seed)
     net = PlannerNet(cfg.planner)
+    if cfg.train.init and not resume:
+        _init_from(net, cfg)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.train.lr)
     start_epoch = 0
     real, real_info = load_scene_files(cfg)
@@ -203,6 +205,17 @@ def _as_config(data: dict) -> TrainRunConfig | None:
         return from_dict(TrainRunConfig, data)
     except (ConfigError, TypeError):
         return None
+
+
+def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:
+    """Copy the weights of ``cfg.train.init`` into ``net`` (a fine-tuning run)."""
+    try:
+        src = load_planner(cfg.train.init)
+    except CheckpointError as e:
+        raise TrainError(f"train.init: {e}") from None
+    if src.cfg != cfg.planner:
+        raise TrainError(f"train.init: {cfg.train.init} was trained with another planner config")
+    net.load_state_dict(src.state_dict())
 
 
 def load_run_config(run_dir: str | Path) -> TrainRunConfig:

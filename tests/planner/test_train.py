@@ -60,3 +60,15 @@ def test_resume_refuses_other_config_and_fresh_run_refuses_existing(tmp_path):
         train(cfg, tmp_path / "r", progress=False)
     with pytest.raises(TrainError, match="nothing to resume"):
         train(cfg, tmp_path / "empty", resume=True, progress=False)
+
+
+def test_init_from_checkpoint(tmp_path):
+    cfg = tiny(epochs=1)
+    first = train(cfg, tmp_path / "a", progress=False)
+    cfg2 = replace_path(replace_path(cfg, "train.init", str(tmp_path / "a" / "model.pt")), "train.lr", 1e-9)
+    second = train(cfg2, tmp_path / "b", progress=False)
+    for a, b in zip(first.state_dict().values(), second.state_dict().values()):
+        assert torch.allclose(a, b, atol=1e-5)  # lr ~0: the weights stay the loaded ones
+    other = replace_path(replace_path(cfg, "planner.model.hidden", 8), "train.init", str(tmp_path / "a" / "model.pt"))
+    with pytest.raises(TrainError, match="another planner config"):
+        train(other, tmp_path / "c", progress=False)
