@@ -108,7 +108,8 @@ class ControlOptimizer:
             z_new, f_new = step(z, f, g, scene, st)
             improved = f_new < f
             rel = (f - f_new) / f.abs().clamp_min(1e-9)
-            f_newg, g_new = self._value_grad(z_new, scene) if self.method == "lbfgs" or it + 1 < iters else (f_new, g)
+            # the next iteration's gradient (not needed after the last one)
+            g_new = self._value_grad(z_new, scene)[1] if it + 1 < iters else g
             if self.method == "lbfgs":
                 s_k, y_k = z_new - z, g_new - g
                 st["S"].append(s_k)

@@ -27,13 +27,8 @@ def _known_errors() -> tuple[type[BaseException], ...]:
     from planner.checkpoint import CheckpointError
     from planner.scene import SceneError
     from planner.train import TrainError
-    errs: list[type[BaseException]] = [ConfigError, SceneError, CheckpointError, TrainError, UsageError, OSError]
-    try:
-        from sim.errors import SimError
-        errs.append(SimError)
-    except ImportError:
-        pass
-    return tuple(errs)
+    from sim.errors import SimError
+    return (ConfigError, SceneError, CheckpointError, TrainError, UsageError, SimError, OSError)
 
 
 # ---- dataclass -> argparse ------------------------------------------------------------
@@ -251,12 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--checkpoint", default=None)
     b.set_defaults(func=cmd_bench)
 
-    try:
-        from sim import cli_episode
-    except ImportError:
-        pass
-    else:
-        cli_episode.register(sub)
+    from sim import cli_episode  # episode / evaluate (imports no SUMO until a run starts)
+    cli_episode.register(sub)
     return p
 
 
