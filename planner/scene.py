@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -238,15 +237,3 @@ def _start_for(p: Tensor, center: Tensor, s_center: float) -> float:
 
 def _shape(t) -> str:
     return str(tuple(t.shape)) + f" {t.dtype}" if isinstance(t, Tensor) else type(t).__name__
-
-
-def tangent_heading(poly: Tensor, point: Tensor) -> float:
-    """Heading [rad] of ``poly (N, 2)`` at the foot of ``point (2,)`` on it (ends extended).
-
-    The ego frame's +x axis is this heading of the target centerline at the ego.
-    """
-    poly = geometry.dedupe(poly)
-    t, a, ab = geometry._segment_params(point[None], poly, extend_ends=True)
-    foot = a[0] + t[0][..., None] * ab[0]
-    i = int(torch.linalg.vector_norm(point - foot, dim=-1).argmin())
-    return math.atan2(float(ab[0, i, 1]), float(ab[0, i, 0]))

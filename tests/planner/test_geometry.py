@@ -110,3 +110,10 @@ def test_boxes_overlap_and_distance():
     assert gap.item() == pytest.approx(5.5, abs=1e-4)
     side = G.box_box_distance(a, z, 4.5, 1.8, torch.tensor([0.0, 3.0]), z, 4.5, 1.8)
     assert side.item() == pytest.approx(1.2, abs=1e-4)
+
+
+def test_heading_error_wraps():
+    line = torch.tensor([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])  # east, then north
+    yaw = torch.tensor([0.2, math.pi / 2 - 0.1, 2 * math.pi - 0.3])
+    err = G.heading_error(yaw, line, torch.tensor([0, 1, 0]))
+    assert torch.allclose(err, torch.tensor([0.2, 0.1, 0.3]), atol=1e-5)
