@@ -34,6 +34,7 @@ from planner.config import PlannerConfig
 from planner.cost import evaluate as cost_evaluate
 from planner.dynamics import initial_state, rollout, step as dyn_step
 from sim import sumo
+from sim.boxes import axes as box_axes, corners as box_corners, sat_gap
 from sim.errors import SimError
 from sim.network import RouteGeometry, load_network
 from sim.observe import Observation, Observer, vehicle_points
@@ -85,21 +86,14 @@ class BoxChecker:
         self.el, self.ew = ego_length, ego_width
         self.exact_within = exact_within
         b = self.boxes
-        self._corners = _corners_np(b[:, 0], b[:, 1], b[:, 2], b[:, 3], b[:, 4])  # (N, 4, 2)
-        self._axes = np.stack((np.cos(b[:, 2]), np.sin(b[:, 2]), -np.sin(b[:, 2]), np.cos(b[:, 2])), -1
-                              ).reshape(-1, 2, 2)  # (N, 2 axes, 2)
+        self._corners = box_corners(b[:, 0], b[:, 1], b[:, 2], b[:, 3], b[:, 4])  # (N, 4, 2)
+        self._axes = box_axes(b[:, 2])  # (N, 2, 2)
         self._t = torch.from_numpy(b.astype(np.float32))
 
     def lower_bound(self, cx: float, cy: float, yaw: float) -> np.ndarray:
-        """SAT lower bound on the ego-to-box distances ``(N,) [m]`` (<= 0: the projections overlap on every axis)."""
-        ego = _corners_np(np.array([cx]), np.array([cy]), np.array([yaw]), self.el, self.ew)[0]  # (4, 2)
-        c, s = math.cos(yaw), math.sin(yaw)
-        ego_axes = np.array(((c, s), (-s, c)))
-        axes = np.concatenate((np.broadcast_to(ego_axes, (len(self.boxes), 2, 2)), self._axes), 1)  # (N, 4, 2)
-        pe = np.einsum("nad,cd->nac", axes, ego)  # (N, 4 axes, 4 corners)
-        pb = np.einsum("nad,ncd->nac", axes, self._corners)
-        gap = np.maximum(pb.min(-1) - pe.max(-1), pe.min(-1) - pb.max(-1))  # (N, 4)
-        return gap.max(-1)
+        """SAT lower bound on the ego-to-box distances ``(N,) [m]`` (<= 0: the boxes overlap)."""
+        ego = box_corners([cx], [cy], [yaw], self.el, self.ew)  # (1, 4, 2)
+        return sat_gap(ego, box_axes([yaw]), self._corners, self._axes)
 
     def check(self, cx: float, cy: float, yaw: float) -> tuple[bool, float, int]:
         """Ego box centre ``(cx, cy) [m]``, heading ``yaw`` -> ``(overlap, clearance [m], nearest box or -1)``."""
@@ -119,16 +113,6 @@ class BoxChecker:
         return d <= 0.0, d, int(near[j])
 
 
-def _corners_np(cx, cy, yaw, length, width) -> np.ndarray:
-    """Box corners ``(N, 4, 2)``, same order as :func:`planner.geometry.box_corners`."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    hl, hw = np.broadcast_to(np.asarray(length, float) / 2, c.shape), np.broadcast_to(np.asarray(width, float) / 2, c.shape)
-    lx = np.stack((hl, -hl, -hl, hl), -1)
-    ly = np.stack((hw, hw, -hw, -hw), -1)
-    return np.stack((cx[:, None] + c[:, None] * lx - s[:, None] * ly,
-                     cy[:, None] + s[:, None] * lx + c[:, None] * ly), -1)
-
-
 def offroad_excess(route: RouteGeometry, s: float, cx: float, cy: float, yaw: float, length: float,
                    width: float) -> float:
     """How far [m] the ego footprint's worst corner is outside the road boundaries (<= 0: inside).
@@ -136,7 +120,7 @@ def offroad_excess(route: RouteGeometry, s: float, cx: float, cy: float, yaw: fl
     ``(cx, cy)``: ego box centre [m], ``yaw`` [rad]; ``s``: the ego's
     centerline arc length (to window the boundary search).
     """
-    corners = _corners_np(np.array([cx]), np.array([cy]), np.array([yaw]), length, width)[0]
+    corners = box_corners([cx], [cy], [yaw], length, width)[0]
     return float(route.outside(corners, s).max())
 
 
