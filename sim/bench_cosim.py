@@ -43,7 +43,7 @@ def bench_cosim(planner: Any, steps: int = 500, n_vehicles: int = 50, record_cos
     """
     import torch
 
-    from sim.cli_episode import NetPlanner
+    from sim.planners import NetPlanner
     from sim.loop import run_episode
 
     if quick:

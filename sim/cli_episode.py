@@ -14,51 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from sim.errors import SimError
+from sim.evaluate import SUITES
+from sim.planners import PLANNERS, make_planner
 
 DEFAULT_RUNS = Path("runs")
-SUITES = ("paper",)
-
-
-class OptimizerPlanner:
-    """The ``optimizer`` planner: Newton on the control sequence, warm-started from the network's plan."""
-
-    def __init__(self, net: Any | None, cfg):
-        from planner.optimize import ControlOptimizer
-
-        self.net = net
-        self.cfg = cfg
-        self.opt = ControlOptimizer(cfg)
-
-    def plan(self, scene):
-        init = self.net.plan(scene) if self.net is not None else None
-        return self.opt.plan(scene, init=init)
-
-
-class NetPlanner:
-    """The ``rnn`` planner: the network's fastest ``plan`` (TorchScript-frozen where available)."""
-
-    def __init__(self, net: Any):
-        self.net = net
-        self.cfg = net.cfg
-        self._plan = net.compiled() if hasattr(net, "compiled") else net.plan
-
-    def plan(self, scene):
-        return self._plan(scene)
-
-
-def make_planner(kind: str, checkpoint: str | None = None) -> Any:
-    """``rnn``: the network from ``checkpoint`` (None: the shipped model); ``optimizer``: see :class:`OptimizerPlanner`."""
-    from planner.checkpoint import CheckpointError, load_planner
-
-    try:
-        net = load_planner(checkpoint)
-    except CheckpointError as e:
-        raise SimError(str(e)) from None
-    if kind == "rnn":
-        return NetPlanner(net)
-    if kind == "optimizer":
-        return OptimizerPlanner(net, net.cfg)
-    raise SimError(f"unknown planner {kind!r}; expected rnn or optimizer")
 
 
 def run_one(scenario: Any, planner: Any, out: Path, *, gui: bool = False, seed: int = 0,
@@ -114,135 +73,51 @@ def cmd_episode(args: argparse.Namespace) -> int:
     return 0
 
 
-def evaluate_suite(suite: str, planner: Any, out: Path, *, seed: int = 0, planner_name: str = "rnn",
-                   checkpoint: str | None = None) -> dict:
-    """Run every scenario of ``suite`` into ``out/<name>/``; writes summary.json and paper_suite.png."""
-    import torch
-
-    from sim.plot import plot_suite
-    from sim.record import atomic_dir, load_record, save_episode, write_json
-    from sim.loop import run_episode
-    from sim.scenario import PAPER_SUITE, load_scenario
-
-    if suite not in SUITES:
-        raise SimError(f"unknown suite {suite!r}; known: {', '.join(SUITES)}")
-    names = PAPER_SUITE
-    scenarios = [load_scenario(n) for n in names]  # validate all before running any
-    summary: dict = {"suite": suite, "planner": planner_name, "checkpoint": checkpoint, "seed": seed,
-                     "scenarios": {}}
-    with atomic_dir(out) as tmp:
-        panels = []
-        for sc in scenarios:
-            d = tmp / sc.name
-            d.mkdir()
-            torch.manual_seed(seed)
-            rec = run_episode(sc, planner, seed=seed, fcd_file=d / "fcd.xml")
-            m = save_episode(rec, d, extra_config={"planner": planner_name, "checkpoint": checkpoint})
-            summary["scenarios"][sc.name] = {k: m[k] for k in (
-                "passed", "collision", "offroad", "reason", "steps", "plan_ms_p50", "cte_mean", "min_clearance",
-                "final_speed", "reversed")}
-            rows, meta, plans = load_record(d)
-            panels.append((rows, meta, plans, m))
-        summary["passed"] = sum(v["passed"] for v in summary["scenarios"].values())
-        summary["total"] = len(names)
-        summary["figure"] = "paper_suite.png"
-        write_json(tmp / "summary.json", summary)
-        plot_suite(panels, tmp / "paper_suite.png")
-    return summary
-
-
-def evaluate_random(nets: list[str], episodes: int, seed: int, planners: list[str], out: Path, rc, *,
-                    checkpoint: str | None = None, log=print) -> dict:
-    """``episodes`` random episodes per network per planner into ``out/<planner>/<net>/<i>/``.
-
-    Episode ``i`` on a network uses seed ``seed * 1000 + i`` (the same start,
-    route and traffic for every planner). Writes ``out/summary.json``:
-    ``planners.<name>.success_rate`` overall, ``per_network`` rates, end
-    reasons, and the failed episodes' folders. An episode whose setup fails
-    (SUMO cannot insert a vehicle) counts as ``setup_error``, not as a
-    planner failure, and is left out of the rates.
-    """
-    from collections import Counter
-
-    from sim.random_episode import random_scenario
-    from sim.record import atomic_dir, write_json
-    from sim.scenes import check_network_path
-
-    if episodes <= 0:
-        raise SimError(f"--episodes must be > 0, got {episodes}")
-    for n in nets:
-        check_network_path(n)  # every network is valid before anything runs
-    made = {p: make_planner(p, checkpoint) for p in planners}
-    stems = [Path(n).name.split(".")[0] for n in nets]
-    if len(set(stems)) < len(stems):
-        stems = [f"{i}-{s}" for i, s in enumerate(stems)]
-    summary: dict = {"networks": dict(zip(stems, nets)), "episodes_per_network": episodes, "seed": seed,
-                     "time_limit": rc.time_limit, "vd_cap": rc.vd_cap, "warmup": rc.warmup, "planners": {}}
-    with atomic_dir(out) as tmp:
-        for pname, planner in made.items():
-            per: dict = {}
-            for net, stem in zip(nets, stems):
-                reasons, failed, ok, ran, setup = Counter(), [], 0, 0, 0
-                for i in range(episodes):
-                    ep_seed = seed * 1000 + i
-                    d = tmp / pname / stem / f"{i:03d}"
-                    d.parent.mkdir(parents=True, exist_ok=True)
-                    try:
-                        sc = random_scenario(net, ep_seed, planner.cfg, rc)
-                        m = run_one(sc, planner, d, seed=ep_seed, planner_name=pname, checkpoint=checkpoint,
-                                    plot=False, drop_uninsertable=True)
-                    except SimError as e:
-                        setup += 1
-                        reasons["setup_error"] += 1
-                        failed.append({"episode": i, "reason": f"setup_error: {e}"})
-                        continue
-                    except Exception as e:  # a bug must not cost the other episodes: counted as a failure
-                        ran += 1
-                        reasons["crash"] += 1
-                        failed.append({"episode": i, "reason": f"crash: {type(e).__name__}: {e}"})
-                        continue
-                    ran += 1
-                    ok += int(m["passed"])
-                    reasons[m["reason"]] += 1
-                    if not m["passed"]:
-                        failed.append({"episode": i, "dir": str(Path(pname) / stem / f"{i:03d}"),
-                                       "reason": m["reason"]})
-                per[stem] = {"success_rate": ok / ran if ran else None, "episodes": ran, "successes": ok,
-                             "setup_errors": setup, "reasons": dict(reasons), "failures": failed}
-                log(f"{pname:9s} {stem:20s} {ok}/{ran} = {100 * ok / max(ran, 1):.0f}% "
-                    f"({', '.join(f'{k} {v}' for k, v in sorted(reasons.items()))})")
-            total_ok = sum(v["successes"] for v in per.values())
-            total = sum(v["episodes"] for v in per.values())
-            summary["planners"][pname] = {"success_rate": total_ok / total if total else None, "episodes": total,
-                                          "successes": total_ok, "per_network": per}
-            log(f"{pname:9s} {'all':20s} {total_ok}/{total} = {100 * total_ok / max(total, 1):.0f}%")
-        write_json(tmp / "summary.json", summary)
-    return summary
+def _names(items: list[str]) -> list[str]:
+    return [p for item in items for p in item.split(",") if p.strip()]
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    import torch
+    from sim.evaluate import BatchOptions, evaluate, random_specs, suite_specs
+    from sim.planners import ABLATIONS, parse_name
 
-    torch.set_num_threads(1)
+    planners = _names(args.planners) or ["rnn"]
+    for abl in _names(args.ablations):
+        if abl not in ABLATIONS:
+            raise SimError(f"unknown ablation {abl!r}; known: {', '.join(ABLATIONS)}")
+        # an ablation changes the cost a planner plans with: not SUMO's driver
+        planners += [f"{p}[{abl}]" for p in list(planners) if parse_name(p.partition("@")[0])[0] != "sumo"
+                     and "[" not in p]
+    variants = {}
+    for v in args.variant:
+        label, sep, path = v.partition("=")
+        if not sep or not label or not path:
+            raise SimError(f"--variant {v!r}: expected LABEL=CHECKPOINT")
+        if not Path(path).is_file():
+            raise SimError(f"--variant {label}: checkpoint not found: {path}")
+        variants[label] = path
+        planners.append(f"rnn@{label}")
+    random_config(args)  # range checks
+    specs = []
+    if args.suite or not args.net:
+        specs += suite_specs(args.suite or "paper", args.seed)
     if args.net:
-        planners = [p for item in args.planners for p in item.split(",") if p] or [args.planner]
-        for p in planners:
-            if p not in ("rnn", "optimizer"):
-                raise SimError(f"unknown planner {p!r}; expected rnn or optimizer")
-        out = Path(args.out) if args.out else DEFAULT_RUNS / "random-eval"
-        evaluate_random(args.net, args.episodes, args.seed, planners, out, random_config(args),
-                        checkpoint=args.checkpoint)
-        print(f"-> {out / 'summary.json'}")
-        return 0
-    if args.suite not in SUITES:
-        raise SimError(f"unknown suite {args.suite!r}; known: {', '.join(SUITES)}")
-    planner = make_planner(args.planner, args.checkpoint)
-    out = Path(args.out) if args.out else DEFAULT_RUNS / f"suite-{args.suite}-{args.planner}"
-    s = evaluate_suite(args.suite, planner, out, seed=args.seed, planner_name=args.planner,
-                       checkpoint=args.checkpoint)
-    for name, r in s["scenarios"].items():
-        print(f"{'PASS' if r['passed'] else 'FAIL'}  {name:30s} {r['reason']}")
-    print(f"{s['passed']}/{s['total']} passed -> {out}")
+        specs += random_specs(args.net, args.episodes, args.seed)
+    options = BatchOptions(checkpoint=args.checkpoint, variants=variants, time_limit=args.time_limit,
+                           vd_cap=args.vd_cap, warmup=args.warmup)
+    out = Path(args.out) if args.out else DEFAULT_RUNS / "evaluate"
+    s = evaluate(specs, planners, out, options, workers=args.workers, resume=args.resume,
+                 overwrite=args.overwrite, executor=args.executor, address=args.address)
+    for name, r in s["planners"].items():
+        rate = r.get("success_rate")
+        score = r.get("score")
+        print(f"{name:24s} {r.get('successes', 0)}/{r['episodes']} success"
+              f" ({'-' if rate is None else f'{100 * rate:.0f}%'}), score {'-' if score is None else f'{score:.1f}'}")
+    for group, per in s.get("groups", {}).items():
+        for name, r in per.items():
+            rate = r.get("success_rate")
+            print(f"  {group:20s} {name:24s} {'-' if rate is None else f'{100 * rate:.0f}%'} of {r['episodes']}")
+    print(f"-> {out / 'summary.json'}, {out / 'report.html'}")
     return 0
 
 
@@ -255,27 +130,40 @@ def register(subparsers) -> None:
     p.add_argument("--net", default=None, metavar="PATH",
                    help="instead of --scenario: a random episode on this .net.xml (start, route, traffic from --seed)")
     _random_args(p)
-    p.add_argument("--planner", choices=("rnn", "optimizer"), default="rnn",
-                   help="rnn: the network; optimizer: Newton on the controls, warm-started by the network")
+    p.add_argument("--planner", choices=PLANNERS, default="rnn",
+                   help="rnn: the network; rnn+opt / optimizer: L-BFGS on its controls; lattice: sampling "
+                        "baseline; sumo: SUMO's own driver")
     p.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
     p.add_argument("--out", default=None, help="run folder (default: runs/<scenario>-<planner>)")
     p.add_argument("--gui", action="store_true", help="watch in sumo-gui (via traci; slower)")
     p.add_argument("--seed", type=int, default=0, help="SUMO and torch seed")
     p.set_defaults(func=cmd_episode)
 
-    e = subparsers.add_parser("evaluate", help="run a scenario suite and write a summary and figure",
-                              description="Run every scenario of a suite: DIR/<scenario>/..., DIR/summary.json, "
-                                          "DIR/paper_suite.png.")
-    e.add_argument("--suite", default="paper", choices=SUITES, help="scenario suite")
-    e.add_argument("--planner", choices=("rnn", "optimizer"), default="rnn", help="planner (see episode)")
-    e.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
-    e.add_argument("--out", default=None, help="output folder (default: runs/suite-<suite>-<planner>)")
-    e.add_argument("--seed", type=int, default=0, help="SUMO and torch seed")
+    e = subparsers.add_parser("evaluate", help="run episodes x planners in parallel; write the report",
+                              description="Run the paper suite and/or random episodes on networks for every "
+                                          "planner: DIR/episodes/<planner>/<group>/<episode>/, DIR/summary.json, "
+                                          "DIR/episodes.csv, DIR/report.md, DIR/report.html.")
+    e.add_argument("--suite", default=None, choices=SUITES,
+                   help="scenario suite (default: paper, unless --net is given)")
     e.add_argument("--net", action="append", default=[], metavar="PATH",
-                   help="instead of --suite: random episodes on these networks (repeatable)")
+                   help="random episodes on this .net.xml (repeatable)")
     e.add_argument("--episodes", type=int, default=50, help="random episodes per network (with --net)")
     e.add_argument("--planners", action="append", default=[], metavar="NAME[,NAME]",
-                   help="planners compared on the same random episodes (with --net; default: --planner)")
+                   help=f"planners on the same episodes: {', '.join(PLANNERS)} (default rnn)")
+    e.add_argument("--ablations", action="append", default=[], metavar="NAME[,NAME]",
+                   help="also run every planner (but sumo) with this cost change: midpoint_cte, exact_cte, "
+                        "no_t_weight, paper_cost")
+    e.add_argument("--variant", action="append", default=[], metavar="LABEL=CHECKPOINT",
+                   help="also run the rnn planner with this checkpoint, as planner rnn@LABEL (repeatable)")
+    e.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
+    e.add_argument("--workers", type=int, default=1, help="parallel SUMO processes (local executor)")
+    e.add_argument("--executor", default="local", choices=("local", "ray"),
+                   help="local processes, or Ray tasks (pip install 'rnnplan[ray]')")
+    e.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
+    e.add_argument("--out", default=None, help="output folder (default: runs/evaluate)")
+    e.add_argument("--resume", action="store_true", help="continue the batch in --out where it stopped")
+    e.add_argument("--overwrite", action="store_true", help="delete --out's earlier results first")
+    e.add_argument("--seed", type=int, default=0, help="suite seed; random episode i uses seed*1000+i")
     _random_args(e)
     e.set_defaults(func=cmd_evaluate)
 

@@ -44,6 +44,8 @@ OFFROAD_TOL = 0.3  # [m] a footprint corner this far outside a boundary is off-r
 EGO = "ego"
 STOP_STATES = set("ryu")  # SUMO link states that mean stop: red, yellow, red-yellow
 EGO_TYPE, FROZEN_TYPE = "rnnplan_ego", "rnnplan_frozen"
+# SUMO drives the ego itself (the ``sumo`` baseline): IDM car following; LC2013 is SUMO's default lane changer
+SUMO_DRIVER_OPTIONS = ("--default.carfollowmodel", "IDM")
 
 
 # ---- SUMO pose conversions ---------------------------------------------------------
@@ -131,6 +133,11 @@ COLUMNS = ("step", "t", "x", "y", "yaw", "v", "a", "u", "accel", "steer", "vd", 
            "cost_total", "cost_cte", "cost_he", "cost_ve", "cost_col", "cost_bnd")
 
 
+# the columns a step without a plan (the last one, or SUMO's driver) leaves NaN
+PLAN_COLUMNS = ("a", "u", "accel", "steer", "plan_ms", "cost_total", "cost_cte", "cost_he", "cost_ve", "cost_col",
+                "cost_bnd")
+
+
 @dataclass
 class EpisodeRecord:
     """Everything an episode produced; :mod:`sim.record` writes it to files.
@@ -148,8 +155,12 @@ class EpisodeRecord:
         return {c: np.array([r[c] for r in self.rows]) for c in COLUMNS}
 
 
-def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net, drop_uninsertable: bool = False) -> np.ndarray:
+def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net, drop_uninsertable: bool = False,
+                sumo_driver: bool = False) -> np.ndarray:
     """Add the ego and the frozen vehicles, set the signals; returns frozen boxes ``(N, 5)``.
+
+    ``sumo_driver``: the ego departs at ``v0`` on its lane and SUMO drives it
+    (see :data:`SUMO_DRIVER_OPTIONS`); otherwise SUMO never moves it itself.
 
     ``drop_uninsertable``: frozen vehicles SUMO refuses to insert (e.g. warm-up
     traffic standing closer than SUMO's insertion gap) are left out instead of
@@ -159,7 +170,12 @@ def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net, drop_uninsertab
     api.vehicletype.copy("DEFAULT_VEHTYPE", EGO_TYPE)
     api.vehicletype.setLength(EGO_TYPE, veh.length)
     api.vehicletype.setWidth(EGO_TYPE, veh.width)
-    api.vehicletype.setMinGap(EGO_TYPE, 0.0)
+    api.vehicletype.setMinGap(EGO_TYPE, 0.0 if not sumo_driver else 2.0)
+    if sumo_driver:  # the same limits as our dynamics, speed exactly vd
+        api.vehicletype.setAccel(EGO_TYPE, cfg.dynamics.max_accel)
+        api.vehicletype.setDecel(EGO_TYPE, cfg.dynamics.max_accel)
+        api.vehicletype.setSpeedFactor(EGO_TYPE, 1.0)
+        api.vehicletype.setSpeedDeviation(EGO_TYPE, 0.0)
     # one vehicle type per distinct frozen-vehicle size (not vehicle.setLength, which makes
     # per-vehicle types that an FCD replay cannot resolve)
     sizes = sorted({(o.length, o.width) for o in sc.objects})
@@ -178,7 +194,7 @@ def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net, drop_uninsertab
     depart = min(net.sumo_lane_pos(sc.route[0], sc.ego_lane, min(front, lane_len)),
                  net.edge(sc.route[0]).getLanes()[sc.ego_lane].getLength())
     api.vehicle.add(EGO, "ego_route", typeID=EGO_TYPE, depart="now", departLane=str(sc.ego_lane),
-                    departPos=f"{depart:.3f}", departSpeed="0")
+                    departPos=f"{depart:.3f}", departSpeed=f"{max(sc.v0, 0.0):.3f}" if sumo_driver else "0")
     for i, o in enumerate(sc.objects):
         vid = f"obj{i}"
         api.route.add(f"route_{vid}", [o.edge])
@@ -201,8 +217,13 @@ def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net, drop_uninsertab
     if missing:
         raise SimError(f"scenario {sc.name}: SUMO could not insert {', '.join(missing)} "
                        f"(overlapping vehicles or a position past the lane end?)")
-    api.vehicle.setSpeedMode(EGO, 0)
-    api.vehicle.setLaneChangeMode(EGO, 0)
+    if sumo_driver:
+        # SUMO's own driver: IDM (the --default.carfollowmodel option) with LC2013, aiming at vd
+        api.vehicle.setMaxSpeed(EGO, max(sc.vd, 0.1))
+        api.vehicle.setSpeed(EGO, -1)
+    else:
+        api.vehicle.setSpeedMode(EGO, 0)
+        api.vehicle.setLaneChangeMode(EGO, 0)
     boxes = []
     for i, o in enumerate(sc.objects):
         vid = f"obj{i}"
@@ -232,12 +253,15 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
     """
     cfg = cfg if cfg is not None else getattr(planner, "cfg", None) or PlannerConfig()
     veh, dyn = cfg.vehicle, cfg.dynamics
+    # the sumo baseline: SUMO's driver moves the ego, we only observe, check and record
+    sumo_driver = bool(getattr(planner, "drives_itself", False))
     net = load_network(sc.network)
     route = net.route(sc.route, sc.target_lane)
     dt = sc.step_length
-    api = sumo.start(sc.network, gui=gui, step_length=dt, fcd_file=fcd_file, seed=seed)
+    api = sumo.start(sc.network, gui=gui, step_length=dt, fcd_file=fcd_file, seed=seed,
+                     extra=SUMO_DRIVER_OPTIONS if sumo_driver else ())
     try:
-        boxes = _setup_sumo(api, sc, cfg, net, drop_uninsertable)
+        boxes = _setup_sumo(api, sc, cfg, net, drop_uninsertable, sumo_driver)
         if gui:
             try:  # follow the ego in sumo-gui's main view
                 api.gui.trackVehicle("View #0", EGO)
@@ -249,6 +273,8 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
 
         p0, lane_yaw = net.lane_point(sc.route[0], sc.ego_lane, sc.ego_pos, sc.ego_lateral)
         state = torch.tensor([p0[0], p0[1], lane_yaw + math.radians(sc.h0_deg), sc.v0], dtype=torch.float64)
+        if sumo_driver:  # SUMO inserts on the lane: no lateral or heading offset, no reversing start
+            state = _sumo_state(api, veh)
         rec = EpisodeRecord()
         objects_meta = []
         for (cx, cy, yaw, length, width) in boxes:
@@ -279,9 +305,18 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
             piece = route.piece_at(s_prev)
             tic = time.perf_counter()
             try:
-                api.vehicle.moveToXY(EGO, piece.edge_id, piece.index, xf, yf, ang, keepRoute=2)
-                api.simulationStep()
-                api.vehicle.setPreviousSpeed(EGO, abs(v))
+                if sumo_driver:
+                    if k > 0:
+                        api.simulationStep()
+                    if EGO not in api.vehicle.getIDList():  # SUMO's driver arrived at its route's end
+                        reason = "route_end"
+                        break
+                    state = _sumo_state(api, veh)
+                    x, y, yaw, v = (float(z) for z in state)
+                else:
+                    api.vehicle.moveToXY(EGO, piece.edge_id, piece.index, xf, yf, ang, keepRoute=2)
+                    api.simulationStep()
+                    api.vehicle.setPreviousSpeed(EGO, abs(v))
             except Exception as e:  # the ego left SUMO (e.g. reached its route's end)
                 reason = f"sumo_error: {' '.join(str(e).split())}"
                 break
@@ -319,12 +354,16 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
             elif k >= limit_steps or (max_steps is not None and k >= max_steps):
                 end = "time_limit"
             if end is not None:
-                row.update({c: math.nan for c in ("a", "u", "accel", "steer", "plan_ms", "cost_total", "cost_cte",
-                                                  "cost_he", "cost_ve", "cost_col", "cost_bnd")})
+                row.update(dict.fromkeys(PLAN_COLUMNS, math.nan))
                 rec.rows.append(row)
                 reason = end
                 break
 
+            if sumo_driver:
+                row.update(dict.fromkeys(PLAN_COLUMNS, math.nan))
+                rec.rows.append(row)
+                k += 1
+                continue
             tic = time.perf_counter()
             controls = planner.plan(obs.scene) if planner is not None else None
             plan_ms = (time.perf_counter() - tic) * 1e3
@@ -356,6 +395,13 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
         return rec
     finally:
         sumo.close(api)
+
+
+def _sumo_state(api: Any, veh) -> torch.Tensor:
+    """The ego's rear-axle state ``[x, y, yaw, v]`` as SUMO's driver left it."""
+    xf, yf = api.vehicle.getPosition(EGO)
+    x, y, yaw = from_sumo_pose(xf, yf, api.vehicle.getAngle(EGO), veh.front_offset)
+    return torch.tensor([x, y, yaw, api.vehicle.getSpeed(EGO)], dtype=torch.float64)
 
 
 def _red_stop(api: Any, route: RouteGeometry, s: float, front_offset: float):

@@ -31,7 +31,7 @@ from typing import Iterator
 
 import numpy as np
 
-from sim import criteria
+from sim import criteria, metrics
 from sim.loop import COLUMNS, EpisodeRecord
 
 STRING_COLUMNS = ("lane",)
@@ -68,20 +68,25 @@ def _pct(a: np.ndarray, q: float) -> float | None:
 def compute_metrics(rows: dict[str, np.ndarray], meta: dict) -> dict:
     """Episode metrics from the record columns and metadata (pure).
 
-    Keys: passed, collision, offroad, reason, steps, duration_s, distance_m,
-    plan_ms_p50/p95/max, observe_ms_p50, sumo_step_ms_p50, cte_mean/p95 [m],
-    heading_err_mean/p95 [deg], speed_err_mean [m/s], min_clearance [m],
-    reversed, sumo_collision_steps, cost_mean, criteria (per-criterion checks).
+    Keys: passed (and its alias success), collision, offroad, reason, steps,
+    duration_s, distance_m, plan_ms_p50/p95/max, observe_ms_p50,
+    sumo_step_ms_p50, cte_mean/p95 [m], heading_err_mean/p95 [deg],
+    speed_err_mean [m/s], min_clearance [m], reversed, sumo_collision_steps,
+    cost_mean (median of the plans' costs), criteria (per-criterion checks),
+    and :func:`sim.metrics.episode_metrics`: score (0..100, nuPlan-style),
+    score_multipliers, score_terms, progress_m, progress_ref_m [m],
+    progress_ratio, min_ttc_s [s], backward_1s_max_m [m], comfort, jerk_p95
+    [m/s^3], speed_over_limit_mean [m/s], collisions_per_km, executed_cost,
+    executed_cost_terms.
     """
     t = np.asarray(rows["t"], dtype=float)
     cte = np.abs(np.asarray(rows["lateral"], dtype=float))
     he = np.degrees(np.abs(np.asarray(rows["heading_err"], dtype=float)))
     v = np.asarray(rows["v"], dtype=float)
     vd = np.asarray(rows["vd"], dtype=float)
-    xy = np.stack((np.asarray(rows["x"], float), np.asarray(rows["y"], float)), -1)
     crit = criteria.evaluate_all(rows, meta, meta["scenario"]["criterion"])
     clear = np.asarray(rows["clearance"], dtype=float)
-    return {
+    out = {
         "scenario": meta["scenario"]["name"],
         "passed": bool(crit["passed"]),
         "collision": bool(np.any(np.asarray(rows["collision"], bool))),
@@ -89,7 +94,7 @@ def compute_metrics(rows: dict[str, np.ndarray], meta: dict) -> dict:
         "reason": meta.get("reason"),
         "steps": int(len(t)),
         "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
-        "distance_m": float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(t) > 1 else 0.0,
+        "distance_m": metrics.path_length(rows),
         "plan_ms_p50": _pct(rows["plan_ms"], 50), "plan_ms_p95": _pct(rows["plan_ms"], 95),
         "plan_ms_max": _pct(rows["plan_ms"], 100),
         "observe_ms_p50": _pct(rows["observe_ms"], 50), "sumo_step_ms_p50": _pct(rows["sumo_ms"], 50),
@@ -104,6 +109,9 @@ def compute_metrics(rows: dict[str, np.ndarray], meta: dict) -> dict:
         else None,
         "criteria": crit["criteria"],
     }
+    out["success"] = out["passed"]
+    out.update(metrics.episode_metrics(rows, meta))
+    return out
 
 
 def write_csv(path: Path, rec: EpisodeRecord) -> None:

@@ -149,7 +149,8 @@ def test_osm_converts_to_a_drivable_network(tmp_path):
 
 
 def test_random_episode_runs_end_to_end(tmp_path):
-    from sim.cli_episode import make_planner, run_one
+    from sim.cli_episode import run_one
+    from sim.planners import make_planner
     from sim.random_episode import RandomEpisodeConfig, random_scenario
 
     planner = make_planner("rnn")

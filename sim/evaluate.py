@@ -1,0 +1,316 @@
+"""Batch evaluation: many episodes x planners, in parallel, resumable; the report from the records.
+
+A batch is a list of :class:`EpisodeSpec` (the paper suite's scenarios and/or
+random episodes on networks) times a list of planner names
+(:mod:`sim.planners`). Every (episode, planner) pair is one *task*; a task
+runs in a worker process (``spawn``: libsumo allows one simulation per
+process) or as a Ray task, into a private temporary folder, and returns the
+folder's files as bytes. Only the driver writes ``DIR``, and each episode
+folder appears atomically (``sim.record.atomic_dir``), so a killed batch
+leaves only whole episodes behind:
+
+    DIR/batch.json                                 the batch (specs, planners, options), written first
+    DIR/episodes/<planner>/<group>/<name>/         a finished episode (sim.record) or error.json only
+    DIR/summary.json, episodes.csv, report.md, report.html, figures/   (sim.report.build_report)
+
+``--resume`` re-reads ``batch.json`` (the command line must describe the
+same batch) and runs only the tasks without a folder, so no episode is lost
+or counted twice. A failing task (SUMO cannot set the episode up, a planner
+raises) becomes an ``error.json`` with its reason, and the batch goes on.
+
+Every random episode of a network uses the seed ``seed * 1000 + i`` for its
+start, route, warm-up traffic and SUMO, the same for every planner; a task's
+result does not depend on the worker or executor that ran it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import tempfile
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+from sim.errors import SimError
+
+SUITES = ("paper",)
+EXECUTORS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One episode of a batch: a shipped/own scenario (``scenario``) or a random one (``net`` + ``seed``)."""
+
+    group: str                  # "paper" or the network's stem
+    name: str                   # scenario name or the episode's 3-digit index
+    seed: int
+    scenario: str | None = None
+    net: str | None = None
+
+    @property
+    def id(self) -> str:
+        return f"{self.group}/{self.name}"
+
+
+@dataclass(frozen=True)
+class BatchOptions:
+    checkpoint: str | None = None          # the network of rnn, rnn+opt, optimizer (None: shipped)
+    variants: dict = field(default_factory=dict)  # label -> checkpoint, planners "rnn@label"
+    time_limit: float = 30.0               # random episodes [s]
+    vd_cap: float = 15.0                   # random episodes [m/s]
+    warmup: float = 60.0                   # random episodes [s]
+
+
+def suite_specs(suite: str, seed: int = 0) -> list[EpisodeSpec]:
+    from sim.scenario import PAPER_SUITE, load_scenario
+
+    if suite not in SUITES:
+        raise SimError(f"unknown suite {suite!r}; known: {', '.join(SUITES)}")
+    for n in PAPER_SUITE:
+        load_scenario(n)  # every scenario is valid before anything runs
+    return [EpisodeSpec(group=suite, name=n, seed=seed, scenario=n) for n in PAPER_SUITE]
+
+
+def random_specs(nets: list[str], episodes: int, seed: int) -> list[EpisodeSpec]:
+    from sim.scenes import check_network_path
+
+    if episodes <= 0:
+        raise SimError(f"--episodes must be > 0, got {episodes}")
+    for n in nets:
+        check_network_path(n)  # every network is valid before anything runs
+    stems = [Path(n).name.split(".")[0] for n in nets]
+    if len(set(stems)) < len(stems):
+        stems = [f"{i}-{s}" for i, s in enumerate(stems)]
+    return [EpisodeSpec(group=stem, name=f"{i:03d}", seed=seed * 1000 + i, net=str(net))
+            for net, stem in zip(nets, stems) for i in range(episodes)]
+
+
+# ---- one task (runs in a worker) ------------------------------------------------------
+_PLANNERS: dict[tuple, Any] = {}  # per worker process: building a planner (TorchScript) takes ~0.1 s
+
+
+def _planner(name: str, options: BatchOptions) -> Any:
+    from sim.planners import make_planner
+
+    base, _, label = name.partition("@")
+    ckpt = options.checkpoint
+    if label:
+        if label not in options.variants:
+            raise SimError(f"planner {name!r}: no --variant {label}=CHECKPOINT given")
+        ckpt = options.variants[label]
+    key = (name, ckpt)
+    if key not in _PLANNERS:
+        _PLANNERS[key] = make_planner(base, ckpt)
+    p = _PLANNERS[key]
+    if hasattr(p, "_prev"):
+        p._prev = None  # warm starts never leak from one episode into the next
+    return p
+
+
+def run_task(spec: EpisodeSpec, planner_name: str, options: BatchOptions) -> dict:
+    """Run one (episode, planner) task; ``{"files": {name: bytes}, "error": None | {...}}``.
+
+    Never raises: a failure is returned as ``error`` (``kind`` setup_error
+    for SimError, crash otherwise, with the traceback).
+    """
+    import torch
+
+    from sim.loop import run_episode
+    from sim.record import save_episode
+
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory(prefix="rnnplan-task-") as tmp:
+        d = Path(tmp)
+        try:
+            planner = _planner(planner_name, options)
+            if spec.net is not None:
+                from sim.random_episode import RandomEpisodeConfig, random_scenario
+
+                rc = RandomEpisodeConfig(time_limit=options.time_limit, vd_cap=options.vd_cap,
+                                         warmup=options.warmup)
+                sc = random_scenario(spec.net, spec.seed, planner.cfg, rc)
+            else:
+                from sim.scenario import load_scenario
+
+                sc = load_scenario(spec.scenario)
+            torch.manual_seed(spec.seed)
+            rec = run_episode(sc, planner, seed=spec.seed, fcd_file=d / "fcd.xml", plans_every=0.0,
+                              drop_uninsertable=spec.net is not None)
+            save_episode(rec, d, extra_config={"planner": planner_name, "checkpoint": options.checkpoint,
+                                               "episode": dataclasses.asdict(spec)}, plot=False)
+            error = None
+        except SimError as e:
+            error = {"kind": "setup_error", "reason": str(e)}
+        except Exception as e:  # a bug must not cost the other episodes
+            error = {"kind": "crash", "reason": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
+        if error is not None:
+            for f in d.iterdir():
+                f.unlink()
+            error.update({"planner": planner_name, "episode": dataclasses.asdict(spec)})
+            (d / "error.json").write_text(json.dumps(error, indent=2) + "\n")
+        return {"files": {f.name: f.read_bytes() for f in d.iterdir() if f.is_file()}, "error": error}
+
+
+# ---- the batch ------------------------------------------------------------------------
+def episode_dir(out: Path, planner_name: str, spec: EpisodeSpec) -> Path:
+    return Path(out) / "episodes" / planner_name / spec.group / spec.name
+
+
+def is_done(d: Path) -> bool:
+    return (d / "metrics.json").is_file() or (d / "error.json").is_file()
+
+
+def _batch_doc(specs: list[EpisodeSpec], planners: list[str], options: BatchOptions) -> dict:
+    return {"planners": list(planners), "episodes": [{**dataclasses.asdict(s), "id": s.id} for s in specs],
+            "options": dataclasses.asdict(options)}
+
+
+def _prepare(out: Path, doc: dict, resume: bool, overwrite: bool) -> None:
+    from sim.record import write_json
+
+    batch = out / "batch.json"
+    if out.exists() and any(out.iterdir()):
+        if overwrite:
+            shutil.rmtree(out)
+        elif not resume:
+            raise SimError(f"{out} already holds results: add --resume to continue that batch, "
+                           f"--overwrite to start again, or choose another --out")
+        elif not batch.is_file():
+            raise SimError(f"{out}: nothing to resume (no batch.json)")
+        else:
+            try:
+                old = json.loads(batch.read_text())
+            except json.JSONDecodeError as e:
+                raise SimError(f"{batch}: not valid JSON ({e})") from None
+            if old != json.loads(json.dumps(doc)):
+                raise SimError(f"{out}: --resume needs the same batch as batch.json "
+                               f"(episodes, planners and options differ)")
+            for stale in out.glob("episodes/*/*/.*.tmp"):  # a task killed while being written
+                shutil.rmtree(stale, ignore_errors=True)
+            return
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / ".batch.json.tmp"
+    write_json(tmp, doc)
+    tmp.replace(batch)
+
+
+def _write_result(d: Path, result: dict) -> None:
+    from sim.record import atomic_dir
+
+    with atomic_dir(d) as tmp:
+        for name, data in result["files"].items():
+            (tmp / name).write_bytes(data)
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def _local_results(tasks: list[tuple[EpisodeSpec, str]], options: BatchOptions, workers: int) -> Iterable:
+    """Yield ``(task, result)`` as they finish; ``workers`` spawned processes (1: in this process)."""
+    if workers <= 1:
+        for t in tasks:
+            yield t, run_task(t[0], t[1], options)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                             initializer=_init_worker) as pool:
+        futures = {pool.submit(run_task, s, p, options): (s, p) for s, p in tasks}
+        for fut in as_completed(futures):
+            task = futures[fut]
+            try:
+                result = fut.result()
+            except Exception as e:  # the worker process itself died (e.g. SUMO crashed it)
+                result = _crash_result(task, f"worker died: {type(e).__name__}: {e}")
+            yield task, result
+
+
+def _crash_result(task: tuple[EpisodeSpec, str], reason: str) -> dict:
+    spec, planner_name = task
+    err = {"kind": "crash", "reason": reason, "planner": planner_name, "episode": dataclasses.asdict(spec)}
+    return {"files": {"error.json": (json.dumps(err, indent=2) + "\n").encode()}, "error": err}
+
+
+def _ray_results(tasks: list[tuple[EpisodeSpec, str]], options: BatchOptions, address: str | None) -> Iterable:
+    """Yield ``(task, result)`` from Ray tasks (``address``: a running cluster; None: a local Ray)."""
+    try:
+        import ray
+    except ImportError:
+        raise SimError("--executor ray needs Ray: pip install 'rnnplan[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        try:
+            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        except Exception as e:
+            raise SimError(f"cannot connect to Ray at {address or 'a new local instance'}: {e}") from None
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
+        refs = {remote.remote(s, p, options): (s, p) for s, p in tasks}
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            task = refs[done[0]]
+            try:
+                result = ray.get(done[0])
+            except Exception as e:  # the Ray worker died
+                result = _crash_result(task, f"ray task failed: {type(e).__name__}: {e}")
+            yield task, result
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def evaluate(specs: list[EpisodeSpec], planners: list[str], out: str | Path, options: BatchOptions = BatchOptions(),
+             *, workers: int = 1, resume: bool = False, overwrite: bool = False, executor: str = "local",
+             address: str | None = None, progress: bool = True, log: Callable[[str], None] = print) -> dict:
+    """Run every (episode, planner) task not yet done into ``out``; returns the report's summary."""
+    from sim.planners import parse_name
+    from sim.report import build_report
+
+    if not specs:
+        raise SimError("no episodes to evaluate")
+    if not planners:
+        raise SimError("no planners given")
+    if len(set(planners)) < len(planners):
+        raise SimError(f"a planner is listed twice: {', '.join(planners)}")
+    for p in planners:
+        base, _, label = p.partition("@")
+        parse_name(base)
+        if label and label not in options.variants:
+            raise SimError(f"planner {p!r}: no --variant {label}=CHECKPOINT given")
+    if executor not in EXECUTORS:
+        raise SimError(f"unknown executor {executor!r}; expected {' or '.join(EXECUTORS)}")
+    if workers < 1:
+        raise SimError(f"--workers must be >= 1, got {workers}")
+    out = Path(out)
+    _prepare(out, _batch_doc(specs, planners, options), resume, overwrite)
+    tasks = [(s, p) for p in planners for s in specs]
+    todo = [t for t in tasks if not is_done(episode_dir(out, t[1], t[0]))]
+    if len(todo) < len(tasks):
+        log(f"resuming: {len(tasks) - len(todo)} of {len(tasks)} episodes already done")
+    results = (_ray_results(todo, options, address) if executor == "ray"
+               else _local_results(todo, options, workers))
+    bar = None
+    if progress and todo:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="ep", dynamic_ncols=True)
+    errors = 0
+    try:
+        for (spec, pname), result in results:
+            _write_result(episode_dir(out, pname, spec), result)
+            errors += result["error"] is not None
+            if bar is not None:
+                bar.set_postfix_str(f"{pname} {spec.id}" + (f", {errors} errors" if errors else ""))
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    return build_report(out)

@@ -1,0 +1,153 @@
+"""The planners a closed-loop episode can run, by name.
+
+Every planner has ``cfg`` (a :class:`planner.config.PlannerConfig`: the
+vehicle, dynamics and cost it plans with) and ``plan(scene) -> (1, T, 2)``
+controls in [-1, 1]; the loop executes the first. The ``sumo`` baseline has
+no ``plan``: ``drives_itself`` tells :func:`sim.loop.run_episode` to let
+SUMO's own driver move the ego.
+
+- ``rnn``: the network (TorchScript-frozen);
+- ``rnn+opt``: the network's plan refined by a few L-BFGS iterations on the
+  controls (:data:`RNN_OPT_ITERATIONS`);
+- ``optimizer``: the quality reference: L-BFGS on the controls run to
+  convergence every step from three starts at once (the network's plan, the
+  previous step's solution shifted by one loop step, and zeros), best kept;
+- ``lattice``: the rule-based sampling planner :class:`planner.lattice.LatticePlanner`;
+- ``sumo``: SUMO's driver (IDM car following, LC2013 lane changes, 0.1 s steps).
+
+Ablations (:data:`ABLATIONS`) change the cost a planner plans with, named as
+``planner[ablation]`` (e.g. ``lattice[midpoint_cte]``); for ``rnn`` they only
+change the recorded cost, since the network's weights carry its training
+cost — compare trained variants with ``--variant NAME=CHECKPOINT``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from typing import Any
+
+import torch
+
+from planner.config import PlannerConfig, preset
+from planner.scene import Scene
+from sim.errors import SimError
+
+PLANNERS = ("rnn", "rnn+opt", "optimizer", "lattice", "sumo")
+RNN_OPT_ITERATIONS = 8
+OPTIMIZER_ITERATIONS = 60
+
+
+def _paper_cost(cost):
+    return preset("paper").planner.cost
+
+
+ABLATIONS = {
+    "midpoint_cte": lambda c: dataclasses.replace(c, cte="midpoint"),
+    "exact_cte": lambda c: dataclasses.replace(c, cte="exact"),
+    "no_t_weight": lambda c: dataclasses.replace(c, time_weighting=False),
+    "paper_cost": _paper_cost,
+}
+_NAME = re.compile(r"^(?P<base>[a-z+]+)(\[(?P<abl>[a-z_]+)\])?$")
+
+
+class NetPlanner:
+    """``rnn``: the network's fastest ``plan`` (TorchScript-frozen where available)."""
+
+    def __init__(self, net: Any, cfg: PlannerConfig | None = None):
+        self.net = net
+        self.cfg = cfg or net.cfg
+        self._plan = net.compiled() if hasattr(net, "compiled") else net.plan
+
+    def plan(self, scene):
+        return self._plan(scene)
+
+
+class RefinedPlanner:
+    """``rnn+opt`` and ``optimizer``: L-BFGS on the control sequence from one or several starts.
+
+    ``starts``: ``net`` (the network's plan), ``previous`` (the last solution
+    advanced by one loop step of ``loop_dt`` [s]) and ``zeros``; all run as
+    one batch, the lowest final cost wins.
+    """
+
+    def __init__(self, net: Any, cfg: PlannerConfig, iterations: int, starts: tuple[str, ...],
+                 loop_dt: float = 0.1):
+        from planner.optimize import ControlOptimizer
+
+        self.net = net
+        self.cfg = cfg
+        self.opt = ControlOptimizer(cfg, iterations=iterations, method="lbfgs", tol=1e-6)
+        self.starts = starts
+        self.shift = loop_dt / cfg.dynamics.dt  # plan steps per loop step
+        self._prev: torch.Tensor | None = None
+
+    def _advanced(self, u: torch.Tensor) -> torch.Tensor:
+        """``u (1, T, 2)`` as seen ``shift`` plan steps later (linear interpolation, last control held)."""
+        t = u.shape[1]
+        pos = torch.arange(t, dtype=torch.float32) + self.shift
+        i0 = pos.floor().long().clamp_max(t - 1)
+        i1 = (i0 + 1).clamp_max(t - 1)
+        w = (pos - pos.floor())[None, :, None]
+        return u[:, i0] * (1 - w) + u[:, i1] * w
+
+    def plan(self, scene):
+        inits = []
+        for s in self.starts:
+            if s == "net":
+                inits.append(self.net.plan(scene))
+            elif s == "previous" and self._prev is not None:
+                inits.append(self._advanced(self._prev))
+            elif s == "zeros":
+                inits.append(torch.zeros(1, self.cfg.dynamics.horizon, 2))
+        init = torch.cat(inits)
+        batch = Scene.cat([scene] * len(inits)) if len(inits) > 1 else scene
+        res = self.opt.optimize(batch, init)
+        best = int(torch.argmin(res.cost))
+        self._prev = res.controls[best:best + 1].detach()
+        return self._prev
+
+
+class SumoDriver:
+    """``sumo``: SUMO's own driver moves the ego (see :data:`sim.loop.SUMO_DRIVER_OPTIONS`)."""
+
+    drives_itself = True
+
+    def __init__(self, cfg: PlannerConfig):
+        self.cfg = cfg
+
+
+def parse_name(name: str) -> tuple[str, str | None]:
+    """``"lattice[midpoint_cte]"`` -> ``("lattice", "midpoint_cte")``; SimError for unknown names."""
+    m = _NAME.match(name)
+    if not m or m["base"] not in PLANNERS:
+        raise SimError(f"unknown planner {name!r}; expected one of {', '.join(PLANNERS)} "
+                       f"(optionally with [ablation], ablations: {', '.join(ABLATIONS)})")
+    if m["abl"] is not None and m["abl"] not in ABLATIONS:
+        raise SimError(f"unknown ablation {m['abl']!r} in {name!r}; known: {', '.join(ABLATIONS)}")
+    return m["base"], m["abl"]
+
+
+def make_planner(name: str, checkpoint: str | None = None) -> Any:
+    """The planner called ``name`` (see the module docstring); ``checkpoint``: the network (None: shipped)."""
+    from planner.checkpoint import CheckpointError, load_planner
+
+    base, ablation = parse_name(name)
+    try:
+        net = load_planner(checkpoint)
+    except CheckpointError as e:
+        raise SimError(str(e)) from None
+    cfg = net.cfg
+    if ablation is not None:
+        cfg = dataclasses.replace(cfg, cost=ABLATIONS[ablation](cfg.cost))
+    if base == "rnn":
+        return NetPlanner(net, cfg)
+    if base == "rnn+opt":
+        return RefinedPlanner(net, cfg, RNN_OPT_ITERATIONS, ("net",))
+    if base == "optimizer":
+        return RefinedPlanner(net, cfg, OPTIMIZER_ITERATIONS, ("net", "previous", "zeros"))
+    if base == "lattice":
+        from planner.lattice import LatticePlanner
+
+        return LatticePlanner(cfg)
+    return SumoDriver(cfg)
