@@ -246,8 +246,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--checkpoint", default=None)
     b.set_defaults(func=cmd_bench)
 
-    from sim import cli_episode  # episode / evaluate (imports no SUMO until a run starts)
+    from sim import cli_episode, report  # episode / evaluate / report (import no SUMO until a run starts)
     cli_episode.register(sub)
+    report.register(sub)
     return p
 
 

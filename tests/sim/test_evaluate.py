@@ -1,0 +1,107 @@
+"""Batch evaluation for real: parallel workers, resume, failures recorded, Ray identical to local."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from sim.errors import SimError
+from sim.evaluate import BatchOptions, EpisodeSpec, evaluate, episode_dir
+from sim.scenario import NETWORK_DIR
+
+# columns that are wall-clock timings, the only ones allowed to differ between two runs
+TIMING = {"plan_ms", "observe_ms", "sumo_ms"}
+
+
+def _scenario(tmp: Path, name: str, **over) -> str:
+    data = {"name": name, "network": str(NETWORK_DIR / "straight.net.xml"), "route": ["S0", "S1"],
+            "target_lane": 1, "ego": {"lane": 1, "pos": 20.0, "v0": 5.0, "h0_deg": 0.0}, "vd": 5.0,
+            "objects": [{"edge": "S0", "lane": 1, "pos": 45.0}], "time_limit": 1.5,
+            "criterion": {"kind": "follow_lane", "after": 0.5}}
+    data.update(over)
+    p = tmp / f"{name}.json"
+    p.write_text(json.dumps(data))
+    return str(p)
+
+
+def _specs(tmp: Path) -> list[EpisodeSpec]:
+    return [EpisodeSpec(group="t", name="a", seed=0, scenario=_scenario(tmp, "a")),
+            EpisodeSpec(group="t", name="b", seed=1, scenario=_scenario(tmp, "b", vd=8.0))]
+
+
+def _trajectory(d: Path) -> list[dict]:
+    with open(d / "trajectory.csv") as f:
+        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(f)]
+
+
+def test_parallel_batch_resume_and_failures(tmp_path: Path):
+    specs = _specs(tmp_path)
+    # a scenario SUMO cannot set up (object past the lane's end) is recorded, the batch goes on
+    specs.append(EpisodeSpec(group="t", name="bad", seed=2,
+                             scenario=_scenario(tmp_path, "bad", objects=[{"edge": "S0", "lane": 1, "pos": 1e4}])))
+    out = tmp_path / "eval"
+    s = evaluate(specs, ["rnn", "sumo"], out, workers=2, progress=False, log=lambda m: None)
+    for p in ("rnn", "sumo"):
+        assert (episode_dir(out, p, specs[0]) / "metrics.json").is_file()
+        err = json.loads((episode_dir(out, p, specs[2]) / "error.json").read_text())
+        assert err["kind"] in ("setup_error", "crash") and err["reason"]
+        assert s["planners"][p]["episodes"] == 2 and s["planners"][p]["errors"] == 1
+    for f in ("batch.json", "summary.json", "episodes.csv", "report.md", "report.html"):
+        assert (out / f).stat().st_size > 0
+    with open(out / "episodes.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 6 and {r["planner"] for r in rows} == {"rnn", "sumo"}
+
+    # without --resume an existing batch is never overwritten; with a different batch resume refuses
+    with pytest.raises(SimError, match="already holds results"):
+        evaluate(specs, ["rnn", "sumo"], out, progress=False, log=lambda m: None)
+    with pytest.raises(SimError, match="same batch"):
+        evaluate(specs, ["rnn"], out, resume=True, progress=False, log=lambda m: None)
+
+    # a killed batch: one episode missing and a half-written leftover; resume runs exactly that one
+    keep = episode_dir(out, "rnn", specs[1])
+    before = _trajectory(keep)
+    done = episode_dir(out, "sumo", specs[0])
+    stamp = (done / "metrics.json").stat().st_mtime_ns
+    import shutil
+    shutil.rmtree(keep)
+    (keep.parent / ".b.x.tmp").mkdir()
+    logs = []
+    s2 = evaluate(specs, ["rnn", "sumo"], out, resume=True, progress=False, log=logs.append)
+    assert "5 of 6 episodes already done" in logs[0]
+    assert (done / "metrics.json").stat().st_mtime_ns == stamp  # not run twice
+    assert _trajectory(keep) == before  # the same numbers again
+    assert not list(keep.parent.glob(".*.tmp"))
+    assert s2["planners"]["rnn"]["episodes"] == 2
+
+
+def test_ray_executor_matches_local(tmp_path: Path):
+    ray = pytest.importorskip("ray", reason="the [test] extra installs ray; CI always has it")
+    specs = _specs(tmp_path)[:1]
+    local, remote = tmp_path / "local", tmp_path / "ray"
+    evaluate(specs, ["rnn"], local, progress=False, log=lambda m: None)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        evaluate(specs, ["rnn"], remote, executor="ray", progress=False, log=lambda m: None)
+    finally:
+        ray.shutdown()
+    a, b = episode_dir(local, "rnn", specs[0]), episode_dir(remote, "rnn", specs[0])
+    assert _trajectory(a) == _trajectory(b)
+    ma, mb = (json.loads((d / "metrics.json").read_text()) for d in (a, b))
+    assert ma["passed"] == mb["passed"] and ma["cte_mean"] == mb["cte_mean"]
+
+
+def test_bad_batches_are_clean_errors(tmp_path: Path):
+    specs = _specs(tmp_path)[:1]
+    with pytest.raises(SimError, match="unknown planner"):
+        evaluate(specs, ["nope"], tmp_path / "x", progress=False)
+    with pytest.raises(SimError, match="unknown ablation"):
+        evaluate(specs, ["lattice[nope]"], tmp_path / "x", progress=False)
+    with pytest.raises(SimError, match="variant"):
+        evaluate(specs, ["rnn@paper"], tmp_path / "x", progress=False)
+    with pytest.raises(SimError, match="workers"):
+        evaluate(specs, ["rnn"], tmp_path / "x", workers=0, progress=False)
+    assert not (tmp_path / "x").exists()  # nothing written for a rejected batch
