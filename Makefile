@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: setup
-	$(RNNPLAN) evaluate --suite paper --out runs/demo
+	$(RNNPLAN) evaluate --suite paper --planners rnn --out runs/demo --overwrite
 
 test: setup
 	$(PY) -m pytest -q tests
