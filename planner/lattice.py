@@ -1,13 +1,20 @@
 """The ``lattice`` baseline: a rule-based sampling planner in the spirit of PDM-Closed.
 
 For every scene it builds ``C = (len(speeds) + emergency_brake) * len(offsets)``
-candidates and executes the best one:
+shift candidates plus ``len(return_speeds) * (len(offsets) - 1)`` pass-and-return
+ones, and executes the best:
 
 - **Paths.** The target centerline, resampled densely from the ego's foot on
   it, shifted along its normals by each lateral offset [m]. The shift blends
   (smoothstep in arc length) from the ego's current signed offset to the
   target offset over ``blend_share`` of the distance the horizon covers at
   ``max(|v0|, vd)`` (at least ``blend_min``), so lane changes are smooth.
+  A pass-and-return candidate blends back to the target centerline, over the
+  same distance, from ``return_gap`` past the last object point that blocks
+  the target lane (ahead, within the ego's half width plus the object radius
+  and margin). Without them the lattice only ever compares "stay in the next
+  lane for the whole horizon" with "stop behind it", and the t-weighted cost
+  prefers stopping; a return before the horizon's heavily weighted end does not.
 - **Tracking.** Pure pursuit on the rear axle: lookahead
   ``ld = lookahead_min + lookahead_time * |v|`` along the path beyond the
   nearest path point, steering ``atan(2 L sin(alpha) / d)`` (``d`` the distance
@@ -66,7 +73,14 @@ class LatticeConfig:
     emergency_brake: bool = fld(True, "add a full-braking candidate for every offset")
     offsets: tuple = fld((0.0, 0.5, -0.5, 1.0, -1.0, 1.75, -1.75, 3.5, -3.5, 5.25, -5.25),
                          "lateral offsets from the target centerline, positive to the left [m]")
-    blend_share: float = fld(0.5, "share of the horizon's distance over which the lateral offset is blended in")
+    blend_share: float = fld(0.3, "share of the horizon's distance over which the lateral offset is blended in")
+    return_speeds: tuple = fld((0.5, 0.75, 1.0),
+                               "speeds (fractions of vd) of the pass-and-return candidates: every nonzero offset, "
+                               "back to the target centerline once past the objects that block it")
+    side_hysteresis: float = fld(0.2, "closed loop: the other side's candidates must be this much cheaper "
+                                      "(relative) to switch sides")
+    near_blend_min: float = fld(5.0, "shortest blend distance when a blocking object is close ahead [m]")
+    return_gap: float = fld(6.0, "pass-and-return: start back this far past the last blocking object point [m]")
     blend_min: float = fld(10.0, "shortest blend distance (low speeds) [m]")
     lookahead_time: float = fld(0.8, "pure-pursuit lookahead per unit speed [s]")
     lookahead_min: float = fld(4.0, "pure-pursuit lookahead at standstill [m]")
@@ -133,6 +147,12 @@ class LatticePlanner:
         n_off = len(lc.offsets)
         self._speed = torch.tensor(fractions, dtype=torch.float32).repeat_interleave(n_off)
         self._offset = torch.tensor(lc.offsets, dtype=torch.float32).repeat(len(fractions))
+        # pass-and-return: out to the offset, back to 0 beyond what blocks the target lane
+        back = [o for o in lc.offsets if o != 0.0]
+        self._speed = torch.cat((self._speed, torch.tensor(lc.return_speeds, dtype=torch.float32)
+                                 .repeat_interleave(len(back))))
+        self._offset = torch.cat((self._offset, torch.tensor(back, dtype=torch.float32).repeat(len(lc.return_speeds))))
+        self._returns = torch.arange(len(self._speed)) >= len(fractions) * n_off
         self._brake = torch.isnan(self._speed)
         dyn = cfg.dynamics
         if lc.speed_gain * dyn.dt > 1.0:
@@ -142,16 +162,31 @@ class LatticePlanner:
         self._window = torch.arange(-2, int(math.ceil(dyn.max_speed * dyn.dt / lc.path_spacing)) + 3)
         reach = dyn.max_speed * (dyn.horizon * dyn.dt + lc.lookahead_time) + lc.lookahead_min + 2 * _BACK
         self._m = int(math.ceil(reach / lc.path_spacing)) + 1
+        self._side: Tensor | None = None
 
     @property
     def n_candidates(self) -> int:
         return self._speed.shape[0]
 
     def plan(self, scene: Scene) -> Tensor:
-        return self.candidates(scene).chosen
+        """Controls ``(B, T, 2)`` of the best candidates.
+
+        Consecutive calls with the same batch size are one closed loop: the
+        side (sign of the lateral offset) chosen last time is kept unless the
+        other side is ``side_hysteresis`` cheaper, since a symmetric choice
+        (pass left or right) otherwise flips from step to step and the car
+        goes neither way. :meth:`reset` forgets it (a new episode).
+        """
+        r = self.candidates(scene, self._side if self._side is not None and len(self._side) == scene.batch else None)
+        self._side = torch.sign(r.offset[r.best])
+        return r.chosen
+
+    def reset(self) -> None:
+        self._side = None
 
     @torch.inference_mode()
-    def candidates(self, scene: Scene) -> Candidates:
+    def candidates(self, scene: Scene, side: Tensor | None = None) -> Candidates:
+        """Every candidate, scored; ``side (B,)``: the side chosen before (see :meth:`plan`)."""
         b, c, t = scene.batch, self.n_candidates, self.cfg.dynamics.horizon
         paths, s_stop = self._paths(scene)                           # (B, C, M, 2), (B, C)
         traj, ctrl = self._rollout(scene, paths, s_stop)             # (B*C, T, 4), (B*C, T, 2)
@@ -161,6 +196,9 @@ class LatticePlanner:
                                scene.objects[:, keep], scene.object_mask[:, keep])
         flat = traj.reshape(b, c * t, 4)
         cost = self._cost(slim, flat).reshape(b, c, t).sum(-1)
+        if side is not None:
+            flip = (torch.sign(self._offset)[None] * side[:, None]) < 0
+            cost = torch.where(flip, cost * (1.0 + self.config.side_hysteresis), cost)
         coll, off = (v.reshape(b, c, t) for v in self._violations(slim, flat))
         viol = coll | off
         first = torch.where(viol.any(-1), viol.float().argmax(-1), t)
@@ -244,15 +282,29 @@ class LatticePlanner:
         reach = scene.state[:, 0].abs().maximum(scene.state[:, 2]) * (dyn.horizon * dyn.dt)
         blend = (lc.blend_share * reach).clamp_min(lc.blend_min)[:, None]           # (B, 1)
 
+        s_obj = s[:, 1:] - s0                                        # (B, k)
+        reach_lat = veh.width / 2 + lc.object_radius + lc.margin
+        # the pass-and-return candidates head back once past every object point that blocks the target lane
+        blocking = scene.object_mask & (lat[:, 1:].abs() < reach_lat) & (s_obj > 0)
+        s_back = (s_obj.masked_fill(~blocking, -math.inf).max(-1).values + lc.return_gap).clamp_min(blend[:, 0])
+        s_back = torch.where(self._returns[None], s_back[:, None], math.inf)[..., None]   # (B, C, 1)
+        # out of the way before the first blocking point: a blend that is still under way
+        # when the car gets there leaves every candidate on the object's path (all stop)
+        first_block = s_obj.masked_fill(~blocking, math.inf).min(-1).values - veh.front_offset
+        blend_out = torch.minimum(blend, first_block[:, None].clamp_min(lc.near_blend_min))
+
+        def smooth(w: Tensor) -> Tensor:
+            w = w.clamp(0.0, 1.0)
+            return w * w * (3.0 - 2.0 * w)
+
         def offset_at(station: Tensor) -> Tensor:                   # (B, P) -> (B, C, P)
-            w = (station / blend).clamp(0.0, 1.0)
-            w = (w * w * (3.0 - 2.0 * w))[:, None]
-            return d0[:, :, None] + (self._offset[None, :, None] - d0[:, :, None]) * w
+            out = smooth(station / blend_out)[:, None]
+            home = smooth((station[:, None] - s_back) / blend[:, :, None])
+            return (d0[:, :, None] + (self._offset[None, :, None] - d0[:, :, None]) * out
+                    - self._offset[None, :, None] * home)
 
         station = torch.arange(self._m, dtype=cl.dtype) * lc.path_spacing - _BACK
         paths = dense[:, None] + offset_at(station[None].expand(scene.batch, -1))[..., None] * normal[:, None]
-        s_obj = s[:, 1:] - s0                                        # (B, k)
-        reach_lat = veh.width / 2 + lc.object_radius + lc.margin
         on_path = (lat[:, None, 1:] - offset_at(s_obj)).abs() < reach_lat
         on_path = on_path & scene.object_mask[:, None] & (s_obj > 0)[:, None]
         return paths, s_obj[:, None].expand_as(on_path).masked_fill(~on_path, math.inf).min(-1).values

@@ -104,10 +104,7 @@ def _planner(name: str, options: BatchOptions) -> Any:
     key = (name, ckpt)
     if key not in _PLANNERS:
         _PLANNERS[key] = make_planner(base, ckpt)
-    p = _PLANNERS[key]
-    if hasattr(p, "_prev"):
-        p._prev = None  # warm starts never leak from one episode into the next
-    return p
+    return _PLANNERS[key]
 
 
 def run_task(spec: EpisodeSpec, planner_name: str, options: BatchOptions) -> dict:

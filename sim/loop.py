@@ -255,6 +255,8 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
     veh, dyn = cfg.vehicle, cfg.dynamics
     # the sumo baseline: SUMO's driver moves the ego, we only observe, check and record
     sumo_driver = bool(getattr(planner, "drives_itself", False))
+    if hasattr(planner, "reset"):  # a planner with memory (warm starts, a chosen side) starts afresh
+        planner.reset()
     net = load_network(sc.network)
     route = net.route(sc.route, sc.target_lane)
     dt = sc.step_length

@@ -107,6 +107,9 @@ class RefinedPlanner:
         self._prev = res.controls[best:best + 1].detach()
         return self._prev
 
+    def reset(self) -> None:
+        self._prev = None
+
 
 class SumoDriver:
     """``sumo``: SUMO's own driver moves the ego (see :data:`sim.loop.SUMO_DRIVER_OPTIONS`)."""
