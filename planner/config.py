@@ -188,6 +188,9 @@ class TrainConfig:
     eval_scenes: int = fld(512, "held-out scenes evaluated at each epoch end")
     scene_files: tuple = fld((), "Scene files (rnnplan scenes) mixed into every batch; set with --scenes", cli=False)
     real_fraction: float = fld(0.5, "share of each batch drawn from scene_files (ignored without them)")
+    on_policy_fraction: float = fld(0.0, "share of the synthetic scenes replaced by where the network's own "
+                                         "plan takes the ego (closed-loop states; see planner.synthetic.advance)")
+    on_policy_steps: int = fld(10, "on-policy scenes: the ego executes 1..this many planned steps first")
     init: str = fld("", "start from this planner checkpoint's weights (its planner config must equal this run's); empty: random")
 
     def validate(self) -> None:
@@ -198,6 +201,10 @@ class TrainConfig:
             raise ConfigError(f"train.loss={self.loss!r}: expected sum or log")
         if not 0.0 <= self.real_fraction <= 1.0:
             raise ConfigError(f"train.real_fraction={self.real_fraction} must be in [0, 1]")
+        if not 0.0 <= self.on_policy_fraction <= 1.0:
+            raise ConfigError(f"train.on_policy_fraction={self.on_policy_fraction} must be in [0, 1]")
+        if self.on_policy_steps < 1:
+            raise ConfigError(f"train.on_policy_steps={self.on_policy_steps} must be >= 1")
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ lanes ahead; some scenes hold a red-light row of points across the road with
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -19,6 +20,7 @@ from torch import Tensor
 
 from planner import geometry
 from planner.config import PlannerConfig, SyntheticConfig
+from planner.dynamics import initial_state, rollout
 from planner.scene import Scene
 
 _DS = 1.0          # reference-line sampling [m]
@@ -40,8 +42,61 @@ class SceneInfo:
     lane_width: Tensor         # target lane width [m]
 
 
+@dataclass(frozen=True)
+class World:
+    """The generator's road frame of a batch (the ego starts at the origin, road heading 0).
+
+    ``center, left, right (B, S, 2)``: the target centerline and the road
+    boundaries sampled every ``_DS`` m, equal stations at equal indices;
+    ``objects (B, K, 2)`` with ``valid (B, K)``; ``vd (B,)`` [m/s].
+    """
+
+    center: Tensor
+    left: Tensor
+    right: Tensor
+    objects: Tensor
+    valid: Tensor
+    vd: Tensor
+
+    def __getitem__(self, idx) -> "World":
+        """A sub-batch (like :meth:`planner.scene.Scene.__getitem__` with a slice)."""
+        return World(**{f.name: getattr(self, f.name)[idx] for f in dataclasses.fields(self)})
+
+
 def generate(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConfig) -> tuple[Scene, SceneInfo]:
     """``count`` scenes, reproducible from ``seed``."""
+    scene, info, _ = generate_world(count, seed, cfg, syn)
+    return scene, info
+
+
+def scene_at(world: World, pose: Tensor, cfg: PlannerConfig) -> Scene:
+    """The scene an ego at ``pose (B, 4) = [x, y, yaw, v]`` (road frame, rear axle) sees in ``world``.
+
+    The same construction as the start scene: origin at the ego, +x along the
+    target centerline's tangent at its point nearest the ego.
+    """
+    sc = cfg.scene
+    d2 = (world.center - pose[:, None, :2]).square().sum(-1)
+    i = d2.argmin(1)                                                        # (B,)
+    # the tangent at point i: the segment ending there, whose heading is the road heading at i
+    # (the reference line is the cumulative sum of unit steps along it), as at the start pose
+    rows = torch.arange(len(i))
+    i = i.clamp(min=1)
+    tan = world.center[rows, i] - world.center[rows, i - 1]
+    frame_yaw = torch.atan2(tan[:, 1], tan[:, 0])
+    origin = pose[:, :2]
+    polys = []
+    for line in (world.center, world.left, world.right):
+        start = geometry.arclength(line).gather(1, i[:, None])[:, 0] - sc.back
+        polys.append(geometry.to_frame(geometry.resample(line, sc.n_points, sc.spacing, start), origin, frame_yaw))
+    objects, mask = nearest_k(geometry.to_frame(world.objects, origin, frame_yaw), world.valid, sc.k_objects)
+    state = torch.stack((pose[:, 3], geometry.wrap_angle(pose[:, 2] - frame_yaw), world.vd), -1)
+    return Scene(state, polys[0], polys[1], polys[2], objects, mask)
+
+
+def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConfig
+                   ) -> tuple[Scene, SceneInfo, World]:
+    """:func:`generate`, also returning the :class:`World` (to build scenes at other ego poses)."""
     g = torch.Generator().manual_seed(int(seed))
     b = count
 
@@ -139,13 +194,24 @@ def generate(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConfig) ->
 
     state = torch.stack((v0, h0, vd), -1)
     scene = Scene(state, polys[0], polys[1], polys[2], objects, mask)
+    # the road frame shifted to the start pose, so that world and start ego frame coincide
+    world = World(center_w - origin[:, None], left_w - origin[:, None], right_w - origin[:, None],
+                  obj_xy - origin[:, None], obj_ok, vd)
 
     tgt_r = centers.gather(1, target[:, None])
     tgt_w = widths.gather(1, target[:, None])
     in_lane = (obj_r - tgt_r).abs() < tgt_w / 2 + 1.0
     blocked = (obj_ok & in_lane & (obj_s < 30.0)).any(1)
     info = SceneInfo(lanes, current, target, stop, blocked, tgt_w[:, 0])
-    return scene, info
+    return scene, info, world
+
+
+def advance(world: World, scene: Scene, controls: Tensor, steps: Tensor, cfg: PlannerConfig) -> Scene:
+    """On-policy scenes: where the ego of ``scene`` (the start scene of ``world``) stands after
+    executing ``steps (B,)`` (>= 1) of ``controls (B, T, 2)``; see :func:`scene_at`."""
+    traj = rollout(initial_state(scene.state[:, 0], scene.state[:, 1]), controls, cfg.dynamics, cfg.vehicle)
+    pose = traj[torch.arange(scene.batch), (steps - 1).clamp(0, traj.shape[1] - 1)]      # (B, 4)
+    return scene_at(world, pose, cfg)
 
 
 def _keep_box_on_road(r: Tensor, h: Tensor, width: Tensor, cfg: PlannerConfig, margin: float = 0.2) -> Tensor:

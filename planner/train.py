@@ -29,7 +29,7 @@ from planner.config import ConfigError, TrainRunConfig, dumps, from_dict, to_dic
 from planner.cost import TERMS
 from planner.model import PlannerNet, plan_cost
 from planner.scene import Scene, SceneError
-from planner.synthetic import generate
+from planner.synthetic import advance, generate, generate_world
 
 EVAL_SEED = 987_654_321
 STATE_FORMAT = "rnnplan.trainstate/1"
@@ -53,18 +53,34 @@ def loss_fn(total: torch.Tensor, kind: str, horizon: int) -> torch.Tensor:
     return torch.log1p(total / horizon).mean()
 
 
-def scene_batch(cfg: TrainRunConfig, epoch: int, step: int, real: Scene | None = None) -> Scene:
-    """The training scenes of one step; a pure function of the config, epoch, step (and ``real``).
+def scene_batch(cfg: TrainRunConfig, epoch: int, step: int, real: Scene | None = None,
+                net: PlannerNet | None = None) -> Scene:
+    """The training scenes of one step; a pure function of the config, epoch, step (``real``, ``net``).
 
     ``real``: the scenes of ``cfg.train.scene_files`` (:func:`load_scene_files`);
     ``round(real_fraction * batch_size)`` of them are drawn with replacement,
     seeded like the synthetic ones, and put after the synthetic scenes.
+    ``net``: with ``on_policy_fraction > 0``, that share of the synthetic
+    scenes is replaced by the scene where executing 1..``on_policy_steps`` of
+    the network's own plan takes the ego: the states a closed loop visits
+    (braking, swerving, standing behind an object), which fresh random starts
+    rarely are. Still no demonstrations: the loss is the cost of the
+    network's plan from there.
     """
-    seed = (cfg.train.seed * 1_000_003 + epoch) * 10_007 + step
-    n_real = round(cfg.train.real_fraction * cfg.train.batch_size) if real is not None else 0
+    t = cfg.train
+    seed = (t.seed * 1_000_003 + epoch) * 10_007 + step
+    n_real = round(t.real_fraction * t.batch_size) if real is not None else 0
     parts = []
-    if n_real < cfg.train.batch_size:
-        parts.append(generate(cfg.train.batch_size - n_real, seed, cfg.planner, cfg.synthetic)[0])
+    if n_real < t.batch_size:
+        syn, _, world = generate_world(t.batch_size - n_real, seed, cfg.planner, cfg.synthetic)
+        n_on = round(t.on_policy_fraction * syn.batch) if net is not None else 0
+        if n_on:
+            g = torch.Generator().manual_seed(seed + 1)
+            steps = torch.randint(1, t.on_policy_steps + 1, (n_on,), generator=g)
+            with torch.no_grad():
+                moved = advance(world[:n_on], syn[:n_on], net(syn[:n_on]), steps, cfg.planner)
+            syn = Scene.cat([moved, syn[n_on:]]) if n_on < syn.batch else moved
+        parts.append(syn)
     if n_real:
         g = torch.Generator().manual_seed(seed)
         parts.append(real[torch.randint(real.batch, (n_real,), generator=g)])
@@ -170,7 +186,7 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
         t0 = time.perf_counter()
         losses = []
         for step in range(t_cfg.steps_per_epoch):
-            scenes = scene_batch(cfg, epoch, step, real)
+            scenes = scene_batch(cfg, epoch, step, real, net)
             c = plan_cost(scenes, net(scenes), cfg.planner)
             loss = loss_fn(c["total"], t_cfg.loss, cfg.planner.dynamics.horizon)
             opt.zero_grad(set_to_none=True)

@@ -35,7 +35,7 @@ from sim.errors import SimError
 
 PLANNERS = ("rnn", "rnn+opt", "optimizer", "lattice", "sumo")
 RNN_OPT_ITERATIONS = 8
-OPTIMIZER_ITERATIONS = 60
+OPTIMIZER_ITERATIONS = 40
 
 
 def _paper_cost(cost):

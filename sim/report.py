@@ -531,6 +531,13 @@ def document(d: Path, eps: Sequence[Episode], summary: dict, batch: dict, fig_di
         blocks += [("h", 2, "Paper suite"),
                    _table(["scenario", *planners], [[name, *[_suite_cell(r.get(p)) for p in planners]]
                                                    for name, r in suite.items()])]
+        gp = GIF_PLANNER if GIF_PLANNER in planners else planners[0]
+        finished = [e for e in eps if e.planner == gp and e.group == PAPER and e.metrics is not None]
+        if finished:
+            from sim.plot import plot_suite
+
+            plot_suite([(*e.load(), e.metrics) for e in finished], path := figs.path(f"paper_suite_{gp}", "png"))
+            blocks.append(("imgs", [(path, f"the paper suite, {gp}: paths coloured by speed")]))
     blocks += [("h", 2, "Groups"), _table(["group", *planners], [
         [g, *[DASH if p not in r else f"{r[p]['successes']}/{r[p]['episodes']} "
               f"({_fmt(r[p]['success_rate'], 2, True)}), score {_fmt(r[p]['score'], 1)}" for p in planners]]

@@ -94,10 +94,14 @@ class Scenario:
     source: str = ""
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        d["route"] = list(self.route)
-        d["criterion"] = list(self.criterion)
-        return d
+        """The scenario in its file format (:func:`from_dict` reads it back: episode records rerun exactly)."""
+        return {"name": self.name, "description": self.description, "network": self.network,
+                "route": list(self.route), "target_lane": self.target_lane,
+                "ego": {"lane": self.ego_lane, "pos": self.ego_pos, "lateral": self.ego_lateral, "v0": self.v0,
+                        "h0_deg": self.h0_deg},
+                "vd": self.vd, "objects": [asdict(o) for o in self.objects],
+                "signals": [asdict(s) for s in self.signals], "time_limit": self.time_limit,
+                "step_length": self.step_length, "criterion": list(self.criterion)}
 
 
 def shipped() -> list[str]:

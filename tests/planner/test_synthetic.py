@@ -37,3 +37,36 @@ def test_ranges_and_frame():
     # invalid slots are (0, 0)
     assert (s.objects[~s.object_mask] == 0).all()
     assert torch.isfinite(s.centerline).all()
+
+
+def test_scene_at_the_start_pose_is_the_start_scene_and_advance_moves_the_ego():
+    from planner.dynamics import initial_state
+    from planner.synthetic import advance, generate_world, scene_at
+
+    scene, _, world = generate_world(64, 5, CFG, SYN)
+    again = scene_at(world, initial_state(scene.state[:, 0], scene.state[:, 1]), CFG)
+    # equal up to the 1 m sampling of the generator's lines: ~1e-3 rad of frame heading, 0.15 m at 95 m
+    for name in ("centerline", "left", "right"):
+        assert torch.allclose(getattr(again, name), getattr(scene, name), atol=0.15), name
+    assert torch.allclose(again.state, scene.state, atol=5e-3)
+    assert torch.equal(again.object_mask, scene.object_mask)
+    # advance = the scene at the pose the plan reaches after those steps
+    from planner.dynamics import rollout
+
+    u = torch.rand(64, CFG.dynamics.horizon, 2) * 2 - 1
+    steps = torch.randint(1, 8, (64,))
+    moved = advance(world, scene, u, steps, CFG)
+    traj = rollout(initial_state(scene.state[:, 0], scene.state[:, 1]), u, CFG.dynamics, CFG.vehicle)
+    pose = traj[torch.arange(64), steps - 1]
+    assert torch.allclose(moved.state[:, 0], pose[:, 3]) and torch.isfinite(moved.centerline).all()
+    assert torch.equal(moved.centerline, scene_at(world, pose, CFG).centerline)
+    # on a straight road, 10 m further along it: the same road ahead, every object 10 m nearer
+    straight = (scene.centerline[:, :, 1] - scene.centerline[:, :1, 1]).abs().amax(1) < 1e-4
+    assert straight.any()
+    ahead = torch.tensor([[10.0, 0.0, 0.0, 5.0]]).expand(64, 4)
+    there = scene_at(world, ahead, CFG)
+    for b in straight.nonzero()[:, 0].tolist():
+        assert torch.allclose(there.centerline[b], scene.centerline[b], atol=1e-3)
+        old = scene.objects[b, scene.object_mask[b]] - torch.tensor([10.0, 0.0])
+        for p in there.objects[b, there.object_mask[b]]:
+            assert float((old - p).norm(dim=-1).min()) < 1e-2

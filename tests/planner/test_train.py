@@ -72,3 +72,23 @@ def test_init_from_checkpoint(tmp_path):
     other = replace_path(replace_path(cfg, "planner.model.hidden", 8), "train.init", str(tmp_path / "a" / "model.pt"))
     with pytest.raises(TrainError, match="another planner config"):
         train(other, tmp_path / "c", progress=False)
+
+
+def test_on_policy_scenes_come_from_the_networks_own_plan_and_resume_exactly(tmp_path):
+    from planner.model import PlannerNet
+    from planner.train import scene_batch
+
+    cfg = replace_path(tiny(epochs=2), "train.on_policy_fraction", 0.5)
+    net = PlannerNet(cfg.planner)
+    plain = scene_batch(cfg, 0, 0)
+    mixed = scene_batch(cfg, 0, 0, net=net)
+    half = round(0.5 * cfg.train.batch_size)
+    assert mixed.batch == plain.batch
+    assert torch.equal(mixed.centerline[half:], plain.centerline[half:])       # the rest untouched
+    assert not torch.equal(mixed.state[:half], plain.state[:half])             # the ego has moved on
+    assert torch.equal(scene_batch(cfg, 0, 0, net=net).state, mixed.state)      # seeded, given the weights
+    full = train(cfg, tmp_path / "full", progress=False)
+    train(cfg, tmp_path / "cut", progress=False, stop_after_epochs=1)
+    resumed = train(cfg, tmp_path / "cut", resume=True, progress=False)
+    for a, b in zip(full.state_dict().values(), resumed.state_dict().values()):
+        assert torch.equal(a, b)

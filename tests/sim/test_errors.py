@@ -121,3 +121,15 @@ def test_scenario_with_network_sumo_rejects(tmp_path: Path):
         preflight(bad)
     _one_line(e)
     assert not out.exists()
+
+
+def test_scenario_round_trips_through_its_record():
+    """config.json holds the scenario in its file format: an episode reruns from its record exactly."""
+    import dataclasses
+
+    from sim.scenario import PAPER_SUITE, from_dict, load_scenario
+
+    for name in PAPER_SUITE:
+        sc = load_scenario(name)
+        again = from_dict(json.loads(json.dumps(sc.to_dict())), name=name)
+        assert dataclasses.replace(again, source=sc.source) == sc
