@@ -170,7 +170,7 @@ def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net, drop_uninsertab
     api.vehicletype.copy("DEFAULT_VEHTYPE", EGO_TYPE)
     api.vehicletype.setLength(EGO_TYPE, veh.length)
     api.vehicletype.setWidth(EGO_TYPE, veh.width)
-    api.vehicletype.setMinGap(EGO_TYPE, 0.0 if not sumo_driver else 2.0)
+    api.vehicletype.setMinGap(EGO_TYPE, 0.0)
     if sumo_driver:  # the same limits as our dynamics, speed exactly vd
         api.vehicletype.setAccel(EGO_TYPE, cfg.dynamics.max_accel)
         api.vehicletype.setDecel(EGO_TYPE, cfg.dynamics.max_accel)
@@ -194,7 +194,7 @@ def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net, drop_uninsertab
     depart = min(net.sumo_lane_pos(sc.route[0], sc.ego_lane, min(front, lane_len)),
                  net.edge(sc.route[0]).getLanes()[sc.ego_lane].getLength())
     api.vehicle.add(EGO, "ego_route", typeID=EGO_TYPE, depart="now", departLane=str(sc.ego_lane),
-                    departPos=f"{depart:.3f}", departSpeed=f"{max(sc.v0, 0.0):.3f}" if sumo_driver else "0")
+                    departPos=f"{depart:.3f}", departSpeed="0")
     for i, o in enumerate(sc.objects):
         vid = f"obj{i}"
         api.route.add(f"route_{vid}", [o.edge])
@@ -218,9 +218,13 @@ def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net, drop_uninsertab
         raise SimError(f"scenario {sc.name}: SUMO could not insert {', '.join(missing)} "
                        f"(overlapping vehicles or a position past the lane end?)")
     if sumo_driver:
-        # SUMO's own driver: IDM (the --default.carfollowmodel option) with LC2013, aiming at vd
+        # SUMO's own driver: IDM (the --default.carfollowmodel option) with LC2013, aiming at vd.
+        # Inserted at rest with no gap (SUMO refuses a fast insertion close behind a frozen car),
+        # then given v0 and IDM's usual 2 m standstill gap: from there it is SUMO's to handle.
         api.vehicle.setMaxSpeed(EGO, max(sc.vd, 0.1))
         api.vehicle.setSpeed(EGO, -1)
+        api.vehicle.setMinGap(EGO, 2.0)
+        api.vehicle.setPreviousSpeed(EGO, max(sc.v0, 0.0))
     else:
         api.vehicle.setSpeedMode(EGO, 0)
         api.vehicle.setLaneChangeMode(EGO, 0)

@@ -45,6 +45,8 @@ MOVING_SPEED = 0.1  # [m/s] TTC is only judged while the ego moves (a standing e
 OVERSPEED_SCALE = 2.23  # [m/s] nuPlan's max_overspeed_value_threshold
 MIN_PROGRESS_REF = 1.0  # [m] floor of the reference progress, so the ratio stays defined
 ROUTE_END_MARGIN = 1.0  # [m] the loop ends an episode when the front bumper is this close to the route's end
+BLOCK_LATERAL = 1.5  # [m] a frozen vehicle this close to the target centerline blocks the target lane
+BLOCK_GAP = 2.0  # [m] an ideal driver stops this far behind it (IDM's standstill gap)
 # [low, high] per signal, inclusive (nuPlan's comfort metrics)
 COMFORT_LIMITS = {
     "lon_accel": (-4.05, 2.40),   # [m/s^2]
@@ -165,7 +167,8 @@ def progress(rows: dict, meta: dict) -> tuple[float, float, float]:
     distance to where the loop ends at the route's end (``route length -
     s_front[0] - 1 m``) and ``vd * time_limit``; if a red light is shown at
     the last step, at most up to its stop line (``stop_s[-1] - s_front[0]``);
-    never below 1 m.
+    in random episodes, at most up to the frozen traffic in the target lane
+    (:func:`_blocking_stop`); never below 1 m.
     """
     s, s_front = _col(rows, "s"), _col(rows, "s_front")
     ref = min(float(meta["route"]["length"]) - s_front[0] - ROUTE_END_MARGIN,
@@ -173,11 +176,34 @@ def progress(rows: dict, meta: dict) -> tuple[float, float, float]:
     red, stop_s = _col(rows, "red", bool), _col(rows, "stop_s")
     if red[-1] and math.isfinite(stop_s[-1]):
         ref = min(ref, stop_s[-1] - s_front[0])
+    blocked = _blocking_stop(rows, meta)
+    if blocked is not None:
+        ref = min(ref, blocked - s_front[0])
     ref = max(ref, MIN_PROGRESS_REF)
     prog = float(s[-1] - s[0])
     # the route's end is all there was to reach (a heading offset at the start makes s and s_front differ a little)
     ratio = max(prog / ref, 1.0) if meta.get("reason") == "route_end" else prog / ref
     return prog, float(ref), ratio
+
+
+def _blocking_stop(rows: dict, meta: dict) -> float | None:
+    """Random episodes (criterion ``progress``): where an ideal driver stops behind frozen traffic.
+
+    The route arc length [m] ``BLOCK_GAP`` behind the first frozen vehicle
+    ahead that stands in the target lane (its centre within
+    ``BLOCK_LATERAL`` of the target centerline); None if there is none or the
+    episode has an explicit task (the paper suite's avoid-object scenarios
+    expect the ego to go round, so there the free-road reference stays).
+    A planner that gets past the queue still scores a ratio of 1 at most.
+    """
+    crit = meta["scenario"].get("criterion", [])
+    kinds = {c["kind"] for c in (crit if isinstance(crit, list) else [crit])}
+    if kinds != {"progress"}:
+        return None
+    s0 = float(_col(rows, "s_front")[0])
+    ahead = [o["s"] - o["length"] / 2 for o in meta.get("objects", [])
+             if o.get("s") is not None and abs(o.get("lateral", 0.0)) < BLOCK_LATERAL and o["s"] - o["length"] / 2 > s0]
+    return min(ahead) - BLOCK_GAP if ahead else None
 
 
 def backward_progress(rows: dict, meta: dict, window_s: float = DIRECTION_WINDOW_S) -> float:

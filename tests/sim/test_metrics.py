@@ -117,6 +117,13 @@ def test_progress_reference_is_the_ideal_drivers():
     assert progress(*straight(n=21, speed=2.0, red=red, stop_s=np.full(21, 20.0)))[1] == pytest.approx(50.0)
     # vd = 0 (red light scenario): the floor of 1 m
     assert progress(*straight(n=21, speed=2.0, vd=0.0))[1] == 1.0
+    # random episodes: frozen traffic in the target lane ends the ideal drive 2 m behind it ...
+    rows, meta = straight(n=21, speed=2.0, objects=[box(30.0), box(20.0, y=3.5)])
+    meta["scenario"]["criterion"] = [{"kind": "progress"}]
+    assert progress(rows, meta)[1] == pytest.approx(30.0 - 2.5 - 2.0 - 3.6)   # not the car one lane over
+    # ... but not where the scenario asks to go round it
+    meta["scenario"]["criterion"] = [{"kind": "avoid_objects"}]
+    assert progress(rows, meta)[1] == pytest.approx(50.0)
 
 
 def test_making_progress_multiplier_and_progress_term():
