@@ -96,7 +96,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         if not Path(path).is_file():
             raise SimError(f"--variant {label}: checkpoint not found: {path}")
         variants[label] = path
-        planners.append(f"rnn@{label}")
+        if f"rnn@{label}" not in planners:
+            planners.append(f"rnn@{label}")
     random_config(args)  # range checks
     specs = []
     if args.suite or not args.net:
