@@ -182,22 +182,23 @@ def project_many(poly: np.ndarray, cum: np.ndarray, pts: np.ndarray, lo: int = 0
     a = poly[lo:hi]
     ab = poly[lo + 1:hi + 1] - a  # (S, 2)
     ap = pts[:, None, :] - a[None]  # (P, S, 2)
-    t = (ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12)
-    tmin = np.zeros(len(a))
-    tmax = np.ones(len(a))
-    if lo == 0:
-        tmin[0] = -np.inf
-    if hi == len(poly) - 1:
-        tmax[-1] = np.inf
-    t = np.minimum(np.maximum(t, tmin), tmax)
+    t_free = (ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12)
+    t = np.clip(t_free, 0.0, 1.0)
     rel = ap - t[..., None] * ab
     d2 = (rel * rel).sum(-1)  # (P, S)
     j = d2.argmin(1)
     rows = np.arange(len(pts))
+    # extend the first/last segment only for points whose nearest segment it already is:
+    # an extension line of a curving road may pass close to a point far along it
+    lower = np.where((j == 0) & (lo == 0), -np.inf, 0.0)
+    upper = np.where((j == len(a) - 1) & (hi == len(poly) - 1), np.inf, 1.0)
+    tj = np.clip(t_free[rows, j], lower, upper)
+    rel_j = ap[rows, j] - tj[:, None] * ab[j]
+    d = np.sqrt((rel_j * rel_j).sum(-1))
     cross = ab[j, 0] * ap[rows, j, 1] - ab[j, 1] * ap[rows, j, 0]
     seg = lo + j
-    s = cum[seg] + t[rows, j] * (cum[seg + 1] - cum[seg])
-    return s, np.copysign(np.sqrt(d2[rows, j]), cross), seg
+    s = cum[seg] + tj * (cum[seg + 1] - cum[seg])
+    return s, np.copysign(d, cross), seg
 
 
 def project(poly: np.ndarray, cum: np.ndarray, p: np.ndarray, lo: int = 0, hi: int | None = None

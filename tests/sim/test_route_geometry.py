@@ -152,3 +152,24 @@ def test_boundaries_follow_the_centerline_through_turning_lanes(turns, edges, la
     for lat in (-1.0, 0.0, 1.0):
         out = np.array([r.outside((p + lat * n)[None], x)[0] for p, n, x in zip(c, nrm, s)])
         assert out.max() < -0.5
+
+
+def test_projection_never_picks_an_extension_line_over_the_polyline():
+    """A road that starts westwards and turns back east 10 m further north (as a lane of a loop
+    track can): a point 4 m north of the start line's eastward continuation is 6 m from the
+    road. Its foot is on the road (s ~ 60 m), not on the extended first segment (s < 0).
+    Found in a spreewaldring episode, where the ego started 'at s = -63 m'."""
+    import numpy as np
+
+    from sim.network import project_many
+
+    a = np.linspace(-np.pi / 2, np.pi / 2, 30)
+    turn = np.stack((-2.0 - 5.0 * np.cos(a), 5.0 + 5.0 * np.sin(a)), -1)     # (-2, 0) round to (-2, 10)
+    east = np.stack((np.linspace(0.0, 100.0, 51), np.full(51, 10.0)), -1)
+    poly = np.concatenate((np.array([[0.0, 0.0]]), turn, east))
+    cum = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))))
+    s, off, _ = project_many(poly, cum, np.array([[50.0, 4.0]]))
+    assert s[0] == pytest.approx(cum[31] + 50.0, abs=0.1) and off[0] == pytest.approx(-6.0, abs=1e-6)
+    # a point just before the start, on the start's own line, still projects onto the extension
+    s, off, seg = project_many(poly, cum, np.array([[1.0, 0.5]]))
+    assert s[0] == pytest.approx(-1.0) and seg[0] == 0 and off[0] == pytest.approx(-0.5)
