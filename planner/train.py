@@ -18,6 +18,7 @@ state, written atomically every ``checkpoint_every`` epochs and at the end),
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import time
@@ -229,8 +230,11 @@ def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:
         src = load_planner(cfg.train.init)
     except CheckpointError as e:
         raise TrainError(f"train.init: {e}") from None
-    if src.cfg != cfg.planner:
-        raise TrainError(f"train.init: {cfg.train.init} was trained with another planner config")
+    # the cost may differ (fine-tuning to another objective); what the weights mean may not
+    same = dataclasses.replace(src.cfg, cost=cfg.planner.cost)
+    if same != cfg.planner:
+        raise TrainError(f"train.init: {cfg.train.init} was trained with another planner config "
+                         f"(only planner.cost may differ)")
     net.load_state_dict(src.state_dict())
 
 

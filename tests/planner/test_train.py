@@ -72,6 +72,11 @@ def test_init_from_checkpoint(tmp_path):
     other = replace_path(replace_path(cfg, "planner.model.hidden", 8), "train.init", str(tmp_path / "a" / "model.pt"))
     with pytest.raises(TrainError, match="another planner config"):
         train(other, tmp_path / "c", progress=False)
+    # another cost is fine: fine-tuning the same network to another objective
+    new_cost = replace_path(cfg2, "planner.cost.rho", 100.0)
+    third = train(new_cost, tmp_path / "d", progress=False)
+    for a, b in zip(first.state_dict().values(), third.state_dict().values()):
+        assert torch.allclose(a, b, atol=1e-5)
 
 
 def test_on_policy_scenes_come_from_the_networks_own_plan_and_resume_exactly(tmp_path):
