@@ -105,3 +105,20 @@ def test_bad_batches_are_clean_errors(tmp_path: Path):
     with pytest.raises(SimError, match="workers"):
         evaluate(specs, ["rnn"], tmp_path / "x", workers=0, progress=False)
     assert not (tmp_path / "x").exists()  # nothing written for a rejected batch
+
+
+def test_cli_evaluate_random_episodes_resume_and_report(tmp_path: Path, capsys):
+    from sim.cli import main
+
+    out = tmp_path / "cli"
+    args = ["evaluate", "--net", str(NETWORK_DIR / "junction.net.xml"), "--episodes", "2", "--time-limit", "1",
+            "--warmup", "5", "--planners", "rnn,lattice", "--out", str(out)]
+    assert main(args) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert set(s["planners"]) == {"rnn", "lattice"} and s["episodes"] == 2
+    assert s["groups"]["junction"]["rnn"]["episodes"] == 2
+    assert main(args) == 2 and "already holds results" in capsys.readouterr().err   # nothing overwritten
+    assert main(args + ["--resume"]) == 0                                            # all done: no episode runs
+    (out / "summary.json").unlink()
+    assert main(["report", str(out), "--no-gifs"]) == 0
+    assert json.loads((out / "summary.json").read_text())["planners"]["rnn"] == s["planners"]["rnn"]
