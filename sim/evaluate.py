@@ -16,7 +16,9 @@ leaves only whole episodes behind:
 ``--resume`` re-reads ``batch.json`` (the command line must describe the
 same batch) and runs only the tasks without a folder, so no episode is lost
 or counted twice. A failing task (SUMO cannot set the episode up, a planner
-raises) becomes an ``error.json`` with its reason, and the batch goes on.
+raises) becomes an ``error.json`` with its reason, and the batch goes on. If
+a worker process dies outright (the pool breaks), the unfinished tasks stay
+unrecorded, pending for ``--resume``, rather than counted as failures.
 
 Every random episode of a network uses the seed ``seed * 1000 + i`` for its
 start, route, warm-up traffic and SUMO, the same for every planner; a task's
@@ -208,24 +210,36 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
-def _local_results(tasks: list[tuple[EpisodeSpec, str]], options: BatchOptions, workers: int) -> Iterable:
-    """Yield ``(task, result)`` as they finish; ``workers`` spawned processes (1: in this process)."""
+def _local_results(tasks: list[tuple[EpisodeSpec, str]], options: BatchOptions, workers: int,
+                   fn: Callable[[EpisodeSpec, str, BatchOptions], dict] = run_task) -> Iterable:
+    """Yield ``(task, result)`` as they finish; ``workers`` spawned processes (1: in this process).
+
+    ``result`` is None for a task lost with a dead worker process (see the module docstring).
+    """
     if workers <= 1:
         for t in tasks:
-            yield t, run_task(t[0], t[1], options)
+            yield t, fn(t[0], t[1], options)
         return
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
+    from concurrent.futures.process import BrokenProcessPool
+
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
                              initializer=_init_worker) as pool:
-        futures = {pool.submit(run_task, s, p, options): (s, p) for s, p in tasks}
+        futures = {pool.submit(fn, s, p, options): (s, p) for s, p in tasks}
         for fut in as_completed(futures):
             task = futures[fut]
             try:
                 result = fut.result()
-            except Exception as e:  # the worker process itself died (e.g. SUMO crashed it)
-                result = _crash_result(task, f"worker died: {type(e).__name__}: {e}")
+            except BrokenProcessPool:
+                # a worker process died (e.g. SUMO crashed it) and took the pool with it: which
+                # task did it is unknown, so none of the unfinished ones is recorded; they stay
+                # pending for --resume instead of being counted as failures
+                yield task, None
+                continue
+            except Exception as e:
+                result = _crash_result(task, f"worker failed: {type(e).__name__}: {e}")
             yield task, result
 
 
@@ -299,9 +313,12 @@ def evaluate(specs: list[EpisodeSpec], planners: list[str], out: str | Path, opt
         from tqdm import tqdm
 
         bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="ep", dynamic_ncols=True)
-    errors = 0
+    errors = lost = 0
     try:
         for (spec, pname), result in results:
+            if result is None:
+                lost += 1
+                continue
             _write_result(episode_dir(out, pname, spec), result)
             errors += result["error"] is not None
             if bar is not None:
@@ -310,4 +327,7 @@ def evaluate(specs: list[EpisodeSpec], planners: list[str], out: str | Path, opt
     finally:
         if bar is not None:
             bar.close()
+    if lost:
+        log(f"a worker process died: {lost} episodes did not finish and are not recorded; "
+            f"run the same command with --resume to run them")
     return build_report(out)

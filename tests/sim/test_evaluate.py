@@ -122,3 +122,26 @@ def test_cli_evaluate_random_episodes_resume_and_report(tmp_path: Path, capsys):
     (out / "summary.json").unlink()
     assert main(["report", str(out), "--no-gifs"]) == 0
     assert json.loads((out / "summary.json").read_text())["planners"]["rnn"] == s["planners"]["rnn"]
+
+
+def _dies_on_b(spec, planner_name, options):
+    """A task function whose worker process dies outright on episode b (as a SUMO segfault would)."""
+    import os
+    import time
+
+    if spec.name == "b":
+        os._exit(1)
+    time.sleep(0.5)
+    return {"files": {}, "error": None, "name": spec.name}
+
+
+def test_a_dead_worker_leaves_its_tasks_pending_not_failed(tmp_path: Path):
+    from sim.evaluate import _local_results
+
+    specs = [EpisodeSpec(group="t", name=n, seed=0, scenario="x") for n in ("a", "b", "c", "d")]
+    got = list(_local_results([(s, "rnn") for s in specs], BatchOptions(), 2, fn=_dies_on_b))
+    assert len(got) == 4
+    lost = [t[0].name for t, r in got if r is None]
+    assert "b" in lost                                       # never recorded as a failure ...
+    assert all(r is None or r.get("name") == t[0].name for t, r in got)
+    assert not any(r is not None and r["error"] for _, r in got)   # ... nor anything else as one
