@@ -221,9 +221,9 @@ def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net, drop_uninsertab
         # SUMO's own driver: IDM (the --default.carfollowmodel option) with LC2013, aiming at vd.
         # Inserted at rest with no gap (SUMO refuses a fast insertion close behind a frozen car),
         # then given v0 and IDM's usual 2 m standstill gap: from there it is SUMO's to handle.
-        api.vehicle.setMaxSpeed(EGO, max(sc.vd, 0.1))
+        api.vehicletype.setMaxSpeed(EGO_TYPE, max(sc.vd, 0.1))
         api.vehicle.setSpeed(EGO, -1)
-        api.vehicle.setMinGap(EGO, 2.0)
+        api.vehicletype.setMinGap(EGO_TYPE, 2.0)  # the type (only the ego has it), so FCD replays still resolve
         api.vehicle.setPreviousSpeed(EGO, max(sc.v0, 0.0))
     else:
         api.vehicle.setSpeedMode(EGO, 0)
