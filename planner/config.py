@@ -121,11 +121,13 @@ class ModelConfig:
     obj_embed: int = fld(64, "object MLP width")
     pos_scale: float = fld(20.0, "input normalisation for positions [m]")
     speed_scale: float = fld(10.0, "input normalisation for speeds [m/s]")
+    object_range: float = fld(100.0, "object points farther than this from the ego are masked out of the "
+                                     "network's input [m] (the collision barrier is zero there)")
 
     def validate(self) -> None:
         if self.rnn not in ("gru", "lstm"):
             raise ConfigError(f"model.rnn={self.rnn!r}: expected gru or lstm")
-        _positive(self, "hidden", "poly_embed", "obj_embed", "pos_scale", "speed_scale")
+        _positive(self, "hidden", "poly_embed", "obj_embed", "pos_scale", "speed_scale", "object_range")
 
 
 @dataclass(frozen=True)

@@ -53,8 +53,12 @@ class PlannerNet(nn.Module):
                           (vd - v0) / m.speed_scale, (vd == 0).float()), -1)
         polys = torch.cat((scene.centerline, scene.left, scene.right), 1).flatten(1) / m.pos_scale
         obj = scene.objects / m.pos_scale
-        obj = torch.cat((obj, torch.linalg.vector_norm(obj, dim=-1, keepdim=True)), -1)
-        emb = self.obj_mlp(obj) * scene.object_mask[..., None]  # ReLU output >= 0: masked max-pool
+        dist = torch.linalg.vector_norm(obj, dim=-1, keepdim=True)
+        obj = torch.cat((obj, dist), -1)
+        # far points (parked cars 150 m back, a parallel road) lie outside what the MLP was
+        # trained on; one such point can dominate the max-pool and turn a free road into a swerve
+        mask = scene.object_mask & (dist[..., 0] * m.pos_scale < m.object_range)
+        emb = self.obj_mlp(obj) * mask[..., None]  # ReLU output >= 0: masked max-pool
         return self.ctx_mlp(torch.cat((st, self.poly_mlp(polys), emb.amax(1)), -1))
 
     def forward(self, scene: Scene) -> Tensor:

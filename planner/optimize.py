@@ -135,15 +135,29 @@ class ControlOptimizer:
         return OptResult(torch.tanh(z).reshape(b, t, 2), f, torch.stack(history), done)
 
     def _line_search(self, z: Tensor, f: Tensor, direction: Tensor, scene: Scene,
-                     steps=(1.0, 0.5, 0.25, 0.1, 0.03)) -> tuple[Tensor, Tensor]:
-        """Try each step length on every scene; keep the best that lowers the cost."""
+                     steps=(1.0, 0.5, 0.25, 0.1)) -> tuple[Tensor, Tensor]:
+        """Backtracking: each scene takes the first step length that lowers its cost.
+
+        After ``steps``, lengths keep shrinking by 4x down to 1e-6: the cost is
+        badly conditioned (a steering change moves every later position, so its
+        gradient is ~50x the acceleration's), and a unit-length gradient step
+        can raise the cost even at 1 % of its length. Stops as soon as every
+        scene has a step; scenes without one keep ``z``.
+        """
         best_f, best_z = f.clone(), z.clone()
-        for a in steps:
+        found = torch.zeros_like(f, dtype=torch.bool)
+        lengths = list(steps)
+        while lengths[-1] > 1e-6:
+            lengths.append(lengths[-1] / 4)
+        for a in lengths:
             cand = z + a * direction
             fc = self._f(cand, scene)
-            better = fc < best_f
-            best_f = torch.where(better, fc, best_f)
-            best_z = torch.where(better[:, None], cand, best_z)
+            take = (fc < best_f) & ~found
+            best_f = torch.where(take, fc, best_f)
+            best_z = torch.where(take[:, None], cand, best_z)
+            found = found | take
+            if bool(found.all()):
+                break
         return best_z, best_f
 
     def _newton_step(self, z, f, g, scene, st):
@@ -181,7 +195,7 @@ class ControlOptimizer:
         # not a descent direction (curvature pairs gone bad): fall back to the gradient
         bad = (direction * g).sum(-1) >= 0
         direction = torch.where(bad[:, None], -g / g.norm(dim=-1, keepdim=True).clamp_min(1e-8), direction)
-        return self._line_search(z, f, direction, scene, (1.0, 0.5, 0.25, 0.1, 0.03, 0.01))
+        return self._line_search(z, f, direction, scene)
 
 
 def reference_cost(scene: Scene, net: PlannerNet | None, cfg: PlannerConfig, iterations: int = 400) -> Tensor:

@@ -38,3 +38,31 @@ def test_finetune_converges_and_improves():
     assert min(r.cost_history) == pytest.approx(float(plan_cost(scene, r.controls, CFG)["total"]), rel=1e-4)
     with pytest.raises(ValueError):
         finetune(net, generate(2, 9, CFG, SyntheticConfig())[0])
+
+
+def test_lbfgs_makes_progress_on_an_ill_conditioned_scene():
+    """Straight single lane, centreline 0.13 m to the left, no objects, v0 12 -> vd 15 m/s.
+
+    At zero controls the steering gradient is ~50x the acceleration's: a
+    unit-length gradient step raises the cost even at 1 % of its length, and
+    a line search that stopped there left the controls at zero. The optimum
+    is known to within the lateral correction: accelerate fully for 5 steps
+    (12 -> 15 m/s at 3 m/s^2, dt 0.2) and hold; that plan costs
+    11 * sum_t t*|v_t - 15| ~ 132 in speed error plus ~900 cross-track. The
+    valley around it is long and flat (L-BFGS needs ~1000 iterations to
+    reach it), so 200 iterations must get within 3x of it.
+    """
+    from planner.scene import Scene
+
+    xs = torch.arange(-5.0, 95.0, 5.0)
+    line = torch.stack((xs, torch.full_like(xs, 0.13)), -1)[None]
+    mask = torch.zeros(1, CFG.scene.k_objects, dtype=torch.bool)
+    scene = Scene(torch.tensor([[12.0, 0.0, 15.0]]), line, line + torch.tensor([0.0, 1.6]),
+                  line - torch.tensor([0.0, 1.6]), torch.zeros(1, CFG.scene.k_objects, 2), mask)
+    r = ControlOptimizer(CFG, iterations=200, method="lbfgs").optimize(scene)
+    accel_then_hold = torch.zeros(1, CFG.dynamics.horizon, 2)
+    accel_then_hold[0, :5, 0] = 1.0
+    hand = float(plan_cost(scene, accel_then_hold, CFG)["total"])
+    assert float(r.history[0]) > 10 * hand          # zero controls: far from the optimum
+    assert float(r.cost) < 0.2 * float(r.history[0])
+    assert float(r.cost) < 3 * hand
