@@ -158,6 +158,9 @@ class SyntheticConfig:
     p_stop_row: float = fld(0.12, "share of scenes with a red-light row across the road and vd = 0")
     p_objects: float = fld(0.6, "share of scenes with static vehicles")
     max_vehicles: int = fld(5, "most static vehicles per scene")
+    p_distractors: float = fld(0.0, "share of scenes with parked vehicles that cannot block the plan: behind "
+                                    "the ego or off the road (measured: 0.5 lowered closed-loop success, README)")
+    max_distractors: int = fld(4, "most such vehicles per scene")
     points_per_vehicle: int = fld(3, "object points per vehicle, spread along its length")
     vehicle_length: float = fld(5.0, "static vehicle length [m]")
 
@@ -166,10 +169,10 @@ class SyntheticConfig:
             raise ConfigError(f"synthetic lanes range [{self.lanes_min}, {self.lanes_max}] is invalid")
         if not 0 < self.lane_width_min <= self.lane_width_max:
             raise ConfigError("synthetic lane width range is invalid")
-        for name in ("p_large_heading", "p_stop_row", "p_objects"):
+        for name in ("p_large_heading", "p_stop_row", "p_objects", "p_distractors"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"synthetic.{name}={getattr(self, name)} must be in [0, 1]")
-        if self.points_per_vehicle < 1 or self.max_vehicles < 0:
+        if self.points_per_vehicle < 1 or self.max_vehicles < 0 or self.max_distractors < 0:
             raise ConfigError("synthetic vehicle counts must be positive")
 
 

@@ -159,11 +159,25 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
     veh_w = widths.gather(1, veh_lane)
     veh_r = centers.gather(1, veh_lane) + torch.where(
         between, torch.sign(torch.randn(b, nv, generator=g)) * veh_w / 2, 0.1 * torch.randn(b, nv, generator=g) * veh_w)
+    # distractors: what a closed loop's k nearest vehicles also hold -- parked cars behind
+    # the ego, and cars on other streets beside the road -- that the plan must ignore
+    # (drawn only when enabled, so p_distractors = 0 reproduces the scenes of earlier runs)
+    nd = syn.max_distractors if syn.p_distractors > 0 else 0
+    if nd:
+        dis_on = (torch.rand(b, nd, generator=g) < 0.7) & (torch.rand(b, 1, generator=g) < syn.p_distractors)
+        dis_behind = torch.rand(b, nd, generator=g) < 0.5
+        dis_lane = (torch.rand(b, nd, generator=g) * lanes[:, None]).long()
+        side = torch.rand(b, nd, generator=g) < 0.5
+        off = U(2.5, 25.0, nd)
+        dis_r = torch.where(dis_behind, centers.gather(1, dis_lane),
+                            torch.where(side, road_width[:, None] + off, -off))
+        dis_s = torch.where(dis_behind, U(-28.0, -6.0, nd), U(-28.0, 100.0, nd))
+        veh_s, veh_r, veh_on = (torch.cat(x, 1) for x in ((veh_s, dis_s), (veh_r, dis_r), (veh_on, dis_on)))
     ppv = syn.points_per_vehicle
     along = torch.linspace(-1, 1, ppv) * (syn.vehicle_length / 2 - 1.0) if ppv > 1 else torch.zeros(1)
-    pts_s = (veh_s[..., None] + along).reshape(b, nv * ppv)
-    pts_r = veh_r[..., None].expand(b, nv, ppv).reshape(b, nv * ppv)
-    pts_ok = veh_on[..., None].expand(b, nv, ppv).reshape(b, nv * ppv)
+    pts_s = (veh_s[..., None] + along).reshape(b, -1)
+    pts_r = veh_r[..., None].expand(-1, -1, ppv).reshape(b, -1)
+    pts_ok = veh_on[..., None].expand(-1, -1, ppv).reshape(b, -1)
 
     stop = torch.rand(b, generator=g) < syn.p_stop_row
     n_row = int(math.ceil(_MAX_LANES * syn.lane_width_max / _ROW_SPACING)) + 1
@@ -201,7 +215,7 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
     tgt_r = centers.gather(1, target[:, None])
     tgt_w = widths.gather(1, target[:, None])
     in_lane = (obj_r - tgt_r).abs() < tgt_w / 2 + 1.0
-    blocked = (obj_ok & in_lane & (obj_s < 30.0)).any(1)
+    blocked = (obj_ok & in_lane & (obj_s > 0.0) & (obj_s < 30.0)).any(1)
     info = SceneInfo(lanes, current, target, stop, blocked, tgt_w[:, 0])
     return scene, info, world
 

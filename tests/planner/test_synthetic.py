@@ -67,6 +67,25 @@ def test_scene_at_the_start_pose_is_the_start_scene_and_advance_moves_the_ego():
     there = scene_at(world, ahead, CFG)
     for b in straight.nonzero()[:, 0].tolist():
         assert torch.allclose(there.centerline[b], scene.centerline[b], atol=1e-3)
-        old = scene.objects[b, scene.object_mask[b]] - torch.tensor([10.0, 0.0])
+        # (against every object of the world: 10 m on, other points are among the k nearest)
+        old = world.objects[b, world.valid[b]] - torch.tensor([10.0, 0.0])
         for p in there.objects[b, there.object_mask[b]]:
             assert float((old - p).norm(dim=-1).min()) < 1e-2
+
+
+def test_distractors_stand_behind_the_ego_or_off_the_road():
+    """With only distractors, every object point is behind the ego or outside the road boundaries."""
+    from planner import geometry
+
+    syn = SyntheticConfig(p_objects=0.0, p_stop_row=0.0, p_distractors=1.0)
+    s, info = generate(500, 4, CFG, syn)
+    assert s.object_mask.any(1).float().mean() > 0.9
+    assert not info.blocked_ahead.any()
+    pts = s.objects[s.object_mask]
+    rows = s.object_mask.nonzero()[:, 0]
+    left = geometry.signed_offset(pts[:, None], s.left[rows])[:, 0]     # > 0: left of the left boundary
+    right = geometry.signed_offset(pts[:, None], s.right[rows])[:, 0]   # < 0: right of the right boundary
+    behind = pts[:, 0] < -2.0
+    off_road = (left > 1.0) | (right < -1.0)
+    assert (behind | off_road).all()
+    assert behind.any() and off_road.any()
