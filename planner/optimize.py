@@ -31,7 +31,8 @@ from planner.config import PlannerConfig
 from planner.model import PlannerNet, plan_cost
 from planner.scene import Scene
 
-_STEPS = (1.0, 0.5, 0.25, 0.1)
+# step lengths the line search tries in order: 1, 0.5, 0.25, 0.1, then 4x shorter each until below 1e-6
+_STEPS = (1.0, 0.5, 0.25, 0.1) + tuple(0.1 / 4 ** k for k in range(1, 10))
 _ZMAX = 0.999
 
 
@@ -134,22 +135,18 @@ class ControlOptimizer:
                 break
         return OptResult(torch.tanh(z).reshape(b, t, 2), f, torch.stack(history), done)
 
-    def _line_search(self, z: Tensor, f: Tensor, direction: Tensor, scene: Scene,
-                     steps=(1.0, 0.5, 0.25, 0.1)) -> tuple[Tensor, Tensor]:
-        """Backtracking: each scene takes the first step length that lowers its cost.
+    def _line_search(self, z: Tensor, f: Tensor, direction: Tensor, scene: Scene) -> tuple[Tensor, Tensor]:
+        """Backtracking: each scene takes the first of :data:`_STEPS` that lowers its cost.
 
-        After ``steps``, lengths keep shrinking by 4x down to 1e-6: the cost is
-        badly conditioned (a steering change moves every later position, so its
+        The short lengths (to below 1e-6) are there because the cost is badly
+        conditioned (a steering change moves every later position, so its
         gradient is ~50x the acceleration's), and a unit-length gradient step
         can raise the cost even at 1 % of its length. Stops as soon as every
         scene has a step; scenes without one keep ``z``.
         """
         best_f, best_z = f.clone(), z.clone()
         found = torch.zeros_like(f, dtype=torch.bool)
-        lengths = list(steps)
-        while lengths[-1] > 1e-6:
-            lengths.append(lengths[-1] / 4)
-        for a in lengths:
+        for a in _STEPS:
             cand = z + a * direction
             fc = self._f(cand, scene)
             take = (fc < best_f) & ~found
@@ -168,7 +165,7 @@ class ControlOptimizer:
         scale = ev.abs().amax(-1).clamp_min(1e-8)
         ev_mod = torch.maximum(ev.abs(), (st["damp"] * scale)[:, None])
         direction = -(vec @ ((vec.transpose(1, 2) @ g[..., None])[..., 0] / ev_mod)[..., None])[..., 0]
-        z_new, f_new = self._line_search(z, f, direction, scene, _STEPS)
+        z_new, f_new = self._line_search(z, f, direction, scene)
         st["damp"] = torch.where(f_new < f, (st["damp"] / 3).clamp_min(1e-6), (st["damp"] * 10).clamp_max(1e3))
         return z_new, f_new
 

@@ -4,10 +4,9 @@ import dataclasses
 
 import torch
 
-from planner.config import PlannerConfig
+from planner.config import PlannerConfig, SyntheticConfig
 from planner.model import PlannerNet
 from planner.synthetic import generate
-from planner.config import SyntheticConfig
 
 
 def test_objects_beyond_range_do_not_change_the_plan():
