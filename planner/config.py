@@ -196,6 +196,9 @@ class TrainConfig:
     on_policy_fraction: float = fld(0.0, "share of the synthetic scenes replaced by where the network's own "
                                          "plan takes the ego (closed-loop states; see planner.synthetic.advance)")
     on_policy_steps: int = fld(10, "on-policy scenes: the ego executes 1..this many planned steps first")
+    unroll_steps: int = fld(0, "closed-loop unroll: the loss also counts the plans made after executing the "
+                                  "previous plan's first control for unroll_dt, this many times (planner.unroll); 0: off")
+    unroll_dt: float = fld(0.1, "closed-loop unroll: how long each first control is executed [s] (the loop's step)")
     init: str = fld("", "start from this planner checkpoint's weights (its planner config must equal this run's); empty: random")
 
     def validate(self) -> None:
@@ -210,6 +213,9 @@ class TrainConfig:
             raise ConfigError(f"train.on_policy_fraction={self.on_policy_fraction} must be in [0, 1]")
         if self.on_policy_steps < 1:
             raise ConfigError(f"train.on_policy_steps={self.on_policy_steps} must be >= 1")
+        if self.unroll_steps < 0:
+            raise ConfigError(f"train.unroll_steps={self.unroll_steps} must be >= 0")
+        _positive(self, "unroll_dt")
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,9 @@ from planner.config import ConfigError, TrainRunConfig, dumps, from_dict, to_dic
 from planner.cost import TERMS
 from planner.model import PlannerNet, plan_cost
 from planner.scene import Scene, SceneError
-from planner.synthetic import advance, generate, generate_world
+from planner.dynamics import initial_state
+from planner.synthetic import World, generate, generate_world, pose_after, scene_at
+from planner.unroll import unroll_costs
 
 EVAL_SEED = 987_654_321
 STATE_FORMAT = "rnnplan.trainstate/1"
@@ -56,6 +58,12 @@ def loss_fn(total: torch.Tensor, kind: str, horizon: int) -> torch.Tensor:
 
 def scene_batch(cfg: TrainRunConfig, epoch: int, step: int, real: Scene | None = None,
                 net: PlannerNet | None = None) -> Scene:
+    """The training scenes of one step (see :func:`training_batch`)."""
+    return training_batch(cfg, epoch, step, real, net)[0]
+
+
+def training_batch(cfg: TrainRunConfig, epoch: int, step: int, real: Scene | None = None,
+                   net: PlannerNet | None = None) -> tuple[Scene, World | None, torch.Tensor | None]:
     """The training scenes of one step; a pure function of the config, epoch, step (``real``, ``net``).
 
     ``real``: the scenes of ``cfg.train.scene_files`` (:func:`load_scene_files`);
@@ -67,25 +75,32 @@ def scene_batch(cfg: TrainRunConfig, epoch: int, step: int, real: Scene | None =
     (braking, swerving, standing behind an object), which fresh random starts
     rarely are. Still no demonstrations: the loss is the cost of the
     network's plan from there.
+
+    Returns ``(scenes, world, pose)``: ``world`` and ``pose (n, 4)`` (the ego's
+    road-frame pose each scene was built at) cover the first ``n`` scenes, the
+    synthetic ones (None when there are none), for :mod:`planner.unroll`.
     """
     t = cfg.train
     seed = (t.seed * 1_000_003 + epoch) * 10_007 + step
     n_real = round(t.real_fraction * t.batch_size) if real is not None else 0
-    parts = []
+    parts, world, pose = [], None, None
     if n_real < t.batch_size:
         syn, _, world = generate_world(t.batch_size - n_real, seed, cfg.planner, cfg.synthetic)
+        pose = initial_state(syn.state[:, 0], syn.state[:, 1])
         n_on = round(t.on_policy_fraction * syn.batch) if net is not None else 0
         if n_on:
             g = torch.Generator().manual_seed(seed + 1)
             steps = torch.randint(1, t.on_policy_steps + 1, (n_on,), generator=g)
             with torch.no_grad():
-                moved = advance(world[:n_on], syn[:n_on], net(syn[:n_on]), steps, cfg.planner)
+                moved_pose = pose_after(syn[:n_on], net(syn[:n_on]), steps, cfg.planner)
+                moved = scene_at(world[:n_on], moved_pose, cfg.planner)
             syn = Scene.cat([moved, syn[n_on:]]) if n_on < syn.batch else moved
+            pose = torch.cat((moved_pose, pose[n_on:]))
         parts.append(syn)
     if n_real:
         g = torch.Generator().manual_seed(seed)
         parts.append(real[torch.randint(real.batch, (n_real,), generator=g)])
-    return parts[0] if len(parts) == 1 else Scene.cat(parts)
+    return (parts[0] if len(parts) == 1 else Scene.cat(parts)), world, pose
 
 
 def load_scene_files(cfg: TrainRunConfig) -> tuple[Scene | None, list[dict]]:
@@ -176,6 +191,7 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
 
     eval_scenes, _ = generate(cfg.train.eval_scenes, EVAL_SEED, cfg.planner, cfg.synthetic)
     t_cfg = cfg.train
+    horizon = cfg.planner.dynamics.horizon
     total_steps = (t_cfg.epochs - start_epoch) * t_cfg.steps_per_epoch
     bar = _bar(total_steps, progress)
     done_epochs = 0
@@ -187,9 +203,16 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
         t0 = time.perf_counter()
         losses = []
         for step in range(t_cfg.steps_per_epoch):
-            scenes = scene_batch(cfg, epoch, step, real, net)
-            c = plan_cost(scenes, net(scenes), cfg.planner)
-            loss = loss_fn(c["total"], t_cfg.loss, cfg.planner.dynamics.horizon)
+            scenes, world, pose = training_batch(cfg, epoch, step, real, net)
+            controls = net(scenes)
+            c = plan_cost(scenes, controls, cfg.planner)
+            loss = loss_fn(c["total"], t_cfg.loss, horizon)
+            if t_cfg.unroll_steps and world is not None:
+                # re-plans exist only for the synthetic scenes (the first n), which have a world
+                n = pose.shape[0]
+                later = unroll_costs(net, world, pose, controls[:n], t_cfg.unroll_steps, t_cfg.unroll_dt,
+                                     cfg.planner)
+                loss = (loss + sum(loss_fn(x, t_cfg.loss, horizon) for x in later)) / (1 + len(later))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if t_cfg.grad_clip > 0:

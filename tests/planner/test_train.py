@@ -97,3 +97,14 @@ def test_on_policy_scenes_come_from_the_networks_own_plan_and_resume_exactly(tmp
     resumed = train(cfg, tmp_path / "cut", resume=True, progress=False)
     for a, b in zip(full.state_dict().values(), resumed.state_dict().values()):
         assert torch.equal(a, b)
+
+
+def test_unroll_training_changes_the_loss_and_resumes_exactly(tmp_path):
+    cfg = replace_path(replace_path(tiny(epochs=2), "train.unroll_steps", 2), "train.on_policy_fraction", 0.25)
+    full = train(cfg, tmp_path / "full", progress=False)
+    plain = train(replace_path(cfg, "train.unroll_steps", 0), tmp_path / "plain", progress=False)
+    assert not torch.equal(next(iter(full.state_dict().values())), next(iter(plain.state_dict().values())))
+    train(cfg, tmp_path / "cut", progress=False, stop_after_epochs=1)
+    resumed = train(cfg, tmp_path / "cut", resume=True, progress=False)
+    for a, b in zip(full.state_dict().values(), resumed.state_dict().values()):
+        assert torch.equal(a, b)
