@@ -34,6 +34,7 @@ import numpy as np
 from planner.config import PlannerConfig
 from sim import sumo
 from sim.errors import SimError
+from sim.loop import offroad_excess
 from sim.network import VCLASS, arclength
 from sim.scenario import Scenario, from_dict
 from sim.scenes import NetworkSampler, check_network_path
@@ -42,6 +43,8 @@ WARMUP_STEP = 0.5  # [s] SUMO step during the warm-up (only the traffic's end po
 MIN_START_LANE = 10.0  # [m]
 MIN_ROUTE_AHEAD = 60.0  # [m] route needed ahead of the ego's start
 MAX_TRIES = 50
+START_INSIDE = 0.1  # [m] the start box stands at least this far inside the road
+START_MAX_HEADING_DEG = 30.0  # [deg] the start lane's direction against the route centerline's
 
 
 @dataclass(frozen=True)
@@ -65,20 +68,22 @@ def random_scenario(net_path: str | Path, seed: int, cfg: PlannerConfig,
         raise SimError(f"{net.path}: no {VCLASS} lane of at least {MIN_START_LANE} m to start on")
     w = np.array([sampler.starts[i][3] for i in starts])
     veh = cfg.vehicle
-    for _ in range(MAX_TRIES):  # a start whose route runs on for MIN_ROUTE_AHEAD (not into a dead end)
+    # a start whose route runs on for MIN_ROUTE_AHEAD (not into a dead end) and whose box is on that road
+    for _ in range(MAX_TRIES):
         st = starts[int(rng.choice(len(starts), p=w / w.sum()))]
         edge_id, index, lane_id, length, _width, speed = sampler.starts[st]
         vd = float(min(speed, rc.vd_cap))
         route = sampler.random_route(edge_id, rng, length + vd * rc.time_limit + 30.0)
         pos = float(rng.uniform(0.0, max(length - veh.front_offset - 0.5, 0.0)))
         try:
-            ahead = net.route(route, index).length - pos
+            geom = net.route(route, index)
         except SimError:
             continue
-        if ahead >= MIN_ROUTE_AHEAD:
+        if geom.length - pos >= MIN_ROUTE_AHEAD and _starts_on_road(net, geom, route[0], index, pos, cfg):
             break
     else:
-        raise SimError(f"{net.path}: no start found with {MIN_ROUTE_AHEAD:.0f} m of route ahead")
+        raise SimError(f"{net.path}: no start found with {MIN_ROUTE_AHEAD:.0f} m of route ahead and the car "
+                       f"on the road")
 
     objects = _warmup_traffic(net, sampler, rng, seed, rc)
     objects = _clear_start(net, objects, route, index, pos, rc.v0_fraction * vd, cfg)
@@ -88,6 +93,22 @@ def random_scenario(net_path: str | Path, seed: int, cfg: PlannerConfig,
             "ego": {"lane": index, "pos": pos, "lateral": 0.0, "v0": rc.v0_fraction * vd, "h0_deg": 0.0},
             "vd": vd, "objects": objects, "time_limit": rc.time_limit, "criterion": {"kind": "progress"}}
     return from_dict(data, name=data["name"], source=str(net.path))
+
+
+def _starts_on_road(net, geom, edge: str, index: int, pos: float, cfg: PlannerConfig) -> bool:
+    """Whether the ego's start box lies inside the route's road and along its centerline.
+
+    Not so at a lane whose shape folds back on itself (OSM artefacts such as a
+    14 m edge drawn as a hairpin loop on spreewaldring): there the loop's
+    own off-road test would end the episode at its first step.
+    """
+    veh = cfg.vehicle
+    p0, yaw = net.lane_point(edge, index, pos)
+    s, _, seg = geom.project(p0)
+    centre = p0 + veh.center_offset * np.array((math.cos(yaw), math.sin(yaw)))
+    excess = offroad_excess(geom, s, float(centre[0]), float(centre[1]), yaw, veh.length, veh.width)
+    heading_err = (yaw - geom.heading(seg) + math.pi) % (2 * math.pi) - math.pi
+    return excess <= -START_INSIDE and abs(heading_err) <= math.radians(START_MAX_HEADING_DEG)
 
 
 def _warmup_traffic(net, sampler: NetworkSampler, rng: np.random.Generator, seed: int,

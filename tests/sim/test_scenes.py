@@ -162,3 +162,15 @@ def test_random_episode_runs_end_to_end(tmp_path):
     m = run_one(sc, planner, tmp_path / "ep", seed=3, plot=False)
     assert m["reason"] in ("time_limit", "route_end", "collision", "offroad")
     assert (tmp_path / "ep" / "metrics.json").is_file()
+
+
+def test_random_episodes_do_not_start_on_a_lane_that_folds_back_off_the_road():
+    from sim.random_episode import _starts_on_road
+
+    net = load_network(NETWORK_DIR / "spreewaldring.net.xml")
+    # an OSM artefact: edge 165986117 is 14.3 m long, its lane 1 drawn as a hairpin loop; a car
+    # 3 m along it stands 3 m outside the road that the route's centerline defines
+    route = ("165986117", "165986119#3-AddedOnRampEdge", "165986119#3")
+    assert not _starts_on_road(net, net.route(route, 1), route[0], 1, 3.16, CFG)
+    # the same route from the next edge's lane: on the road
+    assert _starts_on_road(net, net.route(route[1:], 1), route[1], 1, 20.0, CFG)
