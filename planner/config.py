@@ -194,7 +194,7 @@ class TrainConfig:
     scene_files: tuple = fld((), "Scene files (rnnplan scenes) mixed into every batch; set with --scenes", cli=False)
     real_fraction: float = fld(0.5, "share of each batch drawn from scene_files (ignored without them)")
     on_policy_fraction: float = fld(0.0, "share of the synthetic scenes replaced by where the network's own "
-                                         "plan takes the ego (closed-loop states; see planner.synthetic.advance)")
+                                         "plan takes the ego (closed-loop states; see planner.synthetic.pose_after)")
     on_policy_steps: int = fld(10, "on-policy scenes: the ego executes 1..this many planned steps first")
     unroll_steps: int = fld(0, "closed-loop unroll: the loss also counts the plans made after executing the "
                                   "previous plan's first control for unroll_dt, this many times (planner.unroll); 0: off")

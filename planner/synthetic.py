@@ -220,15 +220,11 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
     return scene, info, world
 
 
-def advance(world: World, scene: Scene, controls: Tensor, steps: Tensor, cfg: PlannerConfig) -> Scene:
-    """On-policy scenes: where the ego of ``scene`` (the start scene of ``world``) stands after
-    executing ``steps (B,)`` (>= 1) of ``controls (B, T, 2)``; see :func:`scene_at`."""
-    return scene_at(world, pose_after(scene, controls, steps, cfg), cfg)
-
-
 def pose_after(scene: Scene, controls: Tensor, steps: Tensor, cfg: PlannerConfig) -> Tensor:
     """The road-frame pose ``(B, 4) = [x, y, yaw, v]`` after ``steps (B,)`` (>= 1) of ``controls (B, T, 2)``
-    from the start pose of ``scene`` (a start scene of its world: its frame is the road frame)."""
+    from the start pose of ``scene`` (a start scene of its world: its frame is the road frame).
+
+    On-policy scenes are :func:`scene_at` that pose."""
     traj = rollout(initial_state(scene.state[:, 0], scene.state[:, 1]), controls, cfg.dynamics, cfg.vehicle)
     return traj[torch.arange(scene.batch), (steps - 1).clamp(0, traj.shape[1] - 1)]
 

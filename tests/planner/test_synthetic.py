@@ -39,9 +39,9 @@ def test_ranges_and_frame():
     assert torch.isfinite(s.centerline).all()
 
 
-def test_scene_at_the_start_pose_is_the_start_scene_and_advance_moves_the_ego():
+def test_scene_at_the_start_pose_is_the_start_scene_and_pose_after_moves_the_ego():
     from planner.dynamics import initial_state
-    from planner.synthetic import advance, generate_world, scene_at
+    from planner.synthetic import generate_world, pose_after, scene_at
 
     scene, _, world = generate_world(64, 5, CFG, SYN)
     again = scene_at(world, initial_state(scene.state[:, 0], scene.state[:, 1]), CFG)
@@ -50,12 +50,12 @@ def test_scene_at_the_start_pose_is_the_start_scene_and_advance_moves_the_ego():
         assert torch.allclose(getattr(again, name), getattr(scene, name), atol=0.15), name
     assert torch.allclose(again.state, scene.state, atol=5e-3)
     assert torch.equal(again.object_mask, scene.object_mask)
-    # advance = the scene at the pose the plan reaches after those steps
+    # pose_after = the pose the plan reaches after those steps
     from planner.dynamics import rollout
 
     u = torch.rand(64, CFG.dynamics.horizon, 2) * 2 - 1
     steps = torch.randint(1, 8, (64,))
-    moved = advance(world, scene, u, steps, CFG)
+    moved = scene_at(world, pose_after(scene, u, steps, CFG), CFG)
     traj = rollout(initial_state(scene.state[:, 0], scene.state[:, 1]), u, CFG.dynamics, CFG.vehicle)
     pose = traj[torch.arange(64), steps - 1]
     assert torch.allclose(moved.state[:, 0], pose[:, 3]) and torch.isfinite(moved.centerline).all()
