@@ -20,7 +20,7 @@ from torch import Tensor
 
 from planner import geometry
 from planner.config import PlannerConfig, SyntheticConfig
-from planner.dynamics import initial_state, rollout
+from planner.model import trajectory
 from planner.scene import Scene
 
 _DS = 1.0          # reference-line sampling [m]
@@ -225,7 +225,7 @@ def pose_after(scene: Scene, controls: Tensor, steps: Tensor, cfg: PlannerConfig
     from the start pose of ``scene`` (a start scene of its world: its frame is the road frame).
 
     On-policy scenes are :func:`scene_at` that pose."""
-    traj = rollout(initial_state(scene.state[:, 0], scene.state[:, 1]), controls, cfg.dynamics, cfg.vehicle)
+    traj = trajectory(scene, controls, cfg)
     return traj[torch.arange(scene.batch), (steps - 1).clamp(0, traj.shape[1] - 1)]
 
 
