@@ -102,12 +102,20 @@ class CostConfig:
     collision_radius: float = fld(5.0, "d0 in exp((d0 - d) / s) [m]")
     collision_scale: float = fld(1.0, "s in exp((d0 - d) / s) [m] (paper: 1)")
     boundary_margin: float = fld(0.25, "extra clearance beyond the half width before the boundary term rises [m]")
+    boundary: str = fld("hinge", "boundary penalty of a corner d inside a boundary: hinge h + h^2 with "
+                                 "h = relu(m - d), or exp: exp((m - d) / boundary_scale) (a barrier)",
+                        choices=("hinge", "exp"))
+    boundary_scale: float = fld(0.25, "exp boundary: length over which the penalty grows e-fold [m]")
 
     def validate(self) -> None:
         if self.cte not in ("midpoint", "exact"):
             raise ConfigError(f"cost.cte={self.cte!r}: expected midpoint or exact")
         if not self.collision_scale > 0:
             raise ConfigError(f"cost.collision_scale={self.collision_scale} must be > 0")
+        if self.boundary not in ("hinge", "exp"):
+            raise ConfigError(f"cost.boundary={self.boundary!r}: expected hinge or exp")
+        if not self.boundary_scale > 0:
+            raise ConfigError(f"cost.boundary_scale={self.boundary_scale} must be > 0")
         for name in ("alpha", "beta", "gamma", "mu", "rho", "boundary_margin"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"cost.{name}={getattr(self, name)} must be >= 0")
@@ -154,6 +162,10 @@ class SyntheticConfig:
     max_curvature: float = fld(0.02, "largest |curvature| of a road [1/m]")
     max_speed: float = fld(15.0, "initial and desired speeds are drawn from [0, max_speed] [m/s]")
     max_heading_deg: float = fld(90.0, "largest |h0| from the road [deg]")
+    p_turn: float = fld(0.0, "share of scenes whose road turns sharply ahead, like a route through a junction")
+    turn_max_deg: float = fld(120.0, "largest turn angle of such a turn [deg] (smallest: 30)")
+    turn_radius_min: float = fld(5.0, "smallest radius of the turn's inner road boundary [m]")
+    turn_radius_max: float = fld(30.0, "largest radius of the turn's inner road boundary [m]")
     p_large_heading: float = fld(0.25, "share of scenes with |h0| drawn up to max_heading_deg (the rest within 20 deg)")
     p_stop_row: float = fld(0.12, "share of scenes with a red-light row across the road and vd = 0")
     p_objects: float = fld(0.6, "share of scenes with static vehicles")
@@ -169,7 +181,11 @@ class SyntheticConfig:
             raise ConfigError(f"synthetic lanes range [{self.lanes_min}, {self.lanes_max}] is invalid")
         if not 0 < self.lane_width_min <= self.lane_width_max:
             raise ConfigError("synthetic lane width range is invalid")
-        for name in ("p_large_heading", "p_stop_row", "p_objects", "p_distractors"):
+        if not 0 < self.turn_radius_min <= self.turn_radius_max:
+            raise ConfigError("synthetic turn radius range is invalid")
+        if not 30.0 <= self.turn_max_deg <= 180.0:
+            raise ConfigError(f"synthetic.turn_max_deg={self.turn_max_deg} must be in [30, 180]")
+        for name in ("p_turn", "p_large_heading", "p_stop_row", "p_objects", "p_distractors"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"synthetic.{name}={getattr(self, name)} must be in [0, 1]")
         if self.points_per_vehicle < 1 or self.max_vehicles < 0 or self.max_distractors < 0:

@@ -15,10 +15,16 @@
   box makes the penalty as large at a side contact as at a front contact.
 - ``E_bnd`` (not defined in the paper): for each boundary, with ``d`` the
   distance of the ego box's outermost corner *inside* that boundary
-  (negative outside), ``h = relu(m - d)`` and the term adds ``h + h^2``;
-  ``m`` = ``boundary_margin`` (0.25 m). Zero while the whole box is more than
-  m inside the road, it grows linearly then quadratically as a corner nears
-  and crosses a boundary (see :func:`boundary_term` for how d is measured).
+  (negative outside) and ``m`` = ``boundary_margin`` (0.25 m), the term adds
+  (:func:`boundary_penalty`)
+  * ``hinge``: ``h + h^2`` with ``h = relu(m - d)``: zero while the whole box
+    is more than m inside the road, it grows linearly then quadratically as a
+    corner nears and crosses a boundary;
+  * ``exp``: ``exp((m - d) / s_b)`` (``s_b`` = ``boundary_scale``), a barrier
+    shaped like the collision term: e at d = m - s_b, e^5 when a 0.25 m
+    scale puts the corner 1 m outside; continued linearly beyond
+    ``exp(10)`` so that a plan far off the road keeps a finite gradient.
+  (see :func:`boundary_term` for how d is measured).
 
 Smooth absolute values (``sqrt(x^2 + 1e-6) - 1e-3``) keep second derivatives
 finite for the Newton optimiser; they are 0 at 0 and differ from |x| by at
@@ -88,8 +94,19 @@ def boundary_term(scene: Scene, lat: Tensor, seg: Tensor, rel_yaw: Tensor, cfg: 
     ext = 0.5 * (veh.length * s.abs() + veh.width * c.abs())
     inside_left = width_left.gather(-1, seg) - (lat_c + ext)
     inside_right = width_right.gather(-1, seg) + (lat_c - ext)
-    h = torch.relu(cfg.boundary_margin - torch.stack((inside_left, inside_right), -1))
-    return (h + h * h).sum(-1)
+    return boundary_penalty(torch.stack((inside_left, inside_right), -1), cfg).sum(-1)
+
+
+_EXP_CAP = 10.0
+
+
+def boundary_penalty(inside: Tensor, cfg: CostConfig) -> Tensor:
+    """Penalty of a corner ``inside [m]`` inside a boundary (negative: outside), elementwise."""
+    if cfg.boundary == "exp":
+        z = (cfg.boundary_margin - inside) / cfg.boundary_scale
+        return torch.exp(z.clamp(max=_EXP_CAP)) * (1.0 + torch.relu(z - _EXP_CAP))
+    h = torch.relu(cfg.boundary_margin - inside)
+    return h + h * h
 
 
 def weights(cfg: CostConfig, horizon: int, like: Tensor) -> Tensor:

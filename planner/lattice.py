@@ -325,9 +325,9 @@ class LatticePlanner:
         cl = scene.centerline
         lat, seg = geometry.project(states[..., :2], cl, extend_ends=True)
         rel_yaw = yaw - geometry.segment_headings(cl).gather(-1, seg)
-        # boundary_term with margin -tol is > 0 exactly where a corner is more than tol outside,
+        # the hinge boundary_term with margin -tol is > 0 exactly where a corner is more than tol outside,
         # and grows with how far
-        edge = dataclasses.replace(self.cfg.cost, boundary_margin=-lc.offroad_tolerance)
+        edge = dataclasses.replace(self.cfg.cost, boundary_margin=-lc.offroad_tolerance, boundary="hinge")
         out = boundary_term(scene, lat, seg, rel_yaw, edge, veh)
         return coll, out[:, 1:] > out[:, :1] + 1e-6
 

@@ -1,6 +1,7 @@
 """Random synthetic scenes for unsupervised training and open-loop evaluation.
 
-A road is a clothoid-like reference line (curvature ``k0 + k1 s``) that is the
+A road is a clothoid-like reference line (curvature ``k0 + k1 s``, in a
+``p_turn`` share plus a sharp circular turn like a route through a junction) that is the
 right road boundary; 1-4 lanes of individual widths lie to its left. The ego
 stands at arc length 0 on a random lane with a lateral offset, a heading
 relative to the road, and a speed; the target lane is its own or another one.
@@ -117,6 +118,9 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
     k1 = U(-1, 1) * syn.max_curvature / (_S_MAX - _S_MIN) * curved
     s = torch.arange(_S_MIN, _S_MAX + _DS / 2, _DS)
     kappa = (k0[:, None] + k1[:, None] * s[None]).clamp(-syn.max_curvature, syn.max_curvature)
+    if syn.p_turn > 0:  # drawn only when enabled, so p_turn = 0 reproduces earlier runs' scenes
+        turn, kappa_turn = _turn_curvature(b, s, road_width, syn, g)
+        kappa = torch.where(turn[:, None], kappa_turn, kappa)
     i0 = int(round(-_S_MIN / _DS))
     theta = torch.cumsum(kappa * _DS, 1)
     theta = theta - theta[:, i0:i0 + 1]                  # road heading 0 at the ego
@@ -227,6 +231,27 @@ def pose_after(scene: Scene, controls: Tensor, steps: Tensor, cfg: PlannerConfig
     On-policy scenes are :func:`scene_at` that pose."""
     traj = trajectory(scene, controls, cfg)
     return traj[torch.arange(scene.batch), (steps - 1).clamp(0, traj.shape[1] - 1)]
+
+
+def _turn_curvature(b: int, s: Tensor, road_width: Tensor, syn: SyntheticConfig, g: torch.Generator
+                    ) -> tuple[Tensor, Tensor]:
+    """Which roads turn like a route through a junction (``(B,)`` bool, a ``p_turn`` share) and their
+    curvature ``(B, S) [1/m]``: straight, a circular arc of 30..``turn_max_deg`` degrees, left or right, starting
+    5 m behind to 50 m ahead of the ego. Its radius is drawn for the *inner*
+    boundary (``turn_radius_min..max``): the reference line is the right
+    boundary, so a left turn's reference radius adds the road width. Straight
+    before and after, so that the inner boundary never folds over.
+    """
+    on = torch.rand(b, generator=g) < syn.p_turn
+    left = torch.rand(b, generator=g) < 0.5
+    angle = math.radians(30.0) + torch.rand(b, generator=g) * math.radians(syn.turn_max_deg - 30.0)
+    inner = syn.turn_radius_min + torch.rand(b, generator=g) * (syn.turn_radius_max - syn.turn_radius_min)
+    radius = inner + torch.where(left, road_width, torch.zeros_like(road_width))
+    start = -5.0 + 55.0 * torch.rand(b, generator=g)
+    end = start + angle * radius
+    sign = torch.where(left, 1.0, -1.0)
+    within = (s[None] >= start[:, None]) & (s[None] < end[:, None])
+    return on, within * (sign / radius)[:, None]
 
 
 def _keep_box_on_road(r: Tensor, h: Tensor, width: Tensor, cfg: PlannerConfig, margin: float = 0.2) -> Tensor:

@@ -37,10 +37,9 @@ from sim import sumo
 from sim.boxes import axes as box_axes, corners as box_corners, sat_gap
 from sim.errors import SimError
 from sim.network import RouteGeometry, load_network
-from sim.observe import Observation, Observer, vehicle_points
+from sim.observe import OFFROAD_TOL, Observation, Observer, vehicle_points
 from sim.scenario import Scenario, signal_string
 
-OFFROAD_TOL = 0.3  # [m] a footprint corner this far outside a boundary is off-road
 EGO = "ego"
 STOP_STATES = set("ryu")  # SUMO link states that mean stop: red, yellow, red-yellow
 EGO_TYPE, FROZEN_TYPE = "rnnplan_ego", "rnnplan_frozen"
@@ -274,7 +273,8 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
             except Exception:  # the view name differs in some setups; watching still works
                 pass
         pts = vehicle_points(boxes[:, :2], boxes[:, 2], boxes[:, 3]) if len(boxes) else None
-        observer = Observer(route, cfg.scene, pts)
+        observer = Observer(route, cfg.scene, pts, np.repeat(boxes[:, 4] / 2, len(pts) // len(boxes))
+                            if len(boxes) else None)
         checker = BoxChecker(boxes, veh.length, veh.width)
 
         p0, lane_yaw = net.lane_point(sc.route[0], sc.ego_lane, sc.ego_pos, sc.ego_lateral)

@@ -2,7 +2,8 @@
 
 ``rows`` is the per-step record (``{column: (S,) array}``, columns
 :data:`sim.loop.COLUMNS`, as :func:`sim.record.read_csv` returns them), ``meta``
-the episode's ``config.json``. Nothing here touches SUMO or torch.
+the episode's ``config.json``. Nothing here touches SUMO; numpy throughout, except that
+the executed cost's boundary term calls the planner's own (torch) penalty so both stay one formula.
 
 The score (nuPlan's closed-loop score, adapted to a record without an expert
 trajectory)::
@@ -32,7 +33,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import torch
 
+from planner.config import CostConfig
+from planner.cost import boundary_penalty
 from sim.boxes import axes as box_axes, corners as box_corners, sat_gap
 
 MULTIPLIERS = ("no_collision", "drivable_area", "driving_direction", "making_progress")
@@ -344,8 +348,8 @@ def executed_cost_terms(rows: dict, meta: dict) -> dict[str, float] | None:
     ``{cte, he, ve, col, bnd, total}``: ``alpha*|lateral|``,
     ``beta*|heading_err|`` (wrapped), ``gamma*|v - vd|`` (``vd`` the row's
     desired speed, 0 at a red light), ``mu*exp((d0 - clearance)/s)`` and
-    ``rho*(h + h^2)`` with ``h = relu(boundary_margin + offroad_excess)``;
-    weights and d0, s, margin from ``meta["planner_config"]["cost"]``. None
+    ``rho*boundary_penalty(-offroad_excess)`` (:func:`planner.cost.boundary_penalty`);
+    weights and d0, s, the boundary form from ``meta["planner_config"]["cost"]``. None
     without a planner config or without rows.
 
     Approximations of :mod:`planner.cost` (the record keeps no per-object
@@ -360,10 +364,11 @@ def executed_cost_terms(rows: dict, meta: dict) -> dict[str, float] | None:
     he = np.abs((_col(rows, "heading_err") + math.pi) % (2 * math.pi) - math.pi)
     with np.errstate(over="ignore"):  # clearance inf -> exp(-inf) = 0
         col = np.exp((cost["collision_radius"] - _col(rows, "clearance")) / cost["collision_scale"])
-    h = np.maximum(0.0, cost["boundary_margin"] + _col(rows, "offroad_excess"))
+    bcfg = CostConfig(**{k: cost[k] for k in ("boundary_margin", "boundary", "boundary_scale") if k in cost})
+    bnd = boundary_penalty(torch.from_numpy(-_col(rows, "offroad_excess").astype(np.float64)), bcfg).numpy()
     terms = {"cte": cost["alpha"] * np.abs(_col(rows, "lateral")), "he": cost["beta"] * he,
              "ve": cost["gamma"] * np.abs(_col(rows, "v") - _col(rows, "vd")), "col": cost["mu"] * col,
-             "bnd": cost["rho"] * (h + h * h)}
+             "bnd": cost["rho"] * bnd}
     out = {k: float(np.mean(a)) for k, a in terms.items()}
     out["total"] = sum(out.values())
     return out

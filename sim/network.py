@@ -35,7 +35,7 @@ import math
 import xml.sax
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -163,8 +163,71 @@ def sample(poly: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
     """
     i = np.searchsorted(cum, s, side="right") - 1
     np.minimum(np.maximum(i, 0, out=i), len(cum) - 2, out=i)  # clip without np.clip's overhead
-    f = (s - cum[i]) / (cum[i + 1] - cum[i])
-    return poly[i] + f[:, None] * (poly[i + 1] - poly[i])
+    return _lerp(poly[i], poly[i + 1], _fraction(cum, i, s)[:, None])
+
+
+def _fraction(cum: np.ndarray, i: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Fraction along segment ``i`` (int, any shape) of arc length ``s`` (same shape) [m], for cumulative length ``cum``."""
+    c0 = cum[i]
+    return (s - c0) / (cum[i + 1] - c0)
+
+
+def _lerp(a: np.ndarray, b: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """``a + f (b - a)``: the one interpolation formula behind :func:`sample` and :class:`PolylineSet`
+    (so that both give the same bits)."""
+    return a + f * (b - a)
+
+
+class PolylineSet:
+    """Several polylines sampled in one go: exactly :func:`sample` on each, with fewer numpy calls.
+
+    The polylines ``polys[l] (N_l, 2) [m]`` (each ``N_l >= 2``) and their
+    cumulative lengths ``cums[l] (N_l,) [m]`` are concatenated once; a query
+    then costs one ``searchsorted`` per polyline and a single gather and
+    interpolation for all of them (the closed loop samples the centerline and
+    both boundaries every step, where numpy's per-call overhead dominates).
+    The points are stored and returned coordinate-major, ``(2, ...)``: numpy
+    broadcasts an ``(L, M)`` fraction over ``(2, L, M)`` in long inner loops,
+    over ``(L, M, 2)`` in loops of two.
+    """
+
+    def __init__(self, polys: Sequence[np.ndarray], cums: Sequence[np.ndarray]):
+        if any(len(c) < 2 for c in cums):
+            raise ValueError("PolylineSet needs polylines of at least two points")
+        self.cums = tuple(cums)
+        self.xy = np.ascontiguousarray(np.concatenate(polys).T)  # (2, sum N_l) [m]
+        self.cum = np.concatenate(cums)
+        first = np.cumsum([0] + [len(c) for c in cums[:-1]])
+        # global index of each polyline's first and last segment, shaped to broadcast over (L, M) queries
+        self._first = first[:, None]
+        self._first_m1 = self._first - 1
+        self._last = (first + [len(c) - 2 for c in cums])[:, None]
+
+    def sample(self, s: np.ndarray) -> np.ndarray:
+        """Points at arc lengths ``s (L, M) [m]``, row ``l`` along polyline ``l`` -> ``(2, L, M)`` (x, y).
+
+        ``out[:, l]`` is ``sample(polys[l], cums[l], s[l]).T`` bit for bit (the
+        end segments are extended the same way).
+        """
+        i = np.empty(s.shape, dtype=np.intp)
+        for row, cum in enumerate(self.cums):
+            i[row] = cum.searchsorted(s[row], side="right")
+        # (index - 1) clipped to 0..N_l-2, then shifted to the polyline's place in the concatenation,
+        # is (index - 1 + first) clipped to first..last
+        i += self._first_m1
+        np.minimum(np.maximum(i, self._first, out=i), self._last, out=i)
+        return _lerp(self.xy[:, i], self.xy[:, i + 1], _fraction(self.cum, i, s))
+
+
+def _sq_norm(v: np.ndarray) -> np.ndarray:
+    """Squared length over the last axis, ``v (..., 2) -> (...)``: ``x*x + y*y``.
+
+    The same floats as ``(v * v).sum(-1)`` (a sum of two non-negative terms
+    cannot depend on how the reduction orders or seeds it), at about half
+    the cost on the small arrays of one closed-loop step.
+    """
+    x, y = v[..., 0], v[..., 1]
+    return x * x + y * y
 
 
 def project_many(poly: np.ndarray, cum: np.ndarray, pts: np.ndarray, lo: int = 0, hi: int | None = None
@@ -174,38 +237,72 @@ def project_many(poly: np.ndarray, cum: np.ndarray, pts: np.ndarray, lo: int = 0
     Returns ``(s (P,) [m], signed offset (P,) [m, +left], segment (P,) int)``;
     each point uses its nearest segment. The first and last segments of the
     whole polyline are extended, so points before the start or past the end
-    still project. The closed loop (one point per step) and the scene
-    generator (a batch) both project through here, so they agree bit for bit.
+    still project. The closed loop (one point per step, :func:`project`) and
+    the scene generator (a batch) both project through :func:`_nearest_segment`
+    and :func:`_foot`, so they agree bit for bit.
+    """
+    lo, at_end, ap, ab, t, j = _nearest_segment(poly, pts, lo, hi)
+    rows = np.arange(len(pts))
+    ap_j, ab_j = ap[rows, j], ab[j]  # (P, 2)
+    seg = lo + j
+    s, off = _foot(t[rows, j], ap_j[:, 0], ap_j[:, 1], ab_j[:, 0], ab_j[:, 1], cum[seg], cum[seg + 1],
+                   (j == 0) if lo == 0 else False, (j == len(ab) - 1) if at_end else False)
+    return s, off, seg
+
+
+def project(poly: np.ndarray, cum: np.ndarray, p: np.ndarray, lo: int = 0, hi: int | None = None
+            ) -> tuple[float, float, int]:
+    """:func:`project_many` for one point ``p (2,)``: ``(s [m], signed offset [m, +left], segment)``.
+
+    The nearest segment's values go to :func:`_foot` as numpy scalars rather
+    than one-element arrays (the same arithmetic, without a dozen array
+    gathers and temporaries: this runs every closed-loop step).
+    """
+    lo, at_end, ap, ab, t, j = _nearest_segment(poly, np.asarray(p, dtype=np.float64).reshape(1, 2), lo, hi)
+    j = int(j[0])
+    (apx, apy), (abx, aby) = ap[0, j], ab[j]
+    s, off = _foot(t[0, j], apx, apy, abx, aby, cum[lo + j], cum[lo + j + 1], lo == 0 and j == 0,
+                   at_end and j == len(ab) - 1)
+    return float(s), float(off), lo + j
+
+
+def _nearest_segment(poly: np.ndarray, pts: np.ndarray, lo: int, hi: int | None
+                     ) -> tuple[int, bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The search of :func:`project_many`: each point's nearest segment of ``poly`` among ``lo..hi``.
+
+    Returns ``(lo, at_end, ap (P, S, 2), ab (S, 2), t (P, S), j (P,))``: the
+    window's first segment (clamped), whether it reaches the polyline's last
+    segment, the points relative to each segment's start, the segments'
+    vectors, the points' unclamped foot parameters, and the nearest window
+    segment (``lo + j`` is the polyline's segment).
     """
     hi = len(poly) - 1 if hi is None else min(hi, len(poly) - 1)
     lo = max(min(lo, hi - 1), 0)  # a window past the end (extrapolated arc length) keeps the last segment
     a = poly[lo:hi]
     ab = poly[lo + 1:hi + 1] - a  # (S, 2)
     ap = pts[:, None, :] - a[None]  # (P, S, 2)
-    t_free = (ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12)
-    t = np.clip(t_free, 0.0, 1.0)
-    rel = ap - t[..., None] * ab
-    d2 = (rel * rel).sum(-1)  # (P, S)
-    j = d2.argmin(1)
-    rows = np.arange(len(pts))
-    # extend the first/last segment only for points whose nearest segment it already is:
-    # an extension line of a curving road may pass close to a point far along it
-    lower = np.where((j == 0) & (lo == 0), -np.inf, 0.0)
-    upper = np.where((j == len(a) - 1) & (hi == len(poly) - 1), np.inf, 1.0)
-    tj = np.clip(t_free[rows, j], lower, upper)
-    rel_j = ap[rows, j] - tj[:, None] * ab[j]
-    d = np.sqrt((rel_j * rel_j).sum(-1))
-    cross = ab[j, 0] * ap[rows, j, 1] - ab[j, 1] * ap[rows, j, 0]
-    seg = lo + j
-    s = cum[seg] + tj * (cum[seg + 1] - cum[seg])
-    return s, np.copysign(d, cross), seg
+    t = (ap * ab).sum(-1) / np.maximum(_sq_norm(ab), 1e-12)
+    # np.minimum/np.maximum rather than np.clip (same values, a fraction of the per-call overhead,
+    # which dominates for the closed loop's one point)
+    rel = ap - np.minimum(np.maximum(t, 0.0), 1.0)[..., None] * ab
+    return lo, hi == len(poly) - 1, ap, ab, t, _sq_norm(rel).argmin(1)
 
 
-def project(poly: np.ndarray, cum: np.ndarray, p: np.ndarray, lo: int = 0, hi: int | None = None
-            ) -> tuple[float, float, int]:
-    """:func:`project_many` for one point ``p (2,)``: ``(s [m], signed offset [m, +left], segment)``."""
-    s, off, seg = project_many(poly, cum, np.asarray(p, dtype=np.float64).reshape(1, 2), lo, hi)
-    return float(s[0]), float(off[0]), int(seg[0])
+def _foot(t: Any, apx: Any, apy: Any, abx: Any, aby: Any, c0: Any, c1: Any, first: Any, last: Any) -> tuple[Any, Any]:
+    """The foot on a point's nearest segment: ``(s [m], signed offset [m, +left])``.
+
+    ``t``: the unclamped foot parameter; ``(apx, apy)``: the point relative to
+    the segment's start, ``(abx, aby)``: the segment's vector, ``c0, c1``: the
+    arc lengths at its ends; ``first, last``: the segment is the polyline's
+    first / last. All ``(P,)`` arrays (bool for ``first, last``) or all
+    scalars; the same floats either way. ``t`` is clamped to the segment,
+    except that the first and last segments are extended - only for points
+    whose nearest segment they already are: an extension line of a curving
+    road may pass close to a point far along it.
+    """
+    t = np.minimum(np.maximum(t, np.where(first, -np.inf, 0.0)), np.where(last, np.inf, 1.0))
+    rx, ry = apx - t * abx, apy - t * aby
+    return c0 + t * (c1 - c0), np.copysign(np.sqrt(rx * rx + ry * ry), abx * apy - aby * apx)
 
 
 @dataclass
@@ -242,7 +339,8 @@ class RouteGeometry:
     built, ``widths: (M, 2) [m]`` the road's left and right half-widths
     there (the boundaries are the centerline offset by them) and ``beside:
     (M, 2) [m]`` the arc lengths on the left and right boundaries of the
-    boundary points beside them.
+    boundary points beside them; ``seg_heading: (N-1,) [rad]`` the heading of
+    every centerline segment (derived, like ``*_s``).
     """
 
     edges: tuple[str, ...]
@@ -259,11 +357,15 @@ class RouteGeometry:
     center_s: np.ndarray = field(init=False)
     left_s: np.ndarray = field(init=False)
     right_s: np.ndarray = field(init=False)
+    seg_heading: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         self.center_s = arclength(self.center)
         self.left_s = arclength(self.left)
         self.right_s = arclength(self.right)
+        # once per route: the closed loop asks for one heading per step
+        d = self.center[1:] - self.center[:-1]
+        self.seg_heading = np.arctan2(d[:, 1], d[:, 0])
 
     @property
     def length(self) -> float:
@@ -286,7 +388,9 @@ class RouteGeometry:
         on another stretch of a route that comes back near itself).
         """
         g = self.grid
-        extra = np.where(s < g[0], s - g[0], np.where(s > g[-1], s - g[-1], 0.0))
+        # s - clamp(s): the distance beyond either end, 0 inside (fewer numpy calls than np.where; the loop
+        # calls this every step)
+        extra = s - np.minimum(np.maximum(s, g[0]), g[-1])
         return np.interp(s, g, self.beside[:, 0]) + extra, np.interp(s, g, self.beside[:, 1]) + extra
 
     def half_widths(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -295,8 +399,8 @@ class RouteGeometry:
 
     def window(self, s_lo: float, s_hi: float) -> tuple[int, int]:
         """Segment range ``(lo, hi)`` covering centerline arc lengths ``s_lo..s_hi`` [m] (for :func:`project_many`)."""
-        return (max(int(np.searchsorted(self.center_s, s_lo)) - 1, 0),
-                int(np.searchsorted(self.center_s, s_hi)) + 1)
+        cum = self.center_s
+        return max(int(cum.searchsorted(s_lo)) - 1, 0), int(cum.searchsorted(s_hi)) + 1
 
     def project(self, xy: np.ndarray, s_hint: float | None = None, window: float = 60.0
                 ) -> tuple[float, float, int]:
@@ -340,9 +444,8 @@ class RouteGeometry:
         return float(self.headings(np.array([seg]))[0])
 
     def headings(self, seg: np.ndarray) -> np.ndarray:
-        """Headings ``(B,) [rad]`` of centerline segments ``seg (B,)``."""
-        d = self.center[seg + 1] - self.center[seg]
-        return np.arctan2(d[:, 1], d[:, 0])
+        """Headings ``(B,) [rad]`` of centerline segments ``seg (B,)`` (``0 <= seg < N - 1``; a table look-up)."""
+        return self.seg_heading[seg]
 
     def point(self, s: float) -> np.ndarray:
         """Centerline point at arc length ``s`` [m] -> ``(2,)``."""

@@ -31,11 +31,12 @@ import torch
 from planner.config import SceneConfig
 from planner.scene import Scene
 from sim.errors import SimError
-from sim.network import RouteGeometry, StopLine, sample
+from sim.network import PolylineSet, RouteGeometry, StopLine
 
 ROW_SPACING = 1.5  # [m] red-light row point spacing; matches planner.synthetic
 ROW_INSET = 0.5  # [m] first/last row point inside the boundaries; matches planner.synthetic
-OBSERVE_OUTSIDE = 3.0  # [m] object points further outside the road boundaries are not observed
+OFFROAD_TOL = 0.3  # [m] a footprint corner this far outside a boundary is off-road (the loop's test)
+VEHICLE_HALF_WIDTH = 0.9  # [m] of a frozen vehicle whose width the caller does not give
 
 
 def vehicle_points(center: np.ndarray, yaw: np.ndarray, length: np.ndarray, n: int = 3) -> np.ndarray:
@@ -78,23 +79,36 @@ class Observation:
 class Observer:
     """Builds Scenes for one route and one set of frozen vehicles.
 
-    ``object_points: (M, 2) [m]`` world-frame points of the frozen vehicles.
+    ``object_points: (M, 2) [m]`` world-frame points of the frozen vehicles
+    (on their long axes, :func:`vehicle_points`); ``half_widths (M,) [m]``
+    (or one value) the half width of each point's vehicle.
     :meth:`observe` serves the closed loop (one pose per step);
     :meth:`build` is the batched core that both it and the scene generator
     (:mod:`sim.scenes`) use, so a training scene and a closed-loop
     observation at the same pose are the same arrays.
     """
 
-    def __init__(self, route: RouteGeometry, cfg: SceneConfig, object_points: np.ndarray | None = None):
+    def __init__(self, route: RouteGeometry, cfg: SceneConfig, object_points: np.ndarray | None = None,
+                 half_widths: np.ndarray | float = VEHICLE_HALF_WIDTH):
         self.route = route
         self.cfg = cfg
         pts = (np.zeros((0, 2)) if object_points is None
                else np.asarray(object_points, dtype=np.float64).reshape(-1, 2))
-        # vehicles far off this road (another carriageway, a parallel street) are not observed:
-        # an ego on the road cannot touch them, and the planner never saw such points in training
-        self.points = pts[route.distance_outside(pts) <= OBSERVE_OUTSIDE] if len(pts) else pts
+        # A point on a vehicle's long axis more than its half width + OFFROAD_TOL outside the road
+        # is not observed: that vehicle's near side is beyond where the ego can reach without being
+        # off-road already (which ends the episode), and the planner never saw points beside the road
+        # in training -- a car parked just off a narrow road made it brake and swerve off the road.
+        if len(pts):
+            reach = np.broadcast_to(np.asarray(half_widths, dtype=np.float64), (len(pts),)) + OFFROAD_TOL
+            pts = pts[route.distance_outside(pts) <= reach]
+        self.points = pts
         self._offsets = cfg.spacing * np.arange(cfg.n_points)
-        self._rows = {id(sl): stop_row(sl) for sl in route.stop_lines}
+        self._lines = PolylineSet((route.center, route.left, route.right),
+                                  (route.center_s, route.left_s, route.right_s))
+        # one step's object points (1, M, 2): without a red light, and with each of the route's stop rows
+        self._step_points = {None: self.points[None]}
+        self._step_points.update({id(sl): np.concatenate((self.points, stop_row(sl)))[None]
+                                  for sl in route.stop_lines})
         self._s_hint: float | None = None
 
     def reset(self) -> None:
@@ -110,12 +124,12 @@ class Observer:
         p = np.array((x, y))
         s, lat, seg = self.route.project(p, self._s_hint)
         self._s_hint = s
-        pts = self.points
-        if stop is not None:
-            pts = np.concatenate((pts, self._rows.get(id(stop), stop_row(stop))))
-        arrays, fy, ok = self.build(p[None], np.array([yaw]), np.array([v]), np.array([vd]), np.array([s]),
-                                    np.array([seg]), pts[None], np.ones((1, len(pts)), dtype=bool),
-                                    np.array([stop is not None]))
+        pts = self._step_points.get(None if stop is None else id(stop))
+        if pts is None:  # a stop line that is not this route's
+            pts = np.concatenate((self.points, stop_row(stop)))[None]
+        pose = np.array((yaw, v, vd, s))  # one array, sliced into the (1,) arguments
+        arrays, fy, ok = self.build(p[None], pose[0:1], pose[1:2], pose[2:3], pose[3:4], np.array([seg]), pts,
+                                    None, np.array([stop is not None]))
         if not ok[0]:
             raise SimError(f"non-finite observation at ego pose ({x}, {y}, {yaw}), speed {v}")
         # validated in numpy by build (cheaper than Scene's torch checks, which cost ~70 us per step)
@@ -123,7 +137,7 @@ class Observer:
         return Observation(scene, s, lat, float(fy[0]), p, seg, stop)
 
     def build(self, xy: np.ndarray, yaw: np.ndarray, v: np.ndarray, vd: np.ndarray, s: np.ndarray,
-              seg: np.ndarray, points: np.ndarray, valid: np.ndarray, stopped: np.ndarray
+              seg: np.ndarray, points: np.ndarray, valid: np.ndarray | None, stopped: np.ndarray
               ) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
         """Scene arrays for ``B`` ego poses on this route (the batched core).
 
@@ -131,49 +145,70 @@ class Observer:
             xy: ``(B, 2) [m]`` rear-axle positions (world); ``yaw, v, vd``: ``(B,)`` [rad, m/s, m/s].
             s, seg: ``(B,)`` the poses' centerline arc length [m] and segment (from
                 :func:`sim.network.project_many`).
-            points: ``(B, M, 2) [m]`` world object points (vehicles, stop rows); ``valid (B, M)`` bool.
+            points: ``(B, M, 2) [m]`` world object points (vehicles, stop rows); ``valid (B, M)`` bool,
+                or None: all valid.
             stopped: ``(B,)`` bool, a red-light row is among the points: ``vd = 0``.
 
         Returns ``((state, centerline, left, right, objects, mask), frame_yaw (B,), finite (B,))``:
         float32 Scene tensors as numpy arrays in :class:`planner.scene.Scene` field order, the
         world heading of each ego frame's +x axis, and which entries are all finite.
+
+        Written for few, cheap numpy calls whatever ``B`` (the closed loop calls it with ``B = 1``
+        every step, where numpy's per-call overhead, not the arithmetic, is the cost): the three
+        polylines are sampled in one :class:`sim.network.PolylineSet` query and points are
+        transformed as separate x and y arrays (:func:`to_frame`).
         """
         r = self.route
         b, n = len(xy), len(self._offsets)
         fy = r.headings(seg)
-        c, sn = np.cos(fy)[:, None], np.sin(fy)[:, None]
+        c, sn = np.cos(fy)[:, None], np.sin(fy)[:, None]  # (B, 1)
+        ox, oy = xy[:, 0:1], xy[:, 1:2]  # (B, 1)
 
         s0 = s - self.cfg.back
         sl, sr = r.boundary_s_many(s0)
-        off = self._offsets[None]
-        polys = np.stack((
-            sample(r.center, r.center_s, (s0[:, None] + off).ravel()),
-            sample(r.left, r.left_s, (sl[:, None] + off).ravel()),
-            sample(r.right, r.right_s, (sr[:, None] + off).ravel()),
-        )).reshape(3, b, n, 2) - xy[None, :, None, :]
-        # rotate into the ego frame: local = R(-fy) (world - origin)
-        px, py = polys[..., 0], polys[..., 1]
-        polys = np.stack((px * c + py * sn, py * c - px * sn), -1)
+        world = self._lines.sample((np.array((s0, sl, sr))[:, :, None] + self._offsets).reshape(3, b * n))
+        lx, ly = to_frame(world[0].reshape(3, b, n), world[1].reshape(3, b, n), ox, oy, c, sn)
+        polys32 = np.empty((3, b, n, 2), dtype=np.float32)  # the float32 cast, written into place
+        polys32[..., 0] = lx
+        polys32[..., 1] = ly
 
         k = self.cfg.k_objects
         objects = np.zeros((b, k, 2), dtype=np.float32)
         mask = np.zeros((b, k), dtype=bool)
         if points.shape[1]:
-            rel = points - xy[:, None, :]
-            local = np.stack((rel[..., 0] * c + rel[..., 1] * sn, rel[..., 1] * c - rel[..., 0] * sn), -1)
-            d2 = np.where(valid, (local * local).sum(-1), np.inf)
+            lx, ly = to_frame(points[..., 0], points[..., 1], ox, oy, c, sn)  # (B, M)
+            d2 = lx * lx + ly * ly
+            if valid is not None:
+                d2 = np.where(valid, d2, np.inf)
+            rows = np.arange(b)[:, None]
             if d2.shape[1] > k:
-                idx = np.argpartition(d2, k, axis=1)[:, :k]
-                idx = np.take_along_axis(idx, np.argsort(np.take_along_axis(d2, idx, 1), axis=1), 1)
+                idx = d2.argpartition(k, axis=1)[:, :k]
+                idx = idx[rows, d2[rows, idx].argsort(axis=1)]
             else:
-                idx = np.argsort(d2, axis=1)
-            m = min(k, d2.shape[1])
-            keep = np.isfinite(np.take_along_axis(d2, idx, 1))
-            objects[:, :m] = np.take_along_axis(local, idx[..., None], 1) * keep[..., None]
+                idx = d2.argsort(axis=1)
+            m = idx.shape[1]  # min(k, M)
+            keep = np.isfinite(d2[rows, idx])
+            objects[:, :m, 0] = lx[rows, idx] * keep
+            objects[:, :m, 1] = ly[rows, idx] * keep
             mask[:, :m] = keep
 
-        h0 = (yaw - fy + math.pi) % (2 * math.pi) - math.pi
-        state = np.stack((v, h0, np.where(stopped, 0.0, vd)), -1).astype(np.float32)
-        polys32 = polys.astype(np.float32)
+        state = np.empty((b, 3), dtype=np.float32)  # filled column by column (cheaper than stacking)
+        state[:, 0] = v
+        state[:, 1] = (yaw - fy + math.pi) % (2 * math.pi) - math.pi  # h0
+        state[:, 2] = np.where(stopped, 0.0, vd)
         finite = (np.isfinite(state).all(1) & np.isfinite(polys32).all((0, 2, 3)) & np.isfinite(objects).all((1, 2)))
         return (state, polys32[0], polys32[1], polys32[2], objects, mask), fy, finite
+
+
+def to_frame(x: np.ndarray, y: np.ndarray, ox: np.ndarray, oy: np.ndarray, c: np.ndarray, sn: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """World coordinates ``x, y [m]`` in the frame at ``(ox, oy) [m]`` whose +x has heading cosine ``c``, sine ``sn``.
+
+    ``local = R(-heading) (p - origin) = (dx c + dy sn, dy c - dx sn)``, all
+    arguments broadcasting together. Coordinates come as separate arrays
+    (structure of arrays): numpy is several times slower on ``(..., 2)``
+    arrays broadcast against ``(..., 1, 2)`` ones, which is what one
+    closed-loop step would otherwise spend its time on.
+    """
+    dx, dy = x - ox, y - oy
+    return dx * c + dy * sn, dy * c - dx * sn

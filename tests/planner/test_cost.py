@@ -111,3 +111,34 @@ def test_sharper_collision_barrier_of_default_preset():
     assert at(cfg.collision_radius) == pytest.approx(1.0, rel=1e-4)
     assert at(0.0) == pytest.approx(math.exp(cfg.collision_radius / cfg.collision_scale), rel=1e-4)
     assert at(2.6) < 0.15  # one lane over: cheap
+
+
+def test_exp_boundary_barrier_closed_form():
+    """exp((m - d) / s_b) per side: 1 at d = m, e at d = m - s_b; linear (finite slope) beyond e^10."""
+    cfg = CostConfig(boundary="exp", boundary_scale=0.25)
+    m, sb = cfg.boundary_margin, cfg.boundary_scale
+    d = torch.tensor([m, m - sb, m - 5 * sb, m - 10 * sb, m - 11 * sb, m + 4 * sb], dtype=torch.float64)
+    got = C.boundary_penalty(d, cfg)
+    e10 = math.exp(10.0)
+    want = torch.tensor([1.0, math.e, math.exp(5.0), e10, 2 * e10, math.exp(-4.0)], dtype=torch.float64)
+    assert torch.allclose(got, want, rtol=1e-9)
+    # slope continuous at the cap (e^10 / s_b on both sides)
+    x = torch.tensor([m - 10 * sb + 1e-6, m - 10 * sb - 1e-6], dtype=torch.float64, requires_grad=True)
+    C.boundary_penalty(x, cfg).sum().backward()
+    assert torch.allclose(x.grad, torch.full((2,), -e10 / sb, dtype=torch.float64), rtol=1e-4)
+    # through the cost: the box edge touching the boundary (d = 0) on one side of a 6 m road
+    hw = 3.0
+    val = C.step_terms(road(half_width=hw), states_at(torch.zeros(1) + 10, y=hw - 0.9), cfg, VEH)["bnd"]
+    other = math.exp((m - (2 * hw - 1.8)) / sb)
+    assert val.item() == pytest.approx(math.exp(m / sb) + other, rel=1e-4)
+    # the hinge form is unchanged by the new option
+    assert C.boundary_penalty(torch.tensor([m + 1.0, m - 1.0]), CostConfig()).tolist() == [0.0, 2.0]
+
+
+def test_boundary_option_validated():
+    from planner.config import ConfigError
+
+    with pytest.raises(ConfigError, match="cost.boundary"):
+        CostConfig(boundary="square").validate()
+    with pytest.raises(ConfigError, match="boundary_scale"):
+        CostConfig(boundary="exp", boundary_scale=0.0).validate()

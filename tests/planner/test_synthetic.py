@@ -89,3 +89,25 @@ def test_distractors_stand_behind_the_ego_or_off_the_road():
     off_road = (left > 1.0) | (right < -1.0)
     assert (behind | off_road).all()
     assert behind.any() and off_road.any()
+
+
+def test_turns_are_junction_like_and_never_fold():
+    """p_turn = 1: every road turns 30..120 deg within the scene; the boundaries never cross the
+    centerline (the inner boundary keeps a positive radius); p_turn = 0 leaves earlier scenes as they were."""
+    from planner import geometry
+    from planner.synthetic import generate_world
+
+    syn = SyntheticConfig(p_turn=1.0, p_objects=0.0, p_stop_row=0.0)
+    s, info, w = generate_world(400, 8, CFG, syn)
+    d = w.center.diff(dim=1)
+    heading = torch.atan2(d[..., 1], d[..., 0])
+    turned = geometry.wrap_angle(heading[:, -1] - heading[:, 0]).abs()
+    assert (turned > math.radians(29)).all() and (turned < math.radians(121)).all()
+    mids = geometry.segment_midpoints(w.center)
+    assert (geometry.signed_offset(mids, w.left) < -0.5).all()
+    assert (geometry.signed_offset(mids, w.right) > 0.5).all()
+    assert all(torch.isfinite(t).all() for t in (s.centerline, s.left, s.right))
+    # the option draws nothing while off: the default stream is unchanged
+    a, _ = generate(64, 11, CFG, SyntheticConfig())
+    b, _ = generate(64, 11, CFG, SyntheticConfig(p_turn=0.0, turn_max_deg=90.0))
+    assert a.digest() == b.digest()

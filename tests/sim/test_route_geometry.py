@@ -173,3 +173,27 @@ def test_projection_never_picks_an_extension_line_over_the_polyline():
     # a point just before the start, on the start's own line, still projects onto the extension
     s, off, seg = project_many(poly, cum, np.array([[1.0, 0.5]]))
     assert s[0] == pytest.approx(-1.0) and seg[0] == 0 and off[0] == pytest.approx(-0.5)
+
+
+def test_the_closed_loops_fast_paths_give_the_general_paths_bits():
+    """The closed loop observes through cheaper paths than the scene generator (one point projected
+    with a scalar last stage, the three polylines sampled in one PolylineSet query, a heading table);
+    a live observation and a generated scene at the same pose must still be the same arrays."""
+    from sim.network import PolylineSet, project, project_many
+
+    rng = np.random.default_rng(0)
+    r = load_network(JUNCTION).route(["W2J", "J2N"], 1)
+    n = len(r.center)
+    pts = sample(r.center, r.center_s, rng.uniform(-20.0, r.length + 20.0, 300)) + rng.normal(0.0, 5.0, (300, 2))
+    pts = np.concatenate((pts, r.center))  # exactly on the vertices too
+    for lo, hi in ((0, None), (2, 6), (n - 3, n + 4), (n + 5, n + 9)):
+        s, off, seg = project_many(r.center, r.center_s, pts, lo, hi)
+        one = np.array([project(r.center, r.center_s, p, lo, hi) for p in pts])
+        assert np.array_equal(one[:, 0], s) and np.array_equal(one[:, 1], off) and np.array_equal(one[:, 2], seg)
+    q = rng.uniform(-30.0, r.length + 30.0, (3, 200))
+    out = PolylineSet((r.center, r.left, r.right), (r.center_s, r.left_s, r.right_s)).sample(q)
+    for row, (poly, cum) in enumerate(((r.center, r.center_s), (r.left, r.left_s), (r.right, r.right_s))):
+        assert np.array_equal(out[:, row].T, sample(poly, cum, q[row]))
+    for seg in range(n - 1):  # the table equals the direction of each segment computed on its own
+        d = r.center[[seg + 1]] - r.center[[seg]]
+        assert r.headings(np.array([seg]))[0] == np.arctan2(d[:, 1], d[:, 0])[0]
