@@ -441,7 +441,7 @@ class RouteGeometry:
 
     def heading(self, seg: int) -> float:
         """Heading of centerline segment ``seg`` [rad]."""
-        return float(self.headings(np.array([seg]))[0])
+        return float(self.seg_heading[seg])
 
     def headings(self, seg: np.ndarray) -> np.ndarray:
         """Headings ``(B,) [rad]`` of centerline segments ``seg (B,)`` (``0 <= seg < N - 1``; a table look-up)."""
