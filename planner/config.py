@@ -173,6 +173,8 @@ class SyntheticConfig:
     p_distractors: float = fld(0.0, "share of scenes with parked vehicles that cannot block the plan: behind "
                                     "the ego or off the road (measured: 0.5 lowered closed-loop success, README)")
     max_distractors: int = fld(4, "most such vehicles per scene")
+    p_alongside: float = fld(0.0, "share of multi-lane scenes with up to two vehicles in the other lanes beside "
+                                  "the ego (10 m behind to where the vehicles ahead begin)")
     points_per_vehicle: int = fld(3, "object points per vehicle, spread along its length")
     vehicle_length: float = fld(5.0, "static vehicle length [m]")
 
@@ -185,7 +187,7 @@ class SyntheticConfig:
             raise ConfigError("synthetic turn radius range is invalid")
         if not 30.0 <= self.turn_max_deg <= 180.0:
             raise ConfigError(f"synthetic.turn_max_deg={self.turn_max_deg} must be in [30, 180]")
-        for name in ("p_turn", "p_large_heading", "p_stop_row", "p_objects", "p_distractors"):
+        for name in ("p_turn", "p_large_heading", "p_stop_row", "p_objects", "p_distractors", "p_alongside"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"synthetic.{name}={getattr(self, name)} must be in [0, 1]")
         if self.points_per_vehicle < 1 or self.max_vehicles < 0 or self.max_distractors < 0:
@@ -203,6 +205,8 @@ class TrainConfig:
     grad_clip: float = fld(1.0, "gradient-norm clip (0: off)")
     loss: str = fld("log", "training loss: sum (paper: mean of the summed cost) or log (mean log cost, scale-free)",
                     choices=("sum", "log"))
+    safety_weight: float = fld(0.0, "log loss: weight of an extra log(1 + (col + bnd) / T) term, so collision and "
+                                    "boundary costs keep their gradient where a huge unavoidable speed error dominates")
     seed: int = fld(0, "seed for weights and scenes")
     checkpoint_every: int = fld(5, "epochs between checkpoints")
     threads: int = fld(2, "torch threads")
@@ -223,6 +227,8 @@ class TrainConfig:
             raise ConfigError(f"train.lr_schedule={self.lr_schedule!r}: expected constant or cosine")
         if self.loss not in ("sum", "log"):
             raise ConfigError(f"train.loss={self.loss!r}: expected sum or log")
+        if not self.safety_weight >= 0.0:
+            raise ConfigError(f"train.safety_weight={self.safety_weight} must be >= 0")
         if not 0.0 <= self.real_fraction <= 1.0:
             raise ConfigError(f"train.real_fraction={self.real_fraction} must be in [0, 1]")
         if not 0.0 <= self.on_policy_fraction <= 1.0:

@@ -29,6 +29,8 @@ _S_MIN = -30.0     # reference line starts here (ego at s = 0) [m]
 _S_MAX = 140.0
 _MAX_LANES = 4
 _ROW_SPACING = 1.5  # red-light row point spacing [m]
+_MAX_ALONGSIDE = 2  # vehicles alongside per scene (synthetic.p_alongside)
+_HALF_CAR = 0.9     # half width of a static vehicle [m] (its points lie on its axis)
 
 
 @dataclass(frozen=True)
@@ -177,6 +179,21 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
                             torch.where(side, road_width[:, None] + off, -off))
         dis_s = torch.where(dis_behind, U(-28.0, -6.0, nd), U(-28.0, 100.0, nd))
         veh_s, veh_r, veh_on = (torch.cat(x, 1) for x in ((veh_s, dis_s), (veh_r, dis_r), (veh_on, dis_on)))
+    # vehicles alongside: cars queued in the other lanes beside the ego (10 m behind to where
+    # the vehicles ahead begin); in SUMO they are common at junctions, and the network, which
+    # had only seen vehicles ahead, braked and swerved off the road away from them
+    if syn.p_alongside > 0:  # drawn only when enabled, as above
+        na = _MAX_ALONGSIDE
+        al_on = ((torch.rand(b, na, generator=g) < 0.6) & (torch.rand(b, 1, generator=g) < syn.p_alongside)
+                 & (lanes[:, None] > 1) & ~large[:, None])
+        shift = 1 + (torch.rand(b, na, generator=g) * (lanes[:, None] - 1)).long().clamp_min(0)
+        al_lane = ((current[:, None] + shift) % lanes[:, None].clamp_min(1)).clamp(max=_MAX_LANES - 1)
+        al_r = centers.gather(1, al_lane) + 0.05 * torch.randn(b, na, generator=g) * widths.gather(1, al_lane)
+        al_s = -10.0 + (v0[:, None] + 18.0) * torch.rand(b, na, generator=g)
+        # never in contact at the start: both half widths, the ego's turned front and a margin apart
+        reach = cfg.vehicle.width / 2 + _HALF_CAR + cfg.vehicle.front_offset * h0.sin().abs()[:, None] + 0.3
+        al_on = al_on & ((al_r - ego_r[:, None]).abs() >= reach)
+        veh_s, veh_r, veh_on = (torch.cat(x, 1) for x in ((veh_s, al_s), (veh_r, al_r), (veh_on, al_on)))
     ppv = syn.points_per_vehicle
     along = torch.linspace(-1, 1, ppv) * (syn.vehicle_length / 2 - 1.0) if ppv > 1 else torch.zeros(1)
     pts_s = (veh_s[..., None] + along).reshape(b, -1)

@@ -44,16 +44,27 @@ class TrainError(RuntimeError):
     """Training cannot start or resume (bad run folder, mismatched config)."""
 
 
-def loss_fn(total: torch.Tensor, kind: str, horizon: int) -> torch.Tensor:
-    """Scalar training loss from per-scene costs ``(B,)``.
+def loss_fn(costs: dict, kind: str, horizon: int, safety_weight: float = 0.0) -> torch.Tensor:
+    """Scalar training loss from per-scene cost terms (``planner.cost.evaluate``'s dict, each ``(B,)``).
 
     ``sum``: the paper's objective, averaged over the batch. ``log``: the mean of
     ``log(1 + cost / T)``: every scene counts by its *relative* improvement, so
     a few infeasible scenes with huge costs do not drown the rest.
+
+    ``safety_weight`` λ (log loss only) adds ``λ log(1 + (col + bnd) / T)``.
+    Why: behind a stopped car on a single lane the speed error is huge and
+    unavoidable, so in ``log(1 + total / T)`` the boundary and collision terms
+    get a gradient weight of only ``1 / (T + total)``; the network learned to
+    creep off the road there while the cost's own optimum stops in the lane.
+    Taking the safety terms' log on their own restores their weight.
     """
+    total = costs["total"]
     if kind == "sum":
         return total.mean()
-    return torch.log1p(total / horizon).mean()
+    loss = torch.log1p(total / horizon).mean()
+    if safety_weight:
+        loss = loss + safety_weight * torch.log1p((costs["col"] + costs["bnd"]) / horizon).mean()
+    return loss
 
 
 def scene_batch(cfg: TrainRunConfig, epoch: int, step: int, real: Scene | None = None,
@@ -206,13 +217,13 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
             scenes, world, pose = training_batch(cfg, epoch, step, real, net)
             controls = net(scenes)
             c = plan_cost(scenes, controls, cfg.planner)
-            loss = loss_fn(c["total"], t_cfg.loss, horizon)
+            loss = loss_fn(c, t_cfg.loss, horizon, t_cfg.safety_weight)
             if t_cfg.unroll_steps and world is not None:
                 # re-plans exist only for the synthetic scenes (the first n), which have a world
                 n = pose.shape[0]
                 later = unroll_costs(net, world, pose, controls[:n], t_cfg.unroll_steps, t_cfg.unroll_dt,
                                      cfg.planner)
-                loss = (loss + sum(loss_fn(x, t_cfg.loss, horizon) for x in later)) / (1 + len(later))
+                loss = (loss + sum(loss_fn(x, t_cfg.loss, horizon, t_cfg.safety_weight) for x in later)) / (1 + len(later))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if t_cfg.grad_clip > 0:

@@ -26,20 +26,21 @@ from planner.synthetic import World, scene_at
 
 
 def unroll_costs(net: torch.nn.Module, world: World, pose: Tensor, controls: Tensor, steps: int, dt: float,
-                 cfg: PlannerConfig) -> list[Tensor]:
+                 cfg: PlannerConfig) -> list[dict]:
     """Costs of the re-plans along a differentiable closed-loop unroll.
 
     ``world``: the scenes' road frame (:class:`planner.synthetic.World`);
     ``pose (B, 4) = [x m, y m, yaw rad, v m/s]``: the ego in that frame;
     ``controls (B, T, 2)``: the plan made there (its own cost is the caller's);
     ``steps``: how many re-plans; ``dt [s]``: how long each plan's first
-    control is executed (the loop's step). Returns ``steps`` tensors ``(B,)``:
-    the total cost of the plan made at each following pose.
+    control is executed (the loop's step). Returns ``steps`` cost dicts
+    (:func:`planner.cost.evaluate`, each term ``(B,)``): the cost of the plan
+    made at each following pose.
     """
     costs = []
     for _ in range(steps):
         pose = step(pose, controls[:, 0], cfg.dynamics, cfg.vehicle, dt)
         scene = scene_at(world, pose, cfg)
         controls = net(scene)
-        costs.append(plan_cost(scene, controls, cfg)["total"])
+        costs.append(plan_cost(scene, controls, cfg))
     return costs

@@ -66,7 +66,7 @@ def bench_training(quick: bool) -> dict:
     def step(i: int) -> None:
         scenes = scene_batch(cfg, 0, i)
         c = plan_cost(scenes, train_net(scenes), cfg.planner)
-        loss = loss_fn(c["total"], cfg.train.loss, cfg.planner.dynamics.horizon)
+        loss = loss_fn(c, cfg.train.loss, cfg.planner.dynamics.horizon, cfg.train.safety_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

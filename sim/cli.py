@@ -161,7 +161,7 @@ def cmd_scenes(args) -> int:
 
     from planner.config import PRESETS
     from sim.errors import SimError
-    from sim.scenes import generate
+    from sim.scenes import GenConfig, generate
 
     out = Path(args.out)
     parent = out.resolve().parent
@@ -171,7 +171,7 @@ def cmd_scenes(args) -> int:
     cfg = PRESETS[args.preset].planner if args.preset in PRESETS else None
     if cfg is None:
         raise UsageError(f"unknown preset {args.preset!r}; known: {', '.join(sorted(PRESETS))}")
-    scene, meta = generate(args.net, args.count, args.seed, cfg)
+    scene, meta = generate(args.net, args.count, args.seed, cfg, gen=GenConfig(turnarounds=args.turnarounds))
     scene.save(out, meta=meta)
     per_net = {Path(n).name: sum(1 for m in meta["scenes"] if m["net"] == i) for i, n in enumerate(meta["networks"])}
     print(json.dumps({"out": str(out), "scenes": scene.batch, "scenes_per_s": round(meta["scenes_per_s"], 1),
@@ -239,6 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--out", required=True, help="Scene file to write")
     g.add_argument("--preset", default="default", help="planner preset whose scene size (n, spacing, k) to use")
+    g.add_argument("--turnarounds", action="store_true", help="routes may take U-turn connections")
     g.set_defaults(func=cmd_scenes)
 
     b = sub.add_parser("bench", help="print speed figures as one JSON object")

@@ -44,7 +44,8 @@ def random_config(args: argparse.Namespace):
 
     if args.time_limit <= 0 or args.vd_cap <= 0 or args.warmup < 0:
         raise SimError("--time-limit and --vd-cap must be > 0, --warmup >= 0")
-    return RandomEpisodeConfig(time_limit=args.time_limit, vd_cap=args.vd_cap, warmup=args.warmup)
+    return RandomEpisodeConfig(time_limit=args.time_limit, vd_cap=args.vd_cap, warmup=args.warmup,
+                               turnarounds=args.turnarounds)
 
 
 def cmd_episode(args: argparse.Namespace) -> int:
@@ -105,7 +106,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.net:
         specs += random_specs(args.net, args.episodes, args.seed)
     options = BatchOptions(checkpoint=args.checkpoint, variants=variants, time_limit=args.time_limit,
-                           vd_cap=args.vd_cap, warmup=args.warmup)
+                           vd_cap=args.vd_cap, warmup=args.warmup, turnarounds=args.turnarounds)
     out = Path(args.out) if args.out else DEFAULT_RUNS / "evaluate"
     s = evaluate(specs, planners, out, options, workers=args.workers, resume=args.resume,
                  overwrite=args.overwrite, executor=args.executor, address=args.address)
@@ -173,3 +174,5 @@ def _random_args(p) -> None:
     p.add_argument("--time-limit", type=float, default=30.0, help="random episodes: simulated seconds")
     p.add_argument("--vd-cap", type=float, default=15.0, help="random episodes: desired speed = min(lane limit, this)")
     p.add_argument("--warmup", type=float, default=60.0, help="random episodes: traffic warm-up before freezing [s]")
+    p.add_argument("--turnarounds", action="store_true",
+                   help="random episodes: the ego's route may take U-turn connections (off: no car fits SUMO's)")

@@ -64,6 +64,7 @@ class BatchOptions:
     time_limit: float = 30.0               # random episodes [s]
     vd_cap: float = 15.0                   # random episodes [m/s]
     warmup: float = 60.0                   # random episodes [s]
+    turnarounds: bool = False              # random episodes: routes may take U-turns
 
 
 def suite_specs(suite: str, seed: int = 0) -> list[EpisodeSpec]:
@@ -129,7 +130,7 @@ def run_task(spec: EpisodeSpec, planner_name: str, options: BatchOptions) -> dic
                 from sim.random_episode import RandomEpisodeConfig, random_scenario
 
                 rc = RandomEpisodeConfig(time_limit=options.time_limit, vd_cap=options.vd_cap,
-                                         warmup=options.warmup)
+                                         warmup=options.warmup, turnarounds=options.turnarounds)
                 sc = random_scenario(spec.net, spec.seed, planner.cfg, rc)
             else:
                 from sim.scenario import load_scenario

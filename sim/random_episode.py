@@ -37,7 +37,7 @@ from sim.errors import SimError
 from sim.loop import offroad_excess
 from sim.network import VCLASS, arclength
 from sim.scenario import Scenario, from_dict
-from sim.scenes import NetworkSampler, check_network_path
+from sim.scenes import GenConfig, NetworkSampler, check_network_path
 
 WARMUP_STEP = 0.5  # [s] SUMO step during the warm-up (only the traffic's end positions matter)
 MIN_START_LANE = 10.0  # [m]
@@ -55,13 +55,14 @@ class RandomEpisodeConfig:
     vehicles_per_km: float = 25.0  # traffic: cars per km of passenger lane (capped by max_vehicles)
     max_vehicles: int = 150
     v0_fraction: float = 0.5  # ego's initial speed as a share of vd
+    turnarounds: bool = False  # the ego's route may take U-turn connections (sim.scenes.NetworkSampler.random_route)
 
 
 def random_scenario(net_path: str | Path, seed: int, cfg: PlannerConfig,
                     rc: RandomEpisodeConfig = RandomEpisodeConfig()) -> Scenario:
     """A random episode on ``net_path`` (see the module docstring); deterministic in ``seed``."""
     net = check_network_path(net_path)
-    sampler = NetworkSampler(net, cfg)
+    sampler = NetworkSampler(net, cfg, gen=GenConfig(turnarounds=rc.turnarounds))
     rng = np.random.default_rng(seed)
     starts = [i for i, s in enumerate(sampler.starts) if s[3] >= MIN_START_LANE]
     if not starts:

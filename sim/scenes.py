@@ -53,7 +53,8 @@ VEHICLE_GRID = 1.0  # [m] spacing of candidate static-vehicle positions along ro
 MAX_ROUTE_EDGES = 40
 ROUTE_SEED = 7_001  # seeds the pooled random routes (see the module docstring)
 
-# Network -> {(scene config, vehicle length, routes per lane): {(start, slot, target): _Route | None}}
+TURNAROUND = ("t", "T")  # sumolib connection directions of a U-turn
+# Network -> {(scene config, vehicle length, routes per lane, turnarounds): {(start, slot, target): _Route | None}}
 _POOLS: "weakref.WeakKeyDictionary[Network, dict]" = weakref.WeakKeyDictionary()
 
 
@@ -65,6 +66,7 @@ class GenConfig:
     p_red: float = 0.5  # red-light row when a signalised stop line lies ahead in range
     routes_per_lane: int = 3  # random routes kept per start lane
     max_attempts: int = 20  # draws per requested scene before giving up
+    turnarounds: bool = False  # random routes may take turnaround (U-turn) connections
 
 
 class Skips(Counter):
@@ -126,7 +128,7 @@ class NetworkSampler:
         self._p = w / w.sum()
         pools = _POOLS.setdefault(net, {})
         self._pool: dict[tuple[int, int, int], _Route | None] = pools.setdefault(
-            (cfg.scene, syn.vehicle_length, gen.routes_per_lane), {})
+            (cfg.scene, syn.vehicle_length, gen.routes_per_lane, gen.turnarounds), {})
         self._slots: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     # ---- routes ----------------------------------------------------------------
@@ -134,13 +136,18 @@ class NetworkSampler:
         """Edges of a random walk from ``edge_id`` along passenger connections, about ``length`` [m] long.
 
         Stops early at a dead end or where every onward edge is already on the
-        route (loops).
+        route (loops). Turnaround connections (SUMO direction ``t``) are not
+        taken unless ``GenConfig.turnarounds``: SUMO draws them between the
+        two directions' inner lanes, about 3.9 m from centre to turning point
+        on fokr_bs, and the car's outer front corner needs 5.5 m at full lock
+        (40°, wheelbase 2.7 m), so no car can follow one inside the road.
         """
         edges = [edge_id]
         total = self.net.edge(edge_id).getLength()
         while total < length and len(edges) < MAX_ROUTE_EDGES:
             nxt = [t.getID() for t in self.net.edge(edges[-1]).getOutgoing()
-                   if t.getID() not in edges and self.net.connections(edges[-1], t.getID())]
+                   if t.getID() not in edges and any(self.gen.turnarounds or c.getDirection() not in TURNAROUND
+                                                     for c in self.net.connections(edges[-1], t.getID()))]
             if not nxt:
                 break
             edges.append(nxt[int(rng.integers(len(nxt)))])

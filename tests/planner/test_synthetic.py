@@ -111,3 +111,28 @@ def test_turns_are_junction_like_and_never_fold():
     a, _ = generate(64, 11, CFG, SyntheticConfig())
     b, _ = generate(64, 11, CFG, SyntheticConfig(p_turn=0.0, turn_max_deg=90.0))
     assert a.digest() == b.digest()
+
+
+def test_vehicles_alongside_stand_in_other_lanes_beside_the_ego_and_never_touch_it():
+    """p_alongside = 1 with nothing else: object points only in multi-lane scenes with small headings,
+    10 m behind to where vehicles ahead begin, in another lane than the ego's, at least the two half
+    widths + 0.3 m from the ego's box; off, it draws nothing."""
+    from planner import geometry
+
+    syn = SyntheticConfig(p_objects=0.0, p_stop_row=0.0, p_alongside=1.0)
+    s, info = generate(600, 6, CFG, syn)
+    has = s.object_mask.any(1)
+    assert has[info.lanes > 1].float().mean() > 0.5 and not has[info.lanes == 1].any()
+    assert (s.state[has, 1].abs() <= math.radians(20) + 1e-6).all()
+    rows = s.object_mask.nonzero()[:, 0]
+    pts = s.objects[s.object_mask]
+    ahead_limit = s.state[rows, 0] + 8.0 + 1.5 + 1.0  # centres up to v0 + 8 m, points 1.5 m either way, curvature
+    assert (pts[:, 0] >= -12.5).all() and (pts[:, 0] <= ahead_limit + 1e-4).all()
+    assert (pts[:, 0].abs() < 3.0).any()  # really beside the ego
+    h = s.state[rows, 1]
+    centre = CFG.vehicle.center_offset * torch.stack((h.cos(), h.sin()), -1)
+    d = geometry.point_box_distance(pts[:, None], centre, h, CFG.vehicle.length, CFG.vehicle.width)[:, 0]
+    assert (d >= 0.9 + 0.3 - 0.15).all()  # less the road's curvature over the box (<= 0.02 1/m)
+    a, _ = generate(64, 11, CFG, SyntheticConfig())
+    b, _ = generate(64, 11, CFG, SyntheticConfig(p_alongside=0.0))
+    assert a.digest() == b.digest()

@@ -7,10 +7,10 @@ import pytest
 import torch
 
 from planner.checkpoint import load_planner
-from planner.config import PRESETS, replace_path
+from planner.config import PRESETS, ConfigError, TrainConfig, replace_path
 from planner.model import PlannerNet
 from planner.synthetic import generate
-from planner.train import EVAL_SEED, TrainError, evaluate_cost, train
+from planner.train import EVAL_SEED, TrainError, evaluate_cost, loss_fn, train
 
 
 def tiny(epochs=4, **over):
@@ -108,3 +108,22 @@ def test_unroll_training_changes_the_loss_and_resumes_exactly(tmp_path):
     resumed = train(cfg, tmp_path / "cut", resume=True, progress=False)
     for a, b in zip(full.state_dict().values(), resumed.state_dict().values()):
         assert torch.equal(a, b)
+
+
+def test_safety_weight_adds_the_log_of_the_collision_and_boundary_terms():
+    T = 30
+    costs = {"total": torch.tensor([60000.0, 300.0]), "col": torch.tensor([500.0, 30.0]),
+             "bnd": torch.tensor([3000.0, 0.0])}
+    base = torch.log1p(costs["total"] / T).mean()
+    assert torch.isclose(loss_fn(costs, "log", T), base)
+    extra = torch.log1p(torch.tensor([3500.0, 30.0]) / T).mean()
+    assert torch.isclose(loss_fn(costs, "log", T, 0.5), base + 0.5 * extra)
+    assert torch.isclose(loss_fn(costs, "sum", T, 0.5), costs["total"].mean())  # the paper's loss ignores it
+    # why: in a scene whose total is dominated by an unavoidable speed error, the boundary term's
+    # gradient weight is 1/(T + total) alone and 1/(T + total) + λ/(T + col + bnd) with the term
+    bnd = costs["bnd"].clone().requires_grad_()
+    loss_fn({**costs, "bnd": bnd, "total": costs["total"] - costs["bnd"] + bnd}, "log", T, 1.0).backward()
+    expect = (1 / (T + costs["total"]) + 1 / (T + costs["col"] + costs["bnd"])) / 2
+    assert torch.allclose(bnd.grad, expect)
+    with pytest.raises(ConfigError, match="safety_weight"):
+        TrainConfig(safety_weight=-1.0).validate()

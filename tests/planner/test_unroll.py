@@ -21,7 +21,7 @@ def test_each_replan_is_made_where_the_previous_first_control_took_the_ego_and_g
     def net(s):  # a planner that always plans `later`: the re-plans depend on `first` only through the pose
         return later
 
-    costs = unroll_costs(net, world, pose, first, 3, 0.1, CFG)
+    costs = [c["total"] for c in unroll_costs(net, world, pose, first, 3, 0.1, CFG)]
     assert len(costs) == 3 and all(c.shape == (16,) and torch.isfinite(c).all() for c in costs)
     # by hand: execute first[:, 0], then later[:, 0] twice, each for 0.1 s
     p = step(pose, first[:, 0], CFG.dynamics, CFG.vehicle, 0.1)

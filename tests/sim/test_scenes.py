@@ -174,3 +174,23 @@ def test_random_episodes_do_not_start_on_a_lane_that_folds_back_off_the_road():
     assert not _starts_on_road(net, net.route(route, 1), route[0], 1, 3.16, CFG)
     # the same route from the next edge's lane: on the road
     assert _starts_on_road(net, net.route(route[1:], 1), route[1], 1, 20.0, CFG)
+
+
+def test_random_routes_take_no_turnaround_unless_asked(tmp_path):
+    """Two-way roads a-b-c and b-d: from a->b the walk goes on to c or d, never back b->a (a U-turn no car fits)."""
+    from sim.scenes import GenConfig, NetworkSampler
+
+    (tmp_path / "w.nod.xml").write_text('<nodes><node id="a" x="0" y="0"/><node id="b" x="150" y="0"/>'
+                                        '<node id="c" x="300" y="0"/><node id="d" x="150" y="150"/></nodes>')
+    (tmp_path / "w.edg.xml").write_text('<edges>' + ''.join(
+        f'<edge id="{f}{t}" from="{f}" to="{t}" numLanes="1"/>' for f, t in ("ab", "ba", "bc", "cb", "bd", "db")) + '</edges>')
+    path = tmp_path / "w.net.xml"
+    subprocess.run([build.netconvert(), "--node-files", str(tmp_path / "w.nod.xml"), "--edge-files",
+                    str(tmp_path / "w.edg.xml"), "--output-file", str(path), "--no-warnings", "true"],
+                   check=True, capture_output=True)
+    net = load_network(path)
+    assert any(c.getDirection() == "t" for c in net.connections("ab", "ba"))  # netconvert built the U-turn
+    plain, with_u = NetworkSampler(net, CFG), NetworkSampler(net, CFG, gen=GenConfig(turnarounds=True))
+    routes = {plain.random_route("ab", np.random.default_rng(i), 1000.0) for i in range(20)}
+    assert routes == {("ab", "bc"), ("ab", "bd")}  # and the walk ends at c or d, whose only way on is a U-turn
+    assert ("ab", "ba") in {with_u.random_route("ab", np.random.default_rng(i), 1000.0) for i in range(20)}
