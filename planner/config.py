@@ -170,6 +170,7 @@ class SyntheticConfig:
     p_stop_row: float = fld(0.12, "share of scenes with a red-light row across the road and vd = 0")
     p_objects: float = fld(0.6, "share of scenes with static vehicles")
     max_vehicles: int = fld(5, "most static vehicles per scene")
+    min_gap: float = fld(8.0, "vehicles ahead stand at least v0 * 1 s + this far ahead of the rear axle [m]")
     p_distractors: float = fld(0.0, "share of scenes with parked vehicles that cannot block the plan: behind "
                                     "the ego or off the road (measured: 0.5 lowered closed-loop success, README)")
     max_distractors: int = fld(4, "most such vehicles per scene")
@@ -192,6 +193,9 @@ class SyntheticConfig:
                 raise ConfigError(f"synthetic.{name}={getattr(self, name)} must be in [0, 1]")
         if self.points_per_vehicle < 1 or self.max_vehicles < 0 or self.max_distractors < 0:
             raise ConfigError("synthetic vehicle counts must be positive")
+        if self.min_gap - (self.vehicle_length / 2 - 1.0) < 4.0:  # the rear point clears a 3.6 m front by 0.4 m
+            raise ConfigError(f"synthetic.min_gap={self.min_gap} puts a vehicle's rear point within 4 m of the "
+                              f"ego's rear axle; use >= {4.0 + self.vehicle_length / 2 - 1.0:g}")
 
 
 @dataclass(frozen=True)

@@ -157,7 +157,7 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
     nv = syn.max_vehicles
     veh_on = (torch.rand(b, nv, generator=g) < 0.7) & (torch.rand(b, 1, generator=g) < syn.p_objects)
     # no vehicle closer than the ego can react to at v0 (1 s plus a margin)
-    veh_s = (v0[:, None] + 8.0).clamp_min(8.0) + U(0.0, 55.0, nv)
+    veh_s = (v0[:, None] + syn.min_gap).clamp_min(syn.min_gap) + U(0.0, 55.0, nv)
     veh_lane = (torch.rand(b, nv, generator=g) * lanes[:, None]).long()
     # bias towards the target lane, where objects matter most
     veh_lane = torch.where(torch.rand(b, nv, generator=g) < 0.4, target[:, None].expand(b, nv), veh_lane)

@@ -175,4 +175,5 @@ def _random_args(p) -> None:
     p.add_argument("--vd-cap", type=float, default=15.0, help="random episodes: desired speed = min(lane limit, this)")
     p.add_argument("--warmup", type=float, default=60.0, help="random episodes: traffic warm-up before freezing [s]")
     p.add_argument("--turnarounds", action="store_true",
-                   help="random episodes: the ego's route may take U-turn connections (off: no car fits SUMO's)")
+                   help="random episodes: the ego's route may take U-turn connections "
+                        "(off: SUMO's need full lock and the whole road)")

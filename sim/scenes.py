@@ -138,9 +138,10 @@ class NetworkSampler:
         Stops early at a dead end or where every onward edge is already on the
         route (loops). Turnaround connections (SUMO direction ``t``) are not
         taken unless ``GenConfig.turnarounds``: SUMO draws them between the
-        two directions' inner lanes, about 3.9 m from centre to turning point
-        on fokr_bs, and the car's outer front corner needs 5.5 m at full lock
-        (40°, wheelbase 2.7 m), so no car can follow one inside the road.
+        two directions' inner lanes, a half circle of ~3.9 m radius on
+        fokr_bs, whose road (3.2 m lanes) spans 2.3-5.5 m from the turning
+        centre; the car's box at full lock (40 deg, wheelbase 2.7 m) sweeps
+        2.3-5.5 m, the whole road with no margin.
         """
         edges = [edge_id]
         total = self.net.edge(edge_id).getLength()

@@ -2,9 +2,10 @@
 
 import math
 
+import pytest
 import torch
 
-from planner.config import PlannerConfig, SyntheticConfig
+from planner.config import ConfigError, PlannerConfig, SyntheticConfig
 from planner.synthetic import generate
 
 CFG, SYN = PlannerConfig(), SyntheticConfig()
@@ -136,3 +137,17 @@ def test_vehicles_alongside_stand_in_other_lanes_beside_the_ego_and_never_touch_
     a, _ = generate(64, 11, CFG, SyntheticConfig())
     b, _ = generate(64, 11, CFG, SyntheticConfig(p_alongside=0.0))
     assert a.digest() == b.digest()
+
+
+@pytest.mark.parametrize("gap", [5.5, 8.0])
+def test_vehicles_ahead_keep_the_minimum_gap(gap):
+    """Every vehicle point ahead stands at least v0 * 1 s + min_gap - 1.5 m (its rear point) ahead of the
+    rear axle, less the road's curvature; the closest ones come near that bound."""
+    syn = SyntheticConfig(p_stop_row=0.0, p_objects=1.0, max_curvature=0.0, min_gap=gap)
+    s, _ = generate(800, 9, CFG, syn)
+    rows = s.object_mask.nonzero()[:, 0]
+    x = s.objects[s.object_mask][:, 0]
+    bound = s.state[rows, 0] + gap - 1.5
+    assert (x >= bound - 1e-3).all() and ((x - bound) < 0.5).any()
+    with pytest.raises(ConfigError, match="min_gap"):
+        SyntheticConfig(min_gap=5.0).validate()

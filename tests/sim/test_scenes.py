@@ -177,7 +177,8 @@ def test_random_episodes_do_not_start_on_a_lane_that_folds_back_off_the_road():
 
 
 def test_random_routes_take_no_turnaround_unless_asked(tmp_path):
-    """Two-way roads a-b-c and b-d: from a->b the walk goes on to c or d, never back b->a (a U-turn no car fits)."""
+    """Two-way roads a-b-c and b-d: from a->b the walk goes on to c or d, never back b->a
+    (a U-turn, which needs full lock and the whole road)."""
     from sim.scenes import GenConfig, NetworkSampler
 
     (tmp_path / "w.nod.xml").write_text('<nodes><node id="a" x="0" y="0"/><node id="b" x="150" y="0"/>'
