@@ -175,7 +175,8 @@ class SyntheticConfig:
                                     "the ego or off the road (measured: 0.5 lowered closed-loop success, README)")
     max_distractors: int = fld(4, "most such vehicles per scene")
     p_alongside: float = fld(0.0, "share of multi-lane scenes with up to two vehicles in the other lanes beside "
-                                  "the ego (10 m behind to where the vehicles ahead begin)")
+                                  "the ego (10 m behind to where the vehicles ahead begin; measured: 0.3 lowered "
+                                  "closed-loop success, README)")
     points_per_vehicle: int = fld(3, "object points per vehicle, spread along its length")
     vehicle_length: float = fld(5.0, "static vehicle length [m]")
 
@@ -210,7 +211,8 @@ class TrainConfig:
     loss: str = fld("log", "training loss: sum (paper: mean of the summed cost) or log (mean log cost, scale-free)",
                     choices=("sum", "log"))
     safety_weight: float = fld(0.0, "log loss: weight of an extra log(1 + (col + bnd) / T) term, so collision and "
-                                    "boundary costs keep their gradient where a huge unavoidable speed error dominates")
+                                    "boundary costs keep their gradient where a huge unavoidable speed error dominates "
+                                    "(measured: 1.0 lowered closed-loop success, README)")
     seed: int = fld(0, "seed for weights and scenes")
     checkpoint_every: int = fld(5, "epochs between checkpoints")
     threads: int = fld(2, "torch threads")
