@@ -58,6 +58,8 @@ class SceneConfig:
     spacing: float = fld(5.0, "arc-length spacing of polyline points [m]")
     back: float = fld(5.0, "polylines start this far behind the ego's projection [m]")
     k_objects: int = fld(20, "object slots (nearest k object points)")
+    blocked_decel: float = fld(2.0, "SUMO scenes: behind a frozen vehicle that leaves the ego no gap, vd is capped "
+                                    "to stop short of it at this deceleration [m/s^2] (sim.observe); 0: off")
 
     def validate(self) -> None:
         if self.n_points < 2:
@@ -67,6 +69,8 @@ class SceneConfig:
         _positive(self, "spacing")
         if self.back < 0:
             raise ConfigError(f"scene.back={self.back} must be >= 0")
+        if self.blocked_decel < 0:
+            raise ConfigError(f"scene.blocked_decel={self.blocked_decel} must be >= 0")
 
 
 @dataclass(frozen=True)

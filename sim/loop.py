@@ -37,7 +37,7 @@ from sim import sumo
 from sim.boxes import axes as box_axes, corners as box_corners, sat_gap
 from sim.errors import SimError
 from sim.network import RouteGeometry, load_network
-from sim.observe import OFFROAD_TOL, Observation, Observer, vehicle_points
+from sim.observe import OFFROAD_TOL, VEHICLE_HALF_WIDTH, Observation, Observer, vehicle_points
 from sim.scenario import Scenario, signal_string
 
 EGO = "ego"
@@ -274,7 +274,7 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
                 pass
         pts = vehicle_points(boxes[:, :2], boxes[:, 2], boxes[:, 3]) if len(boxes) else None
         observer = Observer(route, cfg.scene, pts, np.repeat(boxes[:, 4] / 2, len(pts) // len(boxes))
-                            if len(boxes) else None)
+                            if len(boxes) else VEHICLE_HALF_WIDTH, vehicle=veh)
         checker = BoxChecker(boxes, veh.length, veh.width)
 
         p0, lane_yaw = net.lane_point(sc.route[0], sc.ego_lane, sc.ego_pos, sc.ego_lateral)

@@ -18,6 +18,14 @@ every part of the box within ~1.3 m of a point. A red or yellow signal ahead
 adds a row of points across the road at the stop line, from 0.5 m inside the
 right boundary to 0.5 m inside the left one at ``ROW_SPACING``, and sets
 ``vd = 0`` (again as in training).
+
+Blocked road. Frozen vehicles never move, so a vehicle that leaves no gap
+for the ego beside it -- between the road boundaries and the other vehicles
+level with it -- is a wall like a red light: with ``scene.blocked_decel`` b
+> 0 the desired speed becomes ``min(vd, sqrt(2 b max(0, gap)))``, ``gap`` the
+distance from the ego's front bumper to the first such vehicle point less
+``BLOCKED_BUFFER`` (:func:`blocked_speed`). A vehicle the ego can pass leaves
+``vd`` alone, so the planner still decides to go around it.
 """
 
 from __future__ import annotations
@@ -28,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from planner.config import SceneConfig
+from planner.config import SceneConfig, VehicleConfig
 from planner.scene import Scene
 from sim.errors import SimError
 from sim.network import PolylineSet, RouteGeometry, StopLine
@@ -37,6 +45,9 @@ ROW_SPACING = 1.5  # [m] red-light row point spacing; matches planner.synthetic
 ROW_INSET = 0.5  # [m] first/last row point inside the boundaries; matches planner.synthetic
 OFFROAD_TOL = 0.3  # [m] a footprint corner this far outside a boundary is off-road (the loop's test)
 VEHICLE_HALF_WIDTH = 0.9  # [m] of a frozen vehicle whose width the caller does not give
+BLOCKED_BUFFER = 2.5  # [m] the ego aims to stop this far short of a blocking vehicle's nearest axis point
+BLOCKED_CLEARANCE = 0.3  # [m] a gap passes the ego with this much room on each side
+BLOCKED_LEVEL = 4.0  # [m] vehicle points within this distance along x of each other stand level
 
 
 def vehicle_points(center: np.ndarray, yaw: np.ndarray, length: np.ndarray, n: int = 3) -> np.ndarray:
@@ -81,7 +92,8 @@ class Observer:
 
     ``object_points: (M, 2) [m]`` world-frame points of the frozen vehicles
     (on their long axes, :func:`vehicle_points`); ``half_widths (M,) [m]``
-    (or one value) the half width of each point's vehicle.
+    (or one value) the half width of each point's vehicle; ``vehicle``: the
+    ego's dimensions (for the blocked-road speed cap).
     :meth:`observe` serves the closed loop (one pose per step);
     :meth:`build` is the batched core that both it and the scene generator
     (:mod:`sim.scenes`) use, so a training scene and a closed-loop
@@ -89,7 +101,7 @@ class Observer:
     """
 
     def __init__(self, route: RouteGeometry, cfg: SceneConfig, object_points: np.ndarray | None = None,
-                 half_widths: np.ndarray | float = VEHICLE_HALF_WIDTH):
+                 half_widths: np.ndarray | float = VEHICLE_HALF_WIDTH, vehicle: VehicleConfig = VehicleConfig()):
         self.route = route
         self.cfg = cfg
         pts = (np.zeros((0, 2)) if object_points is None
@@ -103,6 +115,7 @@ class Observer:
             pts = pts[route.distance_outside(pts) <= reach]
         self.points = pts
         self._offsets = cfg.spacing * np.arange(cfg.n_points)
+        self._ego = (vehicle.front_offset, vehicle.width)
         self._lines = PolylineSet((route.center, route.left, route.right),
                                   (route.center_s, route.left_s, route.right_s))
         # one step's object points (1, M, 2): without a red light, and with each of the route's stop rows
@@ -196,8 +209,58 @@ class Observer:
         state[:, 0] = v
         state[:, 1] = (yaw - fy + math.pi) % (2 * math.pi) - math.pi  # h0
         state[:, 2] = np.where(stopped, 0.0, vd)
+        if self.cfg.blocked_decel > 0:
+            cap = blocked_speed(objects, mask, polys32[1], polys32[2], self.cfg.blocked_decel, self._ego)
+            state[:, 2] = np.minimum(state[:, 2], cap)
         finite = (np.isfinite(state).all(1) & np.isfinite(polys32).all((0, 2, 3)) & np.isfinite(objects).all((1, 2)))
         return (state, polys32[0], polys32[1], polys32[2], objects, mask), fy, finite
+
+
+def _signed_offset(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Signed distance [m] of points ``p (B, K, 2)`` from polylines ``poly (B, n, 2)`` (+: left of the
+    polyline's direction), measured to the nearest segment -> ``(B, K)``."""
+    a, ab = poly[:, None, :-1], np.diff(poly, axis=1)[:, None]  # (B, 1, n-1, 2)
+    ap = p[:, :, None] - a  # (B, K, n-1, 2)
+    t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+    d = np.linalg.norm(ap - t[..., None] * ab, axis=-1)
+    j = d.argmin(-1)[..., None]
+    side = np.sign(np.take_along_axis(ab[..., 0] * ap[..., 1] - ab[..., 1] * ap[..., 0], j, -1))[..., 0]
+    return np.take_along_axis(d, j, -1)[..., 0] * np.where(side == 0, 1.0, side)
+
+
+def blocked_speed(objects: np.ndarray, mask: np.ndarray, left: np.ndarray, right: np.ndarray, decel: float,
+                  ego: tuple[float, float]) -> np.ndarray:
+    """Desired-speed cap ``(B,) [m/s]`` behind vehicles the ego cannot pass (``inf``: none ahead).
+
+    ``objects (B, K, 2)``, ``mask (B, K)``: ego-frame object points (vehicle axes; a red-light row
+    already sets ``vd = 0``); ``left, right (B, n, 2)``: the road boundaries; ``decel [m/s^2]``;
+    ``ego = (front bumper ahead of the rear axle, width) [m]``. A point ahead, on the road, blocks
+    when the road's cross-section there -- from the right to the left boundary, less every vehicle
+    level with it (within ``BLOCKED_LEVEL`` along x, each ``2 * VEHICLE_HALF_WIDTH`` wide) -- has no
+    gap of the ego's width plus ``BLOCKED_CLEARANCE`` on each side. The cap lets the ego stop
+    ``BLOCKED_BUFFER`` short of the first blocking point at ``decel``.
+    """
+    front, width = ego
+    b, k = mask.shape
+    if not mask.any():
+        return np.full(b, np.inf)
+    x, y = objects[..., 0].astype(np.float64), objects[..., 1].astype(np.float64)
+    to_left = -_signed_offset(objects, left)   # > 0: right of the left boundary (inside)
+    to_right = _signed_offset(objects, right)  # > 0: left of the right boundary (inside)
+    cand = mask & (x > 0.0) & (to_left > 0.0) & (to_right > 0.0)
+    # lateral intervals of every vehicle point relative to each candidate: (B, K candidates, K points)
+    rel = y[:, None, :] - y[:, :, None]
+    level = mask[:, None, :] & (np.abs(x[:, None, :] - x[:, :, None]) <= BLOCKED_LEVEL)
+    lo = np.where(level, rel - VEHICLE_HALF_WIDTH, np.inf)
+    hi = np.where(level, rel + VEHICLE_HALF_WIDTH, -np.inf)
+    order = np.argsort(lo, axis=-1)
+    lo, hi = np.take_along_axis(lo, order, -1), np.take_along_axis(hi, order, -1)
+    lo_edge, hi_edge = -to_right[..., None], to_left[..., None]  # the road's cross-section, (B, K, 1)
+    reach = np.maximum.accumulate(np.concatenate((lo_edge, np.maximum(hi, lo_edge)), -1), -1)
+    gaps = np.minimum(np.concatenate((lo, hi_edge), -1), hi_edge) - reach  # each gap before the next start
+    blocked = cand & (gaps.max(-1) < width + 2 * BLOCKED_CLEARANCE)
+    gap = np.where(blocked, x - front - BLOCKED_BUFFER, np.inf).min(-1)
+    return np.sqrt(2.0 * decel * np.clip(gap, 0.0, None))
 
 
 def to_frame(x: np.ndarray, y: np.ndarray, ox: np.ndarray, oy: np.ndarray, c: np.ndarray, sn: np.ndarray

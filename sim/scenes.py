@@ -204,7 +204,7 @@ class NetworkSampler:
                     yaw.append(y)
         veh_s, veh_xy, veh_yaw = np.concatenate(ss), np.concatenate(xy), np.concatenate(yaw)
         order = np.argsort(veh_s, kind="stable")
-        r = _Route(geom, lo, hi, veh_s[order], veh_xy[order], veh_yaw[order], Observer(geom, self.cfg.scene),
+        r = _Route(geom, lo, hi, veh_s[order], veh_xy[order], veh_yaw[order], Observer(geom, self.cfg.scene, vehicle=self.cfg.vehicle),
                    [stop_row(sl) for sl in geom.stop_lines])
         self._pool[key] = r
         return r
@@ -330,7 +330,7 @@ def scene_at(net: Network, edges: Sequence[str], target_lane: int, cfg: PlannerC
     geom = net.route(tuple(edges), target_lane)
     first_end = geom.edge_s[edges[1]] if len(edges) > 1 else geom.length
     lo, hi = geom.window(-1.0, first_end + 5.0)
-    observer = Observer(geom, sampler.cfg.scene, object_points)  # drops far off-road points, as in the loop
+    observer = Observer(geom, sampler.cfg.scene, object_points, vehicle=cfg.vehicle)  # drops far off-road points
     r = _Route(geom, lo, hi, np.zeros(0), np.zeros((0, 2)), np.zeros(0), observer)
     pts = observer.points
     if stop is not None:
