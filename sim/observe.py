@@ -39,7 +39,7 @@ import torch
 from planner.config import SceneConfig, VehicleConfig
 from planner.scene import Scene
 from sim.errors import SimError
-from sim.network import PolylineSet, RouteGeometry, StopLine
+from sim.network import PolylineSet, RouteGeometry, StopLine, project_many
 
 ROW_SPACING = 1.5  # [m] red-light row point spacing; matches planner.synthetic
 ROW_INSET = 0.5  # [m] first/last row point inside the boundaries; matches planner.synthetic
@@ -110,12 +110,16 @@ class Observer:
         # is not observed: that vehicle's near side is beyond where the ego can reach without being
         # off-road already (which ends the episode), and the planner never saw points beside the road
         # in training -- a car parked just off a narrow road made it brake and swerve off the road.
+        half = np.broadcast_to(np.asarray(half_widths, dtype=np.float64), (len(pts),))
         if len(pts):
-            reach = np.broadcast_to(np.asarray(half_widths, dtype=np.float64), (len(pts),)) + OFFROAD_TOL
-            pts = pts[route.distance_outside(pts) <= reach]
+            near = route.distance_outside(pts) <= half + OFFROAD_TOL
+            pts, half = pts[near], half[near]
         self.points = pts
         self._offsets = cfg.spacing * np.arange(cfg.n_points)
-        self._ego = (vehicle.front_offset, vehicle.width)
+        self._vehicle = vehicle
+        # frozen vehicles never move: which of them block the road is fixed for the episode
+        self._block_s = (blocking_s(route, pts[None], None, half[None], vehicle.width)
+                         if cfg.blocked_decel > 0 else np.full((1, len(pts)), np.inf))
         self._lines = PolylineSet((route.center, route.left, route.right),
                                   (route.center_s, route.left_s, route.right_s))
         # one step's object points (1, M, 2): without a red light, and with each of the route's stop rows
@@ -142,7 +146,7 @@ class Observer:
             pts = np.concatenate((self.points, stop_row(stop)))[None]
         pose = np.array((yaw, v, vd, s))  # one array, sliced into the (1,) arguments
         arrays, fy, ok = self.build(p[None], pose[0:1], pose[1:2], pose[2:3], pose[3:4], np.array([seg]), pts,
-                                    None, np.array([stop is not None]))
+                                    None, np.array([stop is not None]), self._block_s)
         if not ok[0]:
             raise SimError(f"non-finite observation at ego pose ({x}, {y}, {yaw}), speed {v}")
         # validated in numpy by build (cheaper than Scene's torch checks, which cost ~70 us per step)
@@ -150,8 +154,8 @@ class Observer:
         return Observation(scene, s, lat, float(fy[0]), p, seg, stop)
 
     def build(self, xy: np.ndarray, yaw: np.ndarray, v: np.ndarray, vd: np.ndarray, s: np.ndarray,
-              seg: np.ndarray, points: np.ndarray, valid: np.ndarray | None, stopped: np.ndarray
-              ) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
+              seg: np.ndarray, points: np.ndarray, valid: np.ndarray | None, stopped: np.ndarray,
+              block_s: np.ndarray | None = None) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
         """Scene arrays for ``B`` ego poses on this route (the batched core).
 
         Args:
@@ -161,6 +165,8 @@ class Observer:
             points: ``(B, M, 2) [m]`` world object points (vehicles, stop rows); ``valid (B, M)`` bool,
                 or None: all valid.
             stopped: ``(B,)`` bool, a red-light row is among the points: ``vd = 0``.
+            block_s: :func:`blocking_s` of the vehicle points, if known (the loop's, once per
+                episode); None: computed from ``points`` (each a 1.8 m wide vehicle's axis).
 
         Returns ``((state, centerline, left, right, objects, mask), frame_yaw (B,), finite (B,))``:
         float32 Scene tensors as numpy arrays in :class:`planner.scene.Scene` field order, the
@@ -210,57 +216,56 @@ class Observer:
         state[:, 1] = (yaw - fy + math.pi) % (2 * math.pi) - math.pi  # h0
         state[:, 2] = np.where(stopped, 0.0, vd)
         if self.cfg.blocked_decel > 0:
-            cap = blocked_speed(objects, mask, polys32[1], polys32[2], self.cfg.blocked_decel, self._ego)
+            if block_s is None:
+                block_s = blocking_s(r, points, valid, VEHICLE_HALF_WIDTH, self._vehicle.width)
+            cap = blocked_speed(block_s, s, self.cfg.blocked_decel, self._vehicle.front_offset)
             state[:, 2] = np.minimum(state[:, 2], cap)
         finite = (np.isfinite(state).all(1) & np.isfinite(polys32).all((0, 2, 3)) & np.isfinite(objects).all((1, 2)))
         return (state, polys32[0], polys32[1], polys32[2], objects, mask), fy, finite
 
 
-def _signed_offset(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Signed distance [m] of points ``p (B, K, 2)`` from polylines ``poly (B, n, 2)`` (+: left of the
-    polyline's direction), measured to the nearest segment -> ``(B, K)``."""
-    a, ab = poly[:, None, :-1], np.diff(poly, axis=1)[:, None]  # (B, 1, n-1, 2)
-    ap = p[:, :, None] - a  # (B, K, n-1, 2)
-    t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
-    d = np.linalg.norm(ap - t[..., None] * ab, axis=-1)
-    j = d.argmin(-1)[..., None]
-    side = np.sign(np.take_along_axis(ab[..., 0] * ap[..., 1] - ab[..., 1] * ap[..., 0], j, -1))[..., 0]
-    return np.take_along_axis(d, j, -1)[..., 0] * np.where(side == 0, 1.0, side)
+def blocking_s(route: RouteGeometry, points: np.ndarray, valid: np.ndarray | None,
+               half_widths: np.ndarray | float, ego_width: float) -> np.ndarray:
+    """Route arc length [m] of each vehicle point that blocks the road, ``inf`` for the others.
 
-
-def blocked_speed(objects: np.ndarray, mask: np.ndarray, left: np.ndarray, right: np.ndarray, decel: float,
-                  ego: tuple[float, float]) -> np.ndarray:
-    """Desired-speed cap ``(B,) [m/s]`` behind vehicles the ego cannot pass (``inf``: none ahead).
-
-    ``objects (B, K, 2)``, ``mask (B, K)``: ego-frame object points (vehicle axes; a red-light row
-    already sets ``vd = 0``); ``left, right (B, n, 2)``: the road boundaries; ``decel [m/s^2]``;
-    ``ego = (front bumper ahead of the rear axle, width) [m]``. A point ahead, on the road, blocks
-    when the road's cross-section there -- from the right to the left boundary, less every vehicle
-    level with it (within ``BLOCKED_LEVEL`` along x, each ``2 * VEHICLE_HALF_WIDTH`` wide) -- has no
-    gap of the ego's width plus ``BLOCKED_CLEARANCE`` on each side. The cap lets the ego stop
-    ``BLOCKED_BUFFER`` short of the first blocking point at ``decel``.
+    ``points (B, M, 2) [m]`` world vehicle axis points (B independent sets), ``valid (B, M)`` or
+    None, ``half_widths`` each point's vehicle half width (broadcast to ``(B, M)``). A point on the
+    road blocks when the road's cross-section there -- from the right to the left boundary, less
+    every valid vehicle level with it (its centerline arc length within ``BLOCKED_LEVEL``), each
+    its own width -- leaves no gap of ``ego_width`` plus ``BLOCKED_CLEARANCE`` on each side.
+    Measured in route coordinates (arc length, signed offset from the target centerline), so the
+    loop computes it once per episode for its frozen vehicles. -> ``(B, M)``.
     """
-    front, width = ego
-    b, k = mask.shape
-    if not mask.any():
-        return np.full(b, np.inf)
-    x, y = objects[..., 0].astype(np.float64), objects[..., 1].astype(np.float64)
-    to_left = -_signed_offset(objects, left)   # > 0: right of the left boundary (inside)
-    to_right = _signed_offset(objects, right)  # > 0: left of the right boundary (inside)
-    cand = mask & (x > 0.0) & (to_left > 0.0) & (to_right > 0.0)
-    # lateral intervals of every vehicle point relative to each candidate: (B, K candidates, K points)
-    rel = y[:, None, :] - y[:, :, None]
-    level = mask[:, None, :] & (np.abs(x[:, None, :] - x[:, :, None]) <= BLOCKED_LEVEL)
-    lo = np.where(level, rel - VEHICLE_HALF_WIDTH, np.inf)
-    hi = np.where(level, rel + VEHICLE_HALF_WIDTH, -np.inf)
+    b, m = points.shape[:2]
+    if m == 0:
+        return np.full((b, 0), np.inf)
+    sq, lat, _ = project_many(route.center, route.center_s, points.reshape(-1, 2).astype(np.float64))
+    sq, lat = sq.reshape(b, m), lat.reshape(b, m)
+    wl, wr = route.half_widths(sq)
+    ok = np.ones((b, m), dtype=bool) if valid is None else valid
+    half = np.broadcast_to(np.asarray(half_widths, dtype=np.float64), (b, m))
+    cand = ok & (lat < wl) & (lat > -wr)
+    # each candidate's cross-section: the other points' intervals relative to it, (B, M candidates, M points)
+    rel = lat[:, None, :] - lat[:, :, None]
+    level = ok[:, None, :] & (np.abs(sq[:, None, :] - sq[:, :, None]) <= BLOCKED_LEVEL)
+    lo = np.where(level, rel - half[:, None, :], np.inf)
+    hi = np.where(level, rel + half[:, None, :], -np.inf)
     order = np.argsort(lo, axis=-1)
     lo, hi = np.take_along_axis(lo, order, -1), np.take_along_axis(hi, order, -1)
-    lo_edge, hi_edge = -to_right[..., None], to_left[..., None]  # the road's cross-section, (B, K, 1)
-    reach = np.maximum.accumulate(np.concatenate((lo_edge, np.maximum(hi, lo_edge)), -1), -1)
-    gaps = np.minimum(np.concatenate((lo, hi_edge), -1), hi_edge) - reach  # each gap before the next start
-    blocked = cand & (gaps.max(-1) < width + 2 * BLOCKED_CLEARANCE)
-    gap = np.where(blocked, x - front - BLOCKED_BUFFER, np.inf).min(-1)
-    return np.sqrt(2.0 * decel * np.clip(gap, 0.0, None))
+    road_lo, road_hi = (-wr - lat)[..., None], (wl - lat)[..., None]  # (B, M, 1)
+    # gap before each interval's start: from the farthest reach of the road edge and the intervals before it
+    reach = np.maximum.accumulate(np.concatenate((road_lo, np.maximum(hi, road_lo)), -1), -1)
+    gaps = np.minimum(np.concatenate((lo, road_hi), -1), road_hi) - reach
+    blocked = cand & (gaps.max(-1) < ego_width + 2 * BLOCKED_CLEARANCE)
+    return np.where(blocked, sq, np.inf)
+
+
+def blocked_speed(block_s: np.ndarray, s: np.ndarray, decel: float, front: float) -> np.ndarray:
+    """Desired-speed cap ``(B,) [m/s]`` (``inf``: no blocking point ahead) for rear axles at route arc
+    lengths ``s (B,) [m]``: stop ``BLOCKED_BUFFER`` short of the first blocking point ahead
+    (``block_s (B, M)``, :func:`blocking_s`) at ``decel [m/s^2]``; ``front [m]``: rear axle to front bumper."""
+    ahead = np.where(block_s > s[:, None], block_s, np.inf).min(-1, initial=np.inf)
+    return np.sqrt(2.0 * decel * np.clip(ahead - s - front - BLOCKED_BUFFER, 0.0, None))
 
 
 def to_frame(x: np.ndarray, y: np.ndarray, ox: np.ndarray, oy: np.ndarray, c: np.ndarray, sn: np.ndarray

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from planner.config import SceneConfig
 from sim.network import load_network
-from sim.observe import OFFROAD_TOL, Observer
+from sim.observe import BLOCKED_BUFFER, OFFROAD_TOL, Observer, blocked_speed, blocking_s, vehicle_points
 from sim.scenario import NETWORK_DIR
 
 
@@ -20,3 +22,60 @@ def test_vehicles_beside_the_road_are_observed_only_within_reach():
     # a 2.5 m-wide truck reaches 0.35 m further towards the road
     wide = Observer(route, SceneConfig(), pts, np.array([0.9, 0.9, 1.25, 1.25, 1.25])).points
     assert np.array_equal(wide, pts[:4])
+
+
+# ---- the blocked-road speed cap ---------------------------------------------------------------
+# the straight network: three 3.5 m lanes (S0, S1); route on the middle lane, road from -5.25 to 5.25 m
+NET = load_network(NETWORK_DIR / "straight.net.xml")
+ROUTE = NET.route(["S0", "S1"], 1)
+
+
+def cars(*where):  # (lane, pos [m] of the centre, lateral [m]) -> the cars' axis points, world (1, 3n, 2)
+    centres = np.array([NET.lane_point("S0", w[0], w[1], w[2] if len(w) > 2 else 0.0)[0] for w in where])
+    return vehicle_points(centres, np.zeros(len(centres)), np.full(len(centres), 5.0))[None]
+
+
+def blocks(*where) -> np.ndarray:
+    return np.isfinite(blocking_s(ROUTE, cars(*where), None, 0.9, 1.8)[0])
+
+
+def test_a_vehicle_blocks_only_when_no_gap_for_the_ego_is_left_beside_it():
+    assert not blocks((1, 60.0)).any()                       # one car: two free lanes
+    assert not blocks((0, 60.0), (2, 60.0)).any()            # the middle lane is free
+    assert blocks((0, 60.0), (1, 60.0), (2, 60.0)).all()     # a wall of three
+    assert not blocks((0, 60.0), (1, 60.0), (2, 72.0)).any()  # not level: pass the first pair on the left
+    # two cars, axes at +-2.05 m, leave three gaps of 2.3 m (< 1.8 m + 2 x 0.3 m); 0.2 m further right,
+    # the left one leaves 2.5 m on its left
+    assert blocks((1, 60.0, 2.05), (0, 60.0, 3.5 - 2.05)).all()
+    assert not blocks((1, 60.0, 1.85), (0, 60.0, 3.5 - 2.05)).any()
+    # a car whose axis lies beyond the boundary never blocks (and is not a wall for the ones on the road)
+    assert not blocks((0, 60.0), (1, 60.0), (2, 60.0, 2.2)).any()
+
+
+def test_the_cap_stops_the_ego_short_of_the_first_blocking_point_ahead():
+    block_s = np.array([[40.0, 41.5, 43.0, np.inf]])
+    s = np.array([10.0])
+    expect = math.sqrt(2 * 2.0 * (40.0 - 10.0 - 3.6 - BLOCKED_BUFFER))
+    assert math.isclose(blocked_speed(block_s, s, 2.0, 3.6)[0], expect)
+    assert blocked_speed(block_s, np.array([36.0]), 2.0, 3.6)[0] == 0.0  # within the buffer: stand
+    assert blocked_speed(block_s, np.array([50.0]), 2.0, 3.6)[0] == math.inf  # all behind the rear axle
+    assert blocked_speed(np.full((1, 0), np.inf), s, 2.0, 3.6)[0] == math.inf
+
+
+def test_the_cap_reaches_the_scene_and_can_be_turned_off():
+    pts = cars((0, 60.0), (1, 60.0), (2, 60.0))[0]
+    (x, y), yaw = NET.lane_point("S0", 1, 20.0)
+    on = Observer(ROUTE, SceneConfig(), pts).observe(x, y, yaw, 5.0, 15.0)
+    off = Observer(ROUTE, SceneConfig(blocked_decel=0.0), pts).observe(x, y, yaw, 5.0, 15.0)
+    assert float(off.scene.state[0, 2]) == 15.0
+    expect = math.sqrt(2 * 2.0 * (60.0 - 1.5 - 20.0 - 3.6 - BLOCKED_BUFFER))  # 11.4 m/s < vd
+    assert math.isclose(float(on.scene.state[0, 2]), expect, rel_tol=1e-3)
+    # two of the three lanes blocked: the ego can pass, vd stays
+    two = Observer(ROUTE, SceneConfig(), pts[:6]).observe(x, y, yaw, 5.0, 15.0)
+    assert float(two.scene.state[0, 2]) == 15.0
+    # the scene generator's batched path (cap computed from the scene's own points) gives the same vd
+    s, _, seg = ROUTE.project(np.array((x, y)))
+    arrays, _, _ = Observer(ROUTE, SceneConfig()).build(np.array([[x, y]]), np.array([yaw]), np.array([5.0]),
+                                                        np.array([15.0]), np.array([s]), np.array([seg]),
+                                                        pts[None], None, np.array([False]))
+    assert arrays[0][0, 2] == on.scene.state[0, 2].item()
