@@ -30,6 +30,7 @@ distance from the ego's front bumper to the first such vehicle point less
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -118,8 +119,8 @@ class Observer:
         self._offsets = cfg.spacing * np.arange(cfg.n_points)
         self._vehicle = vehicle
         # frozen vehicles never move: which of them block the road is fixed for the episode
-        self._block_s = (blocking_s(route, pts[None], None, half[None], vehicle.width)
-                         if cfg.blocked_decel > 0 else np.full((1, len(pts)), np.inf))
+        block = blocking_s(route, pts[None], None, half[None], vehicle.width)[0] if cfg.blocked_decel > 0 else []
+        self._block_s = sorted(float(b) for b in block if math.isfinite(b))  # for bisect, one pose per step
         self._lines = PolylineSet((route.center, route.left, route.right),
                                   (route.center_s, route.left_s, route.right_s))
         # one step's object points (1, M, 2): without a red light, and with each of the route's stop rows
@@ -145,8 +146,12 @@ class Observer:
         if pts is None:  # a stop line that is not this route's
             pts = np.concatenate((self.points, stop_row(stop)))[None]
         pose = np.array((yaw, v, vd, s))  # one array, sliced into the (1,) arguments
+        if self._block_s:  # the blocked-road cap from the episode's blocking points (blocked_speed, for B = 1)
+            i = bisect.bisect_right(self._block_s, s)
+            gap = self._block_s[i] - s - self._vehicle.front_offset - BLOCKED_BUFFER if i < len(self._block_s) else math.inf
+            pose[2] = min(vd, math.sqrt(2.0 * self.cfg.blocked_decel * max(gap, 0.0)))
         arrays, fy, ok = self.build(p[None], pose[0:1], pose[1:2], pose[2:3], pose[3:4], np.array([seg]), pts,
-                                    None, np.array([stop is not None]), self._block_s)
+                                    None, np.array([stop is not None]), capped=True)
         if not ok[0]:
             raise SimError(f"non-finite observation at ego pose ({x}, {y}, {yaw}), speed {v}")
         # validated in numpy by build (cheaper than Scene's torch checks, which cost ~70 us per step)
@@ -155,7 +160,7 @@ class Observer:
 
     def build(self, xy: np.ndarray, yaw: np.ndarray, v: np.ndarray, vd: np.ndarray, s: np.ndarray,
               seg: np.ndarray, points: np.ndarray, valid: np.ndarray | None, stopped: np.ndarray,
-              block_s: np.ndarray | None = None) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
+              capped: bool = False) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
         """Scene arrays for ``B`` ego poses on this route (the batched core).
 
         Args:
@@ -165,8 +170,9 @@ class Observer:
             points: ``(B, M, 2) [m]`` world object points (vehicles, stop rows); ``valid (B, M)`` bool,
                 or None: all valid.
             stopped: ``(B,)`` bool, a red-light row is among the points: ``vd = 0``.
-            block_s: :func:`blocking_s` of the vehicle points, if known (the loop's, once per
-                episode); None: computed from ``points`` (each a 1.8 m wide vehicle's axis).
+            capped: ``vd`` already holds the blocked-road cap (the loop's, from the blocking points
+                it finds once per episode); else, with ``scene.blocked_decel`` > 0, the cap is
+                computed here from ``points`` (each the axis of a 1.8 m wide vehicle).
 
         Returns ``((state, centerline, left, right, objects, mask), frame_yaw (B,), finite (B,))``:
         float32 Scene tensors as numpy arrays in :class:`planner.scene.Scene` field order, the
@@ -215,9 +221,8 @@ class Observer:
         state[:, 0] = v
         state[:, 1] = (yaw - fy + math.pi) % (2 * math.pi) - math.pi  # h0
         state[:, 2] = np.where(stopped, 0.0, vd)
-        if self.cfg.blocked_decel > 0:
-            if block_s is None:
-                block_s = blocking_s(r, points, valid, VEHICLE_HALF_WIDTH, self._vehicle.width)
+        if self.cfg.blocked_decel > 0 and not capped:
+            block_s = blocking_s(r, points, valid, VEHICLE_HALF_WIDTH, self._vehicle.width)
             cap = blocked_speed(block_s, s, self.cfg.blocked_decel, self._vehicle.front_offset)
             state[:, 2] = np.minimum(state[:, 2], cap)
         finite = (np.isfinite(state).all(1) & np.isfinite(polys32).all((0, 2, 3)) & np.isfinite(objects).all((1, 2)))
