@@ -15,10 +15,11 @@ SUMO's own driver move the ego.
 - ``lattice``: the rule-based sampling planner :class:`planner.lattice.LatticePlanner`;
 - ``sumo``: SUMO's driver (IDM car following, LC2013 lane changes, 0.1 s steps).
 
-Ablations (:data:`ABLATIONS`) change the cost a planner plans with, named as
-``planner[ablation]`` (e.g. ``lattice[midpoint_cte]``); for ``rnn`` they only
-change the recorded cost, since the network's weights carry its training
-cost — compare trained variants with ``--variant NAME=CHECKPOINT``.
+Ablations (:data:`ABLATIONS`) change the cost a planner plans with, or
+(``no_blocked_cap``) turn off the observation's blocked-road speed cap, named
+as ``planner[ablation]`` (e.g. ``lattice[midpoint_cte]``); for ``rnn`` the
+cost ablations only change the recorded cost, since the network's weights
+carry its training cost — compare trained variants with ``--variant NAME=CHECKPOINT``.
 """
 
 from __future__ import annotations
@@ -38,15 +39,16 @@ RNN_OPT_ITERATIONS = 8
 OPTIMIZER_ITERATIONS = 40
 
 
-def _paper_cost(cost):
-    return preset("paper").planner.cost
+def _cost(**change):
+    return lambda cfg: dataclasses.replace(cfg, cost=dataclasses.replace(cfg.cost, **change))
 
 
-ABLATIONS = {
-    "midpoint_cte": lambda c: dataclasses.replace(c, cte="midpoint"),
-    "exact_cte": lambda c: dataclasses.replace(c, cte="exact"),
-    "no_t_weight": lambda c: dataclasses.replace(c, time_weighting=False),
-    "paper_cost": _paper_cost,
+ABLATIONS = {  # name -> PlannerConfig -> PlannerConfig
+    "midpoint_cte": _cost(cte="midpoint"),
+    "exact_cte": _cost(cte="exact"),
+    "no_t_weight": _cost(time_weighting=False),
+    "paper_cost": lambda cfg: dataclasses.replace(cfg, cost=preset("paper").planner.cost),
+    "no_blocked_cap": lambda cfg: dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, blocked_decel=0.0)),
 }
 _NAME = re.compile(r"^(?P<base>[a-z+]+)(\[(?P<abl>[a-z_]+)\])?$")
 
@@ -142,7 +144,7 @@ def make_planner(name: str, checkpoint: str | None = None) -> Any:
         raise SimError(str(e)) from None
     cfg = net.cfg
     if ablation is not None:
-        cfg = dataclasses.replace(cfg, cost=ABLATIONS[ablation](cfg.cost))
+        cfg = ABLATIONS[ablation](cfg)
     if base == "rnn":
         return NetPlanner(net, cfg)
     if base == "rnn+opt":

@@ -145,3 +145,13 @@ def test_a_dead_worker_leaves_its_tasks_pending_not_failed(tmp_path: Path):
     assert "b" in lost                                       # never recorded as a failure ...
     assert all(r is None or r.get("name") == t[0].name for t, r in got)
     assert not any(r is not None and r["error"] for _, r in got)   # ... nor anything else as one
+
+
+def test_ablations_change_the_planners_config():
+    from sim.planners import make_planner
+
+    assert make_planner("rnn").cfg.scene.blocked_decel == 2.0
+    assert make_planner("rnn[no_blocked_cap]").cfg.scene.blocked_decel == 0.0
+    lat = make_planner("lattice[midpoint_cte]").cfg
+    assert lat.cost.cte == "midpoint" and lat.scene.blocked_decel == 2.0
+    assert make_planner("optimizer[no_t_weight]").cfg.cost.time_weighting is False
