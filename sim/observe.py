@@ -48,7 +48,7 @@ OFFROAD_TOL = 0.3  # [m] a footprint corner this far outside a boundary is off-r
 VEHICLE_HALF_WIDTH = 0.9  # [m] of a frozen vehicle whose width the caller does not give
 BLOCKED_BUFFER = 2.5  # [m] the ego aims to stop this far short of a blocking vehicle's nearest axis point
 BLOCKED_CLEARANCE = 0.3  # [m] a gap passes the ego with this much room on each side
-BLOCKED_LEVEL = 4.0  # [m] vehicle points within this distance along x of each other stand level
+BLOCKED_LEVEL = 4.0  # [m] vehicle points within this route arc length of each other stand level
 
 
 def vehicle_points(center: np.ndarray, yaw: np.ndarray, length: np.ndarray, n: int = 3) -> np.ndarray:
@@ -146,10 +146,10 @@ class Observer:
         if pts is None:  # a stop line that is not this route's
             pts = np.concatenate((self.points, stop_row(stop)))[None]
         pose = np.array((yaw, v, vd, s))  # one array, sliced into the (1,) arguments
-        if self._block_s:  # the blocked-road cap from the episode's blocking points (blocked_speed, for B = 1)
+        if self._block_s:  # blocked_speed for one pose: the first of the episode's blocking points ahead
             i = bisect.bisect_right(self._block_s, s)
-            gap = self._block_s[i] - s - self._vehicle.front_offset - BLOCKED_BUFFER if i < len(self._block_s) else math.inf
-            pose[2] = min(vd, math.sqrt(2.0 * self.cfg.blocked_decel * max(gap, 0.0)))
+            if i < len(self._block_s):
+                pose[2] = min(vd, _stop_speed(self._block_s[i] - s - self._vehicle.front_offset, self.cfg.blocked_decel))
         arrays, fy, ok = self.build(p[None], pose[0:1], pose[1:2], pose[2:3], pose[3:4], np.array([seg]), pts,
                                     None, np.array([stop is not None]), capped=True)
         if not ok[0]:
@@ -270,7 +270,12 @@ def blocked_speed(block_s: np.ndarray, s: np.ndarray, decel: float, front: float
     lengths ``s (B,) [m]``: stop ``BLOCKED_BUFFER`` short of the first blocking point ahead
     (``block_s (B, M)``, :func:`blocking_s`) at ``decel [m/s^2]``; ``front [m]``: rear axle to front bumper."""
     ahead = np.where(block_s > s[:, None], block_s, np.inf).min(-1, initial=np.inf)
-    return np.sqrt(2.0 * decel * np.clip(ahead - s - front - BLOCKED_BUFFER, 0.0, None))
+    return _stop_speed(ahead - s - front, decel)
+
+
+def _stop_speed(distance, decel: float):
+    """Speed [m/s] from which braking at ``decel [m/s^2]`` stops ``BLOCKED_BUFFER`` short of ``distance [m]``."""
+    return np.sqrt(2.0 * decel * np.maximum(distance - BLOCKED_BUFFER, 0.0))
 
 
 def to_frame(x: np.ndarray, y: np.ndarray, ox: np.ndarray, oy: np.ndarray, c: np.ndarray, sn: np.ndarray
