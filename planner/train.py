@@ -56,7 +56,9 @@ def loss_fn(costs: dict, kind: str, horizon: int, safety_weight: float = 0.0) ->
     unavoidable, so in ``log(1 + total / T)`` the boundary and collision terms
     get a gradient weight of only ``1 / (T + total)``; the network learned to
     creep off the road there while the cost's own optimum stops in the lane.
-    Taking the safety terms' log on their own restores their weight.
+    Taking the safety terms' log on their own restores their weight. Measured
+    (README, "Training"): with 1.0 the boundary cost fell threefold and the
+    collision cost doubled, and closed-loop success dropped; off by default.
     """
     total = costs["total"]
     if kind == "sum":

@@ -204,7 +204,8 @@ class NetworkSampler:
                     yaw.append(y)
         veh_s, veh_xy, veh_yaw = np.concatenate(ss), np.concatenate(xy), np.concatenate(yaw)
         order = np.argsort(veh_s, kind="stable")
-        r = _Route(geom, lo, hi, veh_s[order], veh_xy[order], veh_yaw[order], Observer(geom, self.cfg.scene, vehicle=self.cfg.vehicle),
+        r = _Route(geom, lo, hi, veh_s[order], veh_xy[order], veh_yaw[order],
+                   Observer(geom, self.cfg.scene, vehicle=self.cfg.vehicle),
                    [stop_row(sl) for sl in geom.stop_lines])
         self._pool[key] = r
         return r
