@@ -135,6 +135,9 @@ class ModelConfig:
     speed_scale: float = fld(10.0, "input normalisation for speeds [m/s]")
     object_range: float = fld(100.0, "object points farther than this from the ego are masked out of the "
                                      "network's input [m] (the collision barrier is zero there)")
+    feedback: bool = fld(False, "closed-loop recurrence: each RNN step also sees the pose its own controls have "
+                                "reached so far, relative to the target centerline, the boundaries and the nearest "
+                                "object (the paper's RNN sees only the scene encoding)")
 
     def validate(self) -> None:
         if self.rnn not in ("gru", "lstm"):

@@ -45,8 +45,17 @@ def rollout(state0: Tensor, controls: Tensor, dyn: DynamicsConfig, veh: VehicleC
 
 
 def step(state: Tensor, control: Tensor, dyn: DynamicsConfig, veh: VehicleConfig, dt: float) -> Tensor:
-    """One step of length ``dt`` [s]: ``state (..., 4)``, ``control (..., 2)`` -> ``(..., 4)``."""
-    return rollout(state, control[..., None, :], dyn, veh, dt=dt)[..., 0, :]
+    """One step of length ``dt`` [s]: ``state (..., 4)``, ``control (..., 2)`` -> ``(..., 4)``.
+
+    The same arithmetic as a one-step :func:`rollout` (bit for bit), without
+    its cumulative sums: the feedback network calls it 30 times per plan.
+    """
+    v = (state[..., 3] + dt * (control[..., 0] * dyn.max_accel)).clamp(-dyn.max_speed, dyn.max_speed)
+    steer = control[..., 1] * dyn.max_steer
+    omega = v * torch.tan(steer) / veh.wheelbase if dyn.model == "bicycle" else steer
+    yaw = state[..., 2] + dt * omega
+    return torch.stack((state[..., 0] + dt * (v * torch.cos(yaw)), state[..., 1] + dt * (v * torch.sin(yaw)), yaw, v),
+                       dim=-1)
 
 
 def initial_state(v0: Tensor, h0: Tensor) -> Tensor:

@@ -9,6 +9,7 @@ in the direction of travel.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
@@ -98,24 +99,38 @@ def cross_track_midpoint(p: Tensor, poly: Tensor) -> tuple[Tensor, Tensor]:
     return dist, idx
 
 
-def _segment_params(p: Tensor, poly: Tensor, extend_ends: bool) -> tuple[Tensor, Tensor, Tensor]:
-    """Projection of points onto every segment.
+class Segments(NamedTuple):
+    """A polyline's segments, for projecting many points onto it (:func:`segments`)."""
 
-    Returns ``t (..., T, N-1)`` (segment parameter, clamped to [0, 1] except at
-    extended ends), the segment start ``a (..., 1, N-1, 2)`` and direction
-    ``ab (..., 1, N-1, 2)``.
-    """
-    a = poly[..., :-1, :][..., None, :, :]
-    ab = (poly[..., 1:, :] - poly[..., :-1, :])[..., None, :, :]
-    ap = p[..., :, None, :] - a
-    t = (ap * ab).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-12)
+    a: Tensor    # (..., S, 2) segment starts [m]
+    ab: Tensor   # (..., S, 2) segment vectors [m]
+    ab2: Tensor  # (..., S) squared lengths [m^2], at least 1e-12
+    lo: Tensor   # (S,) lower bound of the segment parameter (-inf on an extended first segment)
+    hi: Tensor   # (S,) upper bound (+inf on an extended last segment)
+
+
+def segments(poly: Tensor, extend_ends: bool) -> Segments:
+    """Segments of ``poly (..., N, 2)``; with ``extend_ends`` the end segments reach to infinity."""
+    a = poly[..., :-1, :]
+    ab = poly[..., 1:, :] - a
     nseg = poly.shape[-2] - 1
-    lo = torch.zeros(nseg, dtype=p.dtype, device=p.device)
-    hi = torch.ones(nseg, dtype=p.dtype, device=p.device)
+    lo = torch.zeros(nseg, dtype=poly.dtype, device=poly.device)
+    hi = torch.ones(nseg, dtype=poly.dtype, device=poly.device)
     if extend_ends:
         lo[0] = -math.inf
         hi[-1] = math.inf
-    return torch.maximum(torch.minimum(t, hi), lo), a, ab
+    return Segments(a, ab, (ab * ab).sum(-1).clamp_min(1e-12), lo, hi)
+
+
+def _segment_params(p: Tensor, seg: Segments) -> tuple[Tensor, Tensor]:
+    """Projection of points ``p (..., T, 2)`` onto every segment.
+
+    Returns ``t (..., T, S)`` (segment parameter, clamped to [lo, hi]) and
+    ``ap (..., T, S, 2)``, the points relative to each segment start.
+    """
+    ap = p[..., :, None, :] - seg.a[..., None, :, :]
+    t = (ap * seg.ab[..., None, :, :]).sum(-1) / seg.ab2[..., None, :]
+    return torch.maximum(torch.minimum(t, seg.hi), seg.lo), ap
 
 
 def cross_track_exact(p: Tensor, poly: Tensor) -> tuple[Tensor, Tensor]:
@@ -135,8 +150,13 @@ def project(p: Tensor, poly: Tensor, extend_ends: bool = True) -> tuple[Tensor, 
     side; without it the distance is the exact point-to-polyline distance.
     ``p: (..., T, 2)``, ``poly: (..., N, 2)`` -> ``(signed (..., T) [m], segment index (..., T))``.
     """
-    t, a, ab = _segment_params(p, poly, extend_ends=extend_ends)
-    ap = p[..., :, None, :] - a
+    return project_onto(p, segments(poly, extend_ends))
+
+
+def project_onto(p: Tensor, seg: Segments) -> tuple[Tensor, Tensor]:
+    """:func:`project` onto precomputed :func:`segments` (reused when the points change but the polyline does not)."""
+    t, ap = _segment_params(p, seg)
+    ab = seg.ab[..., None, :, :]
     d = _safe_norm(ap - t[..., None] * ab)
     idx = d.argmin(dim=-1, keepdim=True)
     # side from the segment's direction (z of ab x ap), taken at the nearest segment

@@ -6,14 +6,16 @@ Input normalisation is part of the model (positions / ``pos_scale``, speeds /
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import torch
 from torch import Tensor, nn
 
 from planner import cost as cost_mod
+from planner import geometry
 from planner.config import PlannerConfig
-from planner.dynamics import initial_state, rollout
+from planner.dynamics import initial_state, rollout, step
 from planner.scene import Scene
 
 
@@ -34,8 +36,12 @@ class PlannerNet(nn.Module):
         ctx = 6 + m.poly_embed + m.obj_embed
         self.ctx_mlp = nn.Sequential(nn.Linear(ctx, m.hidden), nn.ReLU())
         self.h0 = nn.Linear(m.hidden, m.hidden)
-        cell = nn.GRU if m.rnn == "gru" else nn.LSTM
-        self.rnn = cell(m.hidden + 1, m.hidden, batch_first=True)
+        if m.feedback:
+            cell = nn.GRUCell if m.rnn == "gru" else nn.LSTMCell
+            self.cell = cell(m.hidden + 1 + FEEDBACK_FEATURES, m.hidden)
+        else:
+            cell = nn.GRU if m.rnn == "gru" else nn.LSTM
+            self.rnn = cell(m.hidden + 1, m.hidden, batch_first=True)
         self.head = nn.Linear(m.hidden, 2)
         # start from near-zero controls (hold speed, drive straight): a saturated
         # tanh at initialisation would starve the cost's gradient
@@ -63,6 +69,8 @@ class PlannerNet(nn.Module):
 
     def forward(self, scene: Scene) -> Tensor:
         ctx = self.encode(scene)
+        if self.cfg.model.feedback:
+            return self._closed_loop(scene, ctx)
         b = ctx.shape[0]
         inp = torch.cat((ctx[:, None, :].expand(b, self.time.shape[1], ctx.shape[1]),
                          self.time.expand(b, -1, -1)), -1)
@@ -72,6 +80,32 @@ class PlannerNet(nn.Module):
         else:
             out, _ = self.rnn(inp, h)
         return torch.tanh(self.head(out))
+
+    def _closed_loop(self, scene: Scene, ctx: Tensor) -> Tensor:
+        """Controls ``(B, T, 2)``, one RNN step per control, each fed the pose reached so far.
+
+        An open-loop sequence from one context vector has to get every later
+        control right without seeing where the earlier ones led; here the
+        recurrence is a feedback controller inside the horizon. The pose is
+        rolled forward with :func:`planner.dynamics.step`, the same
+        integration as the cost's rollout, and gradients flow through it.
+        """
+        cfg = self.cfg
+        state = initial_state(scene.state[:, 0], scene.state[:, 1])
+        h = torch.tanh(self.h0(ctx))
+        c = torch.zeros_like(h)
+        features = FeedbackFeatures(scene, cfg)
+        out = []
+        for t in range(cfg.dynamics.horizon):
+            inp = torch.cat((ctx, self.time[0, t].expand(ctx.shape[0], 1), features(state)), -1)
+            if isinstance(self.cell, nn.LSTMCell):
+                h, c = self.cell(inp, (h, c))
+            else:
+                h = self.cell(inp, h)
+            u = torch.tanh(self.head(h))
+            state = step(state, u, cfg.dynamics, cfg.vehicle, cfg.dynamics.dt)
+            out.append(u)
+        return torch.stack(out, 1)
 
     def plan(self, scene: Scene) -> Tensor:
         """Controls ``(B, T, 2)`` in [-1, 1] (no gradient)."""
@@ -106,6 +140,49 @@ class PlannerNet(nn.Module):
 
         object.__setattr__(self, "_compiled", fast)
         return fast
+
+
+FEEDBACK_FEATURES = 13
+
+
+class FeedbackFeatures:
+    """What a feedback RNN step sees of the pose it has reached: ``(state (B, 4)) -> (B, 13)``.
+
+    Normalised position, heading (sin, cos), speed and speed error; the signed
+    offset from the target centerline and the heading error to its nearest
+    segment; signed offsets from both boundaries (squashed by tanh over 4 m, so
+    a far-off start does not saturate the cell); and the nearest valid object
+    point in the body frame at that pose, with a flag (zeros and 0 when none).
+    The scene's segments are prepared once, since every step of a plan
+    projects onto the same polylines.
+    """
+
+    def __init__(self, scene: Scene, cfg: PlannerConfig):
+        self.scale, self.speed_scale = cfg.model.pos_scale, cfg.model.speed_scale
+        self.vd = scene.state[:, 2]
+        self.segs = geometry.segments(torch.stack((scene.centerline, scene.left, scene.right), 1), extend_ends=True)
+        self.headings = geometry.segment_headings(scene.centerline)
+        self.objects = scene.objects
+        self.valid = scene.object_mask & (torch.linalg.vector_norm(scene.objects, dim=-1) < cfg.model.object_range)
+        self.has = self.valid.any(-1).to(scene.objects.dtype)
+        self.inf = torch.full_like(self.valid, math.inf, dtype=scene.objects.dtype)
+
+    def __call__(self, state: Tensor) -> Tensor:
+        yaw, v = state[:, 2], state[:, 3]
+        off, seg = geometry.project_onto(state[:, None, None, :2], self.segs)  # (B, 3, 1): centre, left, right
+        off = torch.tanh(off[..., 0] / 4.0)
+        he = geometry.wrap_angle(yaw - self.headings.gather(-1, seg[:, 0])[:, 0])
+        rel = geometry.to_frame(self.objects, state[:, :2], yaw)
+        near = torch.where(self.valid, torch.linalg.vector_norm(rel, dim=-1), self.inf).argmin(-1, keepdim=True)
+        obj = rel.gather(1, near[..., None].expand(-1, -1, 2))[:, 0] * (self.has / self.scale)[:, None]
+        return torch.stack((state[:, 0] / self.scale, state[:, 1] / self.scale, torch.sin(yaw), torch.cos(yaw),
+                            v / self.speed_scale, (v - self.vd) / self.speed_scale, off[:, 0], he,
+                            off[:, 1], off[:, 2], obj[:, 0], obj[:, 1], self.has), -1)
+
+
+def feedback_features(scene: Scene, state: Tensor, cfg: PlannerConfig) -> Tensor:
+    """:class:`FeedbackFeatures` of one pose ``state (B, 4)`` -> ``(B, 13)``."""
+    return FeedbackFeatures(scene, cfg)(state)
 
 
 class _TensorPlanner(nn.Module):

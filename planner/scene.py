@@ -219,11 +219,12 @@ class Scene:
 
 def nearest_arclength(poly: Tensor, point: Tensor) -> float:
     """Arc length along ``poly (N, 2)`` of the foot of ``point (2,)`` on it [m] (ends extended)."""
-    t, a, ab = geometry._segment_params(point[None], poly, extend_ends=True)
-    foot = a[0] + t[0][..., None] * ab[0]
+    seg = geometry.segments(poly, extend_ends=True)
+    t = geometry._segment_params(point[None], seg)[0]
+    foot = seg.a + t[0][..., None] * seg.ab
     d = torch.linalg.vector_norm(point - foot, dim=-1)
     i = int(d.argmin())
-    seg_len = float(torch.linalg.vector_norm(ab[0, i]))
+    seg_len = float(torch.linalg.vector_norm(seg.ab[i]))
     return float(geometry.arclength(poly)[i]) + float(t[0, i]) * seg_len
 
 

@@ -12,13 +12,15 @@ from planner.openloop import evaluate
 from planner.synthetic import generate
 
 
-def small_cfg():
+def small_cfg(feedback=False):
     cfg = PlannerConfig()
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, poly_embed=16, obj_embed=8))
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, poly_embed=16, obj_embed=8,
+                                                              feedback=feedback))
 
 
-def test_round_trip(tmp_path):
-    net = PlannerNet(small_cfg())
+@pytest.mark.parametrize("feedback", [False, True])
+def test_round_trip(tmp_path, feedback):
+    net = PlannerNet(small_cfg(feedback))
     save_planner(net, tmp_path / "m.pt")
     back = load_planner(tmp_path / "m.pt")
     s, _ = generate(3, 1, net.cfg, SyntheticConfig())

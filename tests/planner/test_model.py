@@ -1,11 +1,15 @@
 """Tier 2: the planner network's input handling."""
 
 import dataclasses
+import math
 
+import pytest
 import torch
 
 from planner.config import PlannerConfig, SyntheticConfig
-from planner.model import PlannerNet
+from planner.dynamics import initial_state, step
+from planner.model import FEEDBACK_FEATURES, PlannerNet, feedback_features, plan_cost, trajectory
+from planner.scene import Scene
 from planner.synthetic import generate
 
 
@@ -25,3 +29,59 @@ def test_objects_beyond_range_do_not_change_the_plan():
     near = far.clone()
     near[:, 0] = torch.tensor([20.0, 0.0])
     assert not torch.equal(net.plan(dataclasses.replace(scenes, objects=near, object_mask=mask)), net.plan(scenes))
+
+
+def feedback_cfg(rnn="gru"):
+    cfg = PlannerConfig()
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, poly_embed=16, obj_embed=8,
+                                                              feedback=True, rnn=rnn))
+
+
+def test_feedback_features_closed_form():
+    cfg = feedback_cfg()
+    xs = torch.linspace(-5.0, 90.0, 20)
+    line = torch.stack((xs, torch.zeros(20)), -1)[None]
+    objects = torch.zeros(1, 20, 2)
+    objects[0, 0] = torch.tensor([20.0, 0.5])
+    objects[0, 1] = torch.tensor([60.0, 0.0])
+    objects[0, 2] = torch.tensor([11.0, 0.5])         # nearer, but an empty slot
+    mask = torch.zeros(1, 20, dtype=torch.bool)
+    mask[0, :2] = True
+    scene = Scene(torch.tensor([[5.0, 0.0, 8.0]]), line, line + torch.tensor([0.0, 2.0]),
+                  line - torch.tensor([0.0, 2.0]), objects, mask)
+    f = feedback_features(scene, torch.tensor([[10.0, 0.5, 0.1, 5.0]]), cfg)[0]
+    assert f.shape == (FEEDBACK_FEATURES,)
+    body = torch.tensor([10.0 * math.cos(0.1), -10.0 * math.sin(0.1)]) / cfg.model.pos_scale
+    want = torch.tensor([0.5, 0.025, math.sin(0.1), math.cos(0.1), 0.5, -0.3, math.tanh(0.5 / 4), 0.1,
+                         math.tanh(-1.5 / 4), math.tanh(2.5 / 4), body[0], body[1], 1.0])
+    assert torch.allclose(f, want, atol=1e-5)
+    none = dataclasses.replace(scene, object_mask=torch.zeros_like(mask))
+    assert torch.equal(feedback_features(none, torch.tensor([[10.0, 0.5, 0.1, 5.0]]), cfg)[0, -3:], torch.zeros(3))
+
+
+@pytest.mark.parametrize("rnn", ["gru", "lstm"])
+def test_feedback_network_is_differentiable_and_traces(rnn):
+    torch.manual_seed(0)
+    cfg = feedback_cfg(rnn)
+    net = PlannerNet(cfg)
+    scenes, _ = generate(6, 2, cfg, SyntheticConfig())
+    u = net(scenes)
+    assert u.shape == (6, cfg.dynamics.horizon, 2) and u.abs().max() <= 1.0
+    plan_cost(scenes, u, cfg)["total"].sum().backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in net.parameters())
+    assert net.cell.weight_ih.grad.abs().sum() > 0
+    assert torch.allclose(net.compiled()(scenes), net.plan(scenes), atol=1e-5)
+
+
+def test_feedback_poses_are_the_costed_trajectory():
+    """The poses a feedback step sees are those the cost rolls out from the same controls."""
+    torch.manual_seed(0)
+    cfg = feedback_cfg()
+    net = PlannerNet(cfg)
+    scenes, _ = generate(5, 4, cfg, SyntheticConfig())
+    u = net.plan(scenes)
+    state, seen = initial_state(scenes.state[:, 0], scenes.state[:, 1]), []
+    for t in range(cfg.dynamics.horizon):
+        state = step(state, u[:, t], cfg.dynamics, cfg.vehicle, cfg.dynamics.dt)
+        seen.append(state)
+    assert torch.allclose(torch.stack(seen, 1), trajectory(scenes, u, cfg), atol=1e-3)
