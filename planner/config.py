@@ -181,6 +181,9 @@ class SyntheticConfig:
     p_distractors: float = fld(0.0, "share of scenes with parked vehicles that cannot block the plan: behind "
                                     "the ego or off the road (measured: 0.5 lowered closed-loop success, README)")
     max_distractors: int = fld(4, "most such vehicles per scene")
+    distractor_behind: float = fld(28.0, "distractors in a lane behind the ego stand 6 m to this far behind it [m]")
+    distractor_far: float = fld(0.0, "if > 70: half the in-lane distractors stand instead 70 m to this far ahead, "
+                                     "where the closed loop's object range (100 m) first shows vehicles [m]; 0: off")
     p_alongside: float = fld(0.0, "share of multi-lane scenes with up to two vehicles in the other lanes beside "
                                   "the ego (10 m behind to where the vehicles ahead begin; measured: 0.3 lowered "
                                   "closed-loop success, README)")
@@ -199,6 +202,8 @@ class SyntheticConfig:
         for name in ("p_turn", "p_large_heading", "p_stop_row", "p_objects", "p_distractors", "p_alongside"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"synthetic.{name}={getattr(self, name)} must be in [0, 1]")
+        if not self.distractor_behind >= 6.0 or not (self.distractor_far == 0.0 or self.distractor_far > 70.0):
+            raise ConfigError("synthetic.distractor_behind must be >= 6 and distractor_far 0 or > 70 [m]")
         if self.points_per_vehicle < 1 or self.max_vehicles < 0 or self.max_distractors < 0:
             raise ConfigError("synthetic vehicle counts must be positive")
         if self.min_gap - (self.vehicle_length / 2 - 1.0) < 4.0:  # the rear point clears a 3.6 m front by 0.4 m

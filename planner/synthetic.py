@@ -177,7 +177,10 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
         off = U(2.5, 25.0, nd)
         dis_r = torch.where(dis_behind, centers.gather(1, dis_lane),
                             torch.where(side, road_width[:, None] + off, -off))
-        dis_s = torch.where(dis_behind, U(-28.0, -6.0, nd), U(-28.0, 100.0, nd))
+        dis_s = torch.where(dis_behind, U(-syn.distractor_behind, -6.0, nd), U(-28.0, 100.0, nd))
+        if syn.distractor_far > 0:  # drawn only when enabled, as above
+            far = dis_behind & (torch.rand(b, nd, generator=g) < 0.5)
+            dis_s = torch.where(far, U(70.0, syn.distractor_far, nd), dis_s)
         veh_s, veh_r, veh_on = (torch.cat(x, 1) for x in ((veh_s, dis_s), (veh_r, dis_r), (veh_on, dis_on)))
     # vehicles alongside: cars queued in the other lanes beside the ego (10 m behind to where
     # the vehicles ahead begin); in SUMO they are common at junctions, and the network, which

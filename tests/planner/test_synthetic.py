@@ -1,5 +1,6 @@
 """Tier 2: synthetic scenes are valid, cover the stated ranges, and reproduce by seed."""
 
+import dataclasses
 import math
 
 import pytest
@@ -90,6 +91,18 @@ def test_distractors_stand_behind_the_ego_or_off_the_road():
     off_road = (left > 1.0) | (right < -1.0)
     assert (behind | off_road).all()
     assert behind.any() and off_road.any()
+
+
+def test_distractors_reach_the_object_range():
+    """distractor_behind / distractor_far spread in-lane distractors to where the closed loop shows vehicles."""
+    base = SyntheticConfig(p_objects=0.0, p_stop_row=0.0, p_distractors=1.0)
+    near, _ = generate(400, 5, CFG, base)
+    wide, _ = generate(400, 5, CFG, dataclasses.replace(base, distractor_behind=90.0, distractor_far=100.0))
+    x_near, x_wide = near.objects[near.object_mask][:, 0], wide.objects[wide.object_mask][:, 0]
+    assert x_near.min() > -40.0 and x_wide.min() < -60.0
+    assert ((x_wide > 70.0) & (x_wide < 103.0)).sum() > ((x_near > 70.0) & (x_near < 103.0)).sum() + 50
+    assert torch.equal(generate(50, 5, CFG, dataclasses.replace(base, distractor_behind=28.0))[0].objects,
+                       generate(50, 5, CFG, base)[0].objects)
 
 
 def test_turns_are_junction_like_and_never_fold():
