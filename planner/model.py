@@ -61,10 +61,7 @@ class PlannerNet(nn.Module):
         obj = scene.objects / m.pos_scale
         dist = torch.linalg.vector_norm(obj, dim=-1, keepdim=True)
         obj = torch.cat((obj, dist), -1)
-        # far points (parked cars 150 m back, a parallel road) lie outside what the MLP was
-        # trained on; one such point can dominate the max-pool and turn a free road into a swerve
-        mask = scene.object_mask & (dist[..., 0] * m.pos_scale < m.object_range)
-        emb = self.obj_mlp(obj) * mask[..., None]  # ReLU output >= 0: masked max-pool
+        emb = self.obj_mlp(obj) * in_range(scene, self.cfg)[..., None]  # ReLU output >= 0: masked max-pool
         return self.ctx_mlp(torch.cat((st, self.poly_mlp(polys), emb.amax(1)), -1))
 
     def forward(self, scene: Scene) -> Tensor:
@@ -142,6 +139,18 @@ class PlannerNet(nn.Module):
         return fast
 
 
+def in_range(scene: Scene, cfg: PlannerConfig) -> Tensor:
+    """The object slots the network sees ``(B, k)``: valid and nearer than ``model.object_range``.
+
+    Far points (parked cars 150 m back, a parallel road) lie outside what the
+    network was trained on; one such point can dominate the max-pool and turn
+    a free road into a swerve.
+    """
+    m = cfg.model
+    return scene.object_mask & (torch.linalg.vector_norm(scene.objects / m.pos_scale, dim=-1) * m.pos_scale
+                                 < m.object_range)
+
+
 FEEDBACK_FEATURES = 13
 
 
@@ -163,7 +172,7 @@ class FeedbackFeatures:
         self.segs = geometry.segments(torch.stack((scene.centerline, scene.left, scene.right), 1), extend_ends=True)
         self.headings = geometry.segment_headings(scene.centerline)
         self.objects = scene.objects
-        self.valid = scene.object_mask & (torch.linalg.vector_norm(scene.objects, dim=-1) < cfg.model.object_range)
+        self.valid = in_range(scene, cfg)
         self.has = self.valid.any(-1).to(scene.objects.dtype)
         self.inf = torch.full_like(self.valid, math.inf, dtype=scene.objects.dtype)
 
