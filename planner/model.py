@@ -189,11 +189,6 @@ class FeedbackFeatures:
                             off[:, 1], off[:, 2], obj[:, 0], obj[:, 1], self.has), -1)
 
 
-def feedback_features(scene: Scene, state: Tensor, cfg: PlannerConfig) -> Tensor:
-    """:class:`FeedbackFeatures` of one pose ``state (B, 4)`` -> ``(B, 13)``."""
-    return FeedbackFeatures(scene, cfg)(state)
-
-
 class _TensorPlanner(nn.Module):
     """Tensor-in, tensor-out wrapper for tracing."""
 

@@ -8,7 +8,7 @@ import torch
 
 from planner.config import PlannerConfig, SyntheticConfig
 from planner.dynamics import initial_state, step
-from planner.model import FEEDBACK_FEATURES, PlannerNet, feedback_features, plan_cost, trajectory
+from planner.model import FEEDBACK_FEATURES, FeedbackFeatures, PlannerNet, plan_cost, trajectory
 from planner.scene import Scene
 from planner.synthetic import generate
 
@@ -49,14 +49,14 @@ def test_feedback_features_closed_form():
     mask[0, :2] = True
     scene = Scene(torch.tensor([[5.0, 0.0, 8.0]]), line, line + torch.tensor([0.0, 2.0]),
                   line - torch.tensor([0.0, 2.0]), objects, mask)
-    f = feedback_features(scene, torch.tensor([[10.0, 0.5, 0.1, 5.0]]), cfg)[0]
+    f = FeedbackFeatures(scene, cfg)(torch.tensor([[10.0, 0.5, 0.1, 5.0]]))[0]
     assert f.shape == (FEEDBACK_FEATURES,)
     body = torch.tensor([10.0 * math.cos(0.1), -10.0 * math.sin(0.1)]) / cfg.model.pos_scale
     want = torch.tensor([0.5, 0.025, math.sin(0.1), math.cos(0.1), 0.5, -0.3, math.tanh(0.5 / 4), 0.1,
                          math.tanh(-1.5 / 4), math.tanh(2.5 / 4), body[0], body[1], 1.0])
     assert torch.allclose(f, want, atol=1e-5)
     none = dataclasses.replace(scene, object_mask=torch.zeros_like(mask))
-    assert torch.equal(feedback_features(none, torch.tensor([[10.0, 0.5, 0.1, 5.0]]), cfg)[0, -3:], torch.zeros(3))
+    assert torch.equal(FeedbackFeatures(none, cfg)(torch.tensor([[10.0, 0.5, 0.1, 5.0]]))[0, -3:], torch.zeros(3))
 
 
 @pytest.mark.parametrize("rnn", ["gru", "lstm"])
