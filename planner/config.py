@@ -135,6 +135,9 @@ class ModelConfig:
     speed_scale: float = fld(10.0, "input normalisation for speeds [m/s]")
     object_range: float = fld(100.0, "object points farther than this from the ego are masked out of the "
                                      "network's input [m] (the collision barrier is zero there)")
+    object_fade: float = fld(0.0, "object points fade into the network's input over this distance inside "
+                                  "object_range (weight 0 at the range, 1 this much nearer) [m]; 0: a hard cut, "
+                                  "where a first vehicle entering range jumps the input")
     feedback: bool = fld(False, "closed-loop recurrence: each RNN step also sees the pose its own controls have "
                                 "reached so far, relative to the target centerline, the boundaries and the nearest "
                                 "object (the paper's RNN sees only the scene encoding)")
@@ -143,6 +146,8 @@ class ModelConfig:
         if self.rnn not in ("gru", "lstm"):
             raise ConfigError(f"model.rnn={self.rnn!r}: expected gru or lstm")
         _positive(self, "hidden", "poly_embed", "obj_embed", "pos_scale", "speed_scale", "object_range")
+        if not 0.0 <= self.object_fade < self.object_range:
+            raise ConfigError(f"model.object_fade={self.object_fade} must be in [0, object_range)")
 
 
 @dataclass(frozen=True)

@@ -61,7 +61,7 @@ class PlannerNet(nn.Module):
         obj = scene.objects / m.pos_scale
         dist = torch.linalg.vector_norm(obj, dim=-1, keepdim=True)
         obj = torch.cat((obj, dist), -1)
-        emb = self.obj_mlp(obj) * in_range(scene, self.cfg)[..., None]  # ReLU output >= 0: masked max-pool
+        emb = self.obj_mlp(obj) * object_weight(scene, self.cfg)[..., None]  # ReLU output >= 0: masked max-pool
         return self.ctx_mlp(torch.cat((st, self.poly_mlp(polys), emb.amax(1)), -1))
 
     def forward(self, scene: Scene) -> Tensor:
@@ -139,16 +139,24 @@ class PlannerNet(nn.Module):
         return fast
 
 
-def in_range(scene: Scene, cfg: PlannerConfig) -> Tensor:
-    """The object slots the network sees ``(B, k)``: valid and nearer than ``model.object_range``.
+def object_weight(scene: Scene, cfg: PlannerConfig) -> Tensor:
+    """How much of each object slot the network sees ``(B, k)`` in [0, 1].
 
-    Far points (parked cars 150 m back, a parallel road) lie outside what the
-    network was trained on; one such point can dominate the max-pool and turn
-    a free road into a swerve.
+    0 for invalid slots and points beyond ``model.object_range``: far points
+    (parked cars 150 m back, a parallel road) lie outside what the network was
+    trained on; one such point can dominate the max-pool and turn a free road
+    into a swerve. With ``model.object_fade`` > 0 the weight ramps linearly
+    from 0 at the range to 1 that much nearer, so a vehicle entering range
+    grows into the input instead of appearing at full strength (measured: a
+    hard cut made the feedback net brake and swerve at a car 99.5 m ahead).
     """
     m = cfg.model
-    return scene.object_mask & (torch.linalg.vector_norm(scene.objects / m.pos_scale, dim=-1) * m.pos_scale
-                                 < m.object_range)
+    dist = torch.linalg.vector_norm(scene.objects / m.pos_scale, dim=-1) * m.pos_scale
+    if m.object_fade > 0:
+        w = ((m.object_range - dist) / m.object_fade).clamp(0.0, 1.0)
+    else:
+        w = (dist < m.object_range).to(scene.objects.dtype)
+    return w * scene.object_mask
 
 
 FEEDBACK_FEATURES = 13
@@ -172,8 +180,8 @@ class FeedbackFeatures:
         self.segs = geometry.segments(torch.stack((scene.centerline, scene.left, scene.right), 1), extend_ends=True)
         self.headings = geometry.segment_headings(scene.centerline)
         self.objects = scene.objects
-        self.valid = in_range(scene, cfg)
-        self.has = self.valid.any(-1).to(scene.objects.dtype)
+        self.weight = object_weight(scene, cfg)
+        self.valid = self.weight > 0
         self.inf = torch.full_like(self.valid, math.inf, dtype=scene.objects.dtype)
 
     def __call__(self, state: Tensor) -> Tensor:
@@ -183,10 +191,11 @@ class FeedbackFeatures:
         he = geometry.wrap_angle(yaw - self.headings.gather(-1, seg[:, 0])[:, 0])
         rel = geometry.to_frame(self.objects, state[:, :2], yaw)
         near = torch.where(self.valid, torch.linalg.vector_norm(rel, dim=-1), self.inf).argmin(-1, keepdim=True)
-        obj = rel.gather(1, near[..., None].expand(-1, -1, 2))[:, 0] * (self.has / self.scale)[:, None]
+        has = self.weight.gather(1, near)  # (B, 1): 0 when no slot is seen, faded near the range
+        obj = rel.gather(1, near[..., None].expand(-1, -1, 2))[:, 0] * (has / self.scale)
         return torch.stack((state[:, 0] / self.scale, state[:, 1] / self.scale, torch.sin(yaw), torch.cos(yaw),
                             v / self.speed_scale, (v - self.vd) / self.speed_scale, off[:, 0], he,
-                            off[:, 1], off[:, 2], obj[:, 0], obj[:, 1], self.has), -1)
+                            off[:, 1], off[:, 2], obj[:, 0], obj[:, 1], has[:, 0]), -1)
 
 
 class _TensorPlanner(nn.Module):

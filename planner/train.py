@@ -266,11 +266,14 @@ def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:
         src = load_planner(cfg.train.init)
     except CheckpointError as e:
         raise TrainError(f"train.init: {e}") from None
-    # the cost may differ (fine-tuning to another objective); what the weights mean may not
-    same = dataclasses.replace(src.cfg, cost=cfg.planner.cost)
+    # the cost may differ (fine-tuning to another objective), and how far the network
+    # sees objects (fine-tuning to a faded range); what the weights mean may not
+    m = cfg.planner.model
+    same = dataclasses.replace(src.cfg, cost=cfg.planner.cost, model=dataclasses.replace(
+        src.cfg.model, object_range=m.object_range, object_fade=m.object_fade))
     if same != cfg.planner:
         raise TrainError(f"train.init: {cfg.train.init} was trained with another planner config "
-                         f"(only planner.cost may differ)")
+                         f"(only planner.cost and the model's object_range/object_fade may differ)")
     net.load_state_dict(src.state_dict())
 
 

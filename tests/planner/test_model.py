@@ -6,9 +6,9 @@ import math
 import pytest
 import torch
 
-from planner.config import PlannerConfig, SyntheticConfig
+from planner.config import ConfigError, PlannerConfig, SyntheticConfig
 from planner.dynamics import initial_state, step
-from planner.model import FEEDBACK_FEATURES, FeedbackFeatures, PlannerNet, plan_cost, trajectory
+from planner.model import FEEDBACK_FEATURES, FeedbackFeatures, PlannerNet, object_weight, plan_cost, trajectory
 from planner.scene import Scene
 from planner.synthetic import generate
 
@@ -29,6 +29,37 @@ def test_objects_beyond_range_do_not_change_the_plan():
     near = far.clone()
     near[:, 0] = torch.tensor([20.0, 0.0])
     assert not torch.equal(net.plan(dataclasses.replace(scenes, objects=near, object_mask=mask)), net.plan(scenes))
+
+
+def test_object_fade_weights_and_grows_a_vehicle_into_the_input():
+    cfg = PlannerConfig()
+    faded = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, object_fade=30.0))
+    objects = torch.zeros(1, 20, 2)
+    objects[0, :5, 0] = torch.tensor([10.0, 70.0, 85.0, 99.0, 120.0])
+    mask = torch.zeros(1, 20, dtype=torch.bool)
+    mask[0, :5] = True
+    line = torch.stack((torch.linspace(-5.0, 90.0, 20), torch.zeros(20)), -1)[None]
+    scene = Scene(torch.tensor([[5.0, 0.0, 8.0]]), line, line + 2.0, line - 2.0, objects, mask)
+    want = torch.zeros(1, 20)
+    want[0, :4] = torch.tensor([1.0, 1.0, 0.5, 1.0 / 30.0])
+    assert torch.allclose(object_weight(scene, faded), want, atol=1e-5)
+    want[0, :4] = 1.0
+    assert torch.equal(object_weight(scene, cfg), want)  # fade 0: the hard cut
+    # a single car approaching from the range: its encoding starts at the empty road's
+    torch.manual_seed(0)
+    net = PlannerNet(dataclasses.replace(faded, model=dataclasses.replace(faded.model, feedback=True)))
+    empty = dataclasses.replace(scene, object_mask=torch.zeros_like(mask))
+    one = torch.zeros(1, 20, dtype=torch.bool)
+    one[0, 3] = True  # the car at 99 m
+    gaps = []
+    for x in (99.9, 99.0, 90.0, 75.0):
+        moved = objects.clone()
+        moved[0, 3, 0] = x
+        gaps.append((net.plan(dataclasses.replace(scene, objects=moved, object_mask=one))
+                     - net.plan(empty)).abs().max().item())
+    assert gaps[0] < 1e-3 and gaps[0] <= gaps[1] <= gaps[2] and gaps[3] > 10 * gaps[0]
+    with pytest.raises(ConfigError):
+        dataclasses.replace(cfg.model, object_fade=100.0).validate()
 
 
 def feedback_cfg(rnn="gru"):
