@@ -25,17 +25,20 @@ test: setup
 bench: setup
 	$(RNNPLAN) bench
 
-# The shipped model, from scratch (~75 min on 2 CPU cores): the default preset, then two
-# fine-tuning stages on the closed-loop unroll loss and a third that adds junction-like
-# turns to the synthetic roads (README "Training").
-UNROLL := --preset default --train.unroll_steps 4 --train.unroll_dt 0.5 --train.epochs 20 \
-	--train.batch_size 256 --train.lr 3e-4 --train.threads 1 --train.seed
+# The shipped model, from scratch (~2 h on 2 CPU cores): the default preset (the feedback
+# recurrence, 60 epochs), then two fine-tuning stages on the closed-loop unroll loss with
+# parked-car distractors; the last one fades objects in over the range's outer 30 m
+# (README "Training").
+STAGE := --train.unroll_steps 4 --train.epochs 10 --train.batch_size 256 --train.lr 3e-4 \
+	--train.threads 2 --synthetic.p_distractors 0.5 --synthetic.distractor_behind 90 \
+	--synthetic.distractor_far 100
 model: setup
-	$(RNNPLAN) train --preset default --name train_default
-	$(RNNPLAN) train $(UNROLL) 11 --name train_unroll1 --train.init runs/train_default/model.pt
-	$(RNNPLAN) train $(UNROLL) 13 --name train_unroll2 --train.init runs/train_unroll1/model.pt
-	$(RNNPLAN) train $(UNROLL) 17 --name train_turns --train.init runs/train_unroll2/model.pt --synthetic.p_turn 0.25
-	cp runs/train_turns/model.pt planner/models/default.pt
+	$(RNNPLAN) train --preset default --name train_fb
+	$(RNNPLAN) train $(STAGE) --train.unroll_dt 0.5 --train.seed 11 --name train_fb_dis \
+		--train.init runs/train_fb/model.pt
+	$(RNNPLAN) train $(STAGE) --train.unroll_dt 0.25 --train.seed 13 --planner.model.object_fade 30 \
+		--name train_fb_fade_u --train.init runs/train_fb_dis/model.pt
+	cp runs/train_fb_fade_u/model.pt planner/models/default.pt
 
 networks: setup
 	$(PY) networks/build.py

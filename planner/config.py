@@ -293,8 +293,17 @@ PRESETS: dict[str, TrainRunConfig] = {
     # standing still short of it (11 * vd), so both the optimiser and the
     # network stop for good; here that pass costs ~11 per point and step while
     # contact still costs 100 * e^3 per point and step.
-    "default": TrainRunConfig(preset="default", planner=PlannerConfig(
-        cost=CostConfig(collision_radius=1.5, collision_scale=0.5))),
+    # The feedback recurrence (model.feedback): 4.8x lower held-out cost than the
+    # paper's open-loop RNN after 60 epochs against 100 + 80 of fine-tuning; and a
+    # quarter of the roads turn sharply ahead, as routes through junctions do
+    # (README "Training"). The open-loop RNN of earlier models:
+    # --planner.model.feedback false --synthetic.p_turn 0 --train.epochs 100.
+    "default": TrainRunConfig(
+        preset="default",
+        planner=PlannerConfig(cost=CostConfig(collision_radius=1.5, collision_scale=0.5),
+                              model=ModelConfig(feedback=True)),
+        synthetic=SyntheticConfig(p_turn=0.25),
+        train=TrainConfig(epochs=60)),
     "paper": TrainRunConfig(
         preset="paper",
         planner=PlannerConfig(cost=CostConfig(cte="midpoint", collision_radius=5.0)),
