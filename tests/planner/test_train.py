@@ -77,6 +77,12 @@ def test_init_from_checkpoint(tmp_path):
     third = train(new_cost, tmp_path / "d", progress=False)
     for a, b in zip(first.state_dict().values(), third.state_dict().values()):
         assert torch.allclose(a, b, atol=1e-5)
+    # and so is another object fade: the same weights, an input that fades far points in
+    faded = replace_path(cfg2, "planner.model.object_fade", 30.0)
+    fourth = train(faded, tmp_path / "e", progress=False)
+    assert fourth.cfg.model.object_fade == 30.0
+    for a, b in zip(first.state_dict().values(), fourth.state_dict().values()):
+        assert torch.allclose(a, b, atol=1e-5)
 
 
 def test_on_policy_scenes_come_from_the_networks_own_plan_and_resume_exactly(tmp_path):
