@@ -25,20 +25,22 @@ test: setup
 bench: setup
 	$(RNNPLAN) bench
 
-# The shipped model, from scratch (~2 h on 2 CPU cores): the default preset (the feedback
-# recurrence, 60 epochs), then two fine-tuning stages on the closed-loop unroll loss with
-# parked-car distractors; the last one fades objects in over the range's outer 30 m
-# (README "Training").
-STAGE := --train.unroll_steps 4 --train.epochs 10 --train.batch_size 256 --train.lr 3e-4 \
-	--train.threads 2 --synthetic.p_distractors 0.5 --synthetic.distractor_behind 90 \
-	--synthetic.distractor_far 100
+# The shipped model, from scratch (~2.5 h on 2 CPU cores): the default preset (the feedback
+# recurrence, 60 epochs), then three fine-tuning stages on the closed-loop unroll loss with
+# parked-car distractors; the last two fade objects in over the range's outer 30 m, the
+# last unrolls 8 re-plans (README "Training").
+DIS := --synthetic.p_distractors 0.5 --synthetic.distractor_behind 90 --synthetic.distractor_far 100
+STAGE := --train.unroll_steps 4 --train.epochs 10 --train.batch_size 256 --train.lr 3e-4 --train.threads 2 $(DIS)
 model: setup
 	$(RNNPLAN) train --preset default --name train_fb
 	$(RNNPLAN) train $(STAGE) --train.unroll_dt 0.5 --train.seed 11 --name train_fb_dis \
 		--train.init runs/train_fb/model.pt
 	$(RNNPLAN) train $(STAGE) --train.unroll_dt 0.25 --train.seed 13 --planner.model.object_fade 30 \
 		--name train_fb_fade_u --train.init runs/train_fb_dis/model.pt
-	cp runs/train_fb_fade_u/model.pt planner/models/default.pt
+	$(RNNPLAN) train --train.unroll_steps 8 --train.unroll_dt 0.25 --train.epochs 6 --train.batch_size 128 \
+		--train.lr 2e-4 --train.threads 1 --train.seed 17 $(DIS) --planner.model.object_fade 30 \
+		--name train_fb_k8 --train.init runs/train_fb_fade_u/model.pt
+	cp runs/train_fb_k8/model.pt planner/models/default.pt
 
 networks: setup
 	$(PY) networks/build.py
