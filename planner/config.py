@@ -184,7 +184,8 @@ class SyntheticConfig:
     max_vehicles: int = fld(5, "most static vehicles per scene")
     min_gap: float = fld(8.0, "vehicles ahead stand at least v0 * 1 s + this far ahead of the rear axle [m]")
     p_distractors: float = fld(0.0, "share of scenes with parked vehicles that cannot block the plan: behind "
-                                    "the ego or off the road (measured: 0.5 lowered closed-loop success, README)")
+                                    "the ego or off the road (0.5 lowered the open-loop RNN's closed-loop success; "
+                                    "the shipped feedback model's fine-tuning stages use 0.5, README)")
     max_distractors: int = fld(4, "most such vehicles per scene")
     distractor_behind: float = fld(28.0, "distractors in a lane behind the ego stand 6 m to this far behind it [m]")
     distractor_far: float = fld(0.0, "if > 70: half the in-lane distractors stand instead 70 m to this far ahead, "
