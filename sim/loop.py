@@ -37,7 +37,7 @@ from sim import sumo
 from sim.boxes import axes as box_axes, corners as box_corners, sat_gap
 from sim.errors import SimError
 from sim.network import RouteGeometry, load_network
-from sim.observe import OFFROAD_TOL, VEHICLE_HALF_WIDTH, Observation, Observer, vehicle_points
+from sim.observe import OFFROAD_TOL, VEHICLE_HALF_WIDTH, Observation, Observer, stop_in_view, vehicle_points
 from sim.scenario import Scenario, signal_string
 
 EGO = "ego"
@@ -303,6 +303,7 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
         k = 0
         s_prev = route.project(p0)[0]
         limit_steps = int(round(sc.time_limit / dt))
+        stop = None  # the red light's stop line shown to the planner (kept from step to step)
         loop_start = time.perf_counter()
         while True:
             x, y, yaw, v = (float(z) for z in state)
@@ -332,7 +333,7 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
             sumo_collisions += int(sumo_hit)
 
             tic = time.perf_counter()
-            stop = _red_stop(api, route, s_prev, veh.front_offset)
+            stop = _red_stop(api, route, s_prev, veh.front_offset, v, cfg.model.object_range, stop)
             obs = observer.observe(x, y, yaw, v, sc.vd, stop)
             s_prev = obs.s
             observe_ms = (time.perf_counter() - tic) * 1e3
@@ -410,8 +411,15 @@ def _sumo_state(api: Any, veh) -> torch.Tensor:
     return torch.tensor([x, y, yaw, api.vehicle.getSpeed(EGO)], dtype=torch.float64)
 
 
-def _red_stop(api: Any, route: RouteGeometry, s: float, front_offset: float):
-    """The route's stop line ahead if SUMO reports a red/yellow signal for the ego's link, else None."""
+def _red_stop(api: Any, route: RouteGeometry, s: float, front_offset: float, v: float = 0.0,
+              reach: float = math.inf, shown: Any = None):
+    """The route's stop line ahead if SUMO reports a red/yellow signal for the ego's link and the
+    line is in view, else None.
+
+    In view: :func:`sim.observe.stop_in_view` for the ego at rear-axle arc length ``s`` [m] and
+    speed ``v`` [m/s], objects seen to ``reach`` [m] -- or ``shown``, the line of the step before:
+    once shown, a line stays while its signal is red, since braking shrinks the speed-dependent
+    view faster than the distance and would otherwise hide the light again mid-stop."""
     if not route.stop_lines:
         return None
     tls = api.vehicle.getNextTLS(EGO)
@@ -425,4 +433,5 @@ def _red_stop(api: Any, route: RouteGeometry, s: float, front_offset: float):
     cands = [sl for sl in route.stop_lines if sl.tls_id == tls_id]
     if not cands:
         return None
-    return min(cands, key=lambda sl: abs(sl.s - (s_front + dist)))
+    line = min(cands, key=lambda sl: abs(sl.s - (s_front + dist)))
+    return line if line is shown or stop_in_view(line.s - s, v, reach) else None

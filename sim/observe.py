@@ -49,6 +49,8 @@ VEHICLE_HALF_WIDTH = 0.9  # [m] of a frozen vehicle whose width the caller does 
 BLOCKED_BUFFER = 2.5  # [m] the ego aims to stop this far short of a blocking vehicle's nearest axis point
 BLOCKED_CLEARANCE = 0.3  # [m] a gap passes the ego with this much room on each side
 BLOCKED_LEVEL = 4.0  # [m] vehicle points within this route arc length of each other stand level
+STOP_DECEL = 2.5  # [m/s^2] a red light is shown once a stop at this rate needs ...
+STOP_LOOKAHEAD = 46.0  # [m] ... less than this much more road (planner.synthetic's rows: 6 + U(0, 40) m beyond it)
 
 
 def vehicle_points(center: np.ndarray, yaw: np.ndarray, length: np.ndarray, n: int = 3) -> np.ndarray:
@@ -58,6 +60,19 @@ def vehicle_points(center: np.ndarray, yaw: np.ndarray, length: np.ndarray, n: i
     d = np.stack((np.cos(yaw), np.sin(yaw)), -1)  # (V, 2)
     pts = center[:, None, :] + (half[:, None] * along[None, :])[..., None] * d[:, None, :]
     return pts.reshape(-1, 2)
+
+
+def stop_in_view(distance: float, v: float, reach: float = math.inf) -> bool:
+    """Whether a red light ``distance`` [m] ahead of the rear axle enters the Scene at speed ``v`` [m/s].
+
+    Within ``v^2 / (2 STOP_DECEL) + STOP_LOOKAHEAD`` and ``reach`` (the
+    network's object range): where the synthetic training scenes put their
+    red-light rows. Farther away the stop needs no action yet, and showing it
+    would set ``vd = 0`` with the row beyond what the network sees -- a scene
+    it never trained on (measured: a red light 370 m ahead on highway made it
+    creep at 3 m/s for 15 s and then swerve off the road).
+    """
+    return distance <= min(v * v / (2.0 * STOP_DECEL) + STOP_LOOKAHEAD, reach)
 
 
 def stop_row(line: StopLine, spacing: float = ROW_SPACING, inset: float = ROW_INSET) -> np.ndarray:

@@ -86,6 +86,36 @@ def test_red_light_becomes_a_row_of_objects_at_the_stop_line():
     assert len(ys) == 5
 
 
+def test_red_light_far_ahead_waits_until_a_stop_needs_it_then_stays():
+    import dataclasses
+
+    from sim.observe import STOP_DECEL, STOP_LOOKAHEAD
+
+    seen = []
+
+    def controller(obs, k):  # accelerate until the light is shown, then brake hard to a standstill
+        seen.append(obs)
+        v = float(obs.scene.state[0, 0])
+        return (1.0, 0.0) if all(o.stop is None for o in seen) else (-min(1.0, v / 0.3), 0.0)
+
+    sc = load_scenario("red_light_stop")
+    sc = dataclasses.replace(sc, ego_pos=5.0, v0=4.0, vd=8.0, time_limit=25.0)
+    rec = run_episode(sc, None, controller=controller)
+    cols = rec.columns()
+    line_x = -11.0  # the stop line; distances are from the rear axle, as in the view rule
+    shown = np.array([o.stop is not None for o in seen])
+    first = int(np.argmax(shown))
+    assert 0 < first and shown[first:].all()  # hidden at first, then kept while braking to a stop
+    assert not any(float(o.scene.object_mask.sum()) for o in seen[:first])
+    assert all(float(o.scene.state[0, 2]) == 8.0 for o in seen[:first])  # vd untouched by a far light
+    assert all(float(o.scene.state[0, 2]) == 0.0 for o in seen[first:])
+    # step k decides from its speed and the arc length of step k - 1 (the loop's projection hint)
+    def needs(k):
+        return line_x - cols["x"][k - 1] <= cols["v"][k] ** 2 / (2 * STOP_DECEL) + STOP_LOOKAHEAD
+    assert needs(first) and not needs(first - 1)
+    assert cols["v"][-1] == pytest.approx(0.0, abs=0.05) and cols["x"][-1] + 3.6 < line_x  # stopped short
+
+
 def test_green_light_gives_no_row():
     seen = []
     sc = load_scenario("red_light_stop")
