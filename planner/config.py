@@ -60,6 +60,9 @@ class SceneConfig:
     k_objects: int = fld(20, "object slots (nearest k object points)")
     blocked_decel: float = fld(2.0, "SUMO scenes: behind a frozen vehicle that leaves the ego no gap, vd is capped "
                                     "to stop short of it at this deceleration [m/s^2] (sim.observe); 0: off")
+    center_smoothing: float = fld(5.0, "SUMO scenes: each centerline point is the mean of the route's centerline "
+                                       "at s - h, s and s + h for this h [m], so a lane's sideways jog across a "
+                                       "junction reaches the planner as a lane shift (sim.observe); 0: off")
 
     def validate(self) -> None:
         if self.n_points < 2:
@@ -71,6 +74,8 @@ class SceneConfig:
             raise ConfigError(f"scene.back={self.back} must be >= 0")
         if self.blocked_decel < 0:
             raise ConfigError(f"scene.blocked_decel={self.blocked_decel} must be >= 0")
+        if not 0 <= self.center_smoothing <= self.spacing:
+            raise ConfigError(f"scene.center_smoothing={self.center_smoothing} must be in [0, scene.spacing]")
 
 
 @dataclass(frozen=True)

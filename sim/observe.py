@@ -40,7 +40,7 @@ import torch
 from planner.config import SceneConfig, VehicleConfig
 from planner.scene import Scene
 from sim.errors import SimError
-from sim.network import PolylineSet, RouteGeometry, StopLine, project_many
+from sim.network import PolylineSet, RouteGeometry, StopLine, project_many, sample
 
 ROW_SPACING = 1.5  # [m] red-light row point spacing; matches planner.synthetic
 ROW_INSET = 0.5  # [m] first/last row point inside the boundaries; matches planner.synthetic
@@ -136,8 +136,10 @@ class Observer:
         # frozen vehicles never move: which of them block the road is fixed for the episode
         block = blocking_s(route, pts[None], None, half[None], vehicle.width)[0] if cfg.blocked_decel > 0 else []
         self._block_s = sorted(float(b) for b in block if math.isfinite(b))  # for bisect, one pose per step
-        self._lines = PolylineSet((route.center, route.left, route.right),
-                                  (route.center_s, route.left_s, route.right_s))
+        # the centerline twice more for the smoothing taps (one sample call for all rows)
+        taps = 2 if cfg.center_smoothing > 0 else 0
+        self._lines = PolylineSet((route.center, route.left, route.right) + (route.center,) * taps,
+                                  (route.center_s, route.left_s, route.right_s) + (route.center_s,) * taps)
         # one step's object points (1, M, 2): without a red light, and with each of the route's stop rows
         self._step_points = {None: self.points[None]}
         self._step_points.update({id(sl): np.concatenate((self.points, stop_row(sl)))[None]
@@ -200,13 +202,22 @@ class Observer:
         """
         r = self.route
         b, n = len(xy), len(self._offsets)
-        fy = r.headings(seg)
+        h = self.cfg.center_smoothing
+        if h > 0:  # the frame along the smoothed centerline: its chord over s -+ h
+            ends = sample(r.center, r.center_s, np.concatenate((s - h, s + h)))
+            d = ends[b:] - ends[:b]
+            fy = np.arctan2(d[:, 1], d[:, 0])
+        else:
+            fy = r.headings(seg)
         c, sn = np.cos(fy)[:, None], np.sin(fy)[:, None]  # (B, 1)
         ox, oy = xy[:, 0:1], xy[:, 1:2]  # (B, 1)
 
         s0 = s - self.cfg.back
         sl, sr = r.boundary_s_many(s0)
-        world = self._lines.sample((np.array((s0, sl, sr))[:, :, None] + self._offsets).reshape(3, b * n))
+        rows = (s0, sl, sr, s0 - h, s0 + h) if h > 0 else (s0, sl, sr)
+        world = self._lines.sample((np.array(rows)[:, :, None] + self._offsets).reshape(len(rows), b * n))
+        if h > 0:  # three-tap mean along the centerline; the boundaries stay exact
+            world = np.concatenate((((world[:, 0] + world[:, 3] + world[:, 4]) / 3.0)[:, None], world[:, 1:3]), 1)
         lx, ly = to_frame(world[0].reshape(3, b, n), world[1].reshape(3, b, n), ox, oy, c, sn)
         polys32 = np.empty((3, b, n, 2), dtype=np.float32)  # the float32 cast, written into place
         polys32[..., 0] = lx

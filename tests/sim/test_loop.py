@@ -152,22 +152,28 @@ def test_box_checker_bound_matches_planner_geometry():
     assert hit and d == 0.0 and j == 0
 
 
+@pytest.mark.parametrize("h", [0.0, 5.0])
 @pytest.mark.parametrize("name,steps", [("lane_change_slow", 60), ("right_to_left_avoid_objects", 5),
                                         ("red_light_stop", 3)])
-def test_fast_observation_matches_the_reference_scene_constructor(name, steps):
-    """The loop's cached, numpy observation equals planner.scene.Scene.from_polylines on the raw geometry."""
+def test_fast_observation_matches_the_reference_scene_constructor(name, steps, h):
+    """The loop's cached, numpy observation equals planner.scene.Scene.from_polylines on the raw geometry
+    (with ``center_smoothing`` h: the centerline is the mean of three such samplings, h further and nearer)."""
+    import dataclasses
+
     import torch
 
-    from planner.config import SceneConfig
+    from planner.config import PlannerConfig
     from planner.scene import Scene
     from sim.network import load_network
     from sim.observe import stop_row, vehicle_points
 
     seen = []
     sc = load_scenario(name)
-    rec = run_episode(sc, None, controller=lambda obs, k: seen.append(obs) or (0.0, 0.05), max_steps=steps)
+    pcfg = PlannerConfig()
+    pcfg = dataclasses.replace(pcfg, scene=dataclasses.replace(pcfg.scene, center_smoothing=h))
+    rec = run_episode(sc, None, pcfg, controller=lambda obs, k: seen.append(obs) or (0.0, 0.05), max_steps=steps)
     route = load_network(sc.network).route(sc.route, sc.target_lane)
-    cfg = SceneConfig()
+    cfg = pcfg.scene
     boxes = np.array([[o["x"], o["y"], o["yaw"], o["length"], o["width"]] for o in rec.meta["objects"]]).reshape(-1, 5)
     for obs in seen[:: max(1, len(seen) // 4)]:
         c, s = math.cos(obs.frame_yaw), math.sin(obs.frame_yaw)
@@ -176,9 +182,16 @@ def test_fast_observation_matches_the_reference_scene_constructor(name, steps):
         pts = vehicle_points(boxes[:, :2], boxes[:, 2], boxes[:, 3]) if len(boxes) else np.zeros((0, 2))
         if obs.stop is not None:
             pts = np.concatenate((pts, stop_row(obs.stop)))
-        ref = Scene.from_polylines(obs.scene.state[0].tolist(), *local, objects=(pts - obs.origin) @ rot,
-                                   n=cfg.n_points, spacing=cfg.spacing, k=cfg.k_objects, back=cfg.back)
-        for key in ("centerline", "left", "right"):
+
+        def ref_scene(back):
+            return Scene.from_polylines(obs.scene.state[0].tolist(), *local, objects=(pts - obs.origin) @ rot,
+                                        n=cfg.n_points, spacing=cfg.spacing, k=cfg.k_objects, back=back)
+
+        ref = ref_scene(cfg.back)
+        center = (ref.centerline + ref_scene(cfg.back + h).centerline + ref_scene(cfg.back - h).centerline) / 3 \
+            if h > 0 else ref.centerline
+        assert torch.allclose(obs.scene.centerline, center, atol=0.02)
+        for key in ("left", "right"):
             assert torch.allclose(getattr(obs.scene, key), getattr(ref, key), atol=0.02), key
         assert torch.equal(obs.scene.object_mask, ref.object_mask)
         assert torch.allclose(obs.scene.objects, ref.objects, atol=1e-3)

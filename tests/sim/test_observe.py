@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from planner.config import SceneConfig
-from sim.network import load_network
+from sim.network import Piece, RouteGeometry, arclength, load_network, sample
 from sim.observe import BLOCKED_BUFFER, OFFROAD_TOL, Observer, blocked_speed, blocking_s, vehicle_points
 from sim.scenario import NETWORK_DIR
 
@@ -79,3 +79,61 @@ def test_the_cap_reaches_the_scene_and_can_be_turned_off():
                                                         np.array([15.0]), np.array([s]), np.array([seg]),
                                                         pts[None], None, np.array([False]))
     assert arrays[0][0, 2] == on.scene.state[0, 2].item()
+
+
+# ---- centerline smoothing ---------------------------------------------------------------------
+CURVED_ROUTE = ["C0", "C1"]
+
+
+def _jog_route(jog: float = 1.6) -> RouteGeometry:
+    """A straight two-way 3.5 m lane along +x whose centerline steps ``jog`` m right between x = 100 and 103."""
+    x = np.array([0.0, 100.0, 103.0, 300.0])
+    center = np.stack((x, np.array([0.0, 0.0, -jog, -jog])), -1)
+    s = arclength(center)
+    grid = s.copy()
+    widths = np.full((len(s), 2), 1.75)
+    left, right = center + [0.0, 1.75], center - [0.0, 1.75]
+    return RouteGeometry(edges=("E",), target_lane=0, center=center, left=left, right=right,
+                         pieces=[Piece("E_0", "E", 0, 0.0, float(s[-1]))], stop_lines=[], edge_s={"E": 0.0},
+                         grid=grid, widths=widths, beside=np.stack((arclength(left), arclength(right)), 1))
+
+
+def _scene_at(route: RouteGeometry, h: float, xy, yaw: float):
+    obs = Observer(route, SceneConfig(center_smoothing=h))
+    return obs.observe(xy[0], xy[1], yaw, 10.0, 10.0)
+
+
+def test_smoothing_leaves_a_straight_road_and_h_zero_alone():
+    a = _scene_at(ROUTE, 0.0, (50.0, -0.3), 0.05).scene
+    b = _scene_at(ROUTE, 5.0, (50.0, -0.3), 0.05).scene
+    for name in ("state", "centerline", "left", "right"):
+        assert np.allclose(getattr(a, name).numpy(), getattr(b, name).numpy(), atol=1e-4), name
+
+
+def test_smoothed_centerline_is_the_three_tap_mean_in_the_chord_frame():
+    route = load_network(NETWORK_DIR / "curved.net.xml").route(CURVED_ROUTE, 0)
+    cfg = SceneConfig(center_smoothing=4.0)
+    p = sample(route.center, route.center_s, np.array([40.0]))[0]
+    o = Observer(route, cfg).observe(p[0], p[1], 0.3, 8.0, 8.0)
+    h, s = 4.0, o.s
+    ends = sample(route.center, route.center_s, np.array([s - h, s + h]))
+    assert math.isclose(o.frame_yaw, math.atan2(*(ends[1] - ends[0])[::-1]), abs_tol=1e-9)
+    at = s - cfg.back + cfg.spacing * np.arange(cfg.n_points)
+    mean = sum(sample(route.center, route.center_s, at + d) for d in (-h, 0.0, h)) / 3.0
+    c, sn = math.cos(o.frame_yaw), math.sin(o.frame_yaw)
+    local = (mean - o.origin) @ np.array(((c, -sn), (sn, c)))
+    assert np.allclose(o.scene.centerline[0].numpy(), local, atol=1e-4)
+
+
+def test_smoothing_turns_a_lane_jog_into_a_gentle_shift():
+    route = _jog_route()
+    for x in (99.0, 101.0, 102.5):  # driving straight along the old lane through the jog
+        raw = _scene_at(route, 0.0, (x, 0.0), 0.0)
+        smooth = _scene_at(route, 5.0, (x, 0.0), 0.0)
+        # unsmoothed, the frame turns with the 28 deg jog segment the ego is on: h0 jumps
+        if 100.0 < x < 103.0:
+            assert abs(float(raw.scene.state[0, 1])) > math.radians(25)
+        assert abs(float(smooth.scene.state[0, 1])) < math.atan(1.6 / 9.5)  # the chord over 10 m of arc
+        cl = smooth.scene.centerline[0].numpy().astype(float)
+        slope = np.abs(np.diff(cl[:, 1]) / np.diff(cl[:, 0]))
+        assert slope.max() < 1.6 / 8.0
