@@ -2,7 +2,7 @@
 
 The Scene is in the ego frame (``planner.scene``): origin at the ego's
 rear-axle centre, +x along the target centerline's tangent at the centerline
-point nearest the ego, +y left.
+point nearest the ego (smoothed, below), +y left.
 
 Everything that does not change during an episode (route polylines and their
 arc lengths, the frozen vehicles' object points) is computed once; a step only
@@ -18,6 +18,12 @@ every part of the box within ~1.3 m of a point. A red or yellow signal ahead
 adds a row of points across the road at the stop line, from 0.5 m inside the
 right boundary to 0.5 m inside the left one at ``ROW_SPACING``, and sets
 ``vd = 0`` (again as in training).
+
+Smoothed centerline. With ``scene.center_smoothing`` h > 0 each centerline
+point is the mean of the route's centerline at ``s - h``, ``s`` and ``s + h``
+and the frame's +x is the chord from ``s - h`` to ``s + h``: SUMO lanes jog
+sideways across junctions (1.6 m over 3.5 m on fokr_bs), and the frame of the
+raw segment under the ego turned with every jog. The boundaries stay exact.
 
 Blocked road. Frozen vehicles never move, so a vehicle that leaves no gap
 for the ego beside it -- between the road boundaries and the other vehicles

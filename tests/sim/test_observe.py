@@ -86,7 +86,7 @@ CURVED_ROUTE = ["C0", "C1"]
 
 
 def _jog_route(jog: float = 1.6) -> RouteGeometry:
-    """A straight two-way 3.5 m lane along +x whose centerline steps ``jog`` m right between x = 100 and 103."""
+    """A straight 3.5 m lane along +x whose centerline steps ``jog`` m right between x = 100 and 103."""
     x = np.array([0.0, 100.0, 103.0, 300.0])
     center = np.stack((x, np.array([0.0, 0.0, -jog, -jog])), -1)
     s = arclength(center)
@@ -103,7 +103,7 @@ def _scene_at(route: RouteGeometry, h: float, xy, yaw: float):
     return obs.observe(xy[0], xy[1], yaw, 10.0, 10.0)
 
 
-def test_smoothing_leaves_a_straight_road_and_h_zero_alone():
+def test_smoothing_leaves_a_straight_road_unchanged():
     a = _scene_at(ROUTE, 0.0, (50.0, -0.3), 0.05).scene
     b = _scene_at(ROUTE, 5.0, (50.0, -0.3), 0.05).scene
     for name in ("state", "centerline", "left", "right"):
