@@ -15,7 +15,7 @@ from typing import Any
 
 from sim.errors import SimError
 from sim.evaluate import SUITES
-from sim.planners import PLANNERS, make_planner
+from sim.planners import ABLATIONS, PLANNERS, make_planner
 
 DEFAULT_RUNS = Path("runs")
 
@@ -153,8 +153,8 @@ def register(subparsers) -> None:
     e.add_argument("--planners", action="append", default=[], metavar="NAME[,NAME]",
                    help=f"planners on the same episodes: {', '.join(PLANNERS)} (default rnn)")
     e.add_argument("--ablations", action="append", default=[], metavar="NAME[,NAME]",
-                   help="also run every planner (but sumo) with this cost change: midpoint_cte, exact_cte, "
-                        "no_t_weight, paper_cost")
+                   help="also run every planner (but sumo) with this change to its cost or observation: "
+                        f"{', '.join(ABLATIONS)}")
     e.add_argument("--variant", action="append", default=[], metavar="LABEL=CHECKPOINT",
                    help="also run the rnn planner with this checkpoint, as planner rnn@LABEL (repeatable)")
     e.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")

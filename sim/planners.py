@@ -16,7 +16,8 @@ SUMO's own driver move the ego.
 - ``sumo``: SUMO's driver (IDM car following, LC2013 lane changes, 0.1 s steps).
 
 Ablations (:data:`ABLATIONS`) change the cost a planner plans with, or
-(``no_blocked_cap``) turn off the observation's blocked-road speed cap, named
+turn off the observation's blocked-road speed cap (``no_blocked_cap``) or
+its centerline smoothing (``no_smoothing``), named
 as ``planner[ablation]`` (e.g. ``lattice[midpoint_cte]``); for ``rnn`` the
 cost ablations only change the recorded cost, since the network's weights
 carry its training cost — compare trained variants with ``--variant NAME=CHECKPOINT``.
@@ -49,6 +50,7 @@ ABLATIONS = {  # name -> PlannerConfig -> PlannerConfig
     "no_t_weight": _cost(time_weighting=False),
     "paper_cost": lambda cfg: dataclasses.replace(cfg, cost=preset("paper").planner.cost),
     "no_blocked_cap": lambda cfg: dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, blocked_decel=0.0)),
+    "no_smoothing": lambda cfg: dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, center_smoothing=0.0)),
 }
 _NAME = re.compile(r"^(?P<base>[a-z+]+)(\[(?P<abl>[a-z_]+)\])?$")
 

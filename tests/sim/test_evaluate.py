@@ -152,6 +152,8 @@ def test_ablations_change_the_planners_config():
 
     assert make_planner("rnn").cfg.scene.blocked_decel == 2.0
     assert make_planner("rnn[no_blocked_cap]").cfg.scene.blocked_decel == 0.0
+    assert make_planner("rnn").cfg.scene.center_smoothing == 5.0
+    assert make_planner("rnn[no_smoothing]").cfg.scene.center_smoothing == 0.0
     lat = make_planner("lattice[midpoint_cte]").cfg
     assert lat.cost.cte == "midpoint" and lat.scene.blocked_decel == 2.0
     assert make_planner("optimizer[no_t_weight]").cfg.cost.time_weighting is False
