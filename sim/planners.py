@@ -44,13 +44,17 @@ def _cost(**change):
     return lambda cfg: dataclasses.replace(cfg, cost=dataclasses.replace(cfg.cost, **change))
 
 
+def _scene(**change):
+    return lambda cfg: dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, **change))
+
+
 ABLATIONS = {  # name -> PlannerConfig -> PlannerConfig
     "midpoint_cte": _cost(cte="midpoint"),
     "exact_cte": _cost(cte="exact"),
     "no_t_weight": _cost(time_weighting=False),
     "paper_cost": lambda cfg: dataclasses.replace(cfg, cost=preset("paper").planner.cost),
-    "no_blocked_cap": lambda cfg: dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, blocked_decel=0.0)),
-    "no_smoothing": lambda cfg: dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, center_smoothing=0.0)),
+    "no_blocked_cap": _scene(blocked_decel=0.0),
+    "no_smoothing": _scene(center_smoothing=0.0),
 }
 _NAME = re.compile(r"^(?P<base>[a-z+]+)(\[(?P<abl>[a-z_]+)\])?$")
 
