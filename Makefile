@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 RNNPLAN := $(VENV)/bin/rnnplan
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test bench networks model clean
+.PHONY: setup compile demo test bench networks model clean
 
 setup: $(STAMP)
 
@@ -16,13 +16,19 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
-demo: setup
+# The shipped model's batch-1 plan compiled ahead of time (~4 min once; cached in
+# ~/.cache/rnnplan, keyed by the weights): the closed loop's planner then runs as one C++
+# call. Without it, plans run on TorchScript (same results to float rounding, slower).
+compile: setup
+	$(RNNPLAN) compile || echo "compile failed: plans run on TorchScript"
+
+demo: compile
 	$(RNNPLAN) evaluate --suite paper --planners rnn --out runs/demo --overwrite
 
 test: setup
 	$(PY) -m pytest -q tests
 
-bench: setup
+bench: compile
 	$(RNNPLAN) bench
 
 # The shipped model, from scratch (~2.5 h on 2 CPU cores): the default preset (the feedback

@@ -16,7 +16,7 @@ from planner import cost as cost_mod
 from planner import geometry
 from planner.config import PlannerConfig
 from planner.dynamics import initial_state, rollout, step
-from planner.scene import Scene
+from planner.scene import SCENE_FIELDS, Scene
 
 
 class PlannerNet(nn.Module):
@@ -92,13 +92,23 @@ class PlannerNet(nn.Module):
         h = torch.tanh(self.h0(ctx))
         c = torch.zeros_like(h)
         features = FeedbackFeatures(scene, cfg)
+        # The context and the step's time are the same for every sample of a
+        # step, so their share of the cell's input projection is computed once
+        # per plan (a third of the per-step multiply-adds at batch 1); the
+        # cell then sees only the 13 pose features. Same weights, same sums
+        # as nn.GRUCell / nn.LSTMCell on the concatenated input.
+        w_ih, n_ctx = self.cell.weight_ih, ctx.shape[1]
+        gi_ctx = nn.functional.linear(ctx, w_ih[:, :n_ctx], self.cell.bias_ih)
+        w_time, w_feat = w_ih[:, n_ctx], w_ih[:, n_ctx + 1:]
+        lstm = isinstance(self.cell, nn.LSTMCell)
         out = []
         for t in range(cfg.dynamics.horizon):
-            inp = torch.cat((ctx, self.time[0, t].expand(ctx.shape[0], 1), features(state)), -1)
-            if isinstance(self.cell, nn.LSTMCell):
-                h, c = self.cell(inp, (h, c))
+            gi = nn.functional.linear(features(state), w_feat) + (gi_ctx + self.time[0, t, 0] * w_time)
+            gh = nn.functional.linear(h, self.cell.weight_hh, self.cell.bias_hh)
+            if lstm:
+                h, c = _lstm_gates(gi + gh, c)
             else:
-                h = self.cell(inp, h)
+                h = _gru_gates(gi, gh, h)
             u = torch.tanh(self.head(h))
             state = step(state, u, cfg.dynamics, cfg.vehicle, cfg.dynamics.dt)
             out.append(u)
@@ -110,16 +120,21 @@ class PlannerNet(nn.Module):
             return self(scene)
 
     def compiled(self):
-        """A faster ``plan``: the network traced and frozen by TorchScript.
+        """A faster ``plan``: ahead-of-time compiled at batch 1, TorchScript otherwise.
 
-        Freezing folds the weights into the graph and fuses the small ops; at
-        batch 1 on one thread it cuts the per-plan Python overhead by about a
-        quarter (``rnnplan bench`` reports the latency). Returns a callable
-        ``scene -> controls (B, T, 2)``; falls back to :meth:`plan` where
-        tracing is unavailable.
+        Batch-1 plans (the closed loop's) run the AOTInductor library that
+        ``rnnplan compile`` cached for exactly this network
+        (:mod:`planner.compiled`), where one exists; every other batch size,
+        and batch 1 without a cached library, runs the network traced and
+        frozen by TorchScript, which folds the weights into the graph.
+        Returns a callable ``scene -> controls (B, T, 2)`` with a ``runtime``
+        attribute (``aoti`` or ``torchscript``; ``eager`` where tracing is
+        unavailable) naming what batch 1 runs.
         """
         if getattr(self, "_compiled", None) is not None:
             return self._compiled
+        from planner.compiled import load_runner
+
         self.eval()
         example = tuple(_example_scene(self.cfg).tensors().values())
         try:
@@ -128,15 +143,36 @@ class PlannerNet(nn.Module):
                 traced = torch.jit.freeze(torch.jit.trace(_TensorPlanner(self), example, check_trace=False).eval())
         except Exception:  # tracing is an optimisation only
             traced = None
+        aoti = load_runner(self)
 
         def fast(scene: Scene) -> Tensor:
-            if traced is None:
-                return self.plan(scene)
+            if aoti is not None and scene.state.shape[0] == 1:
+                # no autograd context needed (the library records none); it assumes dense strides
+                return aoti([getattr(scene, name).contiguous() for name in SCENE_FIELDS])
             with torch.inference_mode():
+                if traced is None:
+                    return self(scene)
                 return traced(*scene.tensors().values())
 
+        fast.runtime = "aoti" if aoti is not None else "torchscript" if traced is not None else "eager"
         object.__setattr__(self, "_compiled", fast)
         return fast
+
+
+def _gru_gates(gi: Tensor, gh: Tensor, h: Tensor) -> Tensor:
+    """nn.GRUCell's update from its two projections ``gi, gh (B, 3H)`` -> ``h (B, H)``."""
+    i_r, i_z, i_n = gi.chunk(3, 1)
+    h_r, h_z, h_n = gh.chunk(3, 1)
+    r, z = torch.sigmoid(i_r + h_r), torch.sigmoid(i_z + h_z)
+    n = torch.tanh(i_n + r * h_n)
+    return n + z * (h - n)
+
+
+def _lstm_gates(g: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
+    """nn.LSTMCell's update from its summed projections ``g (B, 4H)`` -> ``(h, c)``."""
+    i, f, gg, o = g.chunk(4, 1)
+    c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(gg)
+    return torch.sigmoid(o) * torch.tanh(c), c
 
 
 def object_weight(scene: Scene, cfg: PlannerConfig) -> Tensor:

@@ -78,8 +78,8 @@ class Scene:
         """Wrap tensors already known to be valid, skipping validation (for use
         inside ``torch.func`` transforms, where data-dependent checks cannot run)."""
         obj = object.__new__(cls)
-        for f, t in zip(dataclasses.fields(cls), tensors):
-            object.__setattr__(obj, f.name, t)
+        for name, t in zip(SCENE_FIELDS, tensors):
+            object.__setattr__(obj, name, t)
         return obj
 
     # ---- sizes -------------------------------------------------------------
@@ -215,6 +215,9 @@ class Scene:
             obj[i, : len(order)] = o[order]
             mask[i, : len(order)] = True
         return Scene(state.float(), centerline.float(), left.float(), right.float(), obj, mask)
+
+
+SCENE_FIELDS = tuple(f.name for f in dataclasses.fields(Scene))  # in constructor order
 
 
 def nearest_arclength(poly: Tensor, point: Tensor) -> float:

@@ -185,6 +185,26 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_compile(args) -> int:
+    from planner.checkpoint import load_planner
+    from planner.compiled import cache_path, timed_compile
+    net = load_planner(args.checkpoint)
+    if cache_path(net).is_file() and not args.force:
+        print(json.dumps({"path": str(cache_path(net)), "cached": True}))
+        return 0
+    print(f"compiling the batch-1 plan of {args.checkpoint or 'the shipped model'} (a few minutes) ...",
+          file=sys.stderr, flush=True)
+    try:
+        res = timed_compile(net, autotune=not args.no_autotune)
+    except Exception as e:  # no compiler, unsupported op: the TorchScript path still works
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
+        print(f"error: compiling the plan failed ({type(e).__name__}: {first}); "
+              "plans keep running on TorchScript", file=sys.stderr)
+        return 1
+    print(json.dumps({**res, "cached": False}))
+    return 0
+
+
 def _atomic_write(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text)
@@ -246,6 +266,15 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="fewer repetitions (for tests)")
     b.add_argument("--checkpoint", default=None)
     b.set_defaults(func=cmd_bench)
+
+    k = sub.add_parser("compile", help="compile a network's batch-1 plan ahead of time (AOTInductor, cached)",
+                       description="Compile the batch-1 plan into a shared library cached under $RNNPLAN_CACHE "
+                                   "(default ~/.cache/rnnplan); episodes, evaluations and bench then use it "
+                                   "for this exact network instead of TorchScript.")
+    k.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
+    k.add_argument("--force", action="store_true", help="recompile even if cached")
+    k.add_argument("--no-autotune", action="store_true", help="skip the GEMM autotuning (faster compile, slower plan)")
+    k.set_defaults(func=cmd_compile)
 
     from sim import cli_episode, report  # episode / evaluate / report (import no SUMO until a run starts)
     cli_episode.register(sub)

@@ -116,3 +116,26 @@ def test_feedback_poses_are_the_costed_trajectory():
         state = step(state, u[:, t], cfg.dynamics, cfg.vehicle, cfg.dynamics.dt)
         seen.append(state)
     assert torch.allclose(torch.stack(seen, 1), trajectory(scenes, u, cfg), atol=1e-3)
+
+
+@pytest.mark.parametrize("rnn", ["gru", "lstm"])
+def test_feedback_step_equals_the_torch_cell_on_the_concatenated_input(rnn):
+    """The hoisted context projection and hand-written gates are nn.GRUCell / nn.LSTMCell exactly."""
+    torch.manual_seed(1)
+    cfg = feedback_cfg(rnn)
+    net = PlannerNet(cfg)
+    scenes, _ = generate(5, 8, cfg, SyntheticConfig())
+    with torch.no_grad():
+        ctx = net.encode(scenes)
+        state, h = initial_state(scenes.state[:, 0], scenes.state[:, 1]), torch.tanh(net.h0(ctx))
+        c, feats, want = torch.zeros_like(h), FeedbackFeatures(scenes, cfg), []
+        for t in range(cfg.dynamics.horizon):
+            inp = torch.cat((ctx, net.time[0, t].expand(5, 1), feats(state)), -1)
+            if rnn == "lstm":
+                h, c = net.cell(inp, (h, c))
+            else:
+                h = net.cell(inp, h)
+            u = torch.tanh(net.head(h))
+            state = step(state, u, cfg.dynamics, cfg.vehicle, cfg.dynamics.dt)
+            want.append(u)
+        assert torch.allclose(net(scenes), torch.stack(want, 1), atol=1e-5)

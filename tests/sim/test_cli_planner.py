@@ -40,8 +40,10 @@ def test_corrupt_checkpoint(tmp_path, content):
     assert "not a readable checkpoint" in one_error_line(run("optimize", "--checkpoint", str(p)))
 
 
-def test_missing_checkpoint(tmp_path):
-    assert "no such checkpoint" in one_error_line(run("openloop", "--count", "5", "--checkpoint", str(tmp_path / "x.pt")))
+@pytest.mark.parametrize("command", ["openloop", "compile"])
+def test_missing_checkpoint(tmp_path, command):
+    args = ("--count", "5") if command == "openloop" else ()
+    assert "no such checkpoint" in one_error_line(run(command, *args, "--checkpoint", str(tmp_path / "x.pt")))
 
 
 def test_bad_count_rejected_by_argparse():

@@ -1,0 +1,144 @@
+"""Ahead-of-time compiled batch-1 plans (AOTInductor), cached on disk per network.
+
+The feedback network runs 30 sequential cell steps per plan. Eagerly, or
+traced by TorchScript, that is thousands of tiny ops at batch 1 and each
+costs microseconds of dispatch. AOTInductor exports the same forward with
+``torch.export``, fuses each step's pointwise work into a few C++ loops, turns
+the small matrix products into generated micro-kernels and compiles the whole
+plan into one shared library: one call per plan, no Python in between.
+
+Compiling takes minutes (the 30 unrolled steps are one large C++ file), so it
+is done once per network by ``rnnplan compile`` (``make setup`` runs it for the
+shipped model) and cached under ``$RNNPLAN_CACHE`` (default
+``~/.cache/rnnplan``). The cache key is the network's weights and config, the
+torch version and the machine, so a retrained or edited network never picks up
+a stale library. :meth:`planner.model.PlannerNet.compiled` uses a cached
+library where one exists and TorchScript otherwise. Outputs agree with the
+eager network to float rounding (~1e-6), like TorchScript's.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import os
+import platform
+import time
+import warnings
+from pathlib import Path
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+from planner.config import to_dict
+
+Runner = Callable[[list[Tensor]], Tensor]
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("RNNPLAN_CACHE") or Path.home() / ".cache" / "rnnplan") / "aoti"
+
+
+def network_key(net) -> str:
+    """Hex digest of what the compiled library depends on: weights, config, torch, machine."""
+    h = hashlib.sha256()
+    h.update(json.dumps(to_dict(net.cfg), sort_keys=True).encode())
+    h.update(f"{torch.__version__}|{platform.machine()}|batch1".encode())
+    for name, t in sorted(net.state_dict().items()):
+        h.update(name.encode())
+        h.update(t.detach().contiguous().cpu().numpy().tobytes())
+    return h.hexdigest()[:24]
+
+
+def cache_path(net) -> Path:
+    return cache_dir() / f"plan_{network_key(net)}.pt2"
+
+
+def compile_plan(net, path: Path | None = None, autotune: bool = True) -> Path:
+    """Compile ``net``'s batch-1 plan into ``path`` (default :func:`cache_path`); returns the path.
+
+    ``autotune`` lets Inductor benchmark generated C++ GEMM micro-kernels
+    against ATen's for each matrix product (measured: about a quarter faster
+    per plan, a minute more to compile).
+    """
+    import torch._inductor.config as ic
+
+    from planner.model import _TensorPlanner, _example_scene
+
+    path = Path(path) if path is not None else cache_path(net)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    net.eval()
+    example = tuple(_example_scene(net.cfg).tensors().values())
+    # measured at 8 steps: memory planning 0.21 -> 0.16 ms a plan, stack buffers 0.15
+    patch = {"freezing": True, "memory_planning": True, "aot_inductor.allow_stack_allocation": True}
+    if autotune:
+        patch.update(max_autotune=True, max_autotune_gemm_backends="CPP,ATEN")
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
+    try:
+        # the autotuner writes its benchmark tables to stderr: kept out of the CLI's output
+        with torch.no_grad(), ic.patch(patch), warnings.catch_warnings(), contextlib.redirect_stderr(io.StringIO()):
+            warnings.simplefilter("ignore")
+            program = torch.export.export(_TensorPlanner(net), example)
+            torch._inductor.aoti_compile_and_package(program, package_path=str(tmp))
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def load_runner(net) -> Runner | None:
+    """The cached compiled plan of ``net`` as ``tensors -> controls (1, T, 2)``, or None.
+
+    None when nothing is cached for this exact network, or when the library
+    does not load here (another torch build, a missing runtime): the caller
+    then falls back to TorchScript.
+    """
+    path = cache_path(net)
+    if not path.is_file():
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            loader = torch._inductor.aoti_load_package(str(path)).loader
+    except Exception:  # an optimisation only: a broken cache entry must not stop a run
+        return None
+
+    def run(tensors: list[Tensor]) -> Tensor:
+        # the loader's own run(): the package's Python wrapper adds a pytree
+        # round trip per call (~0.2 ms measured at batch 1)
+        return loader.run(tensors)[0]
+
+    return run
+
+
+def timed_compile(net, autotune: bool = True, tolerance: float = 1e-4) -> dict:
+    """Compile ``net`` into the cache and check it against the eager network.
+
+    The check plans 16 seeded synthetic scenes both ways; a library whose
+    controls differ by more than ``tolerance`` is deleted and an error raised,
+    so a miscompiled plan can never be picked up (Inductor's generated GEMM
+    once computed ``addmm`` with a non-constant bias wrongly here).
+    """
+    from planner.config import SyntheticConfig
+    from planner.synthetic import generate
+
+    t0 = time.perf_counter()
+    path = compile_plan(net, autotune=autotune)
+    secs = time.perf_counter() - t0
+    runner = load_runner(net)
+    if runner is None:
+        path.unlink(missing_ok=True)
+        raise RuntimeError(f"{path}: compiled, but the library does not load")
+    scenes, _ = generate(16, 777, net.cfg, SyntheticConfig())
+    err = 0.0
+    with torch.inference_mode():
+        for i in range(scenes.batch):
+            one = scenes[i]
+            err = max(err, float((runner(list(one.tensors().values())) - net(one)).abs().max()))
+    if not err <= tolerance:
+        path.unlink(missing_ok=True)
+        raise RuntimeError(f"the compiled plan differs from the network by {err:.3g} (> {tolerance}); not cached")
+    return {"path": str(path), "compile_s": round(secs, 1), "max_abs_diff": err}

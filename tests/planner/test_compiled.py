@@ -1,0 +1,64 @@
+"""Tier 2: the ahead-of-time compiled batch-1 plan (AOTInductor), compiled for real on a tiny network."""
+
+import dataclasses
+
+import pytest
+import torch
+
+from planner import compiled
+from planner.config import PlannerConfig, SyntheticConfig
+from planner.model import PlannerNet
+from planner.synthetic import generate
+
+
+def tiny_cfg():
+    cfg = PlannerConfig()
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, poly_embed=16, obj_embed=8,
+                                                              feedback=True),
+                               dynamics=dataclasses.replace(cfg.dynamics, horizon=3))
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    mp = pytest.MonkeyPatch()
+    mp.setenv("RNNPLAN_CACHE", str(tmp_path_factory.mktemp("cache")))
+    torch.manual_seed(0)
+    net = PlannerNet(tiny_cfg()).eval()
+    res = compiled.timed_compile(net, autotune=False)
+    yield net, res
+    mp.undo()
+
+
+def test_compiled_plan_is_the_network_at_batch_1_and_torchscript_elsewhere(cache):
+    net, res = cache
+    assert res["max_abs_diff"] < 1e-4 and compiled.cache_path(net).is_file()
+    fresh = PlannerNet(net.cfg).eval()
+    fresh.load_state_dict(net.state_dict())
+    fast = fresh.compiled()
+    assert fast.runtime == "aoti"
+    scenes, _ = generate(6, 21, net.cfg, SyntheticConfig())
+    for i in range(scenes.batch):
+        assert torch.allclose(fast(scenes[i]), fresh.plan(scenes[i]), atol=1e-5)
+    assert torch.allclose(fast(scenes), fresh.plan(scenes), atol=1e-5)  # batch 6: the traced path
+
+
+def test_other_weights_do_not_pick_up_the_library(cache):
+    net, _ = cache
+    other = PlannerNet(net.cfg).eval()
+    other.load_state_dict(net.state_dict())
+    with torch.no_grad():
+        other.head.bias.add_(0.1)
+    assert compiled.network_key(other) != compiled.network_key(net)
+    assert other.compiled().runtime == "torchscript"
+
+
+def test_a_broken_cache_entry_falls_back(cache, tmp_path, monkeypatch):
+    net, _ = cache
+    monkeypatch.setenv("RNNPLAN_CACHE", str(tmp_path))
+    path = compiled.cache_path(net)
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"not a package")
+    assert compiled.load_runner(net) is None
+    fresh = PlannerNet(net.cfg).eval()
+    fresh.load_state_dict(net.state_dict())
+    assert fresh.compiled().runtime == "torchscript"
