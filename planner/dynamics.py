@@ -17,6 +17,8 @@ sum, so the whole horizon is a handful of tensor ops (no Python loop over t):
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -56,6 +58,22 @@ def step(state: Tensor, control: Tensor, dyn: DynamicsConfig, veh: VehicleConfig
     yaw = state[..., 2] + dt * omega
     return torch.stack((state[..., 0] + dt * (v * torch.cos(yaw)), state[..., 1] + dt * (v * torch.sin(yaw)), yaw, v),
                        dim=-1)
+
+
+def step_floats(state: tuple[float, float, float, float], control: tuple[float, float], dyn: DynamicsConfig,
+                veh: VehicleConfig, dt: float) -> tuple[float, float, float, float]:
+    """:func:`step` for one vehicle on Python floats (float64): ``(x, y, yaw, v), (a, u) -> (x, y, yaw, v)``.
+
+    The closed loop moves its ego with this every SUMO step; the same
+    arithmetic in the same order as :func:`step` on float64 tensors (tested),
+    without a dozen tensor dispatches per step.
+    """
+    x, y, yaw, v = state
+    v = min(max(v + dt * (control[0] * dyn.max_accel), -dyn.max_speed), dyn.max_speed)
+    steer = control[1] * dyn.max_steer
+    omega = v * math.tan(steer) / veh.wheelbase if dyn.model == "bicycle" else steer
+    yaw = yaw + dt * omega
+    return x + dt * (v * math.cos(yaw)), y + dt * (v * math.sin(yaw)), yaw, v
 
 
 def initial_state(v0: Tensor, h0: Tensor) -> Tensor:

@@ -7,6 +7,8 @@ cheap vectorised pieces the closed loop and the record metrics share.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -23,6 +25,14 @@ def corners(cx, cy, yaw, length, width) -> np.ndarray:
     ly = np.stack((hw, hw, -hw, -hw), -1)
     return np.stack((cx[:, None] + c[:, None] * lx - s[:, None] * ly,
                      cy[:, None] + s[:, None] * lx + c[:, None] * ly), -1)
+
+
+def corners_one(cx: float, cy: float, yaw: float, length: float, width: float) -> np.ndarray:
+    """:func:`corners` of one box ``(1, 4, 2)`` [m] from Python floats (the loop's ego, every step)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    hl, hw = length / 2, width / 2
+    return np.array([[[cx + c * lx - s * ly, cy + s * lx + c * ly]
+                      for lx, ly in ((hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw))]])
 
 
 def axes(yaw) -> np.ndarray:

@@ -32,9 +32,9 @@ import torch
 from planner import geometry
 from planner.config import PlannerConfig
 from planner.cost import evaluate as cost_evaluate
-from planner.dynamics import initial_state, rollout, step as dyn_step
+from planner.dynamics import initial_state, rollout, step_floats
 from sim import sumo
-from sim.boxes import axes as box_axes, corners as box_corners, sat_gap
+from sim.boxes import axes as box_axes, corners as box_corners, corners_one, sat_gap
 from sim.errors import SimError
 from sim.network import RouteGeometry, load_network
 from sim.observe import OFFROAD_TOL, VEHICLE_HALF_WIDTH, Observation, Observer, stop_in_view, vehicle_points
@@ -91,16 +91,18 @@ class BoxChecker:
         self._axes = box_axes(b[:, 2])  # (N, 2, 2)
         self._t = torch.from_numpy(b.astype(np.float32))
 
-    def lower_bound(self, cx: float, cy: float, yaw: float) -> np.ndarray:
-        """SAT lower bound on the ego-to-box distances ``(N,) [m]`` (<= 0: the boxes overlap)."""
-        ego = box_corners([cx], [cy], [yaw], self.el, self.ew)  # (1, 4, 2)
+    def lower_bound(self, cx: float, cy: float, yaw: float, ego: np.ndarray | None = None) -> np.ndarray:
+        """SAT lower bound on the ego-to-box distances ``(N,) [m]`` (<= 0: the boxes overlap).
+
+        ``ego``: the ego's :func:`sim.boxes.corners_one` when the caller has them already."""
+        ego = corners_one(cx, cy, yaw, self.el, self.ew) if ego is None else ego
         return sat_gap(ego, box_axes([yaw]), self._corners, self._axes)
 
-    def check(self, cx: float, cy: float, yaw: float) -> tuple[bool, float, int]:
+    def check(self, cx: float, cy: float, yaw: float, ego: np.ndarray | None = None) -> tuple[bool, float, int]:
         """Ego box centre ``(cx, cy) [m]``, heading ``yaw`` -> ``(overlap, clearance [m], nearest box or -1)``."""
         if len(self.boxes) == 0:
             return False, math.inf, -1
-        bound = self.lower_bound(cx, cy, yaw)
+        bound = self.lower_bound(cx, cy, yaw, ego)
         near = np.nonzero(bound < self.exact_within)[0]
         if len(near) == 0:
             j = int(np.argmin(bound))
@@ -115,14 +117,15 @@ class BoxChecker:
 
 
 def offroad_excess(route: RouteGeometry, s: float, cx: float, cy: float, yaw: float, length: float,
-                   width: float) -> float:
+                   width: float, ego: np.ndarray | None = None) -> float:
     """How far [m] the ego footprint's worst corner is outside the road boundaries (<= 0: inside).
 
     ``(cx, cy)``: ego box centre [m], ``yaw`` [rad]; ``s``: the ego's
-    centerline arc length (to window the boundary search).
+    centerline arc length (to window the boundary search); ``ego``: its
+    corners ``(1, 4, 2)`` if already computed.
     """
-    corners = box_corners([cx], [cy], [yaw], length, width)[0]
-    return float(route.outside(corners, s).max())
+    corners = corners_one(cx, cy, yaw, length, width) if ego is None else ego
+    return float(route.outside(corners[0], s).max())
 
 
 # ---- the episode -------------------------------------------------------------------
@@ -278,7 +281,7 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
         checker = BoxChecker(boxes, veh.length, veh.width)
 
         p0, lane_yaw = net.lane_point(sc.route[0], sc.ego_lane, sc.ego_pos, sc.ego_lateral)
-        state = torch.tensor([p0[0], p0[1], lane_yaw + math.radians(sc.h0_deg), sc.v0], dtype=torch.float64)
+        state = (float(p0[0]), float(p0[1]), float(lane_yaw + math.radians(sc.h0_deg)), float(sc.v0))
         if sumo_driver:  # SUMO inserts on the lane: no lateral or heading offset, no reversing start
             state = _sumo_state(api, veh)
         rec = EpisodeRecord()
@@ -306,7 +309,7 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
         stop = None  # the red light's stop line shown to the planner (kept from step to step)
         loop_start = time.perf_counter()
         while True:
-            x, y, yaw, v = (float(z) for z in state)
+            x, y, yaw, v = state
             # place the ego where our state says (every step: skip one and SUMO drives it)
             xf, yf, ang = to_sumo_pose(x, y, yaw, veh.front_offset)
             piece = route.piece_at(s_prev)
@@ -319,7 +322,7 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
                         reason = "route_end"
                         break
                     state = _sumo_state(api, veh)
-                    x, y, yaw, v = (float(z) for z in state)
+                    x, y, yaw, v = state
                 else:
                     api.vehicle.moveToXY(EGO, piece.edge_id, piece.index, xf, yf, ang, keepRoute=2)
                     api.simulationStep()
@@ -340,8 +343,9 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
 
             h0 = float(obs.scene.state[0, 1])
             cx, cy = x + veh.center_offset * math.cos(yaw), y + veh.center_offset * math.sin(yaw)
-            hit, clearance, nearest = checker.check(cx, cy, yaw)
-            excess = offroad_excess(route, obs.s, cx, cy, yaw, veh.length, veh.width)
+            ego = corners_one(cx, cy, yaw, veh.length, veh.width)
+            hit, clearance, nearest = checker.check(cx, cy, yaw, ego)
+            excess = offroad_excess(route, obs.s, cx, cy, yaw, veh.length, veh.width, ego)
             off = excess > OFFROAD_TOL
             s_front = obs.s + veh.front_offset * math.cos(h0)
             t = k * dt
@@ -379,8 +383,8 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
             else:
                 u0 = controls[0, 0]
             row.update({f"cost_{n}": math.nan for n in ("total", "cte", "he", "ve", "col", "bnd")})
-            row.update({"a": float(u0[0]), "u": float(u0[1]), "accel": float(u0[0]) * dyn.max_accel,
-                        "steer": float(u0[1]) * dyn.max_steer, "plan_ms": plan_ms if planner is not None else math.nan})
+            a0, s0 = u0.tolist()
+            row.update({"a": a0, "u": s0, "accel": a0 * dyn.max_accel, "steer": s0 * dyn.max_steer, "plan_ms": plan_ms if planner is not None else math.nan})
             if controls is not None and (record_cost or t >= next_plan_keep):
                 traj = rollout(initial_state(obs.scene.state[:, 0], obs.scene.state[:, 1]), controls, dyn, veh)
                 if record_cost:
@@ -395,7 +399,7 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
                     next_plan_keep = t + plans_every
             rec.rows.append(row)
 
-            state = dyn_step(state, u0.to(state.dtype), dyn, veh, dt)
+            state = step_floats(state, (a0, s0), dyn, veh, dt)
             k += 1
         rec.meta.update({"reason": reason, "steps": len(rec.rows), "sumo_collisions": sumo_collisions,
                          "sumo_start_time": t0, "loop_wall_s": time.perf_counter() - loop_start})
@@ -404,11 +408,11 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
         sumo.close(api)
 
 
-def _sumo_state(api: Any, veh) -> torch.Tensor:
-    """The ego's rear-axle state ``[x, y, yaw, v]`` as SUMO's driver left it."""
+def _sumo_state(api: Any, veh) -> tuple[float, float, float, float]:
+    """The ego's rear-axle state ``(x, y, yaw, v)`` as SUMO's driver left it."""
     xf, yf = api.vehicle.getPosition(EGO)
     x, y, yaw = from_sumo_pose(xf, yf, api.vehicle.getAngle(EGO), veh.front_offset)
-    return torch.tensor([x, y, yaw, api.vehicle.getSpeed(EGO)], dtype=torch.float64)
+    return float(x), float(y), float(yaw), float(api.vehicle.getSpeed(EGO))
 
 
 def _red_stop(api: Any, route: RouteGeometry, s: float, front_offset: float, v: float = 0.0,

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from planner.config import DynamicsConfig, VehicleConfig
-from planner.dynamics import rollout, step
+from planner.dynamics import rollout, step, step_floats
 
 VEH = VehicleConfig()
 
@@ -87,3 +87,17 @@ def test_gradcheck_through_horizon(model):
     s0 = torch.tensor([[0.1, 0.2, 0.3, 4.0]], dtype=torch.float64, requires_grad=True)
     u = (torch.rand(1, 8, 2, dtype=torch.float64) * 1.6 - 0.8).requires_grad_()
     assert torch.autograd.gradcheck(lambda a, b: rollout(a, b, dyn, VEH), (s0, u))
+
+
+@pytest.mark.parametrize("model", ["bicycle", "unicycle"])
+def test_step_on_floats_is_the_tensor_step_in_float64(model):
+    """The closed loop's float step moves the ego exactly as ``step`` on float64 tensors."""
+    dyn = dataclasses.replace(DynamicsConfig(), model=model)
+    veh = VehicleConfig()
+    g = torch.Generator().manual_seed(3)
+    states = torch.rand(50, 4, generator=g, dtype=torch.float64) * torch.tensor([200.0, 200.0, 6.0, 40.0]) - \
+        torch.tensor([100.0, 100.0, 3.0, 20.0], dtype=torch.float64)
+    controls = torch.rand(50, 2, generator=g, dtype=torch.float64) * 2 - 1
+    want = step(states, controls, dyn, veh, 0.1)
+    for s, u, w in zip(states.tolist(), controls.tolist(), want):
+        assert step_floats(tuple(s), tuple(u), dyn, veh, 0.1) == pytest.approx(w.tolist(), rel=1e-12, abs=1e-12)
