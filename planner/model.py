@@ -129,7 +129,8 @@ class PlannerNet(nn.Module):
         frozen by TorchScript, which folds the weights into the graph.
         Returns a callable ``scene -> controls (B, T, 2)`` with a ``runtime``
         attribute (``aoti`` or ``torchscript``; ``eager`` where tracing is
-        unavailable) naming what batch 1 runs.
+        unavailable) naming what batch 1 runs, and ``general``, the
+        TorchScript path alone.
         """
         if getattr(self, "_compiled", None) is not None:
             return self._compiled
@@ -145,16 +146,20 @@ class PlannerNet(nn.Module):
             traced = None
         aoti = load_runner(self)
 
-        def fast(scene: Scene) -> Tensor:
-            if aoti is not None and scene.state.shape[0] == 1:
-                # no autograd context needed (the library records none); it assumes dense strides
-                return aoti([getattr(scene, name).contiguous() for name in SCENE_FIELDS])
+        def general(scene: Scene) -> Tensor:
             with torch.inference_mode():
                 if traced is None:
                     return self(scene)
                 return traced(*scene.tensors().values())
 
+        def fast(scene: Scene) -> Tensor:
+            if aoti is not None and scene.state.shape[0] == 1:
+                # no autograd context needed (the library records none); it assumes dense strides
+                return aoti([getattr(scene, name).contiguous() for name in SCENE_FIELDS])
+            return general(scene)
+
         fast.runtime = "aoti" if aoti is not None else "torchscript" if traced is not None else "eager"
+        fast.general = general  # the path without the library (bench compares the two)
         object.__setattr__(self, "_compiled", fast)
         return fast
 

@@ -43,6 +43,12 @@ def bench_planner(net: PlannerNet, quick: bool = False) -> dict:
     lat = _timeit(lambda: fast(one), 200 if quick else 3000)
     res["plan_ms_p50"] = float(np.percentile(lat, 50))
     res["plan_ms_p99"] = float(np.percentile(lat, 99))
+    res["plan_runtime"] = getattr(fast, "runtime", "eager")
+    if res["plan_runtime"] == "aoti":  # the same machine's TorchScript figure beside it
+        for _ in range(20):
+            fast.general(one)
+        lat = _timeit(lambda: fast.general(one), 50 if quick else 500)
+        res["plan_ms_p50_torchscript"] = float(np.percentile(lat, 50))
 
     big, _ = generate(256, BENCH_SEED + 1, cfg, SyntheticConfig())
     torch.set_num_threads(2)

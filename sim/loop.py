@@ -293,7 +293,7 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
                                  "s": s_o if on_route else None, "lateral": lat_o})
         rec.meta = {
             "scenario": sc.to_dict(), "planner_config": asdict(cfg), "seed": seed, "step_length": dt,
-            "vd": sc.vd, "vehicle": {"length": veh.length, "width": veh.width, "rear_overhang": veh.rear_overhang,
+            "vd": sc.vd, "plan_runtime": getattr(planner, "runtime", None), "vehicle": {"length": veh.length, "width": veh.width, "rear_overhang": veh.rear_overhang,
                                      "wheelbase": veh.wheelbase},
             "objects": objects_meta, "stop_lines": [s.s for s in route.stop_lines],
             "route": {"center": route.center.tolist(), "left": route.left.tolist(), "right": route.right.tolist(),

@@ -60,12 +60,14 @@ _NAME = re.compile(r"^(?P<base>[a-z+]+)(\[(?P<abl>[a-z_]+)\])?$")
 
 
 class NetPlanner:
-    """``rnn``: the network's fastest ``plan`` (TorchScript-frozen where available)."""
+    """``rnn``: the network's fastest ``plan`` (:meth:`planner.model.PlannerNet.compiled`)."""
 
     def __init__(self, net: Any, cfg: PlannerConfig | None = None):
         self.net = net
         self.cfg = cfg or net.cfg
         self._plan = net.compiled() if hasattr(net, "compiled") else net.plan
+        # what batch-1 plans run on (aoti / torchscript / eager): recorded in each episode's config.json
+        self.runtime = getattr(self._plan, "runtime", "eager")
 
     def plan(self, scene):
         return self._plan(scene)
