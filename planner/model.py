@@ -92,11 +92,12 @@ class PlannerNet(nn.Module):
         h = torch.tanh(self.h0(ctx))
         c = torch.zeros_like(h)
         features = FeedbackFeatures(scene, cfg)
-        # The context and the step's time are the same for every sample of a
-        # step, so their share of the cell's input projection is computed once
-        # per plan (a third of the per-step multiply-adds at batch 1); the
-        # cell then sees only the 13 pose features. Same weights, same sums
-        # as nn.GRUCell / nn.LSTMCell on the concatenated input.
+        # The context is the same at every step of a plan and the time adds
+        # one scalar times one weight column, so their share of the cell's
+        # input projection is computed once per plan (45 % of the per-step
+        # multiply-adds of the shipped size); the cell then multiplies only the
+        # 13 pose features. Same weights, same sums as nn.GRUCell /
+        # nn.LSTMCell on the concatenated input.
         w_ih, n_ctx = self.cell.weight_ih, ctx.shape[1]
         gi_ctx = nn.functional.linear(ctx, w_ih[:, :n_ctx], self.cell.bias_ih)
         w_time, w_feat = w_ih[:, n_ctx], w_ih[:, n_ctx + 1:]
