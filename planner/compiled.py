@@ -72,8 +72,11 @@ def compile_plan(net, path: Path | None = None, autotune: bool = True) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     net.eval()
     example = tuple(_example_scene(net.cfg).tensors().values())
-    # measured at 8 steps: memory planning 0.21 -> 0.16 ms a plan, stack buffers 0.15
-    patch = {"freezing": True, "memory_planning": True, "aot_inductor.allow_stack_allocation": True}
+    # measured at 8 steps: memory planning 0.21 -> 0.16 ms a plan, stack buffers 0.15; every
+    # concatenation (the 13 features, the pose) as one pointwise loop instead of one aliased
+    # buffer per input: 0.178 -> 0.125 ms (A/B in one process)
+    patch = {"freezing": True, "memory_planning": True, "aot_inductor.allow_stack_allocation": True,
+             "force_pointwise_cat": True, "max_pointwise_cat_inputs": 32, "max_complex_pointwise_cat_inputs": 32}
     if autotune:
         patch.update(max_autotune=True, max_autotune_gemm_backends="CPP,ATEN")
     tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
