@@ -8,13 +8,13 @@ the small matrix products into generated micro-kernels and compiles the whole
 plan into one shared library: one call per plan, no Python in between.
 
 Compiling takes minutes (the 30 unrolled steps are one large C++ file), so it
-is done once per network by ``rnnplan compile`` (``make setup`` runs it for the
-shipped model) and cached under ``$RNNPLAN_CACHE`` (default
+is done once per network by ``rnnplan compile`` (``make compile``, which
+``make demo`` and ``make bench`` run, does it for the shipped model) and cached under ``$RNNPLAN_CACHE`` (default
 ``~/.cache/rnnplan``). The cache key is the network's weights and config, the
 torch version and the machine, so a retrained or edited network never picks up
 a stale library. :meth:`planner.model.PlannerNet.compiled` uses a cached
 library where one exists and TorchScript otherwise. Outputs agree with the
-eager network to float rounding (~1e-6), like TorchScript's.
+eager network to float rounding (~1e-5 after 30 steps), like TorchScript's.
 """
 
 from __future__ import annotations
@@ -99,7 +99,10 @@ def load_runner(net) -> Runner | None:
     does not load here (another torch build, a missing runtime): the caller
     then falls back to TorchScript.
     """
-    path = cache_path(net)
+    return _load(cache_path(net))
+
+
+def _load(path: Path) -> Runner | None:
     if not path.is_file():
         return None
     try:
@@ -128,20 +131,26 @@ def timed_compile(net, autotune: bool = True, tolerance: float = 1e-4) -> dict:
     from planner.config import SyntheticConfig
     from planner.synthetic import generate
 
-    t0 = time.perf_counter()
-    path = compile_plan(net, autotune=autotune)
-    secs = time.perf_counter() - t0
-    runner = load_runner(net)
-    if runner is None:
-        path.unlink(missing_ok=True)
-        raise RuntimeError(f"{path}: compiled, but the library does not load")
-    scenes, _ = generate(16, 777, net.cfg, SyntheticConfig())
-    err = 0.0
-    with torch.inference_mode():
-        for i in range(scenes.batch):
-            one = scenes[i]
-            err = max(err, float((runner(list(one.tensors().values())) - net(one)).abs().max()))
-    if not err <= tolerance:
-        path.unlink(missing_ok=True)
-        raise RuntimeError(f"the compiled plan differs from the network by {err:.3g} (> {tolerance}); not cached")
+    path = cache_path(net)
+    # compiled and checked beside the cache entry, moved into place only once it passed, so no
+    # other process can pick up an unchecked library
+    checking = path.with_name(f"{path.stem}.{os.getpid()}.check.pt2")
+    try:
+        t0 = time.perf_counter()
+        compile_plan(net, checking, autotune=autotune)
+        secs = time.perf_counter() - t0
+        runner = _load(checking)
+        if runner is None:
+            raise RuntimeError(f"{checking}: compiled, but the library does not load")
+        scenes, _ = generate(16, 777, net.cfg, SyntheticConfig())
+        err = 0.0
+        with torch.inference_mode():
+            for i in range(scenes.batch):
+                one = scenes[i]
+                err = max(err, float((runner(list(one.tensors().values())) - net(one)).abs().max()))
+        if not err <= tolerance:
+            raise RuntimeError(f"the compiled plan differs from the network by {err:.3g} (> {tolerance}); not cached")
+        checking.replace(path)
+    finally:
+        checking.unlink(missing_ok=True)
     return {"path": str(path), "compile_s": round(secs, 1), "max_abs_diff": err}
