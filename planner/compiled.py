@@ -34,8 +34,9 @@ import torch
 from torch import Tensor
 
 from planner.config import to_dict
+from planner.scene import SCENE_FIELDS, Scene
 
-Runner = Callable[[list[Tensor]], Tensor]
+Runner = Callable[[Scene], Tensor]
 
 
 def cache_dir() -> Path:
@@ -93,7 +94,7 @@ def compile_plan(net, path: Path | None = None, autotune: bool = True) -> Path:
 
 
 def load_runner(net) -> Runner | None:
-    """The cached compiled plan of ``net`` as ``tensors -> controls (1, T, 2)``, or None.
+    """The cached compiled plan of ``net`` as ``scene (batch 1) -> controls (1, T, 2)``, or None.
 
     None when nothing is cached for this exact network, or when the library
     does not load here (another torch build, a missing runtime): the caller
@@ -112,10 +113,11 @@ def _load(path: Path) -> Runner | None:
     except Exception:  # an optimisation only: a broken cache entry must not stop a run
         return None
 
-    def run(tensors: list[Tensor]) -> Tensor:
-        # the loader's own run(): the package's Python wrapper adds a pytree
-        # round trip per call (~0.2 ms measured at batch 1)
-        return loader.run(tensors)[0]
+    def run(scene: Scene) -> Tensor:
+        # the loader's own run(): the package's Python wrapper adds a pytree round trip per
+        # call (~0.2 ms measured at batch 1); the library assumes dense strides and records
+        # no autograd graph, so no inference-mode context is needed
+        return loader.run([getattr(scene, name).contiguous() for name in SCENE_FIELDS])[0]
 
     return run
 
@@ -147,7 +149,7 @@ def timed_compile(net, autotune: bool = True, tolerance: float = 1e-4) -> dict:
         with torch.inference_mode():
             for i in range(scenes.batch):
                 one = scenes[i]
-                err = max(err, float((runner(list(one.tensors().values())) - net(one)).abs().max()))
+                err = max(err, float((runner(one) - net(one)).abs().max()))
         if not err <= tolerance:
             raise RuntimeError(f"the compiled plan differs from the network by {err:.3g} (> {tolerance}); not cached")
         checking.replace(path)

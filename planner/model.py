@@ -16,7 +16,7 @@ from planner import cost as cost_mod
 from planner import geometry
 from planner.config import PlannerConfig
 from planner.dynamics import initial_state, rollout, step
-from planner.scene import SCENE_FIELDS, Scene
+from planner.scene import Scene
 
 
 class PlannerNet(nn.Module):
@@ -155,8 +155,7 @@ class PlannerNet(nn.Module):
 
         def fast(scene: Scene) -> Tensor:
             if aoti is not None and scene.state.shape[0] == 1:
-                # no autograd context needed (the library records none); it assumes dense strides
-                return aoti([getattr(scene, name).contiguous() for name in SCENE_FIELDS])
+                return aoti(scene)
             return general(scene)
 
         fast.runtime = "aoti" if aoti is not None else "torchscript" if traced is not None else "eager"

@@ -189,8 +189,9 @@ def cmd_compile(args) -> int:
     from planner.checkpoint import load_planner
     from planner.compiled import cache_path, timed_compile
     net = load_planner(args.checkpoint)
-    if cache_path(net).is_file() and not args.force:
-        print(json.dumps({"path": str(cache_path(net)), "cached": True}))
+    path = cache_path(net)
+    if path.is_file() and not args.force:
+        print(json.dumps({"path": str(path), "cached": True}))
         return 0
     print(f"compiling the batch-1 plan of {args.checkpoint or 'the shipped model'} (a few minutes) ...",
           file=sys.stderr, flush=True)
