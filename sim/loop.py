@@ -34,7 +34,7 @@ from planner.config import PlannerConfig
 from planner.cost import evaluate as cost_evaluate
 from planner.dynamics import initial_state, rollout, step_floats
 from sim import sumo
-from sim.boxes import axes as box_axes, corners as box_corners, corners_one, sat_gap
+from sim.boxes import axes as box_axes, axes_one, corners as box_corners, corners_one, sat_gap_into
 from sim.errors import SimError
 from sim.network import RouteGeometry, load_network
 from sim.observe import OFFROAD_TOL, VEHICLE_HALF_WIDTH, Observation, Observer, stop_in_view, vehicle_points
@@ -96,17 +96,19 @@ class BoxChecker:
 
         ``ego``: the ego's :func:`sim.boxes.corners_one` when the caller has them already."""
         ego = corners_one(cx, cy, yaw, self.el, self.ew) if ego is None else ego
-        return sat_gap(ego, box_axes([yaw]), self._corners, self._axes)
+        out = np.empty(len(self.boxes))
+        sat_gap_into(ego, axes_one(yaw), self._corners, self._axes, out)
+        return out
 
     def check(self, cx: float, cy: float, yaw: float, ego: np.ndarray | None = None) -> tuple[bool, float, int]:
         """Ego box centre ``(cx, cy) [m]``, heading ``yaw`` -> ``(overlap, clearance [m], nearest box or -1)``."""
         if len(self.boxes) == 0:
             return False, math.inf, -1
         bound = self.lower_bound(cx, cy, yaw, ego)
-        near = np.nonzero(bound < self.exact_within)[0]
-        if len(near) == 0:
-            j = int(np.argmin(bound))
+        j = int(bound.argmin())
+        if bound[j] >= self.exact_within:  # the usual step: no box near enough for the exact distance
             return False, float(bound[j]), j
+        near = np.nonzero(bound < self.exact_within)[0]
         b = self._t[torch.from_numpy(near)]
         dist = geometry.box_box_distance(torch.tensor([cx, cy], dtype=torch.float32),
                                          torch.tensor(yaw, dtype=torch.float32), self.el, self.ew,
@@ -134,6 +136,9 @@ COLUMNS = ("step", "t", "x", "y", "yaw", "v", "a", "u", "accel", "steer", "vd", 
            "red", "stop_s", "lane", "reversed", "plan_ms", "observe_ms", "sumo_ms",
            "cost_total", "cost_cte", "cost_he", "cost_ve", "cost_col", "cost_bnd")
 
+
+COST_TERMS = ("total", "cte", "he", "ve", "col", "bnd")
+NAN_COSTS = {f"cost_{n}": math.nan for n in COST_TERMS}  # a step whose plan's cost is not recorded
 
 # the columns a step without a plan (the last one, or SUMO's driver) leaves NaN
 PLAN_COLUMNS = ("a", "u", "accel", "steer", "plan_ms", "cost_total", "cost_cte", "cost_he", "cost_ve", "cost_col",
@@ -341,7 +346,7 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
             s_prev = obs.s
             observe_ms = (time.perf_counter() - tic) * 1e3
 
-            h0 = float(obs.scene.state[0, 1])
+            h0 = obs.h0
             cx, cy = x + veh.center_offset * math.cos(yaw), y + veh.center_offset * math.sin(yaw)
             ego = corners_one(cx, cy, yaw, veh.length, veh.width)
             hit, clearance, nearest = checker.check(cx, cy, yaw, ego)
@@ -349,7 +354,7 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
             off = excess > OFFROAD_TOL
             s_front = obs.s + veh.front_offset * math.cos(h0)
             t = k * dt
-            row = {"step": k, "t": t, "x": x, "y": y, "yaw": yaw, "v": v, "vd": float(obs.scene.state[0, 2]),
+            row = {"step": k, "t": t, "x": x, "y": y, "yaw": yaw, "v": v, "vd": obs.vd,
                    "s": obs.s, "s_front": s_front, "lateral": obs.lateral, "heading_err": h0,
                    "clearance": clearance, "nearest": nearest, "collision": hit, "offroad": off,
                    "offroad_excess": excess, "sumo_collision": sumo_hit, "red": stop is not None,
@@ -379,18 +384,17 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
             controls = planner.plan(obs.scene) if planner is not None else None
             plan_ms = (time.perf_counter() - tic) * 1e3
             if controller is not None:
-                u0 = torch.as_tensor(controller(obs, k), dtype=torch.float32).reshape(2)
+                a0, s0 = torch.as_tensor(controller(obs, k), dtype=torch.float32).reshape(2).tolist()
             else:
-                u0 = controls[0, 0]
-            row.update({f"cost_{n}": math.nan for n in ("total", "cte", "he", "ve", "col", "bnd")})
-            a0, s0 = u0.tolist()
+                a0, s0 = controls[0, 0].tolist()
+            row.update(NAN_COSTS)
             row.update({"a": a0, "u": s0, "accel": a0 * dyn.max_accel, "steer": s0 * dyn.max_steer, "plan_ms": plan_ms if planner is not None else math.nan})
             if controls is not None and (record_cost or t >= next_plan_keep):
                 traj = rollout(initial_state(obs.scene.state[:, 0], obs.scene.state[:, 1]), controls, dyn, veh)
                 if record_cost:
                     with torch.no_grad():
                         terms = cost_evaluate(obs.scene, traj, cfg.cost, veh)
-                    row.update({f"cost_{n}": float(terms[n][0]) for n in ("total", "cte", "he", "ve", "col", "bnd")})
+                    row.update({f"cost_{n}": float(terms[n][0]) for n in COST_TERMS})
                 if t >= next_plan_keep:
                     c, s_ = math.cos(obs.frame_yaw), math.sin(obs.frame_yaw)
                     local = traj[0, :, :2].numpy().astype(np.float64)

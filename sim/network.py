@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+from numba import njit
 
 from sim.errors import SimError
 
@@ -161,73 +162,37 @@ def sample(poly: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
 
     Beyond either end the end segment is extended linearly. -> ``(M, 2)``.
     """
+    out = np.empty((len(s), 2))
+    _sample_into(_f64(poly), _f64(cum), _f64(s), out)
+    return out
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (one compiled signature per kernel, no copy when it is one)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+@njit(cache=True)
+def _segment_at(cum: np.ndarray, s: float) -> int:
+    """The segment of arc length ``s`` [m]: the last ``i`` with ``cum[i] <= s``, clamped to ``0..N-2``
+    (so the end segments extend beyond the polyline's ends)."""
     i = np.searchsorted(cum, s, side="right") - 1
-    np.minimum(np.maximum(i, 0, out=i), len(cum) - 2, out=i)  # clip without np.clip's overhead
-    return _lerp(poly[i], poly[i + 1], _fraction(cum, i, s)[:, None])
+    return min(max(i, 0), len(cum) - 2)
 
 
-def _fraction(cum: np.ndarray, i: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Fraction along segment ``i`` (int, any shape) of arc length ``s`` (same shape) [m], for cumulative length ``cum``."""
-    c0 = cum[i]
-    return (s - c0) / (cum[i + 1] - c0)
+@njit(cache=True)
+def _point_at(poly: np.ndarray, cum: np.ndarray, s: float) -> tuple[float, float]:
+    """The point at arc length ``s`` [m]: ``a + f (b - a)`` on its segment (:func:`_segment_at`)."""
+    i = _segment_at(cum, s)
+    f = (s - cum[i]) / (cum[i + 1] - cum[i])
+    return poly[i, 0] + f * (poly[i + 1, 0] - poly[i, 0]), poly[i, 1] + f * (poly[i + 1, 1] - poly[i, 1])
 
 
-def _lerp(a: np.ndarray, b: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """``a + f (b - a)``: the one interpolation formula behind :func:`sample` and :class:`PolylineSet`
-    (so that both give the same bits)."""
-    return a + f * (b - a)
-
-
-class PolylineSet:
-    """Several polylines sampled in one go: exactly :func:`sample` on each, with fewer numpy calls.
-
-    The polylines ``polys[l] (N_l, 2) [m]`` (each ``N_l >= 2``) and their
-    cumulative lengths ``cums[l] (N_l,) [m]`` are concatenated once; a query
-    then costs one ``searchsorted`` per polyline and a single gather and
-    interpolation for all of them (the closed loop samples the centerline and
-    both boundaries every step, where numpy's per-call overhead dominates).
-    The points are stored and returned coordinate-major, ``(2, ...)``: numpy
-    broadcasts an ``(L, M)`` fraction over ``(2, L, M)`` in long inner loops,
-    over ``(L, M, 2)`` in loops of two.
-    """
-
-    def __init__(self, polys: Sequence[np.ndarray], cums: Sequence[np.ndarray]):
-        if any(len(c) < 2 for c in cums):
-            raise ValueError("PolylineSet needs polylines of at least two points")
-        self.cums = tuple(cums)
-        self.xy = np.ascontiguousarray(np.concatenate(polys).T)  # (2, sum N_l) [m]
-        self.cum = np.concatenate(cums)
-        first = np.cumsum([0] + [len(c) for c in cums[:-1]])
-        # global index of each polyline's first and last segment, shaped to broadcast over (L, M) queries
-        self._first = first[:, None]
-        self._first_m1 = self._first - 1
-        self._last = (first + [len(c) - 2 for c in cums])[:, None]
-
-    def sample(self, s: np.ndarray) -> np.ndarray:
-        """Points at arc lengths ``s (L, M) [m]``, row ``l`` along polyline ``l`` -> ``(2, L, M)`` (x, y).
-
-        ``out[:, l]`` is ``sample(polys[l], cums[l], s[l]).T`` bit for bit (the
-        end segments are extended the same way).
-        """
-        i = np.empty(s.shape, dtype=np.intp)
-        for row, cum in enumerate(self.cums):
-            i[row] = cum.searchsorted(s[row], side="right")
-        # (index - 1) clipped to 0..N_l-2, then shifted to the polyline's place in the concatenation,
-        # is (index - 1 + first) clipped to first..last
-        i += self._first_m1
-        np.minimum(np.maximum(i, self._first, out=i), self._last, out=i)
-        return _lerp(self.xy[:, i], self.xy[:, i + 1], _fraction(self.cum, i, s))
-
-
-def _sq_norm(v: np.ndarray) -> np.ndarray:
-    """Squared length over the last axis, ``v (..., 2) -> (...)``: ``x*x + y*y``.
-
-    The same floats as ``(v * v).sum(-1)`` (a sum of two non-negative terms
-    cannot depend on how the reduction orders or seeds it), at about half
-    the cost on the small arrays of one closed-loop step.
-    """
-    x, y = v[..., 0], v[..., 1]
-    return x * x + y * y
+@njit(cache=True)
+def _sample_into(poly: np.ndarray, cum: np.ndarray, s: np.ndarray, out: np.ndarray) -> None:
+    """:func:`sample` written into ``out (M, 2)``."""
+    for m in range(len(s)):
+        out[m, 0], out[m, 1] = _point_at(poly, cum, s[m])
 
 
 def project_many(poly: np.ndarray, cum: np.ndarray, pts: np.ndarray, lo: int = 0, hi: int | None = None
@@ -235,74 +200,68 @@ def project_many(poly: np.ndarray, cum: np.ndarray, pts: np.ndarray, lo: int = 0
     """Feet of points ``pts (P, 2)`` on segments ``lo..hi`` of ``poly (N, 2)`` (cumulative length ``cum (N,)``).
 
     Returns ``(s (P,) [m], signed offset (P,) [m, +left], segment (P,) int)``;
-    each point uses its nearest segment. The first and last segments of the
-    whole polyline are extended, so points before the start or past the end
-    still project. The closed loop (one point per step, :func:`project`) and
-    the scene generator (a batch) both project through :func:`_nearest_segment`
-    and :func:`_foot`, so they agree bit for bit.
+    each point uses its nearest segment (the first of equally near ones). The
+    first and last segments of the whole polyline are extended, so points
+    before the start or past the end still project -- but only for points
+    whose nearest segment they already are: an extension line of a curving
+    road may pass close to a point far along it. A window past the end
+    (extrapolated arc length) keeps the last segment.
     """
-    lo, at_end, ap, ab, t, j = _nearest_segment(poly, pts, lo, hi)
-    rows = np.arange(len(pts))
-    ap_j, ab_j = ap[rows, j], ab[j]  # (P, 2)
-    seg = lo + j
-    s, off = _foot(t[rows, j], ap_j[:, 0], ap_j[:, 1], ab_j[:, 0], ab_j[:, 1], cum[seg], cum[seg + 1],
-                   (j == 0) if lo == 0 else False, (j == len(ab) - 1) if at_end else False)
+    pts = _f64(pts).reshape(-1, 2)
+    s, off, seg = np.empty(len(pts)), np.empty(len(pts)), np.empty(len(pts), dtype=np.int64)
+    _project_into(_f64(poly), _f64(cum), pts, lo, len(poly) - 1 if hi is None else hi, s, off, seg)
     return s, off, seg
 
 
 def project(poly: np.ndarray, cum: np.ndarray, p: np.ndarray, lo: int = 0, hi: int | None = None
             ) -> tuple[float, float, int]:
-    """:func:`project_many` for one point ``p (2,)``: ``(s [m], signed offset [m, +left], segment)``.
-
-    The nearest segment's values go to :func:`_foot` as numpy scalars rather
-    than one-element arrays (the same arithmetic, without a dozen array
-    gathers and temporaries: this runs every closed-loop step).
-    """
-    lo, at_end, ap, ab, t, j = _nearest_segment(poly, np.asarray(p, dtype=np.float64).reshape(1, 2), lo, hi)
-    j = int(j[0])
-    (apx, apy), (abx, aby) = ap[0, j], ab[j]
-    s, off = _foot(t[0, j], apx, apy, abx, aby, cum[lo + j], cum[lo + j + 1], lo == 0 and j == 0,
-                   at_end and j == len(ab) - 1)
-    return float(s), float(off), lo + j
+    """:func:`project_many` for one point ``p (2,)``: ``(s [m], signed offset [m, +left], segment)``."""
+    p = np.asarray(p, dtype=np.float64).reshape(2)
+    return _project_point(_f64(poly), _f64(cum), float(p[0]), float(p[1]), lo, len(poly) - 1 if hi is None else hi)
 
 
-def _nearest_segment(poly: np.ndarray, pts: np.ndarray, lo: int, hi: int | None
-                     ) -> tuple[int, bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The search of :func:`project_many`: each point's nearest segment of ``poly`` among ``lo..hi``.
-
-    Returns ``(lo, at_end, ap (P, S, 2), ab (S, 2), t (P, S), j (P,))``: the
-    window's first segment (clamped), whether it reaches the polyline's last
-    segment, the points relative to each segment's start, the segments'
-    vectors, the points' unclamped foot parameters, and the nearest window
-    segment (``lo + j`` is the polyline's segment).
-    """
-    hi = len(poly) - 1 if hi is None else min(hi, len(poly) - 1)
-    lo = max(min(lo, hi - 1), 0)  # a window past the end (extrapolated arc length) keeps the last segment
-    a = poly[lo:hi]
-    ab = poly[lo + 1:hi + 1] - a  # (S, 2)
-    ap = pts[:, None, :] - a[None]  # (P, S, 2)
-    t = (ap * ab).sum(-1) / np.maximum(_sq_norm(ab), 1e-12)
-    # np.minimum/np.maximum rather than np.clip (same values, a fraction of the per-call overhead,
-    # which dominates for the closed loop's one point)
-    rel = ap - np.minimum(np.maximum(t, 0.0), 1.0)[..., None] * ab
-    return lo, hi == len(poly) - 1, ap, ab, t, _sq_norm(rel).argmin(1)
+@njit(cache=True)
+def _project_into(poly: np.ndarray, cum: np.ndarray, pts: np.ndarray, lo: int, hi: int,
+                  s_out: np.ndarray, off_out: np.ndarray, seg_out: np.ndarray) -> None:
+    """:func:`project_many` written into ``s_out, off_out, seg_out (P,)`` (``hi``: an int, not None)."""
+    for p in range(len(pts)):
+        s_out[p], off_out[p], seg_out[p] = _project_point(poly, cum, pts[p, 0], pts[p, 1], lo, hi)
 
 
-def _foot(t: Any, apx: Any, apy: Any, abx: Any, aby: Any, c0: Any, c1: Any, first: Any, last: Any) -> tuple[Any, Any]:
-    """The foot on a point's nearest segment: ``(s [m], signed offset [m, +left])``.
-
-    ``t``: the unclamped foot parameter; ``(apx, apy)``: the point relative to
-    the segment's start, ``(abx, aby)``: the segment's vector, ``c0, c1``: the
-    arc lengths at its ends; ``first, last``: the segment is the polyline's
-    first / last. All ``(P,)`` arrays (bool for ``first, last``) or all
-    scalars; the same floats either way. ``t`` is clamped to the segment,
-    except that the first and last segments are extended - only for points
-    whose nearest segment they already are: an extension line of a curving
-    road may pass close to a point far along it.
-    """
-    t = np.minimum(np.maximum(t, np.where(first, -np.inf, 0.0)), np.where(last, np.inf, 1.0))
+@njit(cache=True)
+def _project_point(poly: np.ndarray, cum: np.ndarray, px: float, py: float, lo: int, hi: int
+                   ) -> tuple[float, float, int]:
+    """:func:`project` of the point ``(px, py) [m]``: ``(s [m], signed offset [m, +left], segment)``."""
+    hi = min(hi, len(poly) - 1)
+    lo = max(min(lo, hi - 1), 0)
+    best, j = np.inf, lo
+    for i in range(lo, hi):  # the nearest segment, each clamped to its ends
+        abx, aby = poly[i + 1, 0] - poly[i, 0], poly[i + 1, 1] - poly[i, 1]
+        apx, apy = px - poly[i, 0], py - poly[i, 1]
+        t = (apx * abx + apy * aby) / max(abx * abx + aby * aby, 1e-12)
+        tc = min(max(t, 0.0), 1.0)
+        rx, ry = apx - tc * abx, apy - tc * aby
+        d2 = rx * rx + ry * ry
+        if d2 < best:
+            best, j = d2, i
+    abx, aby = poly[j + 1, 0] - poly[j, 0], poly[j + 1, 1] - poly[j, 1]
+    apx, apy = px - poly[j, 0], py - poly[j, 1]
+    t = (apx * abx + apy * aby) / max(abx * abx + aby * aby, 1e-12)
+    t = max(t, -np.inf if j == 0 else 0.0)  # the polyline's own first and last segments extend
+    t = min(t, np.inf if j == len(poly) - 2 else 1.0)
     rx, ry = apx - t * abx, apy - t * aby
-    return c0 + t * (c1 - c0), np.copysign(np.sqrt(rx * rx + ry * ry), abx * apy - aby * apx)
+    return (cum[j] + t * (cum[j + 1] - cum[j]),
+            math.copysign(math.sqrt(rx * rx + ry * ry), abx * apy - aby * apx), j)
+
+
+@njit(cache=True)
+def _outside_into(center: np.ndarray, center_s: np.ndarray, grid: np.ndarray, widths: np.ndarray,
+                  pts: np.ndarray, lo: int, hi: int, out: np.ndarray) -> None:
+    """:meth:`RouteGeometry.outside` written into ``out (P,)``: each point's offset from the centerline
+    against the road's half-widths at its foot."""
+    for p in range(len(pts)):
+        s, lat, _ = _project_point(center, center_s, pts[p, 0], pts[p, 1], lo, hi)
+        out[p] = max(lat - np.interp(s, grid, widths[:, 0]), -lat - np.interp(s, grid, widths[:, 1]))
 
 
 @dataclass
@@ -360,6 +319,9 @@ class RouteGeometry:
     seg_heading: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
+        # C-contiguous float64 throughout: the compiled kernels take them as they are
+        for name in ("center", "left", "right", "grid", "widths", "beside"):
+            setattr(self, name, _f64(getattr(self, name)))
         self.center_s = arclength(self.center)
         self.left_s = arclength(self.left)
         self.right_s = arclength(self.right)
@@ -427,9 +389,10 @@ class RouteGeometry:
         the other carriageway's boundary.
         """
         lo, hi = self.window(s - window, s + window)
-        sp, lat, _ = project_many(self.center, self.center_s, np.asarray(pts, dtype=np.float64).reshape(-1, 2), lo, hi)
-        wl, wr = self.half_widths(sp)
-        return np.maximum(lat - wl, -lat - wr)
+        pts = _f64(pts).reshape(-1, 2)
+        out = np.empty(len(pts))
+        _outside_into(self.center, self.center_s, self.grid, self.widths, pts, lo, hi, out)
+        return out
 
     def distance_outside(self, pts: np.ndarray) -> np.ndarray:
         """Like :meth:`outside` for points anywhere along the route (nearest boundary segments, no window): ``(P,) [m]``."""

@@ -7,7 +7,8 @@ point nearest the ego (smoothed, below), +y left.
 Everything that does not change during an episode (route polylines and their
 arc lengths, the frozen vehicles' object points) is computed once; a step only
 interpolates ~120 points, rotates them and picks the nearest objects, in
-numpy, then hands the arrays to torch without copying.
+one compiled pass (numba, :func:`_scene_into`), then hands the arrays to
+torch without copying.
 
 Object points. A frozen vehicle becomes ``points_per_vehicle`` points on its
 long axis, at ``centre + linspace(-1, 1, n) * (L/2 - 1 m)`` - the same layout
@@ -42,11 +43,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from numba import njit
 
 from planner.config import SceneConfig, VehicleConfig
 from planner.scene import Scene
 from sim.errors import SimError
-from sim.network import PolylineSet, RouteGeometry, StopLine, project_many, sample
+from sim.network import RouteGeometry, StopLine, _f64, _point_at, project_many
 
 ROW_SPACING = 1.5  # [m] red-light row point spacing; matches planner.synthetic
 ROW_INSET = 0.5  # [m] first/last row point inside the boundaries; matches planner.synthetic
@@ -57,6 +59,8 @@ BLOCKED_CLEARANCE = 0.3  # [m] a gap passes the ego with this much room on each 
 BLOCKED_LEVEL = 4.0  # [m] vehicle points within this route arc length of each other stand level
 STOP_DECEL = 2.5  # [m/s^2] a red light is shown once a stop at this rate needs ...
 STOP_LOOKAHEAD = 46.0  # [m] ... less than this much more road (planner.synthetic's rows: 6 + U(0, 40) m beyond it)
+
+_ALL_VALID = np.ones((0, 0), dtype=bool)  # Observer.build's valid=None, for the kernel
 
 
 def vehicle_points(center: np.ndarray, yaw: np.ndarray, length: np.ndarray, n: int = 3) -> np.ndarray:
@@ -97,7 +101,9 @@ class Observation:
     the centerline; ``lateral`` [m]: signed offset from the target centerline
     (+left); ``frame_yaw`` [rad]: world heading of the ego frame's +x axis;
     ``origin (2,)`` [m]: world position of the frame origin; ``seg``: centerline
-    segment of the projection; ``stop``: the stop line shown as objects, if any.
+    segment of the projection; ``stop``: the stop line shown as objects, if any;
+    ``h0`` [rad], ``vd`` [m/s]: the scene's heading error and desired speed as
+    Python floats (the loop records them every step; indexing the tensor costs more).
     """
 
     scene: Scene
@@ -107,6 +113,8 @@ class Observation:
     origin: np.ndarray
     seg: int
     stop: StopLine | None
+    h0: float = math.nan
+    vd: float = math.nan
 
 
 class Observer:
@@ -142,10 +150,6 @@ class Observer:
         # frozen vehicles never move: which of them block the road is fixed for the episode
         block = blocking_s(route, pts[None], None, half[None], vehicle.width)[0] if cfg.blocked_decel > 0 else []
         self._block_s = sorted(float(b) for b in block if math.isfinite(b))  # for bisect, one pose per step
-        # the centerline twice more for the smoothing taps (one sample call for all rows)
-        taps = 2 if cfg.center_smoothing > 0 else 0
-        self._lines = PolylineSet((route.center, route.left, route.right) + (route.center,) * taps,
-                                  (route.center_s, route.left_s, route.right_s) + (route.center_s,) * taps)
         # one step's object points (1, M, 2): without a red light, and with each of the route's stop rows
         self._step_points = {None: self.points[None]}
         self._step_points.update({id(sl): np.concatenate((self.points, stop_row(sl)))[None]
@@ -175,11 +179,12 @@ class Observer:
                 pose[2] = min(vd, _stop_speed(self._block_s[i] - s - self._vehicle.front_offset, self.cfg.blocked_decel))
         arrays, fy, ok = self.build(p[None], pose[0:1], pose[1:2], pose[2:3], pose[3:4], np.array([seg]), pts,
                                     None, np.array([stop is not None]), capped=True)
+        h0, vd_seen = arrays[0][0, 1:].tolist()
         if not ok[0]:
             raise SimError(f"non-finite observation at ego pose ({x}, {y}, {yaw}), speed {v}")
         # validated in numpy by build (cheaper than Scene's torch checks, which cost ~70 us per step)
         scene = Scene.unchecked(*(torch.from_numpy(a) for a in arrays))
-        return Observation(scene, s, lat, float(fy[0]), p, seg, stop)
+        return Observation(scene, s, lat, float(fy[0]), p, seg, stop, h0, vd_seen)
 
     def build(self, xy: np.ndarray, yaw: np.ndarray, v: np.ndarray, vd: np.ndarray, s: np.ndarray,
               seg: np.ndarray, points: np.ndarray, valid: np.ndarray | None, stopped: np.ndarray,
@@ -201,64 +206,90 @@ class Observer:
         float32 Scene tensors as numpy arrays in :class:`planner.scene.Scene` field order, the
         world heading of each ego frame's +x axis, and which entries are all finite.
 
-        Written for few, cheap numpy calls whatever ``B`` (the closed loop calls it with ``B = 1``
-        every step, where numpy's per-call overhead, not the arithmetic, is the cost): the three
-        polylines are sampled in one :class:`sim.network.PolylineSet` query and points are
-        transformed as separate x and y arrays (:func:`to_frame`).
+        One compiled pass over the poses (:func:`_scene_into`), whatever ``B``: the closed loop
+        calls it with ``B = 1`` every step, the scene generator with thousands.
         """
         r = self.route
-        b, n = len(xy), len(self._offsets)
-        h = self.cfg.center_smoothing
-        if h > 0:  # the frame along the smoothed centerline: its chord over s -+ h
-            ends = sample(r.center, r.center_s, np.concatenate((s - h, s + h)))
-            d = ends[b:] - ends[:b]
-            fy = np.arctan2(d[:, 1], d[:, 0])
-        else:
-            fy = r.headings(seg)
-        c, sn = np.cos(fy)[:, None], np.sin(fy)[:, None]  # (B, 1)
-        ox, oy = xy[:, 0:1], xy[:, 1:2]  # (B, 1)
-
-        s0 = s - self.cfg.back
-        sl, sr = r.boundary_s_many(s0)
-        rows = (s0, sl, sr, s0 - h, s0 + h) if h > 0 else (s0, sl, sr)
-        world = self._lines.sample((np.array(rows)[:, :, None] + self._offsets).reshape(len(rows), b * n))
-        if h > 0:  # three-tap mean along the centerline; the boundaries stay exact
-            world = np.concatenate((((world[:, 0] + world[:, 3] + world[:, 4]) / 3.0)[:, None], world[:, 1:3]), 1)
-        lx, ly = to_frame(world[0].reshape(3, b, n), world[1].reshape(3, b, n), ox, oy, c, sn)
-        polys32 = np.empty((3, b, n, 2), dtype=np.float32)  # the float32 cast, written into place
-        polys32[..., 0] = lx
-        polys32[..., 1] = ly
-
-        k = self.cfg.k_objects
+        b, m, k = len(xy), points.shape[1], self.cfg.k_objects
+        state = np.empty((b, 3), dtype=np.float32)
+        polys = np.empty((3, b, len(self._offsets), 2), dtype=np.float32)
         objects = np.zeros((b, k, 2), dtype=np.float32)
         mask = np.zeros((b, k), dtype=bool)
-        if points.shape[1]:
-            lx, ly = to_frame(points[..., 0], points[..., 1], ox, oy, c, sn)  # (B, M)
-            d2 = lx * lx + ly * ly
-            if valid is not None:
-                d2 = np.where(valid, d2, np.inf)
-            rows = np.arange(b)[:, None]
-            if d2.shape[1] > k:
-                idx = d2.argpartition(k, axis=1)[:, :k]
-                idx = idx[rows, d2[rows, idx].argsort(axis=1)]
-            else:
-                idx = d2.argsort(axis=1)
-            m = idx.shape[1]  # min(k, M)
-            keep = np.isfinite(d2[rows, idx])
-            objects[:, :m, 0] = lx[rows, idx] * keep
-            objects[:, :m, 1] = ly[rows, idx] * keep
-            mask[:, :m] = keep
-
-        state = np.empty((b, 3), dtype=np.float32)  # filled column by column (cheaper than stacking)
-        state[:, 0] = v
-        state[:, 1] = (yaw - fy + math.pi) % (2 * math.pi) - math.pi  # h0
-        state[:, 2] = np.where(stopped, 0.0, vd)
+        fy = np.empty(b)
+        finite = np.empty(b, dtype=bool)
+        _scene_into(r.center, r.center_s, r.left, r.left_s, r.right, r.right_s, r.seg_heading, r.grid,
+                    r.beside, self._offsets, float(self.cfg.back), float(self.cfg.center_smoothing),
+                    _f64(xy), _f64(yaw), _f64(v), _f64(vd), _f64(s), np.ascontiguousarray(seg, dtype=np.int64),
+                    _f64(points).reshape(b, m, 2),
+                    _ALL_VALID if valid is None else np.ascontiguousarray(valid, dtype=bool),
+                    np.ascontiguousarray(stopped, dtype=bool), state, polys, objects, mask, fy, finite)
         if self.cfg.blocked_decel > 0 and not capped:
             block_s = blocking_s(r, points, valid, VEHICLE_HALF_WIDTH, self._vehicle.width)
             cap = blocked_speed(block_s, s, self.cfg.blocked_decel, self._vehicle.front_offset)
             state[:, 2] = np.minimum(state[:, 2], cap)
-        finite = (np.isfinite(state).all(1) & np.isfinite(polys32).all((0, 2, 3)) & np.isfinite(objects).all((1, 2)))
-        return (state, polys32[0], polys32[1], polys32[2], objects, mask), fy, finite
+            finite &= np.isfinite(state).all(1)
+        return (state, polys[0], polys[1], polys[2], objects, mask), fy, finite
+
+
+@njit(cache=True)
+def _scene_into(center, center_s, left, left_s, right, right_s, seg_heading, grid, beside, offsets, back, h,
+                xy, yaw, v, vd, s, seg, points, valid, stopped, state, polys, objects, mask, fy, finite):
+    """:meth:`Observer.build`'s arrays, written into ``state (B, 3), polys (3, B, n, 2), objects (B, k, 2),
+    mask (B, k), fy (B,), finite (B,)`` (float32 but ``fy``; ``objects``/``mask`` zeroed by the caller).
+    ``valid (B, M)`` bool, or ``(0, 0)``: every point valid.
+
+    One compiled pass per pose: the closed loop calls this with ``B = 1`` every step, where a numpy
+    version spent its time on per-call overhead (~40 calls, ~0.6 ms), not arithmetic.
+    """
+    n, k = len(offsets), objects.shape[1]
+    all_valid = valid.shape[0] == 0  # _ALL_VALID
+    for b in range(len(xy)):
+        if h > 0:  # the frame along the smoothed centerline: its chord over s -+ h
+            x0, y0 = _point_at(center, center_s, s[b] - h)
+            x1, y1 = _point_at(center, center_s, s[b] + h)
+            fy[b] = math.atan2(y1 - y0, x1 - x0)
+        else:
+            fy[b] = seg_heading[seg[b]]
+        c, sn = math.cos(fy[b]), math.sin(fy[b])
+        ox, oy = xy[b, 0], xy[b, 1]
+        ok = True
+
+        s0 = s[b] - back
+        extra = s0 - min(max(s0, grid[0]), grid[-1])  # the boundaries' arc lengths extrapolate with slope 1
+        starts = (s0, np.interp(s0, grid, beside[:, 0]) + extra, np.interp(s0, grid, beside[:, 1]) + extra)
+        for line in range(3):
+            poly, cum = (center, center_s) if line == 0 else (left, left_s) if line == 1 else (right, right_s)
+            for j in range(n):
+                wx, wy = _point_at(poly, cum, starts[line] + offsets[j])
+                if line == 0 and h > 0:  # three-tap mean along the centerline; the boundaries stay exact
+                    ax, ay = _point_at(center, center_s, s0 - h + offsets[j])
+                    bx, by = _point_at(center, center_s, s0 + h + offsets[j])
+                    wx, wy = (wx + ax + bx) / 3.0, (wy + ay + by) / 3.0
+                dx, dy = wx - ox, wy - oy
+                polys[line, b, j, 0] = dx * c + dy * sn
+                polys[line, b, j, 1] = dy * c - dx * sn
+                ok = ok and np.isfinite(polys[line, b, j, 0]) and np.isfinite(polys[line, b, j, 1])
+
+        m = points.shape[1]
+        if m:
+            lx, ly, d2 = np.empty(m), np.empty(m), np.empty(m)
+            for i in range(m):
+                dx, dy = points[b, i, 0] - ox, points[b, i, 1] - oy
+                lx[i], ly[i] = dx * c + dy * sn, dy * c - dx * sn
+                d2[i] = lx[i] * lx[i] + ly[i] * ly[i] if all_valid or valid[b, i] else np.inf
+                ok = ok and not np.isnan(d2[i])
+            order = np.argsort(d2, kind="mergesort")  # nearest first; equally near ones in point order
+            for slot in range(min(k, m)):
+                i = order[slot]
+                if np.isfinite(d2[i]):
+                    objects[b, slot, 0], objects[b, slot, 1] = lx[i], ly[i]
+                    mask[b, slot] = True
+                    ok = ok and np.isfinite(objects[b, slot, 0]) and np.isfinite(objects[b, slot, 1])
+
+        state[b, 0] = v[b]
+        state[b, 1] = (yaw[b] - fy[b] + math.pi) % (2 * math.pi) - math.pi  # h0
+        state[b, 2] = 0.0 if stopped[b] else vd[b]
+        finite[b] = ok and np.isfinite(state[b, 0]) and np.isfinite(state[b, 1]) and np.isfinite(state[b, 2])
 
 
 def blocking_s(route: RouteGeometry, points: np.ndarray, valid: np.ndarray | None,
@@ -308,17 +339,3 @@ def blocked_speed(block_s: np.ndarray, s: np.ndarray, decel: float, front: float
 def _stop_speed(distance, decel: float):
     """Speed [m/s] from which braking at ``decel [m/s^2]`` stops ``BLOCKED_BUFFER`` short of ``distance [m]``."""
     return np.sqrt(2.0 * decel * np.maximum(distance - BLOCKED_BUFFER, 0.0))
-
-
-def to_frame(x: np.ndarray, y: np.ndarray, ox: np.ndarray, oy: np.ndarray, c: np.ndarray, sn: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray]:
-    """World coordinates ``x, y [m]`` in the frame at ``(ox, oy) [m]`` whose +x has heading cosine ``c``, sine ``sn``.
-
-    ``local = R(-heading) (p - origin) = (dx c + dy sn, dy c - dx sn)``, all
-    arguments broadcasting together. Coordinates come as separate arrays
-    (structure of arrays): numpy is several times slower on ``(..., 2)``
-    arrays broadcast against ``(..., 1, 2)`` ones, which is what one
-    closed-loop step would otherwise spend its time on.
-    """
-    dx, dy = x - ox, y - oy
-    return dx * c + dy * sn, dy * c - dx * sn

@@ -29,3 +29,16 @@ def test_sat_gap_closed_forms():
     assert 0 < g <= 2 * math.sqrt(2) - 1 + 1e-9                        # below the true distance, 2 sqrt 2 - 1
     inside = corners([0.5], [0.0], [0.3], 2.0, 2.0)
     assert sat_gap(unit, ax, inside, axes([0.3]))[0] <= 0              # overlap
+
+
+def test_sat_gap_matches_projections_written_out_and_broadcasts():
+    rng = np.random.default_rng(1)
+    b = rng.uniform(-1, 1, (30, 5)) * [8, 8, math.pi, 1, 0.5] + [0, 0, 0, 4.5, 1.8]
+    c, ax = corners(*b.T), axes(b[:, 2])
+    ego_c, ego_ax = c[:1], ax[:1]
+    allax = np.concatenate((np.repeat(ego_ax, 30, 0), ax), 1)  # (30, 4, 2)
+    pa, pb = allax @ np.repeat(ego_c, 30, 0).transpose(0, 2, 1), allax @ c.transpose(0, 2, 1)  # (30, 4 axes, 4 corners)
+    want = np.maximum(pb.min(-1) - pa.max(-1), pa.min(-1) - pb.max(-1)).max(-1)
+    assert np.allclose(sat_gap(ego_c, ego_ax, c, ax), want, atol=1e-12)
+    grid = sat_gap(c[:, None], ax[:, None], c[None], ax[None])  # every pair, (30, 30)
+    assert grid.shape == (30, 30) and np.allclose(grid[0], want, atol=1e-12) and np.allclose(grid, grid.T, atol=1e-12)

@@ -137,3 +137,37 @@ def test_smoothing_turns_a_lane_jog_into_a_gentle_shift():
         cl = smooth.scene.centerline[0].numpy().astype(float)
         slope = np.abs(np.diff(cl[:, 1]) / np.diff(cl[:, 0]))
         assert slope.max() < 1.6 / 8.0
+
+
+def test_objects_are_the_k_nearest_valid_points_nearest_first_in_the_ego_frame():
+    """The compiled observation against plain numpy: every valid point rotated into the ego frame,
+    sorted by distance, the first ``k`` kept with their mask; invalid points never shown; the
+    batched build and the one-pose observe give the same arrays."""
+    rng = np.random.default_rng(3)
+    cfg = SceneConfig()
+    pts = np.stack((rng.uniform(0.0, 150.0, 40), rng.uniform(-5.0, 5.0, 40)), -1)
+    obs = Observer(ROUTE, cfg, pts)
+    pts = obs.points  # those an ego on the road could reach
+    x, y, yaw = 30.0, 0.4, 0.1
+    o = obs.observe(x, y, yaw, 6.0, 12.0)
+    c, s = math.cos(o.frame_yaw), math.sin(o.frame_yaw)
+    local = (pts - o.origin) @ np.array(((c, -s), (s, c)))
+    order = np.argsort(np.hypot(local[:, 0], local[:, 1]), kind="stable")[:cfg.k_objects]
+    assert np.allclose(o.scene.objects[0].numpy(), local[order], atol=1e-4)
+    assert bool(o.scene.object_mask.all())
+    assert math.isclose(o.h0, (yaw - o.frame_yaw + math.pi) % (2 * math.pi) - math.pi, abs_tol=1e-6)
+    assert math.isclose(o.vd, float(o.scene.state[0, 2]))
+
+    # batched, with a validity mask: only the valid points, padded with zeros and mask False
+    valid = np.zeros((2, len(pts)), dtype=bool)
+    valid[0, order[:3]] = True
+    seg = np.array([o.seg, o.seg])
+    arrays, fy, finite = obs.build(np.array([[x, y], [x, y]]), np.full(2, yaw), np.full(2, 6.0), np.full(2, 12.0),
+                                   np.full(2, o.s), seg, np.repeat(pts[None], 2, 0), valid, np.array([False, True]))
+    state, objects, mask = arrays[0], arrays[4], arrays[5]
+    assert finite.all() and np.allclose(fy, o.frame_yaw)
+    assert np.allclose(objects[0, :3], local[order[:3]], atol=1e-4) and mask[0].tolist() == [True] * 3 + [False] * (cfg.k_objects - 3)
+    assert not mask[1].any() and not objects[1].any()
+    assert state[0, 2] == np.float32(12.0) and state[1, 2] == 0.0  # a red-light row sets vd = 0
+    for got, want in zip(arrays[1:4], (o.scene.centerline, o.scene.left, o.scene.right)):
+        assert np.array_equal(got[0], want[0].numpy())

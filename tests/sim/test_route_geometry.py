@@ -175,25 +175,44 @@ def test_projection_never_picks_an_extension_line_over_the_polyline():
     assert s[0] == pytest.approx(-1.0) and seg[0] == 0 and off[0] == pytest.approx(-0.5)
 
 
-def test_the_closed_loops_fast_paths_give_the_general_paths_bits():
-    """The closed loop observes through cheaper paths than the scene generator (one point projected
-    with a scalar last stage, the three polylines sampled in one PolylineSet query, a heading table);
-    a live observation and a generated scene at the same pose must still be the same arrays."""
-    from sim.network import PolylineSet, project, project_many
+def test_the_compiled_projection_and_sampling_match_a_brute_force_reference():
+    """The projection and sampling kernels (numba) against plain numpy written for clarity: every
+    segment's clamped foot, the nearest one's extended at the polyline's ends; ``np.interp`` per
+    coordinate inside the polyline and the end segments' lines beyond it."""
+    from sim.network import project, project_many
+
+    def brute(poly, cum, p, lo, hi):
+        hi = min(hi, len(poly) - 1)
+        lo = max(min(lo, hi - 1), 0)
+        a, ab = poly[lo:hi], poly[lo + 1:hi + 1] - poly[lo:hi]
+        t = ((p - a) * ab).sum(1) / (ab * ab).sum(1)
+        d = np.linalg.norm(p - a - np.clip(t, 0.0, 1.0)[:, None] * ab, axis=1)
+        j = int(np.argmin(d))
+        tj = np.clip(t[j], -np.inf if lo + j == 0 else 0.0, np.inf if lo + j == len(poly) - 2 else 1.0)
+        r = p - a[j] - tj * ab[j]
+        side = np.sign(ab[j, 0] * (p - a[j])[1] - ab[j, 1] * (p - a[j])[0])
+        return cum[lo + j] + tj * (cum[lo + j + 1] - cum[lo + j]), side * np.linalg.norm(r), lo + j
 
     rng = np.random.default_rng(0)
     r = load_network(JUNCTION).route(["W2J", "J2N"], 1)
     n = len(r.center)
     pts = sample(r.center, r.center_s, rng.uniform(-20.0, r.length + 20.0, 300)) + rng.normal(0.0, 5.0, (300, 2))
     pts = np.concatenate((pts, r.center))  # exactly on the vertices too
-    for lo, hi in ((0, None), (2, 6), (n - 3, n + 4), (n + 5, n + 9)):
+    for lo, hi in ((0, n - 1), (2, 6), (n - 3, n + 4), (n + 5, n + 9)):
         s, off, seg = project_many(r.center, r.center_s, pts, lo, hi)
-        one = np.array([project(r.center, r.center_s, p, lo, hi) for p in pts])
-        assert np.array_equal(one[:, 0], s) and np.array_equal(one[:, 1], off) and np.array_equal(one[:, 2], seg)
-    q = rng.uniform(-30.0, r.length + 30.0, (3, 200))
-    out = PolylineSet((r.center, r.left, r.right), (r.center_s, r.left_s, r.right_s)).sample(q)
-    for row, (poly, cum) in enumerate(((r.center, r.center_s), (r.left, r.left_s), (r.right, r.right_s))):
-        assert np.array_equal(out[:, row].T, sample(poly, cum, q[row]))
+        ref = np.array([brute(r.center, r.center_s, p, lo, hi) for p in pts])
+        assert np.allclose(s, ref[:, 0], atol=1e-9) and np.allclose(off, ref[:, 1], atol=1e-9)
+        assert np.array_equal(seg, ref[:, 2])
+        one = np.array([project(r.center, r.center_s, p, lo, hi) for p in pts[:20]])
+        assert np.array_equal(one[:, 0], s[:20]) and np.array_equal(one[:, 2], seg[:20])
+    for poly, cum in ((r.center, r.center_s), (r.left, r.left_s), (r.right, r.right_s)):
+        q = rng.uniform(0.0, cum[-1], 200)
+        ref = np.stack((np.interp(q, cum, poly[:, 0]), np.interp(q, cum, poly[:, 1])), -1)
+        assert np.allclose(sample(poly, cum, q), ref, atol=1e-9)
+        u0 = (poly[1] - poly[0]) / (cum[1] - cum[0])  # beyond the ends: along the end segments
+        u1 = (poly[-1] - poly[-2]) / (cum[-1] - cum[-2])
+        assert np.allclose(sample(poly, cum, np.array([-3.0]))[0], poly[0] - 3.0 * u0, atol=1e-9)
+        assert np.allclose(sample(poly, cum, np.array([cum[-1] + 4.0]))[0], poly[-1] + 4.0 * u1, atol=1e-9)
     for seg in range(n - 1):  # the table equals the direction of each segment computed on its own
         d = r.center[[seg + 1]] - r.center[[seg]]
         assert r.headings(np.array([seg]))[0] == np.arctan2(d[:, 1], d[:, 0])[0]
