@@ -11,7 +11,13 @@ Two modes:
   a few step lengths are tried per scene, keeping the best that lowers the
   cost. Damping shrinks after success and grows after failure. Measured here
   against plain Adam on the controls: Adam (lr 0.05) is still ~19% above the
-  reference after 25 iterations; this reaches 2% in a handful (``rnnplan bench``).
+  reference after 25 iterations (``rnnplan bench`` measures how many this takes).
+  ``pnewton`` works on the controls themselves, held in [-1, 1] by projection:
+  many optima lie on the control limits (full braking, full lock), which in
+  ``z`` lie at infinity, where ``tanh``'s vanishing slope makes every method
+  crawl. It holds the controls at a bound whose gradient points outward and
+  takes the same saddle-free Newton step in the others (projected Newton,
+  Bertsekas 1982).
 - :func:`finetune` is the paper's mode: "the model solely as an optimiser over
   a single set of states" — Adam on the network's weights, on one scene,
   until the cost stops improving.
@@ -34,6 +40,8 @@ from planner.scene import Scene
 # step lengths the line search tries in order: 1, 0.5, 0.25, 0.1, then 4x shorter each until below 1e-6
 _STEPS = (1.0, 0.5, 0.25, 0.1) + tuple(0.1 / 4 ** k for k in range(1, 10))
 _ZMAX = 0.999
+_AT_BOUND = 1e-6  # a control this close to -1 or 1 is on the bound (pnewton)
+METHODS = ("newton", "pnewton", "lbfgs")
 
 
 @dataclass
@@ -44,11 +52,16 @@ class OptResult:
     iterations: int
 
 
-def _cost_fn(cfg: PlannerConfig):
+def _cost_fn(cfg: PlannerConfig, box: bool):
     def single(z: Tensor, *scene_tensors: Tensor) -> Tensor:
         scene = Scene.unchecked(*[t[None] for t in scene_tensors])
-        return plan_cost(scene, torch.tanh(z).reshape(1, -1, 2), cfg)["total"][0]
+        return plan_cost(scene, _controls(z, box).reshape(1, -1, 2), cfg)["total"][0]
     return single
+
+
+def _controls(z: Tensor, box: bool) -> Tensor:
+    """The controls of the free variables: ``z`` itself (``pnewton``, kept in [-1, 1]) or ``tanh(z)``."""
+    return z if box else torch.tanh(z)
 
 
 class ControlOptimizer:
@@ -64,14 +77,17 @@ class ControlOptimizer:
 
     def __init__(self, cfg: PlannerConfig, iterations: int = 25, tol: float = 1e-7, method: str = "newton",
                  memory: int = 10):
-        if method not in ("newton", "lbfgs"):
-            raise ValueError(f"unknown optimiser method {method!r}: expected newton or lbfgs")
+        if method not in METHODS:
+            raise ValueError(f"unknown optimiser method {method!r}: expected one of {', '.join(METHODS)}")
         self.cfg = cfg
         self.iterations = iterations
         self.tol = tol
         self.method = method
         self.memory = memory
-        single = _cost_fn(cfg)
+        self.box = method == "pnewton"
+        # Newton's eigenvalue floor relative to the largest |eigenvalue|: (start, smallest)
+        self.damping = (1e-3, 1e-6)
+        single = _cost_fn(cfg, self.box)
         self._hess = vmap(hessian(single))
         self._cost = vmap(single)
 
@@ -81,28 +97,34 @@ class ControlOptimizer:
     def _value_grad(self, z: Tensor, scene: Scene) -> tuple[Tensor, Tensor]:
         with torch.enable_grad():
             zz = z.detach().requires_grad_(True)
-            f = plan_cost(scene, torch.tanh(zz).reshape(z.shape[0], -1, 2), self.cfg)["total"]
+            f = plan_cost(scene, _controls(zz, self.box).reshape(z.shape[0], -1, 2), self.cfg)["total"]
             (g,) = torch.autograd.grad(f.sum(), zz)
         return f.detach(), g
 
     def _f(self, z: Tensor, scene: Scene) -> Tensor:
         with torch.no_grad():
-            return plan_cost(scene, torch.tanh(z).reshape(z.shape[0], -1, 2), self.cfg)["total"]
+            return plan_cost(scene, _controls(z, self.box).reshape(z.shape[0], -1, 2), self.cfg)["total"]
 
     def optimize(self, scene: Scene, init: Tensor | None = None, iterations: int | None = None,
-                 target: Tensor | None = None) -> OptResult:
+                 target: Tensor | None = None, groups: int = 1) -> OptResult:
         """Run up to ``iterations`` steps; stop early when every scene has converged
-        (relative improvement below ``tol``) or, with ``target (B,)``, reached it."""
+        (relative improvement below ``tol``) or, with ``target (B,)``, reached it.
+
+        ``groups`` G > 1: the batch is G copies of ``B / G`` scenes (:func:`multistart`),
+        and a scene counts as having reached ``target`` once any of its copies has."""
         iters = self.iterations if iterations is None else iterations
         b, t = scene.batch, self.cfg.dynamics.horizon
         if init is None:
             z = torch.zeros(b, t * 2)
+        elif self.box:
+            z = init.reshape(b, t * 2).clamp(-1.0, 1.0)
         else:
             z = torch.atanh(init.reshape(b, t * 2).clamp(-_ZMAX, _ZMAX))
-        step = self._newton_step if self.method == "newton" else self._lbfgs_step
+        step = {"newton": self._newton_step, "pnewton": self._projected_newton_step,
+                "lbfgs": self._lbfgs_step}[self.method]
         f, g = self._value_grad(z, scene)
         history = [f.clone()]
-        st = {"damp": torch.full((b,), 1e-3), "S": [], "Y": []}
+        st = {"damp": torch.full((b,), self.damping[0]), "S": [], "Y": []}
         fails = torch.zeros(b, dtype=torch.long)  # consecutive iterations without progress
         done = 0
         for it in range(iters):
@@ -130,10 +152,13 @@ class ControlOptimizer:
             z, f, g = z_new, f_new, g_new
             history.append(f.clone())
             done = it + 1
-            conv = (stalled | (improved & (rel < self.tol))) if target is None else (f <= target) | stalled
+            if target is None:
+                conv = stalled | (improved & (rel < self.tol))
+            else:
+                conv = (f <= target).reshape(groups, -1).any(0).repeat(groups) | stalled
             if bool(conv.all()):
                 break
-        return OptResult(torch.tanh(z).reshape(b, t, 2), f, torch.stack(history), done)
+        return OptResult(_controls(z, self.box).reshape(b, t, 2), f, torch.stack(history), done)
 
     def _line_search(self, z: Tensor, f: Tensor, direction: Tensor, scene: Scene) -> tuple[Tensor, Tensor]:
         """Backtracking: each scene takes the first of :data:`_STEPS` that lowers its cost.
@@ -148,6 +173,8 @@ class ControlOptimizer:
         found = torch.zeros_like(f, dtype=torch.bool)
         for a in _STEPS:
             cand = z + a * direction
+            if self.box:  # the projected path: a step that leaves the box ends on its face
+                cand = cand.clamp(-1.0, 1.0)
             fc = self._f(cand, scene)
             take = (fc < best_f) & ~found
             best_f = torch.where(take, fc, best_f)
@@ -166,7 +193,26 @@ class ControlOptimizer:
         ev_mod = torch.maximum(ev.abs(), (st["damp"] * scale)[:, None])
         direction = -(vec @ ((vec.transpose(1, 2) @ g[..., None])[..., 0] / ev_mod)[..., None])[..., 0]
         z_new, f_new = self._line_search(z, f, direction, scene)
-        st["damp"] = torch.where(f_new < f, (st["damp"] / 3).clamp_min(1e-6), (st["damp"] * 10).clamp_max(1e3))
+        st["damp"] = torch.where(f_new < f, (st["damp"] / 3).clamp_min(self.damping[1]), (st["damp"] * 10).clamp_max(1e3))
+        return z_new, f_new
+
+    def _projected_newton_step(self, z, f, g, scene, st):
+        """Projected Newton on the box [-1, 1] (Bertsekas 1982): controls at a bound whose
+        gradient pushes outward are held there; the saddle-free Newton step of
+        :meth:`_newton_step` is taken in the others, then projected back onto the box."""
+        active = ((z <= -1.0 + _AT_BOUND) & (g > 0)) | ((z >= 1.0 - _AT_BOUND) & (g < 0))  # (B, 2T)
+        free = (~active).to(z.dtype)
+        tensors = tuple(scene.tensors().values())
+        h = self._hess(z, *tensors)
+        h = 0.5 * (h + h.transpose(1, 2))
+        h = h * free[:, :, None] * free[:, None, :] + torch.diag_embed(1.0 - free)  # held: identity rows
+        ev, vec = torch.linalg.eigh(h)
+        scale = ev.abs().amax(-1).clamp_min(1e-8)
+        ev_mod = torch.maximum(ev.abs(), (st["damp"] * scale)[:, None])
+        gf = g * free
+        direction = -(vec @ ((vec.transpose(1, 2) @ gf[..., None])[..., 0] / ev_mod)[..., None])[..., 0] * free
+        z_new, f_new = self._line_search(z, f, direction, scene)
+        st["damp"] = torch.where(f_new < f, (st["damp"] / 3).clamp_min(self.damping[1]), (st["damp"] * 10).clamp_max(1e3))
         return z_new, f_new
 
     def _lbfgs_step(self, z, f, g, scene, st):
@@ -193,6 +239,32 @@ class ControlOptimizer:
         bad = (direction * g).sum(-1) >= 0
         direction = torch.where(bad[:, None], -g / g.norm(dim=-1, keepdim=True).clamp_min(1e-8), direction)
         return self._line_search(z, f, direction, scene)
+
+
+def multistart(opt: ControlOptimizer, scene: Scene, inits: list[Tensor | None], iterations: int | None = None,
+               target: Tensor | None = None) -> OptResult:
+    """``opt`` run from several starts at once, each scene keeping its best.
+
+    ``inits``: ``S`` warm starts ``(B, T, 2)`` or None (zeros). The ``S x B``
+    problems run as one batch, so an iteration advances every start; the
+    result's ``cost`` and ``history (iters + 1, B)`` are the best over the
+    starts after each iteration, its ``controls`` the best start's. With
+    ``target (B,)`` a scene's starts stop once any of them reached it.
+    Why: the cost has separate local minima (pass an object left or right,
+    brake or swerve), and a warm start from the network settles in the
+    network's basin; a second start from zeros costs one more batch row, not
+    more iterations.
+    """
+    b, t = scene.batch, opt.cfg.dynamics.horizon
+    s = len(inits)
+    init = torch.cat([torch.zeros(b, t, 2) if u is None else u.reshape(b, t, 2) for u in inits])
+    tgt = None if target is None else target.repeat(s)
+    res = opt.optimize(Scene.cat([scene] * s) if s > 1 else scene, init, iterations, tgt, groups=s)
+    cost = res.cost.reshape(s, b)
+    best = cost.argmin(0)  # (B,)
+    controls = res.controls.reshape(s, b, t, 2)[best, torch.arange(b)]
+    history = res.history.reshape(-1, s, b).amin(1)
+    return OptResult(controls, cost.amin(0), history, res.iterations)
 
 
 def reference_cost(scene: Scene, net: PlannerNet | None, cfg: PlannerConfig, iterations: int = 400) -> Tensor:

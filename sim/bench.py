@@ -16,7 +16,7 @@ import torch
 from planner.checkpoint import load_planner
 from planner.config import PRESETS, SyntheticConfig, replace_path
 from planner.model import PlannerNet, plan_cost
-from planner.optimize import ControlOptimizer, finetune, reference_cost
+from planner.optimize import METHODS, ControlOptimizer, finetune, reference_cost
 from planner.synthetic import generate
 from planner.train import loss_fn, scene_batch
 
@@ -93,9 +93,9 @@ def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
     The reference is :func:`planner.optimize.reference_cost` (better of a cold and
     a warm-started 400-iteration L-BFGS). Both methods are measured; a scene
     that never gets within 2% in ``cap`` iterations counts as ``cap + 1``.
-    ``opt_iters_to_2pct`` / ``opt_ms_to_2pct`` are the medians of the faster
-    method (by median time); ``paper_opt_iters_to_converge`` is the paper's
-    weight fine-tuning.
+    ``opt_iters_to_2pct`` / ``opt_ms_to_2pct`` are the medians of the method
+    with the fewest median iterations (then the least time);
+    ``paper_opt_iters_to_converge`` is the paper's weight fine-tuning.
     """
     cfg = net.cfg
     count = 4 if quick else 30
@@ -106,7 +106,7 @@ def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
     torch.set_num_threads(1)
     res: dict = {"opt_scenes": count, "opt_cap": cap}
     best = None
-    for method in ("newton", "lbfgs"):
+    for method in METHODS:
         opt = ControlOptimizer(cfg, iterations=cap, method=method)
         iters, ms = [], []
         for i in range(count):
@@ -122,8 +122,9 @@ def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
         res[f"{method}_reached_2pct_in_25_rate"] = float(np.mean(it <= 25))
         res[f"{method}_reached_2pct_rate"] = float(np.mean(it <= cap))
         res[f"{method}_ms_median"] = float(np.median(ms))
-        if best is None or np.median(ms) < best[2]:
-            best = (method, float(np.median(it)), float(np.median(ms)))
+        cand = (method, float(np.median(it)), float(np.median(ms)))
+        if best is None or cand[1:] < best[1:]:
+            best = cand
     res["opt_method"] = best[0]
     res["opt_iters_to_2pct"] = best[1]
     res["opt_ms_to_2pct"] = best[2]

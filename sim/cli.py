@@ -15,6 +15,7 @@ import typing
 from pathlib import Path
 
 from planner.config import ConfigError, TrainRunConfig, preset, replace_path, PRESETS
+from planner.optimize import METHODS
 
 RUNS = Path("runs")
 
@@ -239,7 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     z = sub.add_parser("optimize", help="per-scene optimisation (controls, or the paper's weight fine-tuning)")
     z.add_argument("--mode", choices=("controls", "finetune"), default="controls")
-    z.add_argument("--method", choices=("newton", "lbfgs"), default="newton", help="control optimiser")
+    z.add_argument("--method", choices=METHODS, default="newton", help="control optimiser (pnewton: projected Newton on the controls)")
     z.add_argument("--iterations", type=positive_int, default=25)
     z.add_argument("--checkpoint", default=None)
     z.add_argument("--scene", default=None, help="scene file (default: one synthetic scene from --seed)")

@@ -32,7 +32,7 @@ from typing import Any
 import torch
 
 from planner.config import PlannerConfig, preset
-from planner.scene import Scene
+from planner.optimize import ControlOptimizer, multistart
 from sim.errors import SimError
 
 PLANNERS = ("rnn", "rnn+opt", "optimizer", "lattice", "sumo")
@@ -83,8 +83,6 @@ class RefinedPlanner:
 
     def __init__(self, net: Any, cfg: PlannerConfig, iterations: int, starts: tuple[str, ...],
                  loop_dt: float = 0.1):
-        from planner.optimize import ControlOptimizer
-
         self.net = net
         self.cfg = cfg
         self.opt = ControlOptimizer(cfg, iterations=iterations, method="lbfgs", tol=1e-6)
@@ -110,11 +108,7 @@ class RefinedPlanner:
                 inits.append(self._advanced(self._prev))
             elif s == "zeros":
                 inits.append(torch.zeros(1, self.cfg.dynamics.horizon, 2))
-        init = torch.cat(inits)
-        batch = Scene.cat([scene] * len(inits)) if len(inits) > 1 else scene
-        res = self.opt.optimize(batch, init)
-        best = int(torch.argmin(res.cost))
-        self._prev = res.controls[best:best + 1].detach()
+        self._prev = multistart(self.opt, scene, inits).controls.detach()
         return self._prev
 
     def reset(self) -> None:

@@ -5,13 +5,13 @@ import torch
 
 from planner.config import PlannerConfig, SyntheticConfig
 from planner.model import PlannerNet, plan_cost
-from planner.optimize import ControlOptimizer, finetune
+from planner.optimize import ControlOptimizer, finetune, multistart
 from planner.synthetic import generate
 
 CFG = PlannerConfig()
 
 
-@pytest.mark.parametrize("method", ["newton", "lbfgs"])
+@pytest.mark.parametrize("method", ["newton", "pnewton", "lbfgs"])
 def test_control_optimiser_lowers_cost_monotonically(method):
     scenes, _ = generate(6, 5, CFG, SyntheticConfig())
     r = ControlOptimizer(CFG, iterations=15, method=method).optimize(scenes)
@@ -27,6 +27,39 @@ def test_newton_stops_at_target():
     start = opt.optimize(scenes, iterations=0).cost
     r = opt.optimize(scenes, target=start * 0.9)
     assert (r.cost <= start * 0.9).all() and r.iterations < 50
+
+
+def test_projected_newton_reaches_the_control_limit_that_tanh_only_approaches():
+    """Straight lane, on the centerline, 15 m/s with vd = 0 and nothing else: the speed error
+    dominates, so the optimum brakes at the limit from the first step. Projected Newton puts the
+    first acceleration exactly on -1; in tanh's variables it can only approach it, so after
+    the same iterations its cost is higher."""
+    from planner.scene import Scene
+
+    xs = torch.arange(-5.0, 195.0, 10.0)
+    line = torch.stack((xs, torch.zeros_like(xs)), -1)[None]
+    scene = Scene(torch.tensor([[15.0, 0.0, 0.0]]), line, line + torch.tensor([0.0, 1.75]),
+                  line - torch.tensor([0.0, 1.75]), torch.zeros(1, CFG.scene.k_objects, 2),
+                  torch.zeros(1, CFG.scene.k_objects, dtype=torch.bool))
+    box = ControlOptimizer(CFG, iterations=10, method="pnewton").optimize(scene)
+    soft = ControlOptimizer(CFG, iterations=10, method="newton").optimize(scene)
+    assert float(box.controls[0, 0, 0]) == -1.0 and box.controls.abs().max() <= 1.0
+    assert float(box.cost) < float(soft.cost)
+
+
+def test_multistart_keeps_each_scenes_best_start_and_stops_at_target():
+    scenes, _ = generate(3, 7, CFG, SyntheticConfig())
+    warm = torch.full((3, CFG.dynamics.horizon, 2), 0.3)
+    opt = ControlOptimizer(CFG, iterations=6, method="lbfgs")
+    both = multistart(opt, scenes, [warm, None])
+    one = [opt.optimize(scenes, warm), opt.optimize(scenes, None)]
+    want = torch.minimum(one[0].cost, one[1].cost)
+    assert torch.allclose(both.cost, want, rtol=1e-5)
+    assert torch.allclose(plan_cost(scenes, both.controls, CFG)["total"], both.cost, rtol=1e-4)
+    assert torch.allclose(both.history[0], torch.minimum(one[0].history[0], one[1].history[0]), rtol=1e-5)
+    target = both.history[2] * 1.0001  # every scene reaches it after two iterations from one of its starts
+    early = multistart(ControlOptimizer(CFG, iterations=50, method="lbfgs"), scenes, [warm, None], target=target)
+    assert (early.cost <= target).all() and early.iterations <= 2
 
 
 def test_finetune_converges_and_improves():
