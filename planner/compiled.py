@@ -113,10 +113,12 @@ def _load(path: Path) -> Runner | None:
     except Exception:  # an optimisation only: a broken cache entry must not stop a run
         return None
 
+    @torch.inference_mode()
     def run(scene: Scene) -> Tensor:
         # the loader's own run(): the package's Python wrapper adds a pytree round trip per
-        # call (~0.2 ms measured at batch 1); the library assumes dense strides and records
-        # no autograd graph, so no inference-mode context is needed
+        # call (~0.2 ms measured at batch 1); the library assumes dense strides. It records no
+        # autograd graph either way, but its outputs are made faster as inference tensors
+        # (0.50 -> 0.47 ms a plan, A/B in one process), as the TorchScript path's are
         return loader.run([getattr(scene, name).contiguous() for name in SCENE_FIELDS])[0]
 
     return run
