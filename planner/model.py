@@ -138,27 +138,37 @@ class PlannerNet(nn.Module):
         from planner.compiled import load_runner
 
         self.eval()
-        example = tuple(_example_scene(self.cfg).tensors().values())
-        try:
-            with torch.inference_mode(), warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                traced = torch.jit.freeze(torch.jit.trace(_TensorPlanner(self), example, check_trace=False).eval())
-        except Exception:  # tracing is an optimisation only
-            traced = None
         aoti = load_runner(self)
+        traced: list = []  # built on first use: see below
+
+        def script():
+            # Built only when a plan needs it (batch > 1, or no library): building it slows the
+            # library's plans in the same process by ~45 % (0.44 -> 0.64 ms, measured), so a
+            # closed loop that only plans batch 1 never pays for it
+            if not traced:
+                example = tuple(_example_scene(self.cfg).tensors().values())
+                try:
+                    with torch.inference_mode(), warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        traced.append(torch.jit.freeze(
+                            torch.jit.trace(_TensorPlanner(self), example, check_trace=False).eval()))
+                except Exception:  # tracing is an optimisation only
+                    traced.append(None)
+            return traced[0]
 
         def general(scene: Scene) -> Tensor:
             with torch.inference_mode():
-                if traced is None:
+                ts = script()
+                if ts is None:
                     return self(scene)
-                return traced(*scene.tensors().values())
+                return ts(*scene.tensors().values())
 
         def fast(scene: Scene) -> Tensor:
             if aoti is not None and scene.state.shape[0] == 1:
                 return aoti(scene)
             return general(scene)
 
-        fast.runtime = "aoti" if aoti is not None else "torchscript" if traced is not None else "eager"
+        fast.runtime = "aoti" if aoti is not None else "torchscript" if script() is not None else "eager"
         fast.general = general  # the path without the library (bench compares the two)
         object.__setattr__(self, "_compiled", fast)
         return fast

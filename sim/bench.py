@@ -142,8 +142,11 @@ def run_bench(args) -> dict:
     from sim.bench_scenes import bench_scenes
 
     net = load_planner(args.checkpoint)
-    res = bench_planner(net, quick=args.quick)
+    # the loop first: the planner part builds the TorchScript path (for its batch-256 and
+    # comparison figures), which slows the compiled batch-1 plan for the rest of the process,
+    # and an episode's process never builds it (PlannerNet.compiled)
     cosim = bench_cosim(net, quick=args.quick)
+    res = bench_planner(net, quick=args.quick)
     res["cosim"] = {k: cosim[k] for k in ("sumo_step_ms_p50", "observe_ms_p50", "plan_ms_p50")}
     res["cosim_plan_ms_p50"] = cosim.pop("plan_ms_p50")
     res.update(cosim)
