@@ -29,9 +29,12 @@ def cache(tmp_path_factory):
     mp.undo()
 
 
-def test_compiled_plan_is_the_network_at_batch_1_and_torchscript_elsewhere(cache):
+def test_compiled_plan_is_the_network_at_batch_1_and_torchscript_elsewhere(cache, monkeypatch):
     net, res = cache
     assert res["max_abs_diff"] < 1e-4 and compiled.cache_path(net).is_file()
+    traces = []  # the TorchScript path is built only once a plan needs it (it slows the library's plans)
+    trace = torch.jit.trace
+    monkeypatch.setattr(torch.jit, "trace", lambda *a, **k: traces.append(1) or trace(*a, **k))
     fresh = PlannerNet(net.cfg).eval()
     fresh.load_state_dict(net.state_dict())
     fast = fresh.compiled()
@@ -39,7 +42,9 @@ def test_compiled_plan_is_the_network_at_batch_1_and_torchscript_elsewhere(cache
     scenes, _ = generate(6, 21, net.cfg, SyntheticConfig())
     for i in range(scenes.batch):
         assert torch.allclose(fast(scenes[i]), fresh.plan(scenes[i]), atol=1e-5)
+    assert not traces
     assert torch.allclose(fast(scenes), fresh.plan(scenes), atol=1e-5)  # batch 6: the traced path
+    assert len(traces) == 1
 
 
 def test_other_weights_do_not_pick_up_the_library(cache):
