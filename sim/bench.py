@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from planner.checkpoint import load_planner
-from planner.config import PRESETS, SyntheticConfig, replace_path
+from planner.config import PRESETS, SyntheticConfig
 from planner.model import PlannerNet, plan_cost
 from planner.optimize import METHODS, ControlOptimizer, finetune, reference_cost
 from planner.synthetic import generate

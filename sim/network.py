@@ -35,7 +35,7 @@ import math
 import xml.sax
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 from numba import njit
