@@ -42,6 +42,8 @@ _STEPS = (1.0, 0.5, 0.25, 0.1) + tuple(0.1 / 4 ** k for k in range(1, 10))
 _ZMAX = 0.999
 _AT_BOUND = 1e-6  # a control this close to -1 or 1 is on the bound (pnewton)
 METHODS = ("newton", "pnewton", "lbfgs")
+# Newton's eigenvalue floor, relative to the largest |eigenvalue|: at the start and at its smallest
+_DAMP0, _DAMP_MIN = 1e-3, 1e-6
 
 
 @dataclass
@@ -85,25 +87,25 @@ class ControlOptimizer:
         self.method = method
         self.memory = memory
         self.box = method == "pnewton"
-        # Newton's eigenvalue floor relative to the largest |eigenvalue|: (start, smallest)
-        self.damping = (1e-3, 1e-6)
-        single = _cost_fn(cfg, self.box)
-        self._hess = vmap(hessian(single))
-        self._cost = vmap(single)
+        self._hess = vmap(hessian(_cost_fn(cfg, self.box)))
 
     def plan(self, scene: Scene, init: Tensor | None = None) -> Tensor:
         return self.optimize(scene, init).controls
 
+    def _total(self, z: Tensor, scene: Scene) -> Tensor:
+        """Total cost ``(B,)`` of the free variables ``z (B, 2T)``."""
+        return plan_cost(scene, _controls(z, self.box).reshape(z.shape[0], -1, 2), self.cfg)["total"]
+
     def _value_grad(self, z: Tensor, scene: Scene) -> tuple[Tensor, Tensor]:
         with torch.enable_grad():
             zz = z.detach().requires_grad_(True)
-            f = plan_cost(scene, _controls(zz, self.box).reshape(z.shape[0], -1, 2), self.cfg)["total"]
+            f = self._total(zz, scene)
             (g,) = torch.autograd.grad(f.sum(), zz)
         return f.detach(), g
 
     def _f(self, z: Tensor, scene: Scene) -> Tensor:
         with torch.no_grad():
-            return plan_cost(scene, _controls(z, self.box).reshape(z.shape[0], -1, 2), self.cfg)["total"]
+            return self._total(z, scene)
 
     def optimize(self, scene: Scene, init: Tensor | None = None, iterations: int | None = None,
                  target: Tensor | None = None, groups: int = 1) -> OptResult:
@@ -120,11 +122,10 @@ class ControlOptimizer:
             z = init.reshape(b, t * 2).clamp(-1.0, 1.0)
         else:
             z = torch.atanh(init.reshape(b, t * 2).clamp(-_ZMAX, _ZMAX))
-        step = {"newton": self._newton_step, "pnewton": self._projected_newton_step,
-                "lbfgs": self._lbfgs_step}[self.method]
+        step = self._lbfgs_step if self.method == "lbfgs" else self._newton_step
         f, g = self._value_grad(z, scene)
         history = [f.clone()]
-        st = {"damp": torch.full((b,), self.damping[0]), "S": [], "Y": []}
+        st = {"damp": torch.full((b,), _DAMP0), "S": [], "Y": []}
         fails = torch.zeros(b, dtype=torch.long)  # consecutive iterations without progress
         done = 0
         for it in range(iters):
@@ -185,34 +186,24 @@ class ControlOptimizer:
         return best_z, best_f
 
     def _newton_step(self, z, f, g, scene, st):
-        tensors = tuple(scene.tensors().values())
-        h = self._hess(z, *tensors)
+        """Saddle-free damped Newton; with ``box`` (``pnewton``) projected onto [-1, 1] (Bertsekas
+        1982): controls at a bound whose gradient pushes outward are held there (identity rows of
+        the Hessian, no step), the step is taken in the others and the line search projects it."""
+        h = self._hess(z, *tuple(scene.tensors().values()))
         h = 0.5 * (h + h.transpose(1, 2))
+        if self.box:
+            active = ((z <= -1.0 + _AT_BOUND) & (g > 0)) | ((z >= 1.0 - _AT_BOUND) & (g < 0))  # (B, 2T)
+            free = (~active).to(z.dtype)
+            h = h * free[:, :, None] * free[:, None, :] + torch.diag_embed(1.0 - free)
+            g = g * free
         ev, vec = torch.linalg.eigh(h)
         scale = ev.abs().amax(-1).clamp_min(1e-8)
         ev_mod = torch.maximum(ev.abs(), (st["damp"] * scale)[:, None])
         direction = -(vec @ ((vec.transpose(1, 2) @ g[..., None])[..., 0] / ev_mod)[..., None])[..., 0]
+        if self.box:
+            direction = direction * free
         z_new, f_new = self._line_search(z, f, direction, scene)
-        st["damp"] = torch.where(f_new < f, (st["damp"] / 3).clamp_min(self.damping[1]), (st["damp"] * 10).clamp_max(1e3))
-        return z_new, f_new
-
-    def _projected_newton_step(self, z, f, g, scene, st):
-        """Projected Newton on the box [-1, 1] (Bertsekas 1982): controls at a bound whose
-        gradient pushes outward are held there; the saddle-free Newton step of
-        :meth:`_newton_step` is taken in the others, then projected back onto the box."""
-        active = ((z <= -1.0 + _AT_BOUND) & (g > 0)) | ((z >= 1.0 - _AT_BOUND) & (g < 0))  # (B, 2T)
-        free = (~active).to(z.dtype)
-        tensors = tuple(scene.tensors().values())
-        h = self._hess(z, *tensors)
-        h = 0.5 * (h + h.transpose(1, 2))
-        h = h * free[:, :, None] * free[:, None, :] + torch.diag_embed(1.0 - free)  # held: identity rows
-        ev, vec = torch.linalg.eigh(h)
-        scale = ev.abs().amax(-1).clamp_min(1e-8)
-        ev_mod = torch.maximum(ev.abs(), (st["damp"] * scale)[:, None])
-        gf = g * free
-        direction = -(vec @ ((vec.transpose(1, 2) @ gf[..., None])[..., 0] / ev_mod)[..., None])[..., 0] * free
-        z_new, f_new = self._line_search(z, f, direction, scene)
-        st["damp"] = torch.where(f_new < f, (st["damp"] / 3).clamp_min(self.damping[1]), (st["damp"] * 10).clamp_max(1e3))
+        st["damp"] = torch.where(f_new < f, (st["damp"] / 3).clamp_min(_DAMP_MIN), (st["damp"] * 10).clamp_max(1e3))
         return z_new, f_new
 
     def _lbfgs_step(self, z, f, g, scene, st):

@@ -31,7 +31,7 @@ import torch
 
 from planner import geometry
 from planner.config import PlannerConfig
-from planner.cost import evaluate as cost_evaluate
+from planner.cost import TERMS, evaluate as cost_evaluate
 from planner.dynamics import initial_state, rollout, step_floats
 from sim import sumo
 from sim.boxes import axes as box_axes, axes_one, corners as box_corners, corners_one, sat_gap_into
@@ -137,7 +137,7 @@ COLUMNS = ("step", "t", "x", "y", "yaw", "v", "a", "u", "accel", "steer", "vd", 
            "cost_total", "cost_cte", "cost_he", "cost_ve", "cost_col", "cost_bnd")
 
 
-COST_TERMS = ("total", "cte", "he", "ve", "col", "bnd")
+COST_TERMS = ("total",) + TERMS
 NAN_COSTS = {f"cost_{n}": math.nan for n in COST_TERMS}  # a step whose plan's cost is not recorded
 
 # the columns a step without a plan (the last one, or SUMO's driver) leaves NaN
