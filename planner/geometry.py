@@ -8,6 +8,7 @@ in the direction of travel.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import NamedTuple
 
@@ -100,11 +101,18 @@ def cross_track_midpoint(p: Tensor, poly: Tensor) -> tuple[Tensor, Tensor]:
 
 
 class Segments(NamedTuple):
-    """A polyline's segments, for projecting many points onto it (:func:`segments`)."""
+    """A polyline's segments, for projecting many points onto it (:func:`segments`).
 
-    a: Tensor    # (..., S, 2) segment starts [m]
-    ab: Tensor   # (..., S, 2) segment vectors [m]
-    ab2: Tensor  # (..., S) squared lengths [m^2], at least 1e-12
+    Stored by coordinate: a reduction over a trailing dimension of 2 costs
+    several times an elementwise product in PyTorch, and these tensors are
+    read at every step of every plan.
+    """
+
+    ax: Tensor   # (..., S) segment start x [m]
+    ay: Tensor   # (..., S) segment start y [m]
+    dx: Tensor   # (..., S) segment vector x [m]
+    dy: Tensor   # (..., S) segment vector y [m]
+    len2: Tensor  # (..., S) squared lengths [m^2], at least 1e-12
     lo: Tensor   # (S,) lower bound of the segment parameter (-inf on an extended first segment)
     hi: Tensor   # (S,) upper bound (+inf on an extended last segment)
 
@@ -119,18 +127,28 @@ def segments(poly: Tensor, extend_ends: bool) -> Segments:
     if extend_ends:
         lo[0] = -math.inf
         hi[-1] = math.inf
-    return Segments(a, ab, (ab * ab).sum(-1).clamp_min(1e-12), lo, hi)
+    ax, ay = a.unbind(-1)
+    dx, dy = ab.unbind(-1)
+    return Segments(ax.contiguous(), ay.contiguous(), dx.contiguous(), dy.contiguous(),
+                    (dx * dx + dy * dy).clamp_min(1e-12), lo, hi)
 
 
-def _segment_params(p: Tensor, seg: Segments) -> tuple[Tensor, Tensor]:
+def _segment_params(p: Tensor, seg: Segments) -> tuple[Tensor, Tensor, Tensor]:
     """Projection of points ``p (..., T, 2)`` onto every segment.
 
     Returns ``t (..., T, S)`` (segment parameter, clamped to [lo, hi]) and
-    ``ap (..., T, S, 2)``, the points relative to each segment start.
+    ``apx, apy (..., T, S)``, the points relative to each segment start.
     """
-    ap = p[..., :, None, :] - seg.a[..., None, :, :]
-    t = (ap * seg.ab[..., None, :, :]).sum(-1) / seg.ab2[..., None, :]
-    return torch.maximum(torch.minimum(t, seg.hi), seg.lo), ap
+    apx = p[..., 0, None] - seg.ax[..., None, :]
+    apy = p[..., 1, None] - seg.ay[..., None, :]
+    t = (apx * seg.dx[..., None, :] + apy * seg.dy[..., None, :]) / seg.len2[..., None, :]
+    return torch.maximum(torch.minimum(t, seg.hi), seg.lo), apx, apy
+
+
+def _distance_and_side(t: Tensor, apx: Tensor, apy: Tensor, dx: Tensor, dy: Tensor) -> tuple[Tensor, Tensor]:
+    """Distance to the foot at parameter ``t`` and the side (z of d x ap), elementwise."""
+    ex, ey = apx - t * dx, apy - t * dy
+    return torch.sqrt(ex * ex + ey * ey + 1e-9), dx * apy - dy * apx
 
 
 def cross_track_exact(p: Tensor, poly: Tensor) -> tuple[Tensor, Tensor]:
@@ -154,15 +172,34 @@ def project(p: Tensor, poly: Tensor, extend_ends: bool = True) -> tuple[Tensor, 
 
 
 def project_onto(p: Tensor, seg: Segments) -> tuple[Tensor, Tensor]:
-    """:func:`project` onto precomputed :func:`segments` (reused when the points change but the polyline does not)."""
-    t, ap = _segment_params(p, seg)
-    ab = seg.ab[..., None, :, :]
-    d = _safe_norm(ap - t[..., None] * ab)
-    idx = d.argmin(dim=-1, keepdim=True)
-    # side from the segment's direction (z of ab x ap), taken at the nearest segment
-    cross = ab[..., 0] * ap[..., 1] - ab[..., 1] * ap[..., 0]
-    signed = torch.where(cross >= 0, d, -d)
-    return signed.gather(-1, idx)[..., 0], idx[..., 0]
+    """:func:`project` onto precomputed :func:`segments` (reused when the points change but the polyline does not).
+
+    Under autograd the nearest segment is chosen without a graph and only it
+    is differentiated: the distance is a minimum over segments, so its first
+    and second derivatives are the chosen segment's alone, and autograd then
+    records (..., T) tensors instead of (..., T, S) ones.
+    """
+    differentiable = torch.is_grad_enabled() and (p.requires_grad or seg.ax.requires_grad)
+    with torch.no_grad() if differentiable else contextlib.nullcontext():
+        t, apx, apy = _segment_params(p, seg)
+        d, cross = _distance_and_side(t, apx, apy, seg.dx[..., None, :], seg.dy[..., None, :])
+        idx = d.argmin(dim=-1, keepdim=True)  # (..., T, 1)
+    if differentiable:
+        shape = idx.shape[:-1]
+
+        def pick(x: Tensor) -> Tensor:  # (..., S) -> (..., T) at the chosen segments
+            return x[..., None, :].expand(*shape, x.shape[-1]).gather(-1, idx)[..., 0]
+
+        i = idx[..., 0]
+        dx, dy = pick(seg.dx), pick(seg.dy)
+        apx, apy = p[..., 0] - pick(seg.ax), p[..., 1] - pick(seg.ay)
+        t = (apx * dx + apy * dy) / pick(seg.len2)
+        t = torch.maximum(torch.minimum(t, seg.hi[i]), seg.lo[i])
+        d, cross = _distance_and_side(t, apx, apy, dx, dy)
+        return torch.where(cross >= 0, d, -d), i
+    d, cross = d.gather(-1, idx)[..., 0], cross.gather(-1, idx)[..., 0]
+    # side from the segment's direction, taken at the nearest segment
+    return torch.where(cross >= 0, d, -d), idx[..., 0]
 
 
 def signed_offset(p: Tensor, poly: Tensor) -> Tensor:

@@ -6,6 +6,7 @@ Input normalisation is part of the model (positions / ``pos_scale``, speeds /
 
 from __future__ import annotations
 
+import contextlib
 import math
 import warnings
 
@@ -240,10 +241,18 @@ class FeedbackFeatures:
         off, seg = geometry.project_onto(state[:, None, None, :2], self.segs)  # (B, 3, 1): centre, left, right
         off = torch.tanh(off[..., 0] / 4.0)
         he = geometry.wrap_angle(yaw - self.headings.gather(-1, seg[:, 0])[:, 0])
-        rel = geometry.to_frame(self.objects, state[:, :2], yaw)
-        near = torch.where(self.valid, torch.linalg.vector_norm(rel, dim=-1), self.inf).argmin(-1, keepdim=True)
+        # under autograd the nearest point is chosen without a graph and only it is transformed
+        # (the same values; the backward then replays (B, 1, 2) tensors instead of (B, k, 2))
+        differentiable = torch.is_grad_enabled() and state.requires_grad
+        with torch.no_grad() if differentiable else contextlib.nullcontext():
+            rel = geometry.to_frame(self.objects, state[:, :2], yaw)
+            near = torch.where(self.valid, torch.linalg.vector_norm(rel, dim=-1), self.inf).argmin(-1, keepdim=True)
+        if differentiable:
+            rel = geometry.to_frame(self.objects.gather(1, near[..., None].expand(-1, -1, 2)), state[:, :2], yaw)
+        else:
+            rel = rel.gather(1, near[..., None].expand(-1, -1, 2))
         has = self.weight.gather(1, near)  # (B, 1): 0 when no slot is seen, faded near the range
-        obj = rel.gather(1, near[..., None].expand(-1, -1, 2))[:, 0] * (has / self.scale)
+        obj = rel[:, 0] * (has / self.scale)
         return torch.stack((state[:, 0] / self.scale, state[:, 1] / self.scale, torch.sin(yaw), torch.cos(yaw),
                             v / self.speed_scale, (v - self.vd) / self.speed_scale, off[:, 0], he,
                             off[:, 1], off[:, 2], obj[:, 0], obj[:, 1], has[:, 0]), -1)

@@ -223,12 +223,9 @@ SCENE_FIELDS = tuple(f.name for f in dataclasses.fields(Scene))  # in constructo
 def nearest_arclength(poly: Tensor, point: Tensor) -> float:
     """Arc length along ``poly (N, 2)`` of the foot of ``point (2,)`` on it [m] (ends extended)."""
     seg = geometry.segments(poly, extend_ends=True)
-    t = geometry._segment_params(point[None], seg)[0]
-    foot = seg.a + t[0][..., None] * seg.ab
-    d = torch.linalg.vector_norm(point - foot, dim=-1)
-    i = int(d.argmin())
-    seg_len = float(torch.linalg.vector_norm(seg.ab[i]))
-    return float(geometry.arclength(poly)[i]) + float(t[0, i]) * seg_len
+    t, apx, apy = geometry._segment_params(point[None], seg)
+    i = int(torch.hypot(apx[0] - t[0] * seg.dx, apy[0] - t[0] * seg.dy).argmin())
+    return float(geometry.arclength(poly)[i]) + float(t[0, i]) * float(seg.len2[i].sqrt())
 
 
 def _start_for(p: Tensor, center: Tensor, s_center: float) -> float:

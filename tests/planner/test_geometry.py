@@ -117,3 +117,37 @@ def test_heading_error_wraps():
     yaw = torch.tensor([0.2, math.pi / 2 - 0.1, 2 * math.pi - 0.3])
     err = G.heading_error(yaw, line, torch.tensor([0, 1, 0]))
     assert torch.allclose(err, torch.tensor([0.2, 0.1, 0.3]), atol=1e-5)
+
+
+def test_projection_under_autograd_equals_the_all_segment_formula():
+    """The graph-free choice plus one differentiated segment gives the values, first and second
+    derivatives of the minimum over every segment written out."""
+    torch.manual_seed(3)
+    poly = torch.cumsum(torch.randn(4, 12, 2), 1)
+    p = (torch.randn(4, 7, 2) * 4).double().requires_grad_()
+    poly = poly.double()
+
+    def brute(p):
+        a, ab = poly[:, None, :-1], (poly[:, 1:] - poly[:, :-1])[:, None]
+        t = ((p[:, :, None] - a) * ab).sum(-1) / (ab * ab).sum(-1)
+        t = torch.cat((t[..., :1].clamp(max=1), t[..., 1:-1].clamp(0, 1), t[..., -1:].clamp(min=0)), -1)
+        e = p[:, :, None] - a - t[..., None] * ab
+        d = torch.sqrt((e * e).sum(-1) + 1e-9)
+        cross = ab[..., 0] * (p[:, :, None, 1] - a[..., 1]) - ab[..., 1] * (p[:, :, None, 0] - a[..., 0])
+        signed = torch.where(cross >= 0, d, -d)
+        i = d.argmin(-1, keepdim=True)
+        return signed.gather(-1, i)[..., 0], i[..., 0]
+
+    got, gi = G.project(p, poly)
+    want, wi = brute(p)
+    with torch.no_grad():
+        plain, pi = G.project(p, poly)
+    assert torch.equal(gi, wi) and torch.equal(pi, wi)
+    assert torch.allclose(got, want, atol=1e-12) and torch.allclose(plain, want, atol=1e-12)
+    w = torch.randn_like(want)
+    g1, = torch.autograd.grad((got * w).sum(), p, create_graph=True)
+    g2, = torch.autograd.grad((want * w).sum(), p, create_graph=True)
+    assert torch.allclose(g1, g2, atol=1e-10)
+    h1, = torch.autograd.grad((g1 ** 2).sum(), p)
+    h2, = torch.autograd.grad((g2 ** 2).sum(), p)
+    assert torch.allclose(h1, h2, atol=1e-9)
