@@ -10,6 +10,13 @@ Figures (all printed by ``rnnplan openloop``):
   point in the target lane within 30 m ahead, |vd - v0| reachable at half the
   acceleration limit within the horizon) of the last step's cross-track error
   [m] and |v - vd| [m/s].
+- ``keep_lane_ref_final_cte_m`` / ``keep_lane_ref_final_speed_err``: the
+  same for the reference plan, since the subset's 30 m rule leaves vehicles
+  in the lane beyond 30 m, which at 15 m/s lie inside the 90 m the horizon
+  covers: the cost's own optimum brakes for them there.
+- ``clear_lane_*``: the lane-keeping subset restricted to scenes whose target
+  lane is free of objects for the whole horizon's reach
+  (``max(v0, vd) * T * dt + 10 m``), network and reference.
 - ``contact_free_rate``: over scenes where the reference plan has no contact,
   the share where the network's plan has none either. Contact: an object
   point within 1 m of the ego box (objects are points with a 1 m radius; the
@@ -63,59 +70,93 @@ def keep_lane_subset(scene: Scene, info: SceneInfo, cfg: PlannerConfig) -> Tenso
             & ((vd - v0).abs() <= reach))
 
 
+def clear_lane_subset(scene: Scene, info: SceneInfo, cfg: PlannerConfig) -> Tensor:
+    """Lane-keeping scenes whose target lane is free for the horizon's reach. ``-> (B,)`` bool."""
+    v0, _, vd = scene.state.unbind(-1)
+    reach = torch.maximum(v0.abs(), vd) * (cfg.dynamics.dt * cfg.dynamics.horizon) + 10.0
+    return keep_lane_subset(scene, info, cfg) & (info.free_ahead > reach)
+
+
+REF_METHODS = ("lbfgs", "pnewton", "best")
+
+
 def evaluate(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig | None = None,
-             ref_iterations: int = 400, batch: int = 250) -> dict:
-    """All open-loop figures on ``count`` scenes from ``seed``; returns a JSON-ready dict."""
+             ref_iterations: int = 400, batch: int = 250, ref_method: str = "lbfgs") -> dict:
+    """All open-loop figures on ``count`` scenes from ``seed``; returns a JSON-ready dict.
+
+    ``ref_method``: the reference optimiser, ``lbfgs`` (batched L-BFGS, ~0.25 ms
+    per scene and iteration here), ``pnewton`` (projected Newton, ~11 ms; lower
+    costs: 7 % lower median on 30 scenes, README) or ``best`` (both, the
+    lower per scene).
+    """
+    if ref_method not in REF_METHODS:
+        raise ValueError(f"unknown reference method {ref_method!r}: expected one of {', '.join(REF_METHODS)}")
     cfg = net.cfg
     syn = syn or SyntheticConfig()
     scene_all, info_all = generate(count, seed, cfg, syn)
-    opt = ControlOptimizer(cfg, iterations=ref_iterations, tol=0.0, method="lbfgs")
-    cols: dict[str, list[Tensor]] = {k: [] for k in ("net", "ref", "cte", "verr", "keep", "c_net", "c_ref",
-                                                     "i_net", "i_ref")}
+    methods = ("lbfgs", "pnewton") if ref_method == "best" else (ref_method,)
+    opts = [ControlOptimizer(cfg, iterations=ref_iterations, tol=0.0, method=m) for m in methods]
+    cols: dict[str, list[Tensor]] = {k: [] for k in ("net", "ref", "cte", "verr", "cte_ref", "verr_ref", "keep",
+                                                     "clear", "c_net", "c_ref", "i_net", "i_ref")}
     for lo in range(0, count, batch):
         sl = slice(lo, min(count, lo + batch))
         scene = scene_all[sl]
         info = SceneInfo(*[getattr(info_all, f)[sl] for f in info_all.__dataclass_fields__])
         u_net = net.plan(scene)
         c_net = plan_cost(scene, u_net, cfg)["total"]
-        cold = opt.optimize(scene, None)
-        warm = opt.optimize(scene, u_net)
-        use_warm = warm.cost <= cold.cost
-        u_ref = torch.where(use_warm[:, None, None], warm.controls, cold.controls)
-        c_ref = torch.minimum(warm.cost, cold.cost)
+        u_ref, c_ref = None, None
+        for opt in opts:
+            for r in (opt.optimize(scene, u_net), opt.optimize(scene, None)):  # warm first: kept on ties
+                better = r.cost < c_ref if c_ref is not None else torch.ones_like(r.cost, dtype=torch.bool)
+                u_ref = torch.where(better[:, None, None], r.controls, u_ref if u_ref is not None else r.controls)
+                c_ref = torch.where(better, r.cost, c_ref if c_ref is not None else r.cost)
         s_net = trajectory(scene, u_net, cfg)
         s_ref = trajectory(scene, u_ref, cfg)
-        cte, _ = geometry.cross_track_exact(s_net[:, -1:, :2], scene.centerline)
+        for key, states in (("", s_net), ("_ref", s_ref)):
+            cte, _ = geometry.cross_track_exact(states[:, -1:, :2], scene.centerline)
+            cols["cte" + key].append(cte[:, 0])
+            cols["verr" + key].append((states[:, -1, 3] - scene.state[:, 2]).abs())
         cols["net"].append(c_net)
         cols["ref"].append(c_ref)
-        cols["cte"].append(cte[:, 0])
-        cols["verr"].append((s_net[:, -1, 3] - scene.state[:, 2]).abs())
         cols["keep"].append(keep_lane_subset(scene, info, cfg))
+        cols["clear"].append(clear_lane_subset(scene, info, cfg))
         cols["c_net"].append(~contact(scene, s_net, cfg))
         cols["c_ref"].append(~contact(scene, s_ref, cfg))
         cols["i_net"].append(inside(scene, s_net, cfg))
         cols["i_ref"].append(inside(scene, s_ref, cfg))
     c = {k: torch.cat(v) for k, v in cols.items()}
     ratio = c["net"] / c["ref"].clamp_min(1e-6)
-    keep = c["keep"]
+    keep, clear = c["keep"], c["clear"]
+    names = {"lbfgs": "batched L-BFGS", "pnewton": "projected Newton", "best": "batched L-BFGS and projected Newton"}
     return {
         "count": count,
         "seed": seed,
-        "reference": f"better of cold and network-warm-started batched L-BFGS, {ref_iterations} iterations",
+        "reference": f"best of cold and network-warm-started {names[ref_method]}, {ref_iterations} iterations",
+        "ref_method": ref_method,
         "cost_ratio_mean": float(ratio.mean()),
         "cost_ratio_median": float(ratio.median()),
         "cost_ratio_p90": float(ratio.quantile(0.9)),
         "net_cost_mean": float(c["net"].mean()),
         "ref_cost_mean": float(c["ref"].mean()),
         "keep_lane_count": int(keep.sum()),
-        "keep_lane_final_cte_m": float(c["cte"][keep].mean()) if keep.any() else None,
-        "keep_lane_final_speed_err": float(c["verr"][keep].mean()) if keep.any() else None,
+        "keep_lane_final_cte_m": _mean(c["cte"], keep),
+        "keep_lane_final_speed_err": _mean(c["verr"], keep),
+        "keep_lane_ref_final_cte_m": _mean(c["cte_ref"], keep),
+        "keep_lane_ref_final_speed_err": _mean(c["verr_ref"], keep),
+        "clear_lane_count": int(clear.sum()),
+        "clear_lane_final_cte_m": _mean(c["cte"], clear),
+        "clear_lane_final_speed_err": _mean(c["verr"], clear),
+        "clear_lane_ref_final_speed_err": _mean(c["verr_ref"], clear),
         "contact_free_rate": _rate(c["c_net"], c["c_ref"]),
         "contact_free_count": int(c["c_ref"].sum()),
         "inside_rate": _rate(c["i_net"], c["i_ref"]),
         "inside_count": int(c["i_ref"].sum()),
         "objects_as": "points with 1 m radius vs the 4.5 x 1.8 m ego box",
     }
+
+
+def _mean(x: Tensor, subset: Tensor) -> float | None:
+    return float(x[subset].mean()) if subset.any() else None
 
 
 def _rate(net_ok: Tensor, ref_ok: Tensor) -> float | None:

@@ -258,13 +258,19 @@ def multistart(opt: ControlOptimizer, scene: Scene, inits: list[Tensor | None], 
     return OptResult(controls, cost.amin(0), history, res.iterations)
 
 
-def reference_cost(scene: Scene, net: PlannerNet | None, cfg: PlannerConfig, iterations: int = 400) -> Tensor:
-    """Per-scene reference: the better of a cold-started and a network-warm-started
-    ``iterations``-step control optimisation. ``-> (B,)``."""
-    opt = ControlOptimizer(cfg, iterations=iterations, tol=1e-9)
-    best = opt.optimize(scene, None).cost
-    if net is not None:
-        best = torch.minimum(best, opt.optimize(scene, net.plan(scene)).cost)
+def reference_cost(scene: Scene, net: PlannerNet | None, cfg: PlannerConfig, iterations: int = 400,
+                   methods: tuple[str, ...] = ("newton", "pnewton")) -> Tensor:
+    """Per-scene reference: the lowest cost of a cold-started and a network-warm-started
+    ``iterations``-step control optimisation with each of ``methods``. ``-> (B,)``.
+
+    Both Newton variants by default: neither finds the lower cost on every scene
+    (projected Newton on 16 of 30 bench scenes, Newton in tanh space on the rest)."""
+    best = None
+    for method in methods:
+        opt = ControlOptimizer(cfg, iterations=iterations, tol=1e-9, method=method)
+        for init in (None, net.plan(scene) if net is not None else None)[: 2 if net is not None else 1]:
+            c = opt.optimize(scene, init).cost
+            best = c if best is None else torch.minimum(best, c)
     return best
 
 

@@ -223,9 +223,10 @@ SCENE_FIELDS = tuple(f.name for f in dataclasses.fields(Scene))  # in constructo
 def nearest_arclength(poly: Tensor, point: Tensor) -> float:
     """Arc length along ``poly (N, 2)`` of the foot of ``point (2,)`` on it [m] (ends extended)."""
     seg = geometry.segments(poly, extend_ends=True)
-    t, apx, apy = geometry._segment_params(point[None], seg)
-    i = int(torch.hypot(apx[0] - t[0] * seg.dx, apy[0] - t[0] * seg.dy).argmin())
-    return float(geometry.arclength(poly)[i]) + float(t[0, i]) * float(seg.len2[i].sqrt())
+    t = geometry._segment_params(point[None], seg)[0][0]
+    a, ab = torch.stack((seg.ax, seg.ay), -1), torch.stack((seg.dx, seg.dy), -1)
+    i = int(torch.linalg.vector_norm(point - (a + t[..., None] * ab), dim=-1).argmin())
+    return float(geometry.arclength(poly)[i]) + float(t[i]) * float(torch.linalg.vector_norm(ab[i]))
 
 
 def _start_for(p: Tensor, center: Tensor, s_center: float) -> float:

@@ -43,6 +43,7 @@ class SceneInfo:
     stop_row: Tensor           # bool
     blocked_ahead: Tensor      # bool: an object point in the target lane within 30 m ahead
     lane_width: Tensor         # target lane width [m]
+    free_ahead: Tensor         # road distance to the first object point in the target lane ahead [m] (inf: none)
 
 
 @dataclass(frozen=True)
@@ -239,8 +240,9 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
     tgt_r = centers.gather(1, target[:, None])
     tgt_w = widths.gather(1, target[:, None])
     in_lane = (obj_r - tgt_r).abs() < tgt_w / 2 + 1.0
-    blocked = (obj_ok & in_lane & (obj_s > 0.0) & (obj_s < 30.0)).any(1)
-    info = SceneInfo(lanes, current, target, stop, blocked, tgt_w[:, 0])
+    ahead = obj_ok & in_lane & (obj_s > 0.0)
+    free = torch.where(ahead, obj_s, torch.full_like(obj_s, math.inf)).amin(1)  # the row's slots always exist
+    info = SceneInfo(lanes, current, target, stop, free < 30.0, tgt_w[:, 0], free)
     return scene, info, world
 
 

@@ -1,6 +1,7 @@
 """``rnnplan bench``: speed figures as one JSON object.
 
-Planner part: plan latency at batch 1 on one thread, batched planning,
+Planner part: plan latency at batch 1 on one thread (in a fresh process of
+its own, see :func:`plan_latency`), batched planning,
 training throughput (T = 30), warm-started control optimisation to within
 2% of the reference cost, and the paper's per-scene fine-tuning. The
 co-simulation part is added by :mod:`sim.bench_cosim`.
@@ -8,6 +9,9 @@ co-simulation part is added by :mod:`sim.bench_cosim`.
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -32,7 +36,8 @@ def _timeit(fn, reps: int) -> np.ndarray:
     return out * 1e3
 
 
-def bench_planner(net: PlannerNet, quick: bool = False) -> dict:
+def plan_latency(net: PlannerNet, quick: bool = False) -> dict:
+    """Batch-1 plan latency on one thread [ms], the compiled path and (beside it) TorchScript."""
     cfg = net.cfg
     res: dict = {}
     torch.set_num_threads(1)
@@ -49,7 +54,31 @@ def bench_planner(net: PlannerNet, quick: bool = False) -> dict:
             fast.general(one)
         lat = _timeit(lambda: fast.general(one), 50 if quick else 500)
         res["plan_ms_p50_torchscript"] = float(np.percentile(lat, 50))
+    return res
 
+
+def _latency_in_fresh_process(checkpoint: str | None, quick: bool) -> dict:
+    """:func:`plan_latency` in a new interpreter that does nothing else.
+
+    A process that has run SUMO, the numba kernels or built the TorchScript
+    path plans batch 1 measurably slower afterwards (building TorchScript
+    alone: 0.44 -> 0.64 ms, README "Speed"); a planning process measured on its
+    own is what a user's planner process sees. The loop's own plan figure
+    (``cosim_plan_ms_p50``) is measured inside the loop.
+    """
+    cmd = [sys.executable, "-m", "sim.bench", "latency", checkpoint or "", "1" if quick else "0"]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
+        raise RuntimeError(f"plan latency process failed (exit {done.returncode}): {tail}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def bench_planner(net: PlannerNet, quick: bool = False, checkpoint: str | None = None) -> dict:
+    cfg = net.cfg
+    res = _latency_in_fresh_process(checkpoint, quick)
+    res["plan_latency_process"] = "fresh"
+    fast = net.compiled() if hasattr(net, "compiled") else net.plan
     big, _ = generate(256, BENCH_SEED + 1, cfg, SyntheticConfig())
     torch.set_num_threads(2)
     fast(big)
@@ -90,8 +119,8 @@ def bench_training(quick: bool) -> dict:
 def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
     """Warm-started control optimisation at batch 1 until within 2% of the reference cost.
 
-    The reference is :func:`planner.optimize.reference_cost` (better of a cold and
-    a warm-started 400-iteration L-BFGS). Both methods are measured; a scene
+    The reference is :func:`planner.optimize.reference_cost` (the lowest of cold and
+    warm-started 400-iteration Newton and projected Newton). Every method is measured; a scene
     that never gets within 2% in ``cap`` iterations counts as ``cap + 1``.
     ``opt_iters_to_2pct`` / ``opt_ms_to_2pct`` are the medians of the method
     with the fewest median iterations (then the least time);
@@ -99,7 +128,7 @@ def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
     """
     cfg = net.cfg
     count = 4 if quick else 30
-    cap = 100
+    cap = 25 if quick else 100
     scenes, _ = generate(count, BENCH_SEED + 2, cfg, SyntheticConfig())
     torch.set_num_threads(2)
     ref = reference_cost(scenes, net, cfg, iterations=60 if quick else 400)
@@ -146,9 +175,16 @@ def run_bench(args) -> dict:
     # comparison figures), which slows the compiled batch-1 plan for the rest of the process,
     # and an episode's process never builds it (PlannerNet.compiled)
     cosim = bench_cosim(net, quick=args.quick)
-    res = bench_planner(net, quick=args.quick)
+    res = bench_planner(net, quick=args.quick, checkpoint=args.checkpoint)
     res["cosim"] = {k: cosim[k] for k in ("sumo_step_ms_p50", "observe_ms_p50", "plan_ms_p50")}
     res["cosim_plan_ms_p50"] = cosim.pop("plan_ms_p50")
     res.update(cosim)
     res.update(bench_scenes(net.cfg, quick=args.quick))
     return res
+
+
+if __name__ == "__main__":  # python -m sim.bench latency CHECKPOINT QUICK: one JSON line
+    if len(sys.argv) == 4 and sys.argv[1] == "latency":
+        print(json.dumps(plan_latency(load_planner(sys.argv[2] or None), quick=sys.argv[3] == "1")))
+    else:
+        sys.exit("usage: python -m sim.bench latency CHECKPOINT|'' 0|1")

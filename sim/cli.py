@@ -104,7 +104,7 @@ def cmd_openloop(args) -> int:
     from planner.openloop import evaluate
     torch.set_num_threads(args.threads)
     net = load_planner(args.checkpoint)
-    result = evaluate(net, args.count, args.seed, ref_iterations=args.ref_iters)
+    result = evaluate(net, args.count, args.seed, ref_iterations=args.ref_iters, ref_method=args.ref_method)
     text = json.dumps(result, indent=2)
     if args.out:
         out = Path(args.out)
@@ -234,6 +234,9 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--seed", type=int, default=20261213)
     o.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
     o.add_argument("--ref-iters", type=positive_int, default=400, help="reference optimiser iterations")
+    o.add_argument("--ref-method", choices=("lbfgs", "pnewton", "best"), default="lbfgs",
+                   help="reference optimiser: batched L-BFGS, projected Newton (~45x slower per iteration, "
+                        "lower costs) or the better of both per scene")
     o.add_argument("--threads", type=positive_int, default=2)
     o.add_argument("--out", default=None, help="also write openloop.json and plans.png here")
     o.set_defaults(func=cmd_openloop)

@@ -94,3 +94,18 @@ def test_non_finite_and_wrong_shape_scene_files(tmp_path):
     torch.save({"format": FORMAT, "meta": {}, "digest": "x", **t}, tmp_path / "shape.pt")
     line = one_error_line(run("optimize", "--checkpoint", str(tmp_path / "m.pt"), "--scene", str(tmp_path / "shape.pt")))
     assert "objects must be" in line
+
+
+def test_bench_quick_prints_every_issue_figure():
+    """`rnnplan bench --quick`, for real (SUMO loop, compiled or traced plan, training, optimiser, scenes):
+    one JSON object with every key the issues name, all finite and positive where they are rates."""
+    p = run("bench", "--quick")
+    assert p.returncode == 0, p.stderr[-2000:]
+    res = json.loads(p.stdout)
+    keys = ("plan_ms_p50", "plan_ms_p99", "plan_batch256_scenes_per_s", "train_rollouts_per_s", "opt_iters_to_2pct",
+            "opt_ms_to_2pct", "paper_opt_iters_to_converge", "cosim_steps_per_s", "sumo_step_ms_p50",
+            "observe_ms_p50", "cosim_plan_ms_p50", "scenes_per_s")
+    for k in keys:
+        assert isinstance(res[k], float) and res[k] > 0 and res[k] < float("inf"), (k, res[k])
+    assert res["plan_latency_process"] == "fresh" and res["plan_ms_p50"] <= res["plan_ms_p99"]
+    assert res["opt_method"] in ("newton", "pnewton", "lbfgs")
