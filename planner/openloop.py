@@ -104,12 +104,12 @@ def evaluate(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig | None
         info = SceneInfo(*[getattr(info_all, f)[sl] for f in info_all.__dataclass_fields__])
         u_net = net.plan(scene)
         c_net = plan_cost(scene, u_net, cfg)["total"]
-        u_ref, c_ref = None, None
-        for opt in opts:
-            for r in (opt.optimize(scene, u_net), opt.optimize(scene, None)):  # warm first: kept on ties
-                better = r.cost < c_ref if c_ref is not None else torch.ones_like(r.cost, dtype=torch.bool)
-                u_ref = torch.where(better[:, None, None], r.controls, u_ref if u_ref is not None else r.controls)
-                c_ref = torch.where(better, r.cost, c_ref if c_ref is not None else r.cost)
+        runs = [r for opt in opts for r in (opt.optimize(scene, u_net), opt.optimize(scene, None))]
+        u_ref, c_ref = runs[0].controls, runs[0].cost
+        for r in runs[1:]:  # the first lowest is kept on ties (warm before cold, as before)
+            better = r.cost < c_ref
+            u_ref = torch.where(better[:, None, None], r.controls, u_ref)
+            c_ref = torch.where(better, r.cost, c_ref)
         s_net = trajectory(scene, u_net, cfg)
         s_ref = trajectory(scene, u_ref, cfg)
         for key, states in (("", s_net), ("_ref", s_ref)):

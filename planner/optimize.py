@@ -265,13 +265,10 @@ def reference_cost(scene: Scene, net: PlannerNet | None, cfg: PlannerConfig, ite
 
     Both Newton variants by default: neither finds the lower cost on every scene
     (projected Newton on 16 of 30 bench scenes, Newton in tanh space on the rest)."""
-    best = None
-    for method in methods:
-        opt = ControlOptimizer(cfg, iterations=iterations, tol=1e-9, method=method)
-        for init in (None, net.plan(scene) if net is not None else None)[: 2 if net is not None else 1]:
-            c = opt.optimize(scene, init).cost
-            best = c if best is None else torch.minimum(best, c)
-    return best
+    inits = [None] + ([net.plan(scene)] if net is not None else [])
+    costs = [ControlOptimizer(cfg, iterations=iterations, tol=1e-9, method=m).optimize(scene, init).cost
+             for m in methods for init in inits]
+    return torch.stack(costs).amin(0)
 
 
 @dataclass

@@ -61,3 +61,14 @@ def test_shipped_model_meets_relaxed_figures():
     assert r["cost_ratio_median"] < 3.0
     assert r["keep_lane_count"] > 0 and r["keep_lane_final_cte_m"] < 1.0 and r["keep_lane_final_speed_err"] < 1.5
     assert r["contact_free_rate"] >= 0.8 and r["inside_rate"] >= 0.8
+    # the clear-lane subset is part of the lane-keeping one, and there the network holds vd closely
+    assert 0 < r["clear_lane_count"] <= r["keep_lane_count"] and r["clear_lane_final_speed_err"] < 0.5
+    assert r["keep_lane_ref_final_speed_err"] is not None and r["ref_method"] == "lbfgs"
+
+
+def test_open_loop_best_reference_is_no_worse_than_either():
+    net = load_planner()
+    runs = {m: evaluate(net, count=6, seed=77, ref_iterations=15, ref_method=m) for m in ("lbfgs", "pnewton", "best")}
+    assert runs["best"]["ref_cost_mean"] <= min(runs["lbfgs"]["ref_cost_mean"], runs["pnewton"]["ref_cost_mean"]) + 1e-3
+    with pytest.raises(ValueError, match="unknown reference method"):
+        evaluate(net, count=2, seed=1, ref_method="adam")
