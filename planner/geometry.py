@@ -145,10 +145,15 @@ def _segment_params(p: Tensor, seg: Segments) -> tuple[Tensor, Tensor, Tensor]:
     return torch.maximum(torch.minimum(t, seg.hi), seg.lo), apx, apy
 
 
-def _distance_and_side(t: Tensor, apx: Tensor, apy: Tensor, dx: Tensor, dy: Tensor) -> tuple[Tensor, Tensor]:
-    """Distance to the foot at parameter ``t`` and the side (z of d x ap), elementwise."""
+def _distance(t: Tensor, apx: Tensor, apy: Tensor, dx: Tensor, dy: Tensor) -> Tensor:
+    """Distance to the foot at segment parameter ``t`` (finite gradient at 0), elementwise."""
     ex, ey = apx - t * dx, apy - t * dy
-    return torch.sqrt(ex * ex + ey * ey + 1e-9), dx * apy - dy * apx
+    return torch.sqrt(ex * ex + ey * ey + 1e-9)
+
+
+def _signed(d: Tensor, apx: Tensor, apy: Tensor, dx: Tensor, dy: Tensor) -> Tensor:
+    """``d`` signed by the side of the segment the point lies on (z of d x ap; left positive)."""
+    return torch.where(dx * apy - dy * apx >= 0, d, -d)
 
 
 def cross_track_exact(p: Tensor, poly: Tensor) -> tuple[Tensor, Tensor]:
@@ -182,7 +187,8 @@ def project_onto(p: Tensor, seg: Segments) -> tuple[Tensor, Tensor]:
     differentiable = torch.is_grad_enabled() and (p.requires_grad or seg.ax.requires_grad)
     with torch.no_grad() if differentiable else contextlib.nullcontext():
         t, apx, apy = _segment_params(p, seg)
-        d, cross = _distance_and_side(t, apx, apy, seg.dx[..., None, :], seg.dy[..., None, :])
+        dx, dy = seg.dx[..., None, :], seg.dy[..., None, :]
+        d = _distance(t, apx, apy, dx, dy)
         idx = d.argmin(dim=-1, keepdim=True)  # (..., T, 1)
     if differentiable:
         shape = idx.shape[:-1]
@@ -195,11 +201,8 @@ def project_onto(p: Tensor, seg: Segments) -> tuple[Tensor, Tensor]:
         apx, apy = p[..., 0] - pick(seg.ax), p[..., 1] - pick(seg.ay)
         t = (apx * dx + apy * dy) / pick(seg.len2)
         t = torch.maximum(torch.minimum(t, seg.hi[i]), seg.lo[i])
-        d, cross = _distance_and_side(t, apx, apy, dx, dy)
-        return torch.where(cross >= 0, d, -d), i
-    d, cross = d.gather(-1, idx)[..., 0], cross.gather(-1, idx)[..., 0]
-    # side from the segment's direction, taken at the nearest segment
-    return torch.where(cross >= 0, d, -d), idx[..., 0]
+        return _signed(_distance(t, apx, apy, dx, dy), apx, apy, dx, dy), i
+    return _signed(d, apx, apy, dx, dy).gather(-1, idx)[..., 0], idx[..., 0]
 
 
 def signed_offset(p: Tensor, poly: Tensor) -> Tensor:
