@@ -224,7 +224,8 @@ def nearest_arclength(poly: Tensor, point: Tensor) -> float:
     """Arc length along ``poly (N, 2)`` of the foot of ``point (2,)`` on it [m] (ends extended)."""
     seg = geometry.segments(poly, extend_ends=True)
     t = geometry._segment_params(point[None], seg)[0][0]
-    a, ab = torch.stack((seg.ax, seg.ay), -1), torch.stack((seg.dx, seg.dy), -1)
+    a = poly[:-1]
+    ab = poly[1:] - a  # the segments' starts and vectors, as segments() computes them
     i = int(torch.linalg.vector_norm(point - (a + t[..., None] * ab), dim=-1).argmin())
     return float(geometry.arclength(poly)[i]) + float(t[i]) * float(torch.linalg.vector_norm(ab[i]))
 

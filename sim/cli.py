@@ -15,6 +15,7 @@ import typing
 from pathlib import Path
 
 from planner.config import ConfigError, TrainRunConfig, preset, replace_path, PRESETS
+from planner.openloop import REF_METHODS
 from planner.optimize import METHODS
 
 RUNS = Path("runs")
@@ -234,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--seed", type=int, default=20261213)
     o.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
     o.add_argument("--ref-iters", type=positive_int, default=400, help="reference optimiser iterations")
-    o.add_argument("--ref-method", choices=("lbfgs", "pnewton", "best"), default="lbfgs",
+    o.add_argument("--ref-method", choices=REF_METHODS, default="lbfgs",
                    help="reference optimiser: batched L-BFGS, projected Newton (~45x slower per iteration, "
                         "lower costs) or the better of both per scene")
     o.add_argument("--threads", type=positive_int, default=2)
