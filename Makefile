@@ -35,15 +35,18 @@ bench: compile
 # recurrence, 60 epochs), then three fine-tuning stages on the closed-loop unroll loss with
 # parked-car distractors; the last two fade objects in over the range's outer 30 m, the
 # last unrolls 8 re-plans (README "Training").
+# --train.compile false: the shipped model was trained with the eager step, which this reproduces
+# bit for bit (the compiled step, the preset's default since, agrees to float rounding only)
+EAGER := --train.compile false
 DIS := --synthetic.p_distractors 0.5 --synthetic.distractor_behind 90 --synthetic.distractor_far 100
-STAGE := --train.unroll_steps 4 --train.epochs 10 --train.batch_size 256 --train.lr 3e-4 --train.threads 2 $(DIS)
+STAGE := $(EAGER) --train.unroll_steps 4 --train.epochs 10 --train.batch_size 256 --train.lr 3e-4 --train.threads 2 $(DIS)
 model: setup
-	$(RNNPLAN) train --preset default --name train_fb
+	$(RNNPLAN) train --preset default $(EAGER) --name train_fb
 	$(RNNPLAN) train $(STAGE) --train.unroll_dt 0.5 --train.seed 11 --name train_fb_dis \
 		--train.init runs/train_fb/model.pt
 	$(RNNPLAN) train $(STAGE) --train.unroll_dt 0.25 --train.seed 13 --planner.model.object_fade 30 \
 		--name train_fb_fade_u --train.init runs/train_fb_dis/model.pt
-	$(RNNPLAN) train --train.unroll_steps 8 --train.unroll_dt 0.25 --train.epochs 6 --train.batch_size 128 \
+	$(RNNPLAN) train $(EAGER) --train.unroll_steps 8 --train.unroll_dt 0.25 --train.epochs 6 --train.batch_size 128 \
 		--train.lr 2e-4 --train.threads 1 --train.seed 17 $(DIS) --planner.model.object_fade 30 \
 		--name train_fb_k8 --train.init runs/train_fb_fade_u/model.pt
 	cp runs/train_fb_k8/model.pt planner/models/default.pt

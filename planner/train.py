@@ -172,6 +172,8 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
     net = PlannerNet(cfg.planner)
     if cfg.train.init and not resume:
         _init_from(net, cfg)
+    if cfg.train.compile:
+        net.compile_training_step()
     opt = torch.optim.Adam(net.parameters(), lr=cfg.train.lr)
     start_epoch = 0
     real, real_info = load_scene_files(cfg)

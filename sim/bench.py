@@ -91,29 +91,37 @@ def bench_planner(net: PlannerNet, quick: bool = False, checkpoint: str | None =
 
 
 def bench_training(quick: bool) -> dict:
-    """Scene-rollouts per second of the default preset's training step (T = 30, 2 threads)."""
+    """Scene-rollouts per second of the default preset's training step (T = 30, 2 threads).
+
+    ``train_rollouts_per_s`` is the preset as it trains (its recurrence
+    compiled, ``train.compile``; the compile itself is excluded, as the
+    warm-up step); ``train_rollouts_per_s_eager`` the same step without it.
+    """
     cfg = PRESETS["default"]
     torch.set_num_threads(2)
-    torch.manual_seed(0)
-    train_net = PlannerNet(cfg.planner)
-    opt = torch.optim.Adam(train_net.parameters(), lr=1e-3)
+    out = {}
+    for key, compiled in (("train_rollouts_per_s", cfg.train.compile), ("train_rollouts_per_s_eager", False)):
+        torch.manual_seed(0)
+        train_net = PlannerNet(cfg.planner)
+        if compiled:
+            train_net.compile_training_step()
+        opt = torch.optim.Adam(train_net.parameters(), lr=1e-3)
 
-    def step(i: int) -> None:
-        scenes = scene_batch(cfg, 0, i)
-        c = plan_cost(scenes, train_net(scenes), cfg.planner)
-        loss = loss_fn(c, cfg.train.loss, cfg.planner.dynamics.horizon, cfg.train.safety_weight)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+        def step(i: int) -> None:
+            scenes = scene_batch(cfg, 0, i)
+            c = plan_cost(scenes, train_net(scenes), cfg.planner)
+            loss = loss_fn(c, cfg.train.loss, cfg.planner.dynamics.horizon, cfg.train.safety_weight)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
 
-    step(0)
-    n = 3 if quick else 20
-    t0 = time.perf_counter()
-    for i in range(n):
-        step(i + 1)
-    secs = time.perf_counter() - t0
-    return {"train_rollouts_per_s": n * cfg.train.batch_size / secs, "train_batch": cfg.train.batch_size,
-            "train_horizon": cfg.planner.dynamics.horizon}
+        step(0)
+        n = 3 if quick else 20
+        t0 = time.perf_counter()
+        for i in range(n):
+            step(i + 1)
+        out[key] = n * cfg.train.batch_size / (time.perf_counter() - t0)
+    return {**out, "train_batch": cfg.train.batch_size, "train_horizon": cfg.planner.dynamics.horizon}
 
 
 def bench_optimizer(net: PlannerNet, quick: bool) -> dict:

@@ -139,3 +139,33 @@ def test_feedback_step_equals_the_torch_cell_on_the_concatenated_input(rnn):
             state = step(state, u, cfg.dynamics, cfg.vehicle, cfg.dynamics.dt)
             want.append(u)
         assert torch.allclose(net(scenes), torch.stack(want, 1), atol=1e-5)
+
+
+def test_compiled_training_step_matches_the_eager_one():
+    """torch.compile of the feedback step: the same plan, cost and parameter gradients to float rounding.
+
+    Rounding differs (fused products), and where a pose sits at a switch of
+    nearest segment or object a step's features jump, so the 30 steps amplify
+    it (measured here: cost 3e-4 relative, gradients 0.25 % of their largest).
+    """
+    torch.manual_seed(2)
+    cfg = feedback_cfg()
+    scenes, _ = generate(16, 9, cfg, SyntheticConfig(p_turn=0.25))
+    weights = PlannerNet(cfg).state_dict()
+    runs = []
+    for compiled in (False, True):
+        net = PlannerNet(cfg)
+        net.load_state_dict(weights)
+        if compiled:
+            net.compile_training_step()
+        u = net(scenes)
+        total = plan_cost(scenes, u, cfg)["total"]
+        torch.log1p(total / cfg.dynamics.horizon).mean().backward()
+        runs.append((u.detach(), total.detach(), [p.grad for p in net.parameters()]))
+    (u0, c0, g0), (u1, c1, g1) = runs
+    assert torch.allclose(u1, u0, atol=1e-3) and torch.allclose(c1, c0, rtol=2e-3)
+    for a, b in zip(g0, g1):
+        assert (b - a).abs().max() <= 0.02 * a.abs().max()
+    eager = PlannerNet(cfg)
+    eager.load_state_dict(weights)
+    assert torch.equal(net.plan(scenes), eager.plan(scenes))  # plans without a gradient keep the eager step
