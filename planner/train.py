@@ -209,6 +209,8 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
     horizon = cfg.planner.dynamics.horizon
     total_steps = (t_cfg.epochs - start_epoch) * t_cfg.steps_per_epoch
     bar = _bar(total_steps, progress)
+    if cfg.train.compile and progress and cfg.planner.model.feedback:
+        bar.note("the first step compiles the recurrence (train.compile; ~20-40 s once, then cached)")
     done_epochs = 0
     for epoch in range(start_epoch, t_cfg.epochs):
         lr = lr_at(cfg, epoch)
@@ -317,6 +319,10 @@ class _bar:
         if self.t is not None:
             self.t.update(n)
             self.t.set_postfix({k: (f"{v:.3g}" if isinstance(v, float) else v) for k, v in post.items()}, refresh=False)
+
+    def note(self, text: str) -> None:
+        if self.t is not None:
+            self.t.write(text)
 
     def close(self) -> None:
         if self.t is not None:
