@@ -249,7 +249,7 @@ class TrainConfig:
                                   "previous plan's first control for unroll_dt, this many times (planner.unroll); 0: off")
     unroll_dt: float = fld(0.1, "closed-loop unroll: how long each first control is executed [s] (the loop's step)")
     init: str = fld("", "start from this planner checkpoint's weights (its planner config must equal this run's); empty: random")
-    compile: bool = fld(False, "feedback net: compile the training step's recurrence with torch.compile (~1.6x faster "
+    compile: bool = fld(False, "feedback net: compile the training step's recurrence with torch.compile (~1.55x faster "
                                "here; ~20-40 s to compile at the first step, then cached; results equal to float "
                                "rounding, not bit for bit)")
 

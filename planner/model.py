@@ -119,8 +119,8 @@ class PlannerNet(nn.Module):
         Training spends its time in the 30 feedback steps' forward and
         backward, hundreds of small ops each; Inductor fuses one step into a
         few C++ loops around its matrix products (measured: the training
-        step 1.7x faster at batch 512 on 2 cores). The first call compiles
-        (~30 s, then cached on disk by PyTorch); plans without a gradient
+        step ~1.55x faster at batch 512 on 2 cores, ``rnnplan bench``). The
+        first call compiles (~20-40 s, ~2 s from PyTorch's disk cache); plans without a gradient
         (evaluation, the closed loop) keep the eager step. Results agree with
         the eager step to float rounding, which the recurrence amplifies where
         a pose sits at a switch of nearest segment or object (measured: plan
