@@ -113,8 +113,10 @@ class PlannerNet(nn.Module):
             out.append(u)
         return torch.stack(out, 1)
 
-    def compile_training_step(self) -> None:
+    def compile_training_step(self) -> bool:
         """Run the feedback step under autograd through ``torch.compile`` from now on.
+
+        Returns whether it did (only the feedback recurrence has the step).
 
         Training spends its time in the 30 feedback steps' forward and
         backward, hundreds of small ops each; Inductor fuses one step into a
@@ -127,7 +129,7 @@ class PlannerNet(nn.Module):
         costs within 3e-4 relative, gradients within 0.3 % of their largest).
         """
         if not self.cfg.model.feedback:
-            return
+            return False
         compiled = torch.compile(feedback_step, dynamic=False)
         failed: list = []
 
@@ -142,6 +144,7 @@ class PlannerNet(nn.Module):
             return feedback_step(*args)
 
         object.__setattr__(self, "_compiled_step", guarded)
+        return True
 
     def plan(self, scene: Scene) -> Tensor:
         """Controls ``(B, T, 2)`` in [-1, 1] (no gradient)."""

@@ -172,8 +172,7 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
     net = PlannerNet(cfg.planner)
     if cfg.train.init and not resume:
         _init_from(net, cfg)
-    if cfg.train.compile:
-        net.compile_training_step()
+    compiled = cfg.train.compile and net.compile_training_step()
     opt = torch.optim.Adam(net.parameters(), lr=cfg.train.lr)
     start_epoch = 0
     real, real_info = load_scene_files(cfg)
@@ -209,7 +208,7 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
     horizon = cfg.planner.dynamics.horizon
     total_steps = (t_cfg.epochs - start_epoch) * t_cfg.steps_per_epoch
     bar = _bar(total_steps, progress)
-    if cfg.train.compile and progress and cfg.planner.model.feedback:
+    if compiled:
         bar.note("the first step compiles the recurrence (train.compile; ~20-40 s once, then cached)")
     done_epochs = 0
     for epoch in range(start_epoch, t_cfg.epochs):
