@@ -249,9 +249,9 @@ class TrainConfig:
                                   "previous plan's first control for unroll_dt, this many times (planner.unroll); 0: off")
     unroll_dt: float = fld(0.1, "closed-loop unroll: how long each first control is executed [s] (the loop's step)")
     init: str = fld("", "start from this planner checkpoint's weights (its planner config must equal this run's); empty: random")
-    compile: bool = fld(False, "feedback net: compile the training step's recurrence with torch.compile (~1.55x faster "
-                               "here; ~20-40 s to compile at the first step, then cached; results equal to float "
-                               "rounding, not bit for bit)")
+    compile: bool = fld(False, "compile the training loss's cost and (feedback net) the recurrence's step with "
+                               "torch.compile (~2x faster here; ~1 min to compile at the first step, then cached; "
+                               "results equal to float rounding, not bit for bit)")
 
     def validate(self) -> None:
         _positive(self, "lr", "epochs", "steps_per_epoch", "batch_size", "checkpoint_every", "threads")

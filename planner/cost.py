@@ -33,12 +33,14 @@ most 1e-3.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 from torch import Tensor
 
 from planner import geometry
 from planner.config import CostConfig, VehicleConfig
-from planner.dynamics import box_center
+from planner.jit import compile_or_eager
 from planner.scene import Scene
 
 TERMS = ("cte", "he", "ve", "col", "bnd")
@@ -48,25 +50,83 @@ def _sabs(x: Tensor) -> Tensor:
     return torch.sqrt(x * x + 1e-6) - 1e-3
 
 
-def step_terms(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig) -> dict[str, Tensor]:
-    """Unweighted per-step terms. ``states: (B, T, 4)`` -> each ``(B, T)``."""
-    p = states[..., :2]
-    yaw, v = states[..., 2], states[..., 3]
+class Road(NamedTuple):
+    """What the cost reads of a scene batch's road, prepared once (no gradient flows into it).
+
+    ``centerline (B, N, 2)``; ``seg``: its segments, ends extended;
+    ``headings (B, S) [rad]``; ``width_left``, ``width_right (B, S) [m]``: the
+    signed offsets of the left/right boundary from each segment's midpoint
+    (positive inside the road).
+    """
+
+    centerline: Tensor
+    seg: geometry.Segments
+    headings: Tensor
+    width_left: Tensor
+    width_right: Tensor
+
+
+def road(scene: Scene) -> Road:
+    """The :class:`Road` of ``scene``."""
     cl = scene.centerline
-    lat, near = geometry.project(p, cl, extend_ends=True)
+    mids = geometry.segment_midpoints(cl)                       # (B, S, 2)
+    # the midpoints lie right of the left boundary (negative offset) and left of the right one
+    return Road(cl, geometry.segments(cl, extend_ends=True), geometry.segment_headings(cl),
+                -geometry.signed_offset(mids, scene.left), geometry.signed_offset(mids, scene.right))
+
+
+def step_terms(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig,
+               compiled: bool = False) -> dict[str, Tensor]:
+    """Unweighted per-step terms. ``states: (B, T, 4)`` -> each ``(B, T)``.
+
+    ``compiled``: the terms through ``torch.compile`` (the same values to
+    float rounding; first- but not second-order gradients, so the training
+    loss only).
+    """
+    fn = _compiled_terms() if compiled and torch.is_grad_enabled() else _terms
+    out = fn(states, road(scene), scene.objects, scene.object_mask, scene.state[:, 2:3], cfg, veh)
+    return dict(zip(TERMS, out))
+
+
+def _terms(states: Tensor, r: Road, objects: Tensor, mask: Tensor, vd: Tensor, cfg: CostConfig,
+           veh: VehicleConfig) -> tuple[Tensor, ...]:
+    """``(cte, he, ve, col, bnd)``, each ``(B, T)``, of ``states (B, T, 4)`` on road ``r``.
+
+    ``objects (B, k, 2)`` with ``mask (B, k)``; ``vd (B, 1) [m/s]``. Written by
+    coordinate, without stacking pairs into trailing dimensions of 2, which
+    Inductor's C++ backend turns into a parallel region per element in the
+    backward (measured: 35 ms against 4 ms at batch 512).
+    """
+    x, y, yaw, v = states.unbind(-1)
+    lat, near = geometry.project_onto(states[..., :2], r.seg)
     if cfg.cte == "midpoint":
-        cte, idx = geometry.cross_track_midpoint(p, cl)
+        cte, idx = geometry.cross_track_midpoint(states[..., :2], r.centerline)
     else:
         cte, idx = _sabs(lat), near
-    hd = geometry.segment_headings(cl)
-    he = _sabs(geometry.wrap_angle(yaw - hd.gather(-1, idx)))
-    ve = _sabs(v - scene.state[:, 2:3])
+    he = _sabs(geometry.wrap_angle(yaw - r.headings.gather(-1, idx)))
+    ve = _sabs(v - vd)
 
-    center = box_center(states, veh)
-    d_obj = geometry.point_box_distance(scene.objects[:, None], center, yaw, veh.length, veh.width)  # (B,T,k)
-    col = (torch.exp((cfg.collision_radius - d_obj) / cfg.collision_scale) * scene.object_mask[:, None, :]).sum(-1)
-    bnd = boundary_term(scene, lat, near, yaw - hd.gather(-1, near), cfg, veh)
-    return {"cte": cte, "he": he, "ve": ve, "col": col, "bnd": bnd}
+    # distance from each object point to the ego box (point_box_distance, by coordinate)
+    cos, sin = torch.cos(yaw), torch.sin(yaw)
+    dx = objects[..., 0][:, None, :] - (x + veh.center_offset * cos)[..., None]   # (B, T, k)
+    dy = objects[..., 1][:, None, :] - (y + veh.center_offset * sin)[..., None]
+    cos, sin = cos[..., None], sin[..., None]
+    qx = (cos * dx + sin * dy).abs() - veh.length / 2
+    qy = (cos * dy - sin * dx).abs() - veh.width / 2
+    ox, oy = qx.clamp_min(0), qy.clamp_min(0)
+    d_obj = torch.sqrt(ox * ox + oy * oy + 1e-9) + torch.maximum(qx, qy).clamp_max(0)
+    col = (torch.exp((cfg.collision_radius - d_obj) / cfg.collision_scale) * mask[:, None, :]).sum(-1)
+    bnd = _boundary(lat, near, yaw - r.headings.gather(-1, near), r.width_left, r.width_right, cfg, veh)
+    return cte, he, ve, col, bnd
+
+
+_COMPILED: list = []
+
+
+def _compiled_terms():
+    if not _COMPILED:
+        _COMPILED.append(compile_or_eager(_terms, "the cost"))
+    return _COMPILED[0]
 
 
 def boundary_term(scene: Scene, lat: Tensor, seg: Tensor, rel_yaw: Tensor, cfg: CostConfig,
@@ -84,17 +144,19 @@ def boundary_term(scene: Scene, lat: Tensor, seg: Tensor, rel_yaw: Tensor, cfg: 
     corner-to-boundary distance only through the road's curvature over the
     car's length.
     """
-    cl = scene.centerline
-    mids = geometry.segment_midpoints(cl)                       # (B, S, 2)
-    # the midpoints lie right of the left boundary (negative offset) and left of the right one
-    width_left = -geometry.signed_offset(mids, scene.left)      # (B, S) [m]
-    width_right = geometry.signed_offset(mids, scene.right)     # (B, S) [m]
+    r = road(scene)
+    return _boundary(lat, seg, rel_yaw, r.width_left, r.width_right, cfg, veh)
+
+
+def _boundary(lat: Tensor, seg: Tensor, rel_yaw: Tensor, width_left: Tensor, width_right: Tensor, cfg: CostConfig,
+              veh: VehicleConfig) -> Tensor:
+    """:func:`boundary_term` with the road's widths ``(B, S)`` given."""
     s, c = torch.sin(rel_yaw), torch.cos(rel_yaw)
     lat_c = lat + veh.center_offset * s
     ext = 0.5 * (veh.length * s.abs() + veh.width * c.abs())
     inside_left = width_left.gather(-1, seg) - (lat_c + ext)
     inside_right = width_right.gather(-1, seg) + (lat_c - ext)
-    return boundary_penalty(torch.stack((inside_left, inside_right), -1), cfg).sum(-1)
+    return boundary_penalty(inside_left, cfg) + boundary_penalty(inside_right, cfg)
 
 
 _EXP_CAP = 10.0
@@ -116,12 +178,14 @@ def weights(cfg: CostConfig, horizon: int, like: Tensor) -> Tensor:
     return torch.ones(horizon, dtype=like.dtype, device=like.device)
 
 
-def evaluate(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig) -> dict[str, Tensor]:
+def evaluate(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig,
+             compiled: bool = False) -> dict[str, Tensor]:
     """Total cost and each weighted term.
 
-    ``states: (B, T, 4)`` -> ``{"total": (B,), "cte": (B,), ..., "steps": {term: (B, T) unweighted}}``.
+    ``states: (B, T, 4)`` -> ``{"total": (B,), "cte": (B,), ..., "steps": {term: (B, T) unweighted}}``;
+    ``compiled``: see :func:`step_terms`.
     """
-    terms = step_terms(scene, states, cfg, veh)
+    terms = step_terms(scene, states, cfg, veh, compiled)
     w = weights(cfg, states.shape[-2], states)
     coef = {"cte": cfg.alpha, "he": cfg.beta, "ve": cfg.gamma, "col": cfg.mu, "bnd": cfg.rho}
     out: dict = {k: (coef[k] * terms[k] * w).sum(-1) for k in TERMS}

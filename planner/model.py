@@ -17,6 +17,7 @@ from planner import cost as cost_mod
 from planner import geometry
 from planner.config import DynamicsConfig, PlannerConfig, VehicleConfig
 from planner.dynamics import initial_state, rollout, step
+from planner.jit import compile_or_eager
 from planner.scene import Scene
 
 
@@ -104,46 +105,39 @@ class PlannerNet(nn.Module):
         gi_ctx = nn.functional.linear(ctx, w_ih[:, :n_ctx], self.cell.bias_ih)
         w_time, w_feat = w_ih[:, n_ctx], w_ih[:, n_ctx + 1:]
         lstm = isinstance(self.cell, nn.LSTMCell)
-        step_fn = self._compiled_step if self._compiled_step is not None and torch.is_grad_enabled() else feedback_step
+        horizon = cfg.dynamics.horizon
+        if self._compiled_step is not None and torch.is_grad_enabled():
+            steps_fn, chunk = self._compiled_step, TRAINING_CHUNK
+        else:
+            steps_fn, chunk = feedback_steps, horizon
         out = []
-        for t in range(cfg.dynamics.horizon):
-            state, h, c, u = step_fn(features, state, h, c, gi_ctx + self.time[0, t, 0] * w_time, w_feat,
-                                     self.cell.weight_hh, self.cell.bias_hh, self.head.weight, self.head.bias,
-                                     cfg.dynamics, cfg.vehicle, lstm)
+        for t0 in range(0, horizon, chunk):
+            state, h, c, u = steps_fn(features, state, h, c, gi_ctx, w_time, self.time[0, t0:t0 + chunk, 0], w_feat,
+                                      self.cell.weight_hh, self.cell.bias_hh, self.head.weight, self.head.bias,
+                                      cfg.dynamics, cfg.vehicle, lstm)
             out.append(u)
-        return torch.stack(out, 1)
+        return out[0] if len(out) == 1 else torch.cat(out, 1)
 
     def compile_training_step(self) -> bool:
-        """Run the feedback step under autograd through ``torch.compile`` from now on.
+        """Run the feedback recurrence under autograd through ``torch.compile`` from now on.
 
         Returns whether it did (only the feedback recurrence has the step).
 
         Training spends its time in the 30 feedback steps' forward and
-        backward, hundreds of small ops each; Inductor fuses one step into a
-        few C++ loops around its matrix products (measured: the training
-        step ~1.55x faster at batch 512 on 2 cores, ``rnnplan bench``). The
-        first call compiles (~20-40 s, ~2 s from PyTorch's disk cache); plans without a gradient
-        (evaluation, the closed loop) keep the eager step. Results agree with
-        the eager step to float rounding, which the recurrence amplifies where
-        a pose sits at a switch of nearest segment or object (measured: plan
+        backward, hundreds of small ops each; Inductor fuses
+        ``TRAINING_CHUNK`` steps at a time into a few C++ loops around their
+        matrix products (measured at batch 512 on 2 cores: one step per call
+        1.55x faster than eager, five per call another 1.3x, ``rnnplan
+        bench``). The first call compiles (~1 min; a few seconds from
+        PyTorch's disk cache); plans without a gradient (evaluation, the
+        closed loop) keep the eager recurrence. Results agree with the eager
+        recurrence to float rounding, which the recurrence amplifies where a
+        pose sits at a switch of nearest segment or object (measured: plan
         costs within 3e-4 relative, gradients within 0.3 % of their largest).
         """
         if not self.cfg.model.feedback:
             return False
-        compiled = torch.compile(feedback_step, dynamic=False)
-        failed: list = []
-
-        def guarded(*args):
-            if not failed:
-                try:
-                    return compiled(*args)
-                except Exception as e:  # no C++ compiler, an unsupported platform: compiling is an optimisation only
-                    failed.append(e)
-                    warnings.warn(f"torch.compile of the training step failed ({type(e).__name__}); "
-                                  "training continues with the eager step")
-            return feedback_step(*args)
-
-        object.__setattr__(self, "_compiled_step", guarded)
+        object.__setattr__(self, "_compiled_step", compile_or_eager(feedback_steps, "the training recurrence"))
         return True
 
     def plan(self, scene: Scene) -> Tensor:
@@ -205,6 +199,30 @@ class PlannerNet(nn.Module):
         return fast
 
 
+# steps of the recurrence per compiled call in training: one graph of 5 steps ran the training step
+# 1.3x faster than 5 calls of a one-step graph (the wrappers' overhead and fusion across steps), 10
+# no faster than 5 while taking twice as long to compile (measured, batch 512, 2 cores)
+TRAINING_CHUNK = 5
+
+
+def feedback_steps(features: "FeedbackFeatures", state: Tensor, h: Tensor, c: Tensor, gi_ctx: Tensor, w_time: Tensor,
+                   times: Tensor, w_feat: Tensor, w_hh: Tensor, b_hh: Tensor, head_w: Tensor, head_b: Tensor,
+                   dyn: DynamicsConfig, veh: VehicleConfig, lstm: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``len(times)`` steps of :func:`feedback_step` -> ``(state, h, c, u (B, K, 2))``.
+
+    ``gi_ctx (B, G)``: the cell's input projection of the context plus its
+    bias; ``w_time (G,)``: its column for the normalised time; ``times (K,)``:
+    those steps' times. A function of tensors and configs only, so that
+    :meth:`PlannerNet.compile_training_step` can compile it.
+    """
+    us = []
+    for t in times:
+        state, h, c, u = feedback_step(features, state, h, c, gi_ctx + t * w_time, w_feat, w_hh, b_hh, head_w, head_b,
+                                       dyn, veh, lstm)
+        us.append(u)
+    return state, h, c, torch.stack(us, 1)
+
+
 def feedback_step(features: "FeedbackFeatures", state: Tensor, h: Tensor, c: Tensor, gi_t: Tensor, w_feat: Tensor,
                   w_hh: Tensor, b_hh: Tensor, head_w: Tensor, head_b: Tensor, dyn: DynamicsConfig,
                   veh: VehicleConfig, lstm: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -213,8 +231,7 @@ def feedback_step(features: "FeedbackFeatures", state: Tensor, h: Tensor, c: Ten
     ``gi_t (B, G)``: this step's share of the cell's input projection that
     does not depend on the pose (context, time, bias); ``w_feat (G, 13)``:
     the projection's pose-feature columns; ``c`` is carried unchanged by a
-    GRU. A function of tensors and configs only, so that
-    :meth:`PlannerNet.compile_training_step` can compile it.
+    GRU.
     """
     gi = nn.functional.linear(features(state), w_feat) + gi_t
     gh = nn.functional.linear(h, w_hh, b_hh)
@@ -334,6 +351,6 @@ def trajectory(scene: Scene, controls: Tensor, cfg: PlannerConfig) -> Tensor:
     return rollout(initial_state(scene.state[:, 0], scene.state[:, 1]), controls, cfg.dynamics, cfg.vehicle)
 
 
-def plan_cost(scene: Scene, controls: Tensor, cfg: PlannerConfig) -> dict:
-    """Cost terms of ``controls`` on ``scene`` (see :func:`planner.cost.evaluate`)."""
-    return cost_mod.evaluate(scene, trajectory(scene, controls, cfg), cfg.cost, cfg.vehicle)
+def plan_cost(scene: Scene, controls: Tensor, cfg: PlannerConfig, compiled: bool = False) -> dict:
+    """Cost terms of ``controls`` on ``scene`` (see :func:`planner.cost.evaluate`; ``compiled``: the training loss's)."""
+    return cost_mod.evaluate(scene, trajectory(scene, controls, cfg), cfg.cost, cfg.vehicle, compiled)

@@ -116,6 +116,28 @@ def training_batch(cfg: TrainRunConfig, epoch: int, step: int, real: Scene | Non
     return (parts[0] if len(parts) == 1 else Scene.cat(parts)), world, pose
 
 
+def training_loss(net: PlannerNet, cfg: TrainRunConfig, scenes: Scene, world: World | None = None,
+                  pose: torch.Tensor | None = None, compiled: bool = False) -> tuple[torch.Tensor, dict]:
+    """The loss of one training step and the cost terms of its plans (each ``(B,)``).
+
+    ``scenes``, ``world``, ``pose``: :func:`training_batch`'s; with
+    ``train.unroll_steps`` and a world, the loss averages the plan's and the
+    re-plans' (:mod:`planner.unroll`). ``compiled``: the cost through
+    ``torch.compile`` (:func:`planner.cost.step_terms`).
+    """
+    t = cfg.train
+    horizon = cfg.planner.dynamics.horizon
+    controls = net(scenes)
+    c = plan_cost(scenes, controls, cfg.planner, compiled)
+    loss = loss_fn(c, t.loss, horizon, t.safety_weight)
+    if t.unroll_steps and world is not None:
+        # re-plans exist only for the synthetic scenes (the first n), which have a world
+        n = pose.shape[0]
+        later = unroll_costs(net, world, pose, controls[:n], t.unroll_steps, t.unroll_dt, cfg.planner, compiled)
+        loss = (loss + sum(loss_fn(x, t.loss, horizon, t.safety_weight) for x in later)) / (1 + len(later))
+    return loss, c
+
+
 def load_scene_files(cfg: TrainRunConfig) -> tuple[Scene | None, list[dict]]:
     """All scenes of ``cfg.train.scene_files`` as one batch (None without files) and ``[{path, digest, scenes}]``.
 
@@ -172,7 +194,9 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
     net = PlannerNet(cfg.planner)
     if cfg.train.init and not resume:
         _init_from(net, cfg)
-    compiled = cfg.train.compile and net.compile_training_step()
+    compiled = cfg.train.compile  # the cost always, the recurrence's step where the net has one
+    if compiled:
+        net.compile_training_step()
     opt = torch.optim.Adam(net.parameters(), lr=cfg.train.lr)
     start_epoch = 0
     real, real_info = load_scene_files(cfg)
@@ -205,11 +229,10 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
 
     eval_scenes, _ = generate(cfg.train.eval_scenes, EVAL_SEED, cfg.planner, cfg.synthetic)
     t_cfg = cfg.train
-    horizon = cfg.planner.dynamics.horizon
     total_steps = (t_cfg.epochs - start_epoch) * t_cfg.steps_per_epoch
     bar = _bar(total_steps, progress)
     if compiled:
-        bar.note("the first step compiles the recurrence (train.compile; ~20-40 s once, then cached)")
+        bar.note("the first step compiles the recurrence and the cost (train.compile; ~1 min once, then cached)")
     done_epochs = 0
     for epoch in range(start_epoch, t_cfg.epochs):
         lr = lr_at(cfg, epoch)
@@ -220,15 +243,7 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
         losses = []
         for step in range(t_cfg.steps_per_epoch):
             scenes, world, pose = training_batch(cfg, epoch, step, real, net)
-            controls = net(scenes)
-            c = plan_cost(scenes, controls, cfg.planner)
-            loss = loss_fn(c, t_cfg.loss, horizon, t_cfg.safety_weight)
-            if t_cfg.unroll_steps and world is not None:
-                # re-plans exist only for the synthetic scenes (the first n), which have a world
-                n = pose.shape[0]
-                later = unroll_costs(net, world, pose, controls[:n], t_cfg.unroll_steps, t_cfg.unroll_dt,
-                                     cfg.planner)
-                loss = (loss + sum(loss_fn(x, t_cfg.loss, horizon, t_cfg.safety_weight) for x in later)) / (1 + len(later))
+            loss, c = training_loss(net, cfg, scenes, world, pose, compiled)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if t_cfg.grad_clip > 0:

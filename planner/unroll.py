@@ -26,7 +26,7 @@ from planner.synthetic import World, scene_at
 
 
 def unroll_costs(net: torch.nn.Module, world: World, pose: Tensor, controls: Tensor, steps: int, dt: float,
-                 cfg: PlannerConfig) -> list[dict]:
+                 cfg: PlannerConfig, compiled: bool = False) -> list[dict]:
     """Costs of the re-plans along a differentiable closed-loop unroll.
 
     ``world``: the scenes' road frame (:class:`planner.synthetic.World`);
@@ -35,12 +35,13 @@ def unroll_costs(net: torch.nn.Module, world: World, pose: Tensor, controls: Ten
     ``steps``: how many re-plans; ``dt [s]``: how long each plan's first
     control is executed (the loop's step). Returns ``steps`` cost dicts
     (:func:`planner.cost.evaluate`, each term ``(B,)``): the cost of the plan
-    made at each following pose.
+    made at each following pose; ``compiled``: the costs through ``torch.compile``
+    (:func:`planner.cost.step_terms`).
     """
     costs = []
     for _ in range(steps):
         pose = step(pose, controls[:, 0], cfg.dynamics, cfg.vehicle, dt)
         scene = scene_at(world, pose, cfg)
         controls = net(scene)
-        costs.append(plan_cost(scene, controls, cfg))
+        costs.append(plan_cost(scene, controls, cfg, compiled))
     return costs

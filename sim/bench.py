@@ -19,10 +19,10 @@ import torch
 
 from planner.checkpoint import load_planner
 from planner.config import PRESETS, SyntheticConfig
-from planner.model import PlannerNet, plan_cost
+from planner.model import PlannerNet
 from planner.optimize import METHODS, ControlOptimizer, finetune, reference_cost
 from planner.synthetic import generate
-from planner.train import loss_fn, scene_batch
+from planner.train import training_batch, training_loss
 
 BENCH_SEED = 424242
 
@@ -93,8 +93,8 @@ def bench_planner(net: PlannerNet, quick: bool = False, checkpoint: str | None =
 def bench_training(quick: bool) -> dict:
     """Scene-rollouts per second of the default preset's training step (T = 30, 2 threads).
 
-    ``train_rollouts_per_s`` is the preset as it trains (its recurrence
-    compiled, ``train.compile``; the compile itself is excluded, as the
+    ``train_rollouts_per_s`` is the preset as it trains (its recurrence and
+    cost compiled, ``train.compile``; the compile itself is excluded, as the
     warm-up step); ``train_rollouts_per_s_eager`` the same step without it.
     """
     cfg = PRESETS["default"]
@@ -108,9 +108,7 @@ def bench_training(quick: bool) -> dict:
         opt = torch.optim.Adam(train_net.parameters(), lr=1e-3)
 
         def step(i: int) -> None:
-            scenes = scene_batch(cfg, 0, i)
-            c = plan_cost(scenes, train_net(scenes), cfg.planner)
-            loss = loss_fn(c, cfg.train.loss, cfg.planner.dynamics.horizon, cfg.train.safety_weight)
+            loss, _ = training_loss(train_net, cfg, *training_batch(cfg, 0, i), compiled=compiled)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

@@ -142,11 +142,12 @@ def test_feedback_step_equals_the_torch_cell_on_the_concatenated_input(rnn):
 
 
 def test_compiled_training_step_matches_the_eager_one():
-    """torch.compile of the feedback step: the same plan, cost and parameter gradients to float rounding.
+    """torch.compile of the feedback recurrence and the cost: the same plan, cost and gradients to float rounding.
 
     Rounding differs (fused products), and where a pose sits at a switch of
-    nearest segment or object a step's features jump, so the 30 steps amplify
-    it (measured here: cost 3e-4 relative, gradients 0.25 % of their largest).
+    nearest segment or object a step's features and cost terms jump, so the 30
+    steps amplify it (measured here: 14 of 16 costs within 3e-7 relative, the
+    others 3e-4 and 3e-3; gradients within 0.25 % of their largest).
     """
     torch.manual_seed(2)
     cfg = feedback_cfg()
@@ -159,11 +160,14 @@ def test_compiled_training_step_matches_the_eager_one():
         if compiled:
             net.compile_training_step()
         u = net(scenes)
-        total = plan_cost(scenes, u, cfg)["total"]
+        total = plan_cost(scenes, u, cfg, compiled=compiled)["total"]
         torch.log1p(total / cfg.dynamics.horizon).mean().backward()
         runs.append((u.detach(), total.detach(), [p.grad for p in net.parameters()]))
     (u0, c0, g0), (u1, c1, g1) = runs
-    assert torch.allclose(u1, u0, atol=1e-3) and torch.allclose(c1, c0, rtol=2e-3)
+    rel = (c1 - c0).abs() / c0
+    # a pose equidistant from two segments (outside a polyline's corner) takes either one's heading,
+    # which rounding decides: such scenes differ by a step's heading error (measured: 2 of 16)
+    assert torch.allclose(u1, u0, atol=1e-3) and (rel > 1e-5).sum() <= 3 and rel.max() < 1e-2
     for a, b in zip(g0, g1):
         assert (b - a).abs().max() <= 0.02 * a.abs().max()
     eager = PlannerNet(cfg)
