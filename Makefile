@@ -35,8 +35,9 @@ bench: compile
 # recurrence, 60 epochs), then three fine-tuning stages on the closed-loop unroll loss with
 # parked-car distractors; the last two fade objects in over the range's outer 30 m, the
 # last unrolls 8 re-plans (README "Training").
-# --train.compile false: the shipped model was trained with the eager step, which this reproduces
-# bit for bit (the compiled step, the preset's default since, agrees to float rounding only)
+# --train.compile false: the shipped model was trained eagerly, and this keeps each resolved config equal to
+# its stage's in docs/feedback/. Not the same bits since stop 19 (the eager cost's gradient now rounds
+# differently, ~4e-8 relative); drop it for a ~2x faster run (compiled recurrence and cost).
 EAGER := --train.compile false
 DIS := --synthetic.p_distractors 0.5 --synthetic.distractor_behind 90 --synthetic.distractor_far 100
 STAGE := $(EAGER) --train.unroll_steps 4 --train.epochs 10 --train.batch_size 256 --train.lr 3e-4 --train.threads 2 $(DIS)
