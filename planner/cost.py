@@ -93,9 +93,8 @@ def _terms(states: Tensor, r: Road, objects: Tensor, mask: Tensor, vd: Tensor, c
     """``(cte, he, ve, col, bnd)``, each ``(B, T)``, of ``states (B, T, 4)`` on road ``r``.
 
     ``objects (B, k, 2)`` with ``mask (B, k)``; ``vd (B, 1) [m/s]``. Written by
-    coordinate, without stacking pairs into trailing dimensions of 2, which
-    Inductor's C++ backend turns into a parallel region per element in the
-    backward (measured: 35 ms against 4 ms at batch 512).
+    coordinate, without stacking pairs into trailing dimensions of 2, for the
+    compiled cost (:func:`planner.geometry.point_box_distance_xy`).
     """
     x, y, yaw, v = states.unbind(-1)
     lat, near = geometry.project_onto(states[..., :2], r.seg)
@@ -106,15 +105,10 @@ def _terms(states: Tensor, r: Road, objects: Tensor, mask: Tensor, vd: Tensor, c
     he = _sabs(geometry.wrap_angle(yaw - r.headings.gather(-1, idx)))
     ve = _sabs(v - vd)
 
-    # distance from each object point to the ego box (point_box_distance, by coordinate)
-    cos, sin = torch.cos(yaw), torch.sin(yaw)
-    dx = objects[..., 0][:, None, :] - (x + veh.center_offset * cos)[..., None]   # (B, T, k)
-    dy = objects[..., 1][:, None, :] - (y + veh.center_offset * sin)[..., None]
-    cos, sin = cos[..., None], sin[..., None]
-    qx = (cos * dx + sin * dy).abs() - veh.length / 2
-    qy = (cos * dy - sin * dx).abs() - veh.width / 2
-    ox, oy = qx.clamp_min(0), qy.clamp_min(0)
-    d_obj = torch.sqrt(ox * ox + oy * oy + 1e-9) + torch.maximum(qx, qy).clamp_max(0)
+    cos, sin = torch.cos(yaw)[..., None], torch.sin(yaw)[..., None]
+    d_obj = geometry.point_box_distance_xy(objects[..., 0][:, None, :], objects[..., 1][:, None, :],
+                                           x[..., None] + veh.center_offset * cos, y[..., None] + veh.center_offset * sin,
+                                           yaw[..., None], veh.length, veh.width)   # (B, T, k)
     col = (torch.exp((cfg.collision_radius - d_obj) / cfg.collision_scale) * mask[:, None, :]).sum(-1)
     bnd = _boundary(lat, near, yaw - r.headings.gather(-1, near), r.width_left, r.width_right, cfg, veh)
     return cte, he, ve, col, bnd

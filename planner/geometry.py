@@ -242,14 +242,28 @@ def point_box_distance(points: Tensor, center: Tensor, yaw: Tensor, length: floa
 
     ``points: (..., P, 2)``, ``center: (..., 2)``, ``yaw: (...)`` -> ``(..., P) [m]``.
     """
-    local = to_frame(points, center, yaw)
-    hl = torch.as_tensor(length, dtype=points.dtype)[..., None] / 2 if torch.is_tensor(length) else length / 2
-    hw = torch.as_tensor(width, dtype=points.dtype)[..., None] / 2 if torch.is_tensor(width) else width / 2
-    qx = local[..., 0].abs() - hl
-    qy = local[..., 1].abs() - hw
-    outside = _safe_norm(torch.stack((qx.clamp_min(0), qy.clamp_min(0)), -1))
-    inside = torch.maximum(qx, qy).clamp_max(0)
-    return outside + inside
+    hl = torch.as_tensor(length, dtype=points.dtype)[..., None] if torch.is_tensor(length) else length
+    hw = torch.as_tensor(width, dtype=points.dtype)[..., None] if torch.is_tensor(width) else width
+    return point_box_distance_xy(points[..., 0], points[..., 1], center[..., 0, None], center[..., 1, None],
+                                 yaw[..., None], hl, hw)
+
+
+def point_box_distance_xy(px: Tensor, py: Tensor, cx: Tensor, cy: Tensor, yaw: Tensor, length: float | Tensor,
+                          width: float | Tensor) -> Tensor:
+    """:func:`point_box_distance` by coordinate: every argument broadcasts to the result's shape.
+
+    ``px, py``: the points [m]; ``cx, cy``: the box centres [m]; ``yaw`` [rad];
+    ``length``, ``width`` [m]. Nothing is stacked into a trailing dimension
+    of 2: Inductor's C++ backend turned the backward of that form's
+    reduction over the points into one parallel region per element
+    (measured in the compiled cost: 35 ms against 4 ms at batch 512).
+    """
+    cos, sin = torch.cos(yaw), torch.sin(yaw)
+    dx, dy = px - cx, py - cy
+    qx = (cos * dx + sin * dy).abs() - length / 2
+    qy = (cos * dy - sin * dx).abs() - width / 2
+    ox, oy = qx.clamp_min(0), qy.clamp_min(0)
+    return torch.sqrt(ox * ox + oy * oy + 1e-9) + torch.maximum(qx, qy).clamp_max(0)
 
 
 def boxes_overlap(c1: Tensor, yaw1: Tensor, l1: float | Tensor, w1: float | Tensor,

@@ -5,8 +5,9 @@ feedback recurrence's 30 steps, the cost over ``(B, T, k)``); Inductor fuses
 them into a few C++ loops. Compiling is an optimisation only: where it fails
 (no C++ compiler, an unsupported platform) the eager function runs instead,
 with one warning. Compiled graphs are specialised to the shapes they see
-(``dynamic=False``) and cached on disk by PyTorch, so a batch size costs
-~20-40 s to compile the first time on this machine and ~2 s after.
+(``dynamic=False``) and cached on disk by PyTorch: the training step's
+graphs take ~1 min to compile the first time on this machine and a few
+seconds after.
 """
 
 from __future__ import annotations
