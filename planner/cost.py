@@ -33,6 +33,7 @@ most 1e-3.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import torch
@@ -114,13 +115,9 @@ def _terms(states: Tensor, r: Road, objects: Tensor, mask: Tensor, vd: Tensor, c
     return cte, he, ve, col, bnd
 
 
-_COMPILED: list = []
-
-
+@functools.cache
 def _compiled_terms():
-    if not _COMPILED:
-        _COMPILED.append(compile_or_eager(_terms, "the cost"))
-    return _COMPILED[0]
+    return compile_or_eager(_terms, "the cost")
 
 
 def boundary_term(scene: Scene, lat: Tensor, seg: Tensor, rel_yaw: Tensor, cfg: CostConfig,
