@@ -284,14 +284,18 @@ def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:
         src = load_planner(cfg.train.init)
     except CheckpointError as e:
         raise TrainError(f"train.init: {e}") from None
-    # the cost may differ (fine-tuning to another objective), and how far the network
-    # sees objects (fine-tuning to a faded range); what the weights mean may not
+    # the cost may differ (fine-tuning to another objective), how far the network
+    # sees objects (fine-tuning to a faded range) and the planning step (fine-tuning
+    # to a longer horizon of as many steps); what the weights' shapes mean may not
     m = cfg.planner.model
-    same = dataclasses.replace(src.cfg, cost=cfg.planner.cost, model=dataclasses.replace(
-        src.cfg.model, object_range=m.object_range, object_fade=m.object_fade))
+    same = dataclasses.replace(
+        src.cfg, cost=cfg.planner.cost,
+        dynamics=dataclasses.replace(src.cfg.dynamics, dt=cfg.planner.dynamics.dt),
+        model=dataclasses.replace(src.cfg.model, object_range=m.object_range, object_fade=m.object_fade))
     if same != cfg.planner:
         raise TrainError(f"train.init: {cfg.train.init} was trained with another planner config "
-                         f"(only planner.cost and the model's object_range/object_fade may differ)")
+                         f"(only planner.cost, planner.dynamics.dt and the model's object_range/object_fade "
+                         f"may differ)")
     net.load_state_dict(src.state_dict())
 
 

@@ -83,6 +83,14 @@ def test_init_from_checkpoint(tmp_path):
     assert fourth.cfg.model.object_fade == 30.0
     for a, b in zip(first.state_dict().values(), fourth.state_dict().values()):
         assert torch.allclose(a, b, atol=1e-5)
+    # and another planning step: as many controls, each held longer (a longer horizon)
+    longer = train(replace_path(cfg2, "planner.dynamics.dt", 0.3), tmp_path / "f", progress=False)
+    assert longer.cfg.dynamics.dt == 0.3
+    for a, b in zip(first.state_dict().values(), longer.state_dict().values()):
+        assert torch.allclose(a, b, atol=1e-5)
+    # but not another number of steps
+    with pytest.raises(TrainError, match="another planner config"):
+        train(replace_path(cfg2, "planner.dynamics.horizon", 7), tmp_path / "g", progress=False)
 
 
 def test_on_policy_scenes_come_from_the_networks_own_plan_and_resume_exactly(tmp_path):
