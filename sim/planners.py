@@ -10,8 +10,9 @@ SUMO's own driver move the ego.
 - ``rnn+opt``: the network's plan refined by a few L-BFGS iterations on the
   controls (:data:`RNN_OPT_ITERATIONS`);
 - ``optimizer``: the quality reference: L-BFGS on the controls run to
-  convergence every step from three starts at once (the network's plan, the
-  previous step's solution shifted by one loop step, and zeros), best kept;
+  convergence every step from four starts at once (the network's plan, the
+  previous step's solution shifted by one loop step, zeros, and the
+  lattice's chosen candidate), best kept;
 - ``lattice``: the rule-based sampling planner :class:`planner.lattice.LatticePlanner`;
 - ``sumo``: SUMO's driver (IDM car following, LC2013 lane changes, 0.1 s steps).
 
@@ -77,8 +78,9 @@ class RefinedPlanner:
     """``rnn+opt`` and ``optimizer``: L-BFGS on the control sequence from one or several starts.
 
     ``starts``: ``net`` (the network's plan), ``previous`` (the last solution
-    advanced by one loop step of ``loop_dt`` [s]) and ``zeros``; all run as
-    one batch, the lowest final cost wins.
+    advanced by one loop step of ``loop_dt`` [s]), ``zeros`` and ``lattice``
+    (the lattice planner's chosen candidate); all run as one batch, the
+    lowest final cost wins.
     """
 
     def __init__(self, net: Any, cfg: PlannerConfig, iterations: int, starts: tuple[str, ...],
@@ -89,6 +91,13 @@ class RefinedPlanner:
         self.starts = starts
         self.shift = loop_dt / cfg.dynamics.dt  # plan steps per loop step
         self._prev: torch.Tensor | None = None
+        self._lattice = None
+        if "lattice" in starts:
+            from planner.lattice import LatticePlanner
+
+            # a start in another basin: the lattice's paths go around objects the
+            # network's and the previous plan's basins brake behind
+            self._lattice = LatticePlanner(cfg)
 
     def _advanced(self, u: torch.Tensor) -> torch.Tensor:
         """``u (1, T, 2)`` as seen ``shift`` plan steps later (linear interpolation, last control held)."""
@@ -108,11 +117,15 @@ class RefinedPlanner:
                 inits.append(self._advanced(self._prev))
             elif s == "zeros":
                 inits.append(torch.zeros(1, self.cfg.dynamics.horizon, 2))
+            elif s == "lattice":
+                inits.append(self._lattice.plan(scene))
         self._prev = multistart(self.opt, scene, inits).controls.detach()
         return self._prev
 
     def reset(self) -> None:
         self._prev = None
+        if self._lattice is not None:
+            self._lattice.reset()
 
 
 class SumoDriver:
@@ -152,7 +165,7 @@ def make_planner(name: str, checkpoint: str | None = None) -> Any:
     if base == "rnn+opt":
         return RefinedPlanner(net, cfg, RNN_OPT_ITERATIONS, ("net",))
     if base == "optimizer":
-        return RefinedPlanner(net, cfg, OPTIMIZER_ITERATIONS, ("net", "previous", "zeros"))
+        return RefinedPlanner(net, cfg, OPTIMIZER_ITERATIONS, ("net", "previous", "zeros", "lattice"))
     if base == "lattice":
         from planner.lattice import LatticePlanner
 
