@@ -33,6 +33,7 @@ from typing import Any
 import torch
 
 from planner.config import PlannerConfig, preset
+from planner.lattice import LatticePlanner
 from planner.optimize import ControlOptimizer, multistart
 from sim.errors import SimError
 
@@ -93,8 +94,6 @@ class RefinedPlanner:
         self._prev: torch.Tensor | None = None
         self._lattice = None
         if "lattice" in starts:
-            from planner.lattice import LatticePlanner
-
             # a start in another basin: the lattice's paths go around objects the
             # network's and the previous plan's basins brake behind
             self._lattice = LatticePlanner(cfg)
@@ -167,7 +166,5 @@ def make_planner(name: str, checkpoint: str | None = None) -> Any:
     if base == "optimizer":
         return RefinedPlanner(net, cfg, OPTIMIZER_ITERATIONS, ("net", "previous", "zeros", "lattice"))
     if base == "lattice":
-        from planner.lattice import LatticePlanner
-
         return LatticePlanner(cfg)
     return SumoDriver(cfg)
