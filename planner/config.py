@@ -195,6 +195,9 @@ class SyntheticConfig:
     distractor_behind: float = fld(28.0, "distractors in a lane behind the ego stand 6 m to this far behind it [m]")
     distractor_far: float = fld(0.0, "if > 70: half the in-lane distractors stand instead 70 m to this far ahead, "
                                      "where the closed loop's object range (100 m) first shows vehicles [m]; 0: off")
+    p_clear_target: float = fld(0.0, "share of multi-lane scenes whose static vehicles all stand in lanes other "
+                                      "than the target lane (otherwise rare; the network braked for vehicles in "
+                                      "other lanes, README)")
     p_alongside: float = fld(0.0, "share of multi-lane scenes with up to two vehicles in the other lanes beside "
                                   "the ego (10 m behind to where the vehicles ahead begin; measured: 0.3 lowered "
                                   "closed-loop success, README)")
@@ -210,7 +213,8 @@ class SyntheticConfig:
             raise ConfigError("synthetic turn radius range is invalid")
         if not 30.0 <= self.turn_max_deg <= 180.0:
             raise ConfigError(f"synthetic.turn_max_deg={self.turn_max_deg} must be in [30, 180]")
-        for name in ("p_turn", "p_large_heading", "p_stop_row", "p_objects", "p_distractors", "p_alongside"):
+        for name in ("p_turn", "p_large_heading", "p_stop_row", "p_objects", "p_distractors", "p_alongside",
+                     "p_clear_target"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"synthetic.{name}={getattr(self, name)} must be in [0, 1]")
         if not self.distractor_behind >= 6.0 or not (self.distractor_far == 0.0 or self.distractor_far > 70.0):

@@ -164,8 +164,20 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
     veh_lane = torch.where(torch.rand(b, nv, generator=g) < 0.4, target[:, None].expand(b, nv), veh_lane)
     between = torch.rand(b, nv, generator=g) < 0.2
     veh_w = widths.gather(1, veh_lane)
-    veh_r = centers.gather(1, veh_lane) + torch.where(
-        between, torch.sign(torch.randn(b, nv, generator=g)) * veh_w / 2, 0.1 * torch.randn(b, nv, generator=g) * veh_w)
+    side = torch.sign(torch.randn(b, nv, generator=g))
+    wobble = 0.1 * torch.randn(b, nv, generator=g)  # of the lane width
+    # scenes whose vehicles all stand in the other lanes: otherwise rare (a vehicle is drawn into
+    # the target lane 40 % of the time), and the network braked, even backed up, for any vehicle
+    # ahead, also one two lanes over (README "Training"; drawn only when enabled, as below)
+    if syn.p_clear_target > 0:
+        clear = (torch.rand(b, generator=g) < syn.p_clear_target) & (lanes > 1)
+        shift = 1 + (torch.rand(b, nv, generator=g) * (lanes[:, None] - 1)).long()
+        clear_lane = (target[:, None] + shift) % lanes[:, None].clamp_min(1)
+        veh_lane = torch.where(clear[:, None], clear_lane, veh_lane)
+        veh_w = widths.gather(1, veh_lane)
+        # a vehicle between lanes straddles the line away from the target lane
+        side = torch.where(clear[:, None], torch.sign(veh_lane - target[:, None]).float(), side)
+    veh_r = centers.gather(1, veh_lane) + torch.where(between, side / 2, wobble) * veh_w
     # distractors: what a closed loop's k nearest vehicles also hold -- parked cars behind
     # the ego, and cars on other streets beside the road -- that the plan must ignore
     # (drawn only when enabled, so p_distractors = 0 reproduces the scenes of earlier runs)
