@@ -143,6 +143,10 @@ class ModelConfig:
     object_fade: float = fld(0.0, "object points fade into the network's input over this distance inside "
                                   "object_range (weight 0 at the range, 1 this much nearer) [m]; 0: a hard cut, "
                                   "where a first vehicle entering range jumps the input")
+    object_lane: bool = fld(False, "each object point's input also holds its signed offsets from the target "
+                                   "centerline and both boundaries (tanh over 4 m): whether a vehicle stands in "
+                                   "the lane to follow or one lane over is then one input, not a relation the "
+                                   "max-pooled encoding has to rebuild (the paper's MLP sees positions only)")
     feedback: bool = fld(False, "closed-loop recurrence: each RNN step also sees the pose its own controls have "
                                 "reached so far, relative to the target centerline, the boundaries and the nearest "
                                 "object (the paper's RNN sees only the scene encoding)")

@@ -33,7 +33,7 @@ class PlannerNet(nn.Module):
             nn.Linear(3 * sc.n_points * 2, m.poly_embed), nn.ReLU(),
             nn.Linear(m.poly_embed, m.poly_embed), nn.ReLU())
         self.obj_mlp = nn.Sequential(
-            nn.Linear(3, m.obj_embed), nn.ReLU(),
+            nn.Linear(OBJECT_INPUTS + (3 if m.object_lane else 0), m.obj_embed), nn.ReLU(),
             nn.Linear(m.obj_embed, m.obj_embed), nn.ReLU())
         ctx = 6 + m.poly_embed + m.obj_embed
         self.ctx_mlp = nn.Sequential(nn.Linear(ctx, m.hidden), nn.ReLU())
@@ -64,6 +64,8 @@ class PlannerNet(nn.Module):
         obj = scene.objects / m.pos_scale
         dist = torch.linalg.vector_norm(obj, dim=-1, keepdim=True)
         obj = torch.cat((obj, dist), -1)
+        if m.object_lane:
+            obj = torch.cat((obj, object_lane_offsets(scene)), -1)
         emb = self.obj_mlp(obj) * object_weight(scene, self.cfg)[..., None]  # ReLU output >= 0: masked max-pool
         return self.ctx_mlp(torch.cat((st, self.poly_mlp(polys), emb.amax(1)), -1))
 
@@ -280,6 +282,17 @@ def object_weight(scene: Scene, cfg: PlannerConfig) -> Tensor:
 
 
 FEEDBACK_FEATURES = 13
+
+
+OBJECT_INPUTS = 3  # per object point: x, y, distance (normalised); object_lane adds 3
+
+
+def object_lane_offsets(scene: Scene) -> Tensor:
+    """``(B, k, 3)``: each object point's signed offsets from the target centerline, the left and the right
+    boundary [tanh of m / 4] (the sign of :func:`planner.geometry.project`: positive to the left)."""
+    segs = geometry.segments(torch.stack((scene.centerline, scene.left, scene.right), 1), extend_ends=True)
+    off, _ = geometry.project_onto(scene.objects[:, None], segs)  # (B, 3, k)
+    return torch.tanh(off.transpose(1, 2) / 4.0)
 
 
 class FeedbackFeatures:

@@ -291,12 +291,18 @@ def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:
     same = dataclasses.replace(
         src.cfg, cost=cfg.planner.cost,
         dynamics=dataclasses.replace(src.cfg.dynamics, dt=cfg.planner.dynamics.dt),
-        model=dataclasses.replace(src.cfg.model, object_range=m.object_range, object_fade=m.object_fade))
-    if same != cfg.planner:
+        model=dataclasses.replace(src.cfg.model, object_range=m.object_range, object_fade=m.object_fade,
+                                  object_lane=m.object_lane))
+    if same != cfg.planner or (src.cfg.model.object_lane and not m.object_lane):
         raise TrainError(f"train.init: {cfg.train.init} was trained with another planner config "
-                         f"(only planner.cost, planner.dynamics.dt and the model's object_range/object_fade "
-                         f"may differ)")
-    net.load_state_dict(src.state_dict())
+                         f"(only planner.cost, planner.dynamics.dt, the model's object_range/object_fade "
+                         f"and switching object_lane on may differ)")
+    state = src.state_dict()
+    if m.object_lane and not src.cfg.model.object_lane:
+        # the new inputs enter with zero weights: the network starts as the source's, plan for plan
+        w = state["obj_mlp.0.weight"]
+        state["obj_mlp.0.weight"] = torch.cat((w, w.new_zeros(w.shape[0], 3)), 1)
+    net.load_state_dict(state)
 
 
 def load_run_config(run_dir: str | Path) -> TrainRunConfig:

@@ -8,7 +8,8 @@ import torch
 
 from planner.config import ConfigError, PlannerConfig, SyntheticConfig
 from planner.dynamics import initial_state, step
-from planner.model import FEEDBACK_FEATURES, FeedbackFeatures, PlannerNet, object_weight, plan_cost, trajectory
+from planner.model import (FEEDBACK_FEATURES, FeedbackFeatures, PlannerNet, object_lane_offsets, object_weight,
+                           plan_cost, trajectory)
 from planner.scene import Scene
 from planner.synthetic import generate
 
@@ -88,6 +89,35 @@ def test_feedback_features_closed_form():
     assert torch.allclose(f, want, atol=1e-5)
     none = dataclasses.replace(scene, object_mask=torch.zeros_like(mask))
     assert torch.equal(FeedbackFeatures(none, cfg)(torch.tensor([[10.0, 0.5, 0.1, 5.0]]))[0, -3:], torch.zeros(3))
+
+
+def test_object_lane_offsets_closed_form_and_the_network_uses_them():
+    """Straight road, centerline y = 0, boundaries y = +-2 (left = +2): a point at y has offsets
+    tanh(y / 4), tanh((y - 2) / 4), tanh((y + 2) / 4); with object_lane on, a vehicle moved from the
+    lane to the next one changes the plan through these inputs alone once the position weights are zero."""
+    xs = torch.linspace(-5.0, 90.0, 20)
+    line = torch.stack((xs, torch.zeros(20)), -1)[None]
+    objects = torch.zeros(1, 20, 2)
+    objects[0, :3] = torch.tensor([[20.0, 0.5], [35.0, -3.0], [-4.0, 2.5]])
+    mask = torch.zeros(1, 20, dtype=torch.bool)
+    mask[0, :3] = True
+    scene = Scene(torch.tensor([[5.0, 0.0, 8.0]]), line, line + torch.tensor([0.0, 2.0]),
+                  line - torch.tensor([0.0, 2.0]), objects, mask)
+    y = objects[0, :3, 1]
+    want = torch.tanh(torch.stack((y, y - 2.0, y + 2.0), -1) / 4.0)
+    assert torch.allclose(object_lane_offsets(scene)[0, :3], want, atol=1e-6)
+    # the open-loop RNN: its objects enter through the object MLP alone (the feedback net also sees the nearest)
+    cfg = dataclasses.replace(PlannerConfig(), model=dataclasses.replace(PlannerConfig().model, object_lane=True))
+    torch.manual_seed(0)
+    net = PlannerNet(cfg)
+    assert net.obj_mlp[0].in_features == 6
+    with torch.no_grad():
+        net.obj_mlp[0].weight[:, :3] = 0.0  # blind to positions: only the lane offsets tell the points apart
+    moved = objects.clone()
+    moved[0, 0, 1] = 3.5
+    other = dataclasses.replace(scene, objects=moved)
+    assert not torch.allclose(net.plan(scene), net.plan(other))
+    assert torch.allclose(net.compiled()(other), net.plan(other), atol=1e-5)
 
 
 @pytest.mark.parametrize("rnn", ["gru", "lstm"])

@@ -164,3 +164,26 @@ def test_vehicles_ahead_keep_the_minimum_gap(gap):
     assert (x >= bound - 1e-3).all() and ((x - bound) < 0.5).any()
     with pytest.raises(ConfigError, match="min_gap"):
         SyntheticConfig(min_gap=5.0).validate()
+
+
+def test_clear_target_scenes_keep_every_vehicle_out_of_the_target_lane():
+    """p_clear_target = 1 on straight roads: in multi-lane scenes every vehicle point stands outside the
+    target lane (lateral distance to its centerline > half its width); single-lane scenes keep their
+    vehicles; off, a good share of multi-lane scenes has points inside the target lane."""
+    base = dict(p_stop_row=0.0, p_objects=1.0, max_curvature=0.0)
+
+    def inside_target(syn):
+        s, info = generate(600, 12, CFG, syn)
+        rows = s.object_mask.nonzero()[:, 0]
+        # straight roads: the ego frame's x runs along the road, so y differences are lateral offsets
+        lateral = (s.objects[s.object_mask][:, 1] - s.centerline[rows, 0, 1]).abs()
+        inside = torch.zeros(len(info.lanes), dtype=torch.bool)
+        inside[rows[lateral < info.lane_width[rows] / 2]] = True
+        return s, info, inside
+
+    s, info, inside = inside_target(SyntheticConfig(**base, p_clear_target=1.0))
+    multi = info.lanes > 1
+    assert s.object_mask[multi].any(1).all() and not inside[multi].any()
+    assert inside[~multi].float().mean() > 0.5
+    _, info0, inside0 = inside_target(SyntheticConfig(**base))
+    assert inside0[info0.lanes > 1].float().mean() > 0.5

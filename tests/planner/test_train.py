@@ -91,6 +91,16 @@ def test_init_from_checkpoint(tmp_path):
     # but not another number of steps
     with pytest.raises(TrainError, match="another planner config"):
         train(replace_path(cfg2, "planner.dynamics.horizon", 7), tmp_path / "g", progress=False)
+    # switching the lane-relative object inputs on: their weights start at zero, so the plans are the
+    # source's; switching them off again would drop learned weights
+    from planner.synthetic import generate
+    lane = train(replace_path(cfg2, "planner.model.object_lane", True), tmp_path / "h", progress=False)
+    assert lane.obj_mlp[0].weight.shape[1] == first.obj_mlp[0].weight.shape[1] + 3
+    scenes, _ = generate(16, 5, cfg.planner, cfg.synthetic)
+    assert torch.allclose(lane.plan(scenes), first.plan(scenes), atol=1e-4)
+    back = replace_path(replace_path(cfg, "train.init", str(tmp_path / "h" / "model.pt")), "train.lr", 1e-9)
+    with pytest.raises(TrainError, match="another planner config"):
+        train(back, tmp_path / "i", progress=False)
 
 
 def test_on_policy_scenes_come_from_the_networks_own_plan_and_resume_exactly(tmp_path):
