@@ -34,7 +34,8 @@ bench: compile
 # The shipped model, from scratch (~2.7 h on 2 CPU cores): the default preset (the feedback
 # recurrence, 60 epochs), then four fine-tuning stages on the closed-loop unroll loss with
 # parked-car distractors; the last three fade objects in over the range's outer 30 m, the
-# fourth unrolls 8 re-plans of 0.25 s, the fifth 10 re-plans at the loop's own 0.1 s (README "Training").
+# fourth unrolls 8 re-plans of 0.25 s, the fifth 10 re-plans at the loop's own 0.1 s, the sixth adds scenes whose
+# vehicles all stand outside the target lane (README "Training").
 # --train.compile false: the first four stages were trained eagerly, and this keeps each resolved config
 # equal to its stage's in docs/feedback/ (the fifth was trained compiled). Not the same bits since stop 19 (the eager cost's gradient now rounds
 # differently, ~4e-8 relative); drop it for a ~2x faster run (compiled recurrence and cost).
@@ -53,7 +54,10 @@ model: setup
 	$(RNNPLAN) train --train.unroll_steps 10 --train.unroll_dt 0.1 --train.epochs 6 --train.batch_size 128 \
 		--train.lr 1e-4 --train.lr_min 1e-5 --train.threads 2 --train.seed 29 $(DIS) --planner.model.object_fade 30 \
 		--name train_fb_dt01 --train.init runs/train_fb_k8/model.pt
-	cp runs/train_fb_dt01/model.pt planner/models/default.pt
+	$(RNNPLAN) train --train.unroll_steps 10 --train.unroll_dt 0.1 --train.epochs 6 --train.batch_size 128 \
+		--train.lr 2e-4 --train.lr_min 1e-5 --train.threads 2 --train.seed 43 $(DIS) --planner.model.object_fade 30 \
+		--synthetic.p_clear_target 0.4 --name s24_clear --train.init runs/train_fb_dt01/model.pt
+	cp runs/s24_clear/model.pt planner/models/default.pt
 
 networks: setup
 	$(PY) networks/build.py
