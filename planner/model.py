@@ -33,7 +33,7 @@ class PlannerNet(nn.Module):
             nn.Linear(3 * sc.n_points * 2, m.poly_embed), nn.ReLU(),
             nn.Linear(m.poly_embed, m.poly_embed), nn.ReLU())
         self.obj_mlp = nn.Sequential(
-            nn.Linear(OBJECT_INPUTS + (3 if m.object_lane else 0), m.obj_embed), nn.ReLU(),
+            nn.Linear(OBJECT_INPUTS + (LANE_INPUTS if m.object_lane else 0), m.obj_embed), nn.ReLU(),
             nn.Linear(m.obj_embed, m.obj_embed), nn.ReLU())
         ctx = 6 + m.poly_embed + m.obj_embed
         self.ctx_mlp = nn.Sequential(nn.Linear(ctx, m.hidden), nn.ReLU())
@@ -284,14 +284,19 @@ def object_weight(scene: Scene, cfg: PlannerConfig) -> Tensor:
 FEEDBACK_FEATURES = 13
 
 
-OBJECT_INPUTS = 3  # per object point: x, y, distance (normalised); object_lane adds 3
+OBJECT_INPUTS = 3  # per object point: x, y, distance (normalised)
+LANE_INPUTS = 3  # object_lane: and its offsets from the target centerline and both boundaries
+
+
+def road_segments(scene: Scene) -> geometry.Segments:
+    """The target centerline, left and right boundary as one ``(B, 3, n - 1)`` set of segments, ends extended."""
+    return geometry.segments(torch.stack((scene.centerline, scene.left, scene.right), 1), extend_ends=True)
 
 
 def object_lane_offsets(scene: Scene) -> Tensor:
     """``(B, k, 3)``: each object point's signed offsets from the target centerline, the left and the right
     boundary [tanh of m / 4] (the sign of :func:`planner.geometry.project`: positive to the left)."""
-    segs = geometry.segments(torch.stack((scene.centerline, scene.left, scene.right), 1), extend_ends=True)
-    off, _ = geometry.project_onto(scene.objects[:, None], segs)  # (B, 3, k)
+    off, _ = geometry.project_onto(scene.objects[:, None], road_segments(scene))  # (B, 3, k)
     return torch.tanh(off.transpose(1, 2) / 4.0)
 
 
@@ -310,7 +315,7 @@ class FeedbackFeatures:
     def __init__(self, scene: Scene, cfg: PlannerConfig):
         self.scale, self.speed_scale = cfg.model.pos_scale, cfg.model.speed_scale
         self.vd = scene.state[:, 2]
-        self.segs = geometry.segments(torch.stack((scene.centerline, scene.left, scene.right), 1), extend_ends=True)
+        self.segs = road_segments(scene)
         self.headings = geometry.segment_headings(scene.centerline)
         self.objects = scene.objects
         self.weight = object_weight(scene, cfg)

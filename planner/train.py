@@ -28,7 +28,7 @@ import torch
 from planner.checkpoint import CheckpointError, load_planner, save_planner
 from planner.config import ConfigError, TrainRunConfig, dumps, from_dict, to_dict
 from planner.cost import TERMS
-from planner.model import PlannerNet, plan_cost
+from planner.model import LANE_INPUTS, PlannerNet, plan_cost
 from planner.scene import Scene, SceneError
 from planner.dynamics import initial_state
 from planner.synthetic import World, generate, generate_world, pose_after, scene_at
@@ -301,7 +301,7 @@ def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:
     if m.object_lane and not src.cfg.model.object_lane:
         # the new inputs enter with zero weights: the network starts as the source's, plan for plan
         w = state["obj_mlp.0.weight"]
-        state["obj_mlp.0.weight"] = torch.cat((w, w.new_zeros(w.shape[0], 3)), 1)
+        state["obj_mlp.0.weight"] = torch.cat((w, w.new_zeros(w.shape[0], LANE_INPUTS)), 1)
     net.load_state_dict(state)
 
 
