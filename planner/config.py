@@ -108,6 +108,10 @@ class CostConfig:
     cte: str = fld("exact", "cross-track error: midpoint (paper) or exact (point-to-segment)",
                    choices=("midpoint", "exact"))
     time_weighting: bool = fld(True, "weight step t by t (paper); off: uniform weights")
+    boundary_weighting: str = fld("t", "per-step weight of the boundary term: t (as the paper's other terms) or "
+                                       "flat (T at every step: leaving the road now costs what it costs at the "
+                                       "horizon's end, since a receding-horizon loop executes the first step)",
+                                  choices=("t", "flat"))
     collision_radius: float = fld(5.0, "d0 in exp((d0 - d) / s) [m]")
     collision_scale: float = fld(1.0, "s in exp((d0 - d) / s) [m] (paper: 1)")
     boundary_margin: float = fld(0.25, "extra clearance beyond the half width before the boundary term rises [m]")
@@ -121,6 +125,8 @@ class CostConfig:
             raise ConfigError(f"cost.cte={self.cte!r}: expected midpoint or exact")
         if not self.collision_scale > 0:
             raise ConfigError(f"cost.collision_scale={self.collision_scale} must be > 0")
+        if self.boundary_weighting not in ("t", "flat"):
+            raise ConfigError(f"cost.boundary_weighting={self.boundary_weighting!r}: expected t or flat")
         if self.boundary not in ("hinge", "exp"):
             raise ConfigError(f"cost.boundary={self.boundary!r}: expected hinge or exp")
         if not self.boundary_scale > 0:
@@ -244,6 +250,8 @@ class TrainConfig:
     safety_weight: float = fld(0.0, "log loss: weight of an extra log(1 + (col + bnd) / T) term, so collision and "
                                     "boundary costs keep their gradient where a huge unavoidable speed error dominates "
                                     "(measured: 1.0 lowered closed-loop success, README)")
+    loss_power: float = fld(0.0, "log loss: 0 is log(1 + c/T); p in (0, 1] uses ((1 + c/T)^p - 1) / p, so a "
+                                 "scene's gradient weight is (1 + c/T)^(p - 1): high-cost scenes count more")
     seed: int = fld(0, "seed for weights and scenes")
     checkpoint_every: int = fld(5, "epochs between checkpoints")
     threads: int = fld(2, "torch threads")
@@ -267,6 +275,8 @@ class TrainConfig:
             raise ConfigError(f"train.lr_schedule={self.lr_schedule!r}: expected constant or cosine")
         if self.loss not in ("sum", "log"):
             raise ConfigError(f"train.loss={self.loss!r}: expected sum or log")
+        if not 0.0 <= self.loss_power <= 1.0:
+            raise ConfigError(f"train.loss_power={self.loss_power} must be in [0, 1]")
         if not self.safety_weight >= 0.0:
             raise ConfigError(f"train.safety_weight={self.safety_weight} must be >= 0")
         if not 0.0 <= self.real_fraction <= 1.0:

@@ -1,7 +1,8 @@
 """The paper's differentiable driving cost, with a defined boundary term.
 
     L = sum_t w_t * (alpha*E_cte + beta*E_he + gamma*E_ve + mu*E_col + rho*E_bnd),
-    w_t = t (t = 1..T; the paper's t-weighting) or 1.
+    w_t = t (t = 1..T; the paper's t-weighting) or 1; optionally the boundary
+    term alone weighs every step by T (``boundary_weighting = "flat"``).
 
 - ``E_cte``: distance of the reference point to the target centerline: the
   paper's nearest-segment-midpoint distance, or the exact point-to-segment one
@@ -162,11 +163,17 @@ def boundary_penalty(inside: Tensor, cfg: CostConfig) -> Tensor:
     return h + h * h
 
 
-def weights(cfg: CostConfig, horizon: int, like: Tensor) -> Tensor:
-    """Per-step weights ``(T,)``: t for t = 1..T, or ones."""
-    if cfg.time_weighting:
-        return torch.arange(1, horizon + 1, dtype=like.dtype, device=like.device)
-    return torch.ones(horizon, dtype=like.dtype, device=like.device)
+def weights(cfg: CostConfig, horizon: int, like: Tensor, term: str = "cte") -> Tensor:
+    """Per-step weights ``(T,)`` of ``term``: t for t = 1..T, or ones (``time_weighting`` off).
+
+    With ``boundary_weighting = "flat"`` the boundary term weighs every step
+    like the last one (T, or 1 without the t-weighting).
+    """
+    if not cfg.time_weighting:
+        return torch.ones(horizon, dtype=like.dtype, device=like.device)
+    if term == "bnd" and cfg.boundary_weighting == "flat":
+        return torch.full((horizon,), float(horizon), dtype=like.dtype, device=like.device)
+    return torch.arange(1, horizon + 1, dtype=like.dtype, device=like.device)
 
 
 def evaluate(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig,
@@ -177,9 +184,8 @@ def evaluate(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig,
     ``compiled``: see :func:`step_terms`.
     """
     terms = step_terms(scene, states, cfg, veh, compiled)
-    w = weights(cfg, states.shape[-2], states)
     coef = {"cte": cfg.alpha, "he": cfg.beta, "ve": cfg.gamma, "col": cfg.mu, "bnd": cfg.rho}
-    out: dict = {k: (coef[k] * terms[k] * w).sum(-1) for k in TERMS}
+    out: dict = {k: (coef[k] * terms[k] * weights(cfg, states.shape[-2], states, k)).sum(-1) for k in TERMS}
     out["total"] = sum(out[k] for k in TERMS)
     out["steps"] = terms
     return out

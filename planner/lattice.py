@@ -262,9 +262,8 @@ class LatticePlanner:
         terms of :func:`planner.cost.evaluate`, each step weighted by its own t."""
         cc, t = self.cfg.cost, self.cfg.dynamics.horizon
         terms = step_terms(scene, states, cc, self.cfg.vehicle)
-        w = weights(cc, t, states).repeat(self.n_candidates)
         coef = {"cte": cc.alpha, "he": cc.beta, "ve": cc.gamma, "col": cc.mu, "bnd": cc.rho}
-        return sum(coef[k] * terms[k] for k in TERMS) * w
+        return sum(coef[k] * terms[k] * weights(cc, t, states, k).repeat(self.n_candidates) for k in TERMS)
 
     def _paths(self, scene: Scene) -> tuple[Tensor, Tensor]:
         """Offset paths ``(B, C, M, 2)`` and, per candidate, the station of the first

@@ -44,7 +44,14 @@ class TrainError(RuntimeError):
     """Training cannot start or resume (bad run folder, mismatched config)."""
 
 
-def loss_fn(costs: dict, kind: str, horizon: int, safety_weight: float = 0.0) -> torch.Tensor:
+def _scale_free(x: torch.Tensor, power: float) -> torch.Tensor:
+    """``log(1 + x)`` (``power`` 0) or its Box-Cox family ``((1 + x)^p - 1) / p``, elementwise."""
+    if power == 0.0:
+        return torch.log1p(x)
+    return torch.expm1(power * torch.log1p(x)) / power
+
+
+def loss_fn(costs: dict, kind: str, horizon: int, safety_weight: float = 0.0, power: float = 0.0) -> torch.Tensor:
     """Scalar training loss from per-scene cost terms (``planner.cost.evaluate``'s dict, each ``(B,)``).
 
     ``sum``: the paper's objective, averaged over the batch. ``log``: the mean of
@@ -59,13 +66,19 @@ def loss_fn(costs: dict, kind: str, horizon: int, safety_weight: float = 0.0) ->
     Taking the safety terms' log on their own restores their weight. Measured
     (README, "Training"): with 1.0 the boundary cost fell threefold and the
     collision cost doubled, and closed-loop success dropped; off by default.
+
+    ``power`` p (log loss only) replaces ``log(1 + x)`` by ``((1 + x)^p - 1) / p``
+    (p -> 0 is the log, p = 1 the mean cost / T + const): a scene's gradient
+    weight becomes ``(1 + c/T)^(p - 1)`` instead of ``1 / (1 + c/T)``. Why:
+    the log gives the scenes where the plan costs many times the optimum
+    (backing up for a vehicle one lane over) the least push of all.
     """
     total = costs["total"]
     if kind == "sum":
         return total.mean()
-    loss = torch.log1p(total / horizon).mean()
+    loss = _scale_free(total / horizon, power).mean()
     if safety_weight:
-        loss = loss + safety_weight * torch.log1p((costs["col"] + costs["bnd"]) / horizon).mean()
+        loss = loss + safety_weight * _scale_free((costs["col"] + costs["bnd"]) / horizon, power).mean()
     return loss
 
 
@@ -129,12 +142,12 @@ def training_loss(net: PlannerNet, cfg: TrainRunConfig, scenes: Scene, world: Wo
     horizon = cfg.planner.dynamics.horizon
     controls = net(scenes)
     c = plan_cost(scenes, controls, cfg.planner, compiled)
-    loss = loss_fn(c, t.loss, horizon, t.safety_weight)
+    loss = loss_fn(c, t.loss, horizon, t.safety_weight, t.loss_power)
     if t.unroll_steps and world is not None:
         # re-plans exist only for the synthetic scenes (the first n), which have a world
         n = pose.shape[0]
         later = unroll_costs(net, world, pose, controls[:n], t.unroll_steps, t.unroll_dt, cfg.planner, compiled)
-        loss = (loss + sum(loss_fn(x, t.loss, horizon, t.safety_weight) for x in later)) / (1 + len(later))
+        loss = (loss + sum(loss_fn(x, t.loss, horizon, t.safety_weight, t.loss_power) for x in later)) / (1 + len(later))
     return loss, c
 
 

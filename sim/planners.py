@@ -54,6 +54,7 @@ ABLATIONS = {  # name -> PlannerConfig -> PlannerConfig
     "midpoint_cte": _cost(cte="midpoint"),
     "exact_cte": _cost(cte="exact"),
     "no_t_weight": _cost(time_weighting=False),
+    "flat_boundary": _cost(boundary_weighting="flat"),
     "paper_cost": lambda cfg: dataclasses.replace(cfg, cost=preset("paper").planner.cost),
     "no_blocked_cap": _scene(blocked_decel=0.0),
     "no_smoothing": _scene(center_smoothing=0.0),

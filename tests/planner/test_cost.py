@@ -142,3 +142,21 @@ def test_boundary_option_validated():
         CostConfig(boundary="square").validate()
     with pytest.raises(ConfigError, match="boundary_scale"):
         CostConfig(boundary="exp", boundary_scale=0.0).validate()
+
+
+def test_flat_boundary_weighting_weighs_every_step_like_the_last():
+    hw = 3.0
+    st = states_at(torch.arange(1, 31) * 1.0, y=hw - 0.9)  # box edge on the boundary at every step
+    t_cost = C.evaluate(road(half_width=hw), st, CostConfig(), VEH)
+    flat = C.evaluate(road(half_width=hw), st, CostConfig(boundary_weighting="flat"), VEH)
+    per_step = t_cost["steps"]["bnd"][0]
+    assert t_cost["bnd"].item() == pytest.approx(30.0 * float((per_step * torch.arange(1, 31)).sum()), rel=1e-5)
+    assert flat["bnd"].item() == pytest.approx(30.0 * 30 * float(per_step.sum()), rel=1e-5)
+    for k in ("cte", "he", "ve", "col"):  # only the boundary term changes
+        assert flat[k].item() == t_cost[k].item()
+    none = C.evaluate(road(half_width=hw), st, CostConfig(boundary_weighting="flat", time_weighting=False), VEH)
+    assert none["bnd"].item() == pytest.approx(30.0 * float(per_step.sum()), rel=1e-5)
+    from planner.config import ConfigError
+
+    with pytest.raises(ConfigError, match="boundary_weighting"):
+        CostConfig(boundary_weighting="late").validate()

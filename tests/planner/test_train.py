@@ -1,6 +1,7 @@
 """Tier 2: a tiny training run lowers the cost; resuming equals an uninterrupted run."""
 
 import csv
+import math
 import json
 
 import pytest
@@ -151,3 +152,20 @@ def test_safety_weight_adds_the_log_of_the_collision_and_boundary_terms():
     assert torch.allclose(bnd.grad, expect)
     with pytest.raises(ConfigError, match="safety_weight"):
         TrainConfig(safety_weight=-1.0).validate()
+
+
+def test_loss_power_weights_each_scene_by_its_cost_to_the_power_p_minus_1():
+    T = 30
+    total = torch.tensor([60000.0, 300.0], requires_grad=True)
+    assert torch.isclose(loss_fn({"total": total}, "log", T, power=0.0), torch.log1p(total / T).mean())
+    assert torch.isclose(loss_fn({"total": total}, "log", T, power=1.0), (total / T).mean())
+    assert torch.isclose(loss_fn({"total": total}, "log", T, power=1e-6), torch.log1p(total / T).mean(), rtol=1e-4)
+    loss_fn({"total": total}, "log", T, power=0.5).backward()
+    # closed form: d/dc ((1 + c/T)^p - 1)/p / B = (1 + c/T)^(p - 1) / (T B)
+    assert torch.allclose(total.grad, (1 + total.detach() / T) ** -0.5 / (2 * T))
+    # the costly scene's weight relative to the cheap one: sqrt of the log loss's ratio
+    log_ratio = (1 + 300.0 / T) / (1 + 60000.0 / T)
+    assert math.isclose(float(total.grad[0] / total.grad[1]), log_ratio ** 0.5, rel_tol=1e-4)
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ConfigError, match="loss_power"):
+            TrainConfig(loss_power=bad).validate()
