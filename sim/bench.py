@@ -57,26 +57,29 @@ def plan_latency(net: PlannerNet, quick: bool = False) -> dict:
     return res
 
 
-def _latency_in_fresh_process(checkpoint: str | None, quick: bool) -> dict:
-    """:func:`plan_latency` in a new interpreter that does nothing else.
+def _in_fresh_process(part: str, checkpoint: str | None, quick: bool) -> dict:
+    """:func:`plan_latency` (``part`` ``latency``) or :func:`bench_training`
+    (``training``) in a new interpreter that does nothing else.
 
     A process that has run SUMO, the numba kernels or built the TorchScript
-    path plans batch 1 measurably slower afterwards (building TorchScript
-    alone: 0.44 -> 0.64 ms, README "Speed"); a planning process measured on its
-    own is what a user's planner process sees. The loop's own plan figure
+    path plans and trains measurably slower afterwards (building TorchScript
+    alone: batch-1 plans 0.44 -> 0.64 ms, README "Speed"; training 8,300 ->
+    6,600 rollouts/s, after a SUMO episode 5,800, after both ~3,900); a
+    planning or training process measured on its own is what a user's
+    ``rnnplan train`` or planner process sees. The loop's own plan figure
     (``cosim_plan_ms_p50``) is measured inside the loop.
     """
-    cmd = [sys.executable, "-m", "sim.bench", "latency", checkpoint or "", "1" if quick else "0"]
+    cmd = [sys.executable, "-m", "sim.bench", part, checkpoint or "", "1" if quick else "0"]
     done = subprocess.run(cmd, capture_output=True, text=True)
     if done.returncode != 0:
         tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
-        raise RuntimeError(f"plan latency process failed (exit {done.returncode}): {tail}")
+        raise RuntimeError(f"{part} benchmark process failed (exit {done.returncode}): {tail}")
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def bench_planner(net: PlannerNet, quick: bool = False, checkpoint: str | None = None) -> dict:
     cfg = net.cfg
-    res = _latency_in_fresh_process(checkpoint, quick)
+    res = _in_fresh_process("latency", checkpoint, quick)
     res["plan_latency_process"] = "fresh"
     fast = net.compiled() if hasattr(net, "compiled") else net.plan
     big, _ = generate(256, BENCH_SEED + 1, cfg, SyntheticConfig())
@@ -85,7 +88,8 @@ def bench_planner(net: PlannerNet, quick: bool = False, checkpoint: str | None =
     t = _timeit(lambda: fast(big), 5 if quick else 30)
     res["plan_batch256_scenes_per_s"] = float(256 / (np.median(t) / 1e3))
 
-    res.update(bench_training(quick))
+    res.update(_in_fresh_process("training", checkpoint, quick))
+    res["train_process"] = "fresh"
     res.update(bench_optimizer(net, quick))
     return res
 
@@ -189,8 +193,10 @@ def run_bench(args) -> dict:
     return res
 
 
-if __name__ == "__main__":  # python -m sim.bench latency CHECKPOINT QUICK: one JSON line
+if __name__ == "__main__":  # python -m sim.bench latency|training CHECKPOINT QUICK: one JSON line
     if len(sys.argv) == 4 and sys.argv[1] == "latency":
         print(json.dumps(plan_latency(load_planner(sys.argv[2] or None), quick=sys.argv[3] == "1")))
+    elif len(sys.argv) == 4 and sys.argv[1] == "training":
+        print(json.dumps(bench_training(quick=sys.argv[3] == "1")))
     else:
-        sys.exit("usage: python -m sim.bench latency CHECKPOINT|'' 0|1")
+        sys.exit("usage: python -m sim.bench latency|training CHECKPOINT|'' 0|1")

@@ -108,4 +108,5 @@ def test_bench_quick_prints_every_issue_figure():
     for k in keys:
         assert isinstance(res[k], float) and res[k] > 0 and res[k] < float("inf"), (k, res[k])
     assert res["plan_latency_process"] == "fresh" and res["plan_ms_p50"] <= res["plan_ms_p99"]
+    assert res["train_process"] == "fresh" and res["train_rollouts_per_s_eager"] > 0
     assert res["opt_method"] in ("newton", "pnewton", "lbfgs")
