@@ -54,8 +54,8 @@ class PlannerNet(nn.Module):
         self.register_buffer("time", t[None, :, None], persistent=False)
         object.__setattr__(self, "_compiled_step", None)  # see compile_training_step
 
-    def encode(self, scene: Scene) -> Tensor:
-        """Context vector ``(B, hidden)``."""
+    def encode(self, scene: Scene, segs: geometry.Segments | None = None) -> Tensor:
+        """Context vector ``(B, hidden)``; ``segs``: :func:`road_segments` of ``scene`` if already built."""
         m = self.cfg.model
         v0, h0, vd = scene.state.unbind(-1)
         st = torch.stack((v0 / m.speed_scale, torch.sin(h0), torch.cos(h0), vd / m.speed_scale,
@@ -65,14 +65,17 @@ class PlannerNet(nn.Module):
         dist = torch.linalg.vector_norm(obj, dim=-1, keepdim=True)
         obj = torch.cat((obj, dist), -1)
         if m.object_lane:
-            obj = torch.cat((obj, object_lane_offsets(scene)), -1)
+            obj = torch.cat((obj, object_lane_offsets(scene, segs)), -1)
         emb = self.obj_mlp(obj) * object_weight(scene, self.cfg)[..., None]  # ReLU output >= 0: masked max-pool
         return self.ctx_mlp(torch.cat((st, self.poly_mlp(polys), emb.amax(1)), -1))
 
     def forward(self, scene: Scene) -> Tensor:
-        ctx = self.encode(scene)
-        if self.cfg.model.feedback:
-            return self._closed_loop(scene, ctx)
+        m = self.cfg.model
+        # the feedback features and the lane offsets project onto the same segments: built once a plan
+        segs = road_segments(scene) if m.feedback or m.object_lane else None
+        ctx = self.encode(scene, segs)
+        if m.feedback:
+            return self._closed_loop(scene, ctx, segs)
         b = ctx.shape[0]
         inp = torch.cat((ctx[:, None, :].expand(b, self.time.shape[1], ctx.shape[1]),
                          self.time.expand(b, -1, -1)), -1)
@@ -83,7 +86,7 @@ class PlannerNet(nn.Module):
             out, _ = self.rnn(inp, h)
         return torch.tanh(self.head(out))
 
-    def _closed_loop(self, scene: Scene, ctx: Tensor) -> Tensor:
+    def _closed_loop(self, scene: Scene, ctx: Tensor, segs: geometry.Segments | None = None) -> Tensor:
         """Controls ``(B, T, 2)``, one RNN step per control, each fed the pose reached so far.
 
         An open-loop sequence from one context vector has to get every later
@@ -96,7 +99,7 @@ class PlannerNet(nn.Module):
         state = initial_state(scene.state[:, 0], scene.state[:, 1])
         h = torch.tanh(self.h0(ctx))
         c = torch.zeros_like(h)
-        features = FeedbackFeatures(scene, cfg)
+        features = FeedbackFeatures(scene, cfg, segs)
         # The context is the same at every step of a plan and the time adds
         # one scalar times one weight column, so their share of the cell's
         # input projection is computed once per plan (45 % of the per-step
@@ -293,10 +296,12 @@ def road_segments(scene: Scene) -> geometry.Segments:
     return geometry.segments(torch.stack((scene.centerline, scene.left, scene.right), 1), extend_ends=True)
 
 
-def object_lane_offsets(scene: Scene) -> Tensor:
+def object_lane_offsets(scene: Scene, segs: geometry.Segments | None = None) -> Tensor:
     """``(B, k, 3)``: each object point's signed offsets from the target centerline, the left and the right
-    boundary [tanh of m / 4] (the sign of :func:`planner.geometry.project`: positive to the left)."""
-    off, _ = geometry.project_onto(scene.objects[:, None], road_segments(scene))  # (B, 3, k)
+    boundary [tanh of m / 4] (the sign of :func:`planner.geometry.project`: positive to the left).
+    ``segs``: :func:`road_segments` of ``scene`` if already built."""
+    segs = road_segments(scene) if segs is None else segs
+    off, _ = geometry.project_onto(scene.objects[:, None], segs)  # (B, 3, k)
     return torch.tanh(off.transpose(1, 2) / 4.0)
 
 
@@ -312,10 +317,10 @@ class FeedbackFeatures:
     projects onto the same polylines.
     """
 
-    def __init__(self, scene: Scene, cfg: PlannerConfig):
+    def __init__(self, scene: Scene, cfg: PlannerConfig, segs: geometry.Segments | None = None):
         self.scale, self.speed_scale = cfg.model.pos_scale, cfg.model.speed_scale
         self.vd = scene.state[:, 2]
-        self.segs = road_segments(scene)
+        self.segs = road_segments(scene) if segs is None else segs
         self.headings = geometry.segment_headings(scene.centerline)
         self.objects = scene.objects
         self.weight = object_weight(scene, cfg)
