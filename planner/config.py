@@ -119,6 +119,8 @@ class CostConfig:
                                  "h = relu(m - d), or exp: exp((m - d) / boundary_scale) (a barrier)",
                         choices=("hinge", "exp"))
     boundary_scale: float = fld(0.25, "exp boundary: length over which the penalty grows e-fold [m]")
+    abs_smoothing: float = fld(1e-3, "e of the smooth |x| = sqrt(x^2 + e^2) - e in the cross-track, heading and "
+                                      "speed terms [m, rad, m/s]")
 
     def validate(self) -> None:
         if self.cte not in ("midpoint", "exact"):
@@ -129,6 +131,8 @@ class CostConfig:
             raise ConfigError(f"cost.boundary_weighting={self.boundary_weighting!r}: expected t or flat")
         if self.boundary not in ("hinge", "exp"):
             raise ConfigError(f"cost.boundary={self.boundary!r}: expected hinge or exp")
+        if not self.abs_smoothing > 0:
+            raise ConfigError(f"cost.abs_smoothing={self.abs_smoothing} must be > 0")
         if not self.boundary_scale > 0:
             raise ConfigError(f"cost.boundary_scale={self.boundary_scale} must be > 0")
         for name in ("alpha", "beta", "gamma", "mu", "rho", "boundary_margin"):

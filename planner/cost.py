@@ -27,9 +27,9 @@
     ``exp(10)`` so that a plan far off the road keeps a finite gradient.
   (see :func:`boundary_term` for how d is measured).
 
-Smooth absolute values (``sqrt(x^2 + 1e-6) - 1e-3``) keep second derivatives
-finite for the Newton optimiser; they are 0 at 0 and differ from |x| by at
-most 1e-3.
+Smooth absolute values (``sqrt(x^2 + e^2) - e``, ``e`` = ``abs_smoothing``,
+1e-3) keep second derivatives finite for the Newton optimiser; they are 0 at
+0 and differ from |x| by at most e.
 """
 
 from __future__ import annotations
@@ -48,8 +48,8 @@ from planner.scene import Scene
 TERMS = ("cte", "he", "ve", "col", "bnd")
 
 
-def _sabs(x: Tensor) -> Tensor:
-    return torch.sqrt(x * x + 1e-6) - 1e-3
+def _sabs(x: Tensor, e: float = 1e-3) -> Tensor:
+    return torch.sqrt(x * x + e * e) - e
 
 
 class Road(NamedTuple):
@@ -103,9 +103,9 @@ def _terms(states: Tensor, r: Road, objects: Tensor, mask: Tensor, vd: Tensor, c
     if cfg.cte == "midpoint":
         cte, idx = geometry.cross_track_midpoint(states[..., :2], r.centerline)
     else:
-        cte, idx = _sabs(lat), near
-    he = _sabs(geometry.wrap_angle(yaw - r.headings.gather(-1, idx)))
-    ve = _sabs(v - vd)
+        cte, idx = _sabs(lat, cfg.abs_smoothing), near
+    he = _sabs(geometry.wrap_angle(yaw - r.headings.gather(-1, idx)), cfg.abs_smoothing)
+    ve = _sabs(v - vd, cfg.abs_smoothing)
 
     cos, sin = torch.cos(yaw)[..., None], torch.sin(yaw)[..., None]
     d_obj = geometry.point_box_distance_xy(objects[..., 0][:, None, :], objects[..., 1][:, None, :],

@@ -26,6 +26,7 @@ Two modes:
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -66,6 +67,11 @@ def _controls(z: Tensor, box: bool) -> Tensor:
     return z if box else torch.tanh(z)
 
 
+# (e0, decay) of :meth:`ControlOptimizer._smoothed` chosen on the bench scenes (stop 25): e0 in
+# 0.1-1.0 and decay 0.7-0.9 measured, 1.0 / 0.85 the fewest median iterations to within 2 %
+CONTINUATION = (1.0, 0.85)
+
+
 class ControlOptimizer:
     """Batched control-sequence optimiser (see module docstring).
 
@@ -78,23 +84,47 @@ class ControlOptimizer:
     """
 
     def __init__(self, cfg: PlannerConfig, iterations: int = 25, tol: float = 1e-7, method: str = "newton",
-                 memory: int = 10):
+                 memory: int = 10, continuation: tuple[float, float] | None = None):
         if method not in METHODS:
             raise ValueError(f"unknown optimiser method {method!r}: expected one of {', '.join(METHODS)}")
+        if continuation is not None and method == "lbfgs":
+            raise ValueError("continuation needs a Newton method (L-BFGS's curvature pairs span one cost)")
         self.cfg = cfg
         self.iterations = iterations
         self.tol = tol
         self.method = method
         self.memory = memory
         self.box = method == "pnewton"
-        self._hess = vmap(hessian(_cost_fn(cfg, self.box)))
+        # (e0, decay): iteration i steps on the cost with its smooth |x| widened to
+        # max(e, e0 * decay^i) (:meth:`_smoothed`); None: the cost itself throughout
+        self.continuation = continuation
+        self._now = cfg  # the cost the current iteration steps on
+        self._hess_of = {}
+
+    def _hess(self, z: Tensor, *scene_tensors: Tensor) -> Tensor:
+        e = self._now.cost.abs_smoothing
+        if e not in self._hess_of:
+            self._hess_of[e] = vmap(hessian(_cost_fn(self._now, self.box)))
+        return self._hess_of[e](z, *scene_tensors)
+
+    def _smoothed(self, it: int) -> PlannerConfig:
+        """The cost iteration ``it`` steps on. Why: the cross-track, heading and speed terms are
+        absolute values, whose smoothed kinks (curvature 1/e = 1000 at 0) confine a Newton step
+        to ~e near every step where a term crosses 0, so the exact cost converges in hundreds of
+        iterations; a wider kink that narrows back to the cost's own (continuation) reaches the
+        same basin's optimum in tens (measured: ``rnnplan bench``, README "Speed")."""
+        if self.continuation is None:
+            return self.cfg
+        e0, decay = self.continuation
+        e = max(self.cfg.cost.abs_smoothing, e0 * decay ** it)
+        return dataclasses.replace(self.cfg, cost=dataclasses.replace(self.cfg.cost, abs_smoothing=e))
 
     def plan(self, scene: Scene, init: Tensor | None = None) -> Tensor:
         return self.optimize(scene, init).controls
 
     def _total(self, z: Tensor, scene: Scene) -> Tensor:
         """Total cost ``(B,)`` of the free variables ``z (B, 2T)``."""
-        return plan_cost(scene, _controls(z, self.box).reshape(z.shape[0], -1, 2), self.cfg)["total"]
+        return plan_cost(scene, _controls(z, self.box).reshape(z.shape[0], -1, 2), self._now)["total"]
 
     def _value_grad(self, z: Tensor, scene: Scene) -> tuple[Tensor, Tensor]:
         with torch.enable_grad():
@@ -123,17 +153,29 @@ class ControlOptimizer:
         else:
             z = torch.atanh(init.reshape(b, t * 2).clamp(-_ZMAX, _ZMAX))
         step = self._lbfgs_step if self.method == "lbfgs" else self._newton_step
+        cont = self.continuation is not None
+        self._now = self.cfg
         f, g = self._value_grad(z, scene)
         history = [f.clone()]
+        best_f, best_z = f.clone(), z.clone()
         st = {"damp": torch.full((b,), _DAMP0), "S": [], "Y": []}
         fails = torch.zeros(b, dtype=torch.long)  # consecutive iterations without progress
         done = 0
         for it in range(iters):
-            z_new, f_new = step(z, f, g, scene, st)
-            improved = f_new < f
+            if cont:  # step on this iteration's smoothed cost; record the cost itself
+                self._now = self._smoothed(it)
+                f_s, g = self._value_grad(z, scene)
+                z_new, f_new_s = step(z, f_s, g, scene, st)
+                improved = f_new_s < f_s
+                self._now = self.cfg
+                f_new = self._f(z_new, scene)
+                g_new = g
+            else:
+                z_new, f_new = step(z, f, g, scene, st)
+                improved = f_new < f
+                # the next iteration's gradient (not needed after the last one)
+                g_new = self._value_grad(z_new, scene)[1] if it + 1 < iters else g
             rel = (f - f_new) / f.abs().clamp_min(1e-9)
-            # the next iteration's gradient (not needed after the last one)
-            g_new = self._value_grad(z_new, scene)[1] if it + 1 < iters else g
             if self.method == "lbfgs":
                 s_k, y_k = z_new - z, g_new - g
                 st["S"].append(s_k)
@@ -152,13 +194,19 @@ class ControlOptimizer:
             stalled = fails >= 3
             z, f, g = z_new, f_new, g_new
             history.append(f.clone())
+            better = f < best_f
+            best_f = torch.where(better, f, best_f)
+            best_z = torch.where(better[:, None], z, best_z)
             done = it + 1
             if target is None:
-                conv = stalled | (improved & (rel < self.tol))
+                # under continuation the cost may rise while the smoothing narrows: not converged
+                conv = stalled | (improved & (rel < self.tol) & (rel >= 0))
             else:
                 conv = (f <= target).reshape(groups, -1).any(0).repeat(groups) | stalled
             if bool(conv.all()):
                 break
+        if cont:  # the cost itself is not monotone along a continuation path: the best iterate
+            z, f = best_z, best_f
         return OptResult(_controls(z, self.box).reshape(b, t, 2), f, torch.stack(history), done)
 
     def _line_search(self, z: Tensor, f: Tensor, direction: Tensor, scene: Scene) -> tuple[Tensor, Tensor]:

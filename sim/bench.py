@@ -20,7 +20,7 @@ import torch
 from planner.checkpoint import load_planner
 from planner.config import PRESETS, SyntheticConfig
 from planner.model import PlannerNet
-from planner.optimize import METHODS, ControlOptimizer, finetune, reference_cost
+from planner.optimize import CONTINUATION, METHODS, ControlOptimizer, finetune, reference_cost
 from planner.synthetic import generate
 from planner.train import training_batch, training_loss
 
@@ -130,7 +130,8 @@ def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
     """Warm-started control optimisation at batch 1 until within 2% of the reference cost.
 
     The reference is :func:`planner.optimize.reference_cost` (the lowest of cold and
-    warm-started 400-iteration Newton and projected Newton). Every method is measured; a scene
+    warm-started 400-iteration Newton and projected Newton). Every method is measured, the
+    Newton ones also with the smoothing continuation (``*_cont``, :data:`planner.optimize.CONTINUATION`); a scene
     that never gets within 2% in ``cap`` iterations counts as ``cap + 1``.
     ``opt_iters_to_2pct`` / ``opt_ms_to_2pct`` are the medians of the method
     with the fewest median iterations (then the least time);
@@ -145,8 +146,9 @@ def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
     torch.set_num_threads(1)
     res: dict = {"opt_scenes": count, "opt_cap": cap}
     best = None
-    for method in METHODS:
-        opt = ControlOptimizer(cfg, iterations=cap, method=method)
+    runs = [(m, m, None) for m in METHODS] + [(f"{m}_cont", m, CONTINUATION) for m in METHODS if m != "lbfgs"]
+    for method, kind, cont in runs:
+        opt = ControlOptimizer(cfg, iterations=cap, method=kind, continuation=cont)
         iters, ms = [], []
         for i in range(count):
             s = scenes[i]

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from planner.config import ConfigError, TrainRunConfig, preset, replace_path, PRESETS
 from planner.openloop import REF_METHODS
-from planner.optimize import METHODS
+from planner.optimize import CONTINUATION, METHODS
 
 RUNS = Path("runs")
 
@@ -142,9 +142,13 @@ def cmd_optimize(args) -> int:
         out = {"mode": "finetune", "network_cost": c0, "optimized_cost": min(r.cost_history),
                "iterations": r.iterations, "converged": r.converged}
     else:
-        opt = ControlOptimizer(net.cfg, iterations=args.iterations, method=args.method)
+        if args.continuation and args.method == "lbfgs":
+            raise UsageError("--continuation needs --method newton or pnewton")
+        opt = ControlOptimizer(net.cfg, iterations=args.iterations, method=args.method,
+                               continuation=CONTINUATION if args.continuation else None)
         r = opt.optimize(scene, net.plan(scene))
-        out = {"mode": "controls", "method": args.method, "network_cost": c0, "optimized_cost": float(r.cost[0]),
+        out = {"mode": "controls", "method": args.method, "continuation": args.continuation, "network_cost": c0,
+               "optimized_cost": float(r.cost[0]),
                "iterations": r.iterations}
     out["seconds"] = time.perf_counter() - t0
     print(json.dumps(out, indent=2))
@@ -246,6 +250,9 @@ def build_parser() -> argparse.ArgumentParser:
     z.add_argument("--mode", choices=("controls", "finetune"), default="controls")
     z.add_argument("--method", choices=METHODS, default="newton", help="control optimiser (pnewton: projected Newton on the controls)")
     z.add_argument("--iterations", type=positive_int, default=25)
+    z.add_argument("--continuation", action="store_true",
+                   help="newton/pnewton: step on a cost whose |x| kinks start wide and narrow to the cost's own "
+                        "(planner.optimize.CONTINUATION; fewer iterations to the optimum, README \"Speed\")")
     z.add_argument("--checkpoint", default=None)
     z.add_argument("--scene", default=None, help="scene file (default: one synthetic scene from --seed)")
     z.add_argument("--index", type=int, default=0, help="scene index in --scene")

@@ -1,5 +1,7 @@
 """Tier 2: per-scene optimisation on small synthetic scenes."""
 
+import math
+
 import pytest
 import torch
 
@@ -99,3 +101,25 @@ def test_lbfgs_makes_progress_on_an_ill_conditioned_scene():
     assert float(r.history[0]) > 10 * hand          # zero controls: far from the optimum
     assert float(r.cost) < 0.2 * float(r.history[0])
     assert float(r.cost) < 3 * hand
+
+
+def test_continuation_narrows_to_the_costs_own_smoothing_and_returns_the_best_iterate():
+    from planner import cost as C
+    from planner.config import CostConfig
+
+    # the smooth |x| itself: sqrt(x^2 + e^2) - e
+    assert float(C._sabs(torch.tensor(2.0), 0.5)) == pytest.approx(math.sqrt(4.25) - 0.5)
+    opt = ControlOptimizer(CFG, iterations=30, method="pnewton", continuation=(1.0, 0.85))
+    assert opt._smoothed(0).cost.abs_smoothing == 1.0
+    assert opt._smoothed(10).cost.abs_smoothing == pytest.approx(0.85 ** 10)
+    assert opt._smoothed(100).cost.abs_smoothing == CFG.cost.abs_smoothing  # ends on the cost itself
+    scenes, _ = generate(6, 5, CFG, SyntheticConfig())
+    r = opt.optimize(scenes)
+    # history and result are the cost itself (not the smoothed one), the result the best iterate
+    assert torch.allclose(plan_cost(scenes, r.controls, CFG)["total"], r.cost, rtol=1e-4)
+    assert torch.allclose(r.cost, r.history.amin(0))
+    assert (r.cost < 0.7 * r.history[0]).float().mean() >= 0.5
+    with pytest.raises(ValueError, match="continuation"):
+        ControlOptimizer(CFG, method="lbfgs", continuation=(1.0, 0.85))
+    with pytest.raises(Exception, match="abs_smoothing"):
+        CostConfig(abs_smoothing=0.0).validate()

@@ -109,4 +109,4 @@ def test_bench_quick_prints_every_issue_figure():
         assert isinstance(res[k], float) and res[k] > 0 and res[k] < float("inf"), (k, res[k])
     assert res["plan_latency_process"] == "fresh" and res["plan_ms_p50"] <= res["plan_ms_p99"]
     assert res["train_process"] == "fresh" and res["train_rollouts_per_s_eager"] > 0
-    assert res["opt_method"] in ("newton", "pnewton", "lbfgs")
+    assert res["opt_method"] in ("newton", "pnewton", "lbfgs", "newton_cont", "pnewton_cont")
