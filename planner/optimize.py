@@ -157,7 +157,7 @@ class ControlOptimizer:
         self._now = self.cfg
         f, g = self._value_grad(z, scene)
         history = [f.clone()]
-        best_f, best_z = f.clone(), z.clone()
+        best_f, best_z = f, z  # under continuation: the best iterate so far
         st = {"damp": torch.full((b,), _DAMP0), "S": [], "Y": []}
         fails = torch.zeros(b, dtype=torch.long)  # consecutive iterations without progress
         done = 0
@@ -194,9 +194,10 @@ class ControlOptimizer:
             stalled = fails >= 3
             z, f, g = z_new, f_new, g_new
             history.append(f.clone())
-            better = f < best_f
-            best_f = torch.where(better, f, best_f)
-            best_z = torch.where(better[:, None], z, best_z)
+            if cont:
+                better = f < best_f
+                best_f = torch.where(better, f, best_f)
+                best_z = torch.where(better[:, None], z, best_z)
             done = it + 1
             if target is None:
                 # under continuation the cost may rise while the smoothing narrows: not converged
