@@ -176,6 +176,18 @@ def weights(cfg: CostConfig, horizon: int, like: Tensor, term: str = "cte") -> T
     return torch.arange(1, horizon + 1, dtype=like.dtype, device=like.device)
 
 
+def weighted_steps(cfg: CostConfig, terms: dict[str, Tensor], horizon: int, like: Tensor,
+                   repeat: int = 1) -> dict[str, Tensor]:
+    """Each term's per-step cost, coefficient and step weight applied: ``{term: (B, R*T)}``.
+
+    ``terms``: :func:`step_terms`' unweighted ``(B, R*T)``, ``R`` = ``repeat``
+    sequences of ``horizon`` steps laid end to end (the lattice scores its
+    candidates that way), each weighted as one horizon.
+    """
+    coef = {"cte": cfg.alpha, "he": cfg.beta, "ve": cfg.gamma, "col": cfg.mu, "bnd": cfg.rho}
+    return {k: coef[k] * terms[k] * weights(cfg, horizon, like, k).repeat(repeat) for k in TERMS}
+
+
 def evaluate(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig,
              compiled: bool = False) -> dict[str, Tensor]:
     """Total cost and each weighted term.
@@ -184,8 +196,7 @@ def evaluate(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig,
     ``compiled``: see :func:`step_terms`.
     """
     terms = step_terms(scene, states, cfg, veh, compiled)
-    coef = {"cte": cfg.alpha, "he": cfg.beta, "ve": cfg.gamma, "col": cfg.mu, "bnd": cfg.rho}
-    out: dict = {k: (coef[k] * terms[k] * weights(cfg, states.shape[-2], states, k)).sum(-1) for k in TERMS}
+    out: dict = {k: w.sum(-1) for k, w in weighted_steps(cfg, terms, states.shape[-2], states).items()}
     out["total"] = sum(out[k] for k in TERMS)
     out["steps"] = terms
     return out

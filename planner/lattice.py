@@ -60,7 +60,7 @@ from torch import Tensor
 
 from planner import geometry
 from planner.config import ConfigError, PlannerConfig, _positive, fld
-from planner.cost import TERMS, boundary_term, step_terms, weights
+from planner.cost import boundary_term, step_terms, weighted_steps
 from planner.dynamics import box_center, initial_state, step
 from planner.scene import Scene
 
@@ -262,8 +262,7 @@ class LatticePlanner:
         terms of :func:`planner.cost.evaluate`, each step weighted by its own t."""
         cc, t = self.cfg.cost, self.cfg.dynamics.horizon
         terms = step_terms(scene, states, cc, self.cfg.vehicle)
-        coef = {"cte": cc.alpha, "he": cc.beta, "ve": cc.gamma, "col": cc.mu, "bnd": cc.rho}
-        return sum(coef[k] * terms[k] * weights(cc, t, states, k).repeat(self.n_candidates) for k in TERMS)
+        return sum(weighted_steps(cc, terms, t, states, self.n_candidates).values())
 
     def _paths(self, scene: Scene) -> tuple[Tensor, Tensor]:
         """Offset paths ``(B, C, M, 2)`` and, per candidate, the station of the first

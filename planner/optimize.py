@@ -67,9 +67,11 @@ def _controls(z: Tensor, box: bool) -> Tensor:
     return z if box else torch.tanh(z)
 
 
-# (e0, decay) of :meth:`ControlOptimizer._smoothed` chosen on the bench scenes (stop 25): e0 in
-# 0.1-1.0 and decay 0.7-0.9 measured, 1.0 / 0.85 the fewest median iterations to within 2 %
-CONTINUATION = (1.0, 0.85)
+# (e0, decay) of :meth:`ControlOptimizer._smoothed`: with two starts (the network's plan and the
+# lattice's, :func:`multistart`) 1.0 / 0.75 took the fewest median iterations to within 2 % both on
+# the 30 bench scenes (23; 0.7: 31, 0.8: 26, 0.85: 28; e0 0.5: 24, 2.0: 35) and on 30 others (17;
+# 16-20 for decays 0.7-0.85). Stop 25 chose 0.85 from the network's start alone.
+CONTINUATION = (1.0, 0.75)
 
 
 class ControlOptimizer:

@@ -20,7 +20,8 @@ import torch
 from planner.checkpoint import load_planner
 from planner.config import PRESETS, SyntheticConfig
 from planner.model import PlannerNet
-from planner.optimize import CONTINUATION, METHODS, ControlOptimizer, finetune, reference_cost
+from planner.lattice import LatticePlanner
+from planner.optimize import CONTINUATION, METHODS, ControlOptimizer, finetune, multistart, reference_cost
 from planner.synthetic import generate
 from planner.train import training_batch, training_loss
 
@@ -131,30 +132,39 @@ def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
 
     The reference is :func:`planner.optimize.reference_cost` (the lowest of cold and
     warm-started 400-iteration Newton and projected Newton). Every method is measured, the
-    Newton ones also with the smoothing continuation (``*_cont``, :data:`planner.optimize.CONTINUATION`); a scene
-    that never gets within 2% in ``cap`` iterations counts as ``cap + 1``.
+    Newton ones also with the smoothing continuation (``*_cont``, :data:`planner.optimize.CONTINUATION`), and
+    with it from two starts at once (``*_cont_lattice``: the network's plan and the lattice planner's
+    cheapest candidate, :func:`planner.optimize.multistart`; an iteration advances both, so it costs about
+    twice the work of one). A scene that never gets within 2% in ``cap`` iterations counts as ``cap + 1``.
     ``opt_iters_to_2pct`` / ``opt_ms_to_2pct`` are the medians of the method
     with the fewest median iterations (then the least time);
     ``paper_opt_iters_to_converge`` is the paper's weight fine-tuning.
     """
     cfg = net.cfg
-    count = 4 if quick else 30
-    cap = 25 if quick else 100
+    # quick (tests): a smoke run of every method, not a measurement
+    count = 2 if quick else 30
+    cap = 10 if quick else 100
     scenes, _ = generate(count, BENCH_SEED + 2, cfg, SyntheticConfig())
     torch.set_num_threads(2)
-    ref = reference_cost(scenes, net, cfg, iterations=60 if quick else 400)
+    ref = reference_cost(scenes, net, cfg, iterations=20 if quick else 400)
     torch.set_num_threads(1)
     res: dict = {"opt_scenes": count, "opt_cap": cap}
     best = None
-    runs = [(m, m, None) for m in METHODS] + [(f"{m}_cont", m, CONTINUATION) for m in METHODS if m != "lbfgs"]
-    for method, kind, cont in runs:
+    newtons = [m for m in METHODS if m != "lbfgs"]
+    runs = ([(m, m, None, False) for m in METHODS] + [(f"{m}_cont", m, CONTINUATION, False) for m in newtons]
+            + [(f"{m}_cont_lattice", m, CONTINUATION, True) for m in newtons])
+    lattice = LatticePlanner(cfg)
+    for method, kind, cont, second in runs:
         opt = ControlOptimizer(cfg, iterations=cap, method=kind, continuation=cont)
         iters, ms = [], []
         for i in range(count):
             s = scenes[i]
             target = ref[i: i + 1] * 1.02
             t0 = time.perf_counter()
-            r = opt.optimize(s, net.plan(s), target=target)
+            if second:  # the lattice's timing included: it is part of the method
+                r = multistart(opt, s, [net.plan(s), lattice.plan(s)], target=target)
+            else:
+                r = opt.optimize(s, net.plan(s), target=target)
             ms.append((time.perf_counter() - t0) * 1e3)
             hit = (r.history[:, 0] <= target[0]).nonzero()
             iters.append(int(hit[0, 0]) if len(hit) else cap + 1)
@@ -169,8 +179,8 @@ def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
     res["opt_method"] = best[0]
     res["opt_iters_to_2pct"] = best[1]
     res["opt_ms_to_2pct"] = best[2]
-    fin = [finetune(net, scenes[i], max_iterations=150 if quick else 1000).iterations
-           for i in range(min(count, 3 if quick else 10))]
+    fin = [finetune(net, scenes[i], max_iterations=60 if quick else 1000).iterations
+           for i in range(min(count, 2 if quick else 10))]
     res["paper_opt_iters_to_converge"] = float(np.median(fin))
     return res
 

@@ -122,7 +122,7 @@ def cmd_optimize(args) -> int:
     import torch
     from planner.checkpoint import load_planner
     from planner.model import plan_cost
-    from planner.optimize import ControlOptimizer, finetune
+    from planner.optimize import ControlOptimizer, finetune, multistart
     from planner.scene import Scene
     from planner.synthetic import generate
     torch.set_num_threads(1)
@@ -146,9 +146,13 @@ def cmd_optimize(args) -> int:
             raise UsageError("--continuation needs --method newton or pnewton")
         opt = ControlOptimizer(net.cfg, iterations=args.iterations, method=args.method,
                                continuation=CONTINUATION if args.continuation else None)
-        r = opt.optimize(scene, net.plan(scene))
-        out = {"mode": "controls", "method": args.method, "continuation": args.continuation, "network_cost": c0,
-               "optimized_cost": float(r.cost[0]),
+        if args.lattice_start:
+            from planner.lattice import LatticePlanner
+            r = multistart(opt, scene, [net.plan(scene), LatticePlanner(net.cfg).plan(scene)])
+        else:
+            r = opt.optimize(scene, net.plan(scene))
+        out = {"mode": "controls", "method": args.method, "continuation": args.continuation,
+               "lattice_start": args.lattice_start, "network_cost": c0, "optimized_cost": float(r.cost[0]),
                "iterations": r.iterations}
     out["seconds"] = time.perf_counter() - t0
     print(json.dumps(out, indent=2))
@@ -253,6 +257,9 @@ def build_parser() -> argparse.ArgumentParser:
     z.add_argument("--continuation", action="store_true",
                    help="newton/pnewton: step on a cost whose |x| kinks start wide and narrow to the cost's own "
                         "(planner.optimize.CONTINUATION; fewer iterations to the optimum, README \"Speed\")")
+    z.add_argument("--lattice-start", action="store_true",
+                   help="controls: also start from the lattice planner's cheapest candidate (both starts advance "
+                        "each iteration; the cheaper result is kept)")
     z.add_argument("--checkpoint", default=None)
     z.add_argument("--scene", default=None, help="scene file (default: one synthetic scene from --seed)")
     z.add_argument("--index", type=int, default=0, help="scene index in --scene")

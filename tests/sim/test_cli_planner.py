@@ -53,8 +53,10 @@ def test_bad_count_rejected_by_argparse():
 
 def test_train_resume_cli_and_optimize(tmp_path):
     out = tmp_path / "run"
+    # eager: the compiled step has its own test (test_model.py), and compiling costs ~30 s per process
     common = ["--out", str(out), "--quiet", "--train.epochs", "2", "--train.steps_per_epoch", "2",
-              "--train.batch_size", "32", "--train.eval_scenes", "16", "--planner.model.hidden", "16"]
+              "--train.batch_size", "32", "--train.eval_scenes", "16", "--planner.model.hidden", "16",
+              "--train.compile", "false"]
     p = run("train", *common)
     assert p.returncode == 0, p.stderr
     cfg = json.loads((out / "config.json").read_text())
@@ -62,8 +64,8 @@ def test_train_resume_cli_and_optimize(tmp_path):
     assert "already holds" in one_error_line(run("train", *common))
     p = run("train", "--out", str(out), "--resume", "--quiet")
     assert p.returncode == 0, p.stderr
-    for mode in ("controls", "finetune"):
-        p = run("optimize", "--checkpoint", str(out / "model.pt"), "--mode", mode, "--iterations", "5")
+    for extra in (["--mode", "controls"], ["--mode", "finetune"], ["--continuation", "--lattice-start"]):
+        p = run("optimize", "--checkpoint", str(out / "model.pt"), *extra, "--iterations", "5")
         assert p.returncode == 0, p.stderr
         r = json.loads(p.stdout)
         assert r["optimized_cost"] <= r["network_cost"] + 1e-6
@@ -109,4 +111,5 @@ def test_bench_quick_prints_every_issue_figure():
         assert isinstance(res[k], float) and res[k] > 0 and res[k] < float("inf"), (k, res[k])
     assert res["plan_latency_process"] == "fresh" and res["plan_ms_p50"] <= res["plan_ms_p99"]
     assert res["train_process"] == "fresh" and res["train_rollouts_per_s_eager"] > 0
-    assert res["opt_method"] in ("newton", "pnewton", "lbfgs", "newton_cont", "pnewton_cont")
+    assert res["opt_method"] in ("newton", "pnewton", "lbfgs", "newton_cont", "pnewton_cont", "newton_cont_lattice",
+                                 "pnewton_cont_lattice")
