@@ -162,6 +162,7 @@ def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
             target = ref[i: i + 1] * 1.02
             t0 = time.perf_counter()
             if second:  # the lattice's timing included: it is part of the method
+                lattice.reset()  # its side choice belongs to one closed loop, not to the next scene
                 r = multistart(opt, s, [net.plan(s), lattice.plan(s)], target=target)
             else:
                 r = opt.optimize(s, net.plan(s), target=target)
