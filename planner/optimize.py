@@ -294,8 +294,12 @@ def multistart(opt: ControlOptimizer, scene: Scene, inits: list[Tensor | None], 
     ``target (B,)`` a scene's starts stop once any of them reached it.
     Why: the cost has separate local minima (pass an object left or right,
     brake or swerve), and a warm start from the network settles in the
-    network's basin; a second start from zeros costs one more batch row, not
-    more iterations.
+    network's basin; a second start costs one more batch row, not more
+    iterations. Measured (stop 26, README "Speed"): with the continuation,
+    the lattice planner's cheapest candidate as the second start takes the
+    median iterations to within 2 % from 37 to 17 on 30 synthetic scenes
+    (on the bench's 30 from 31, the network alone at decay 0.85, to 23);
+    zeros as a second start add nothing.
     """
     b, t = scene.batch, opt.cfg.dynamics.horizon
     s = len(inits)
