@@ -126,6 +126,8 @@ def cmd_optimize(args) -> int:
     from planner.scene import Scene
     from planner.synthetic import generate
     torch.set_num_threads(1)
+    if args.mode == "finetune" and (args.continuation or args.lattice_start):
+        raise UsageError("--continuation and --lattice-start apply to --mode controls, not finetune")
     net = load_planner(args.checkpoint)
     if args.scene:
         scenes, _ = Scene.load(args.scene)

@@ -71,6 +71,11 @@ def test_train_resume_cli_and_optimize(tmp_path):
         assert r["optimized_cost"] <= r["network_cost"] + 1e-6
 
 
+def test_control_options_refused_in_finetune_mode():
+    line = one_error_line(run("optimize", "--mode", "finetune", "--lattice-start"))
+    assert "--mode controls" in line
+
+
 def test_scene_file_input_errors(tmp_path):
     net = PlannerNet(PlannerConfig())
     save_planner(net, tmp_path / "m.pt")
