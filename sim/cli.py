@@ -128,6 +128,8 @@ def cmd_optimize(args) -> int:
     torch.set_num_threads(1)
     if args.mode == "finetune" and (args.continuation or args.lattice_start):
         raise UsageError("--continuation and --lattice-start apply to --mode controls, not finetune")
+    if args.continuation and args.method == "lbfgs":
+        raise UsageError("--continuation needs --method newton or pnewton")
     net = load_planner(args.checkpoint)
     if args.scene:
         scenes, _ = Scene.load(args.scene)
@@ -144,8 +146,6 @@ def cmd_optimize(args) -> int:
         out = {"mode": "finetune", "network_cost": c0, "optimized_cost": min(r.cost_history),
                "iterations": r.iterations, "converged": r.converged}
     else:
-        if args.continuation and args.method == "lbfgs":
-            raise UsageError("--continuation needs --method newton or pnewton")
         opt = ControlOptimizer(net.cfg, iterations=args.iterations, method=args.method,
                                continuation=CONTINUATION if args.continuation else None)
         if args.lattice_start:

@@ -74,6 +74,8 @@ def test_train_resume_cli_and_optimize(tmp_path):
 def test_control_options_refused_in_finetune_mode():
     line = one_error_line(run("optimize", "--mode", "finetune", "--lattice-start"))
     assert "--mode controls" in line
+    line = one_error_line(run("optimize", "--method", "lbfgs", "--continuation"))
+    assert "--method newton or pnewton" in line
 
 
 def test_scene_file_input_errors(tmp_path):
