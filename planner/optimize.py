@@ -55,16 +55,17 @@ class OptResult:
     iterations: int
 
 
-def _cost_fn(cfg: PlannerConfig, box: bool):
-    def single(z: Tensor, *scene_tensors: Tensor) -> Tensor:
+def _cost_fn(cfg: PlannerConfig):
+    def single(z: Tensor, box: Tensor, *scene_tensors: Tensor) -> Tensor:
         scene = Scene.unchecked(*[t[None] for t in scene_tensors])
-        return plan_cost(scene, _controls(z, box).reshape(1, -1, 2), cfg)["total"][0]
+        return plan_cost(scene, _controls(z[None], box[None]).reshape(1, -1, 2), cfg)["total"][0]
     return single
 
 
-def _controls(z: Tensor, box: bool) -> Tensor:
-    """The controls of the free variables: ``z`` itself (``pnewton``, kept in [-1, 1]) or ``tanh(z)``."""
-    return z if box else torch.tanh(z)
+def _controls(z: Tensor, box: Tensor) -> Tensor:
+    """The controls of the free variables ``z (B, 2T)``: ``z`` itself in the rows where ``box (B,)``
+    (``pnewton``, kept in [-1, 1]), ``tanh(z)`` in the others."""
+    return torch.where(box[:, None], z, torch.tanh(z))
 
 
 # (e0, decay) of :meth:`ControlOptimizer._smoothed`: with two starts (the network's plan and the
@@ -96,7 +97,8 @@ class ControlOptimizer:
         self.tol = tol
         self.method = method
         self.memory = memory
-        self.box = method == "pnewton"
+        self.box = method == "pnewton"  # the default of every row; optimize(projected=) sets them per row
+        self._box = torch.zeros(0, dtype=torch.bool)  # (B,) the current run's rows
         # (e0, decay): iteration i steps on the cost with its smooth |x| widened to
         # max(e, e0 * decay^i) (:meth:`_smoothed`); None: the cost itself throughout
         self.continuation = continuation
@@ -106,7 +108,7 @@ class ControlOptimizer:
     def _hess(self, z: Tensor, *scene_tensors: Tensor) -> Tensor:
         e = self._now.cost.abs_smoothing
         if e not in self._hess_of:
-            self._hess_of[e] = vmap(hessian(_cost_fn(self._now, self.box)))
+            self._hess_of[e] = vmap(hessian(_cost_fn(self._now)))
         return self._hess_of[e](z, *scene_tensors)
 
     def _smoothed(self, it: int) -> PlannerConfig:
@@ -126,7 +128,7 @@ class ControlOptimizer:
 
     def _total(self, z: Tensor, scene: Scene) -> Tensor:
         """Total cost ``(B,)`` of the free variables ``z (B, 2T)``."""
-        return plan_cost(scene, _controls(z, self.box).reshape(z.shape[0], -1, 2), self._now)["total"]
+        return plan_cost(scene, _controls(z, self._box).reshape(z.shape[0], -1, 2), self._now)["total"]
 
     def _value_grad(self, z: Tensor, scene: Scene) -> tuple[Tensor, Tensor]:
         with torch.enable_grad():
@@ -140,20 +142,24 @@ class ControlOptimizer:
             return self._total(z, scene)
 
     def optimize(self, scene: Scene, init: Tensor | None = None, iterations: int | None = None,
-                 target: Tensor | None = None, groups: int = 1) -> OptResult:
+                 target: Tensor | None = None, groups: int = 1, projected: Tensor | None = None) -> OptResult:
         """Run up to ``iterations`` steps; stop early when every scene has converged
         (relative improvement below ``tol``) or, with ``target (B,)``, reached it.
 
         ``groups`` G > 1: the batch is G copies of ``B / G`` scenes (:func:`multistart`),
-        and a scene counts as having reached ``target`` once any of its copies has."""
+        and a scene counts as having reached ``target`` once any of its copies has.
+        ``projected (B,)`` bool (Newton methods): the rows optimised by projected Newton on the
+        controls (the others in ``tanh`` space); default: every row as ``method`` says."""
         iters = self.iterations if iterations is None else iterations
         b, t = scene.batch, self.cfg.dynamics.horizon
+        if projected is not None and self.method == "lbfgs":
+            raise ValueError("projected rows need a Newton method")
+        self._box = torch.full((b,), self.box) if projected is None else projected.reshape(b).to(torch.bool)
         if init is None:
             z = torch.zeros(b, t * 2)
-        elif self.box:
-            z = init.reshape(b, t * 2).clamp(-1.0, 1.0)
         else:
-            z = torch.atanh(init.reshape(b, t * 2).clamp(-_ZMAX, _ZMAX))
+            u = init.reshape(b, t * 2)
+            z = torch.where(self._box[:, None], u.clamp(-1.0, 1.0), torch.atanh(u.clamp(-_ZMAX, _ZMAX)))
         step = self._lbfgs_step if self.method == "lbfgs" else self._newton_step
         cont = self.continuation is not None
         self._now = self.cfg
@@ -210,7 +216,7 @@ class ControlOptimizer:
                 break
         if cont:  # the cost itself is not monotone along a continuation path: the best iterate
             z, f = best_z, best_f
-        return OptResult(_controls(z, self.box).reshape(b, t, 2), f, torch.stack(history), done)
+        return OptResult(_controls(z, self._box).reshape(b, t, 2), f, torch.stack(history), done)
 
     def _line_search(self, z: Tensor, f: Tensor, direction: Tensor, scene: Scene) -> tuple[Tensor, Tensor]:
         """Backtracking: each scene takes the first of :data:`_STEPS` that lowers its cost.
@@ -225,8 +231,8 @@ class ControlOptimizer:
         found = torch.zeros_like(f, dtype=torch.bool)
         for a in _STEPS:
             cand = z + a * direction
-            if self.box:  # the projected path: a step that leaves the box ends on its face
-                cand = cand.clamp(-1.0, 1.0)
+            # the projected path: a step that leaves the box ends on its face
+            cand = torch.where(self._box[:, None], cand.clamp(-1.0, 1.0), cand)
             fc = self._f(cand, scene)
             take = (fc < best_f) & ~found
             best_f = torch.where(take, fc, best_f)
@@ -240,10 +246,11 @@ class ControlOptimizer:
         """Saddle-free damped Newton; with ``box`` (``pnewton``) projected onto [-1, 1] (Bertsekas
         1982): controls at a bound whose gradient pushes outward are held there (identity rows of
         the Hessian, no step), the step is taken in the others and the line search projects it."""
-        h = self._hess(z, *tuple(scene.tensors().values()))
+        h = self._hess(z, self._box, *tuple(scene.tensors().values()))
         h = 0.5 * (h + h.transpose(1, 2))
-        if self.box:
-            active = ((z <= -1.0 + _AT_BOUND) & (g > 0)) | ((z >= 1.0 - _AT_BOUND) & (g < 0))  # (B, 2T)
+        box = bool(self._box.any())
+        if box:
+            active = self._box[:, None] & (((z <= -1.0 + _AT_BOUND) & (g > 0)) | ((z >= 1.0 - _AT_BOUND) & (g < 0)))
             free = (~active).to(z.dtype)
             h = h * free[:, :, None] * free[:, None, :] + torch.diag_embed(1.0 - free)
             g = g * free
@@ -251,7 +258,7 @@ class ControlOptimizer:
         scale = ev.abs().amax(-1).clamp_min(1e-8)
         ev_mod = torch.maximum(ev.abs(), (st["damp"] * scale)[:, None])
         direction = -(vec @ ((vec.transpose(1, 2) @ g[..., None])[..., 0] / ev_mod)[..., None])[..., 0]
-        if self.box:
+        if box:
             direction = direction * free
         z_new, f_new = self._line_search(z, f, direction, scene)
         st["damp"] = torch.where(f_new < f, (st["damp"] / 3).clamp_min(_DAMP_MIN), (st["damp"] * 10).clamp_max(1e3))
@@ -284,7 +291,7 @@ class ControlOptimizer:
 
 
 def multistart(opt: ControlOptimizer, scene: Scene, inits: list[Tensor | None], iterations: int | None = None,
-               target: Tensor | None = None) -> OptResult:
+               target: Tensor | None = None, methods: list[str] | None = None) -> OptResult:
     """``opt`` run from several starts at once, each scene keeping its best.
 
     ``inits``: ``S`` warm starts ``(B, T, 2)`` or None (zeros). The ``S x B``
@@ -292,6 +299,8 @@ def multistart(opt: ControlOptimizer, scene: Scene, inits: list[Tensor | None], 
     result's ``cost`` and ``history (iters + 1, B)`` are the best over the
     starts after each iteration, its ``controls`` the best start's. With
     ``target (B,)`` a scene's starts stop once any of them reached it.
+    ``methods``: per start ``newton`` or ``pnewton`` (``opt`` a Newton method;
+    default: ``opt.method`` for every start).
     Why: the cost has separate local minima (pass an object left or right,
     brake or swerve), and a warm start from the network settles in the
     network's basin; a second start costs one more batch row, not more
@@ -299,18 +308,39 @@ def multistart(opt: ControlOptimizer, scene: Scene, inits: list[Tensor | None], 
     the lattice planner's cheapest candidate as the second start takes the
     median iterations to within 2 % from 37 to 17 on 30 synthetic scenes
     (on the bench's 30 from 31, the network alone at decay 0.85, to 23);
-    zeros as a second start add nothing.
+    zeros as a second start add nothing. Stop 27: a third row, the network's
+    start under projected Newton (which ends lower than Newton in ``tanh``
+    space on about half the scenes: many optima hold a control at its
+    limit), 23.5 -> 21.5 on the bench's 30 and 17.5 -> 16 on the other 30
+    (:func:`mixed`).
     """
     b, t = scene.batch, opt.cfg.dynamics.horizon
     s = len(inits)
+    if methods is not None:
+        if len(methods) != s or any(m not in ("newton", "pnewton") for m in methods):
+            raise ValueError(f"methods: one of newton/pnewton per start, got {methods!r} for {s} starts")
     init = torch.cat([torch.zeros(b, t, 2) if u is None else u.reshape(b, t, 2) for u in inits])
     tgt = None if target is None else target.repeat(s)
-    res = opt.optimize(Scene.cat([scene] * s) if s > 1 else scene, init, iterations, tgt, groups=s)
+    proj = None if methods is None else torch.tensor([m == "pnewton" for m in methods]).repeat_interleave(b)
+    res = opt.optimize(Scene.cat([scene] * s) if s > 1 else scene, init, iterations, tgt, groups=s, projected=proj)
     cost = res.cost.reshape(s, b)
     best = cost.argmin(0)  # (B,)
     controls = res.controls.reshape(s, b, t, 2)[best, torch.arange(b)]
     history = res.history.reshape(-1, s, b).amin(1)
     return OptResult(controls, cost.amin(0), history, res.iterations)
+
+
+# the starts of :func:`mixed`: (which plan, method)
+MIXED = (("network", "newton"), ("lattice", "newton"), ("network", "pnewton"))
+
+
+def mixed(opt: ControlOptimizer, scene: Scene, network: Tensor, lattice: Tensor, iterations: int | None = None,
+          target: Tensor | None = None) -> OptResult:
+    """:func:`multistart` from the starts of :data:`MIXED`: the network's plan ``(B, T, 2)`` and the
+    lattice planner's ``(B, T, 2)`` under Newton in ``tanh`` space, the network's also under projected
+    Newton; ``opt`` a Newton method (its ``method`` is overridden per start), best with the continuation."""
+    plans = {"network": network, "lattice": lattice}
+    return multistart(opt, scene, [plans[p] for p, _ in MIXED], iterations, target, methods=[m for _, m in MIXED])
 
 
 def reference_cost(scene: Scene, net: PlannerNet | None, cfg: PlannerConfig, iterations: int = 400,

@@ -21,7 +21,7 @@ from planner.checkpoint import load_planner
 from planner.config import PRESETS, SyntheticConfig
 from planner.model import PlannerNet
 from planner.lattice import LatticePlanner
-from planner.optimize import CONTINUATION, METHODS, ControlOptimizer, finetune, multistart, reference_cost
+from planner.optimize import CONTINUATION, METHODS, ControlOptimizer, finetune, mixed, multistart, reference_cost
 from planner.synthetic import generate
 from planner.train import training_batch, training_loss
 
@@ -135,7 +135,8 @@ def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
     Newton ones also with the smoothing continuation (``*_cont``, :data:`planner.optimize.CONTINUATION`), and
     with it from two starts at once (``*_cont_lattice``: the network's plan and the lattice planner's
     cheapest candidate, :func:`planner.optimize.multistart`; an iteration advances both, so it costs about
-    twice the work of one). A scene that never gets within 2% in ``cap`` iterations counts as ``cap + 1``.
+    twice the work of one), and ``mixed_cont``: :func:`planner.optimize.mixed`, those two starts and the
+    network's under projected Newton (three rows). A scene that never gets within 2% in ``cap`` iterations counts as ``cap + 1``.
     ``opt_iters_to_2pct`` / ``opt_ms_to_2pct`` are the medians of the method
     with the fewest median iterations (then the least time);
     ``paper_opt_iters_to_converge`` is the paper's weight fine-tuning.
@@ -151,19 +152,22 @@ def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
     res: dict = {"opt_scenes": count, "opt_cap": cap}
     best = None
     newtons = [m for m in METHODS if m != "lbfgs"]
-    runs = ([(m, m, None, False) for m in METHODS] + [(f"{m}_cont", m, CONTINUATION, False) for m in newtons]
-            + [(f"{m}_cont_lattice", m, CONTINUATION, True) for m in newtons])
+    runs = ([(m, m, None, "network") for m in METHODS] + [(f"{m}_cont", m, CONTINUATION, "network") for m in newtons]
+            + [(f"{m}_cont_lattice", m, CONTINUATION, "lattice") for m in newtons]
+            + [("mixed_cont", "newton", CONTINUATION, "mixed")])
     lattice = LatticePlanner(cfg)
-    for method, kind, cont, second in runs:
+    for method, kind, cont, starts in runs:
         opt = ControlOptimizer(cfg, iterations=cap, method=kind, continuation=cont)
         iters, ms = [], []
         for i in range(count):
             s = scenes[i]
             target = ref[i: i + 1] * 1.02
             t0 = time.perf_counter()
-            if second:  # the lattice's timing included: it is part of the method
+            if starts != "network":  # the lattice's timing included: it is part of the method
                 lattice.reset()  # its side choice belongs to one closed loop, not to the next scene
-                r = multistart(opt, s, [net.plan(s), lattice.plan(s)], target=target)
+                u, lat = net.plan(s), lattice.plan(s)
+                r = (mixed(opt, s, u, lat, target=target) if starts == "mixed"
+                     else multistart(opt, s, [u, lat], target=target))
             else:
                 r = opt.optimize(s, net.plan(s), target=target)
             ms.append((time.perf_counter() - t0) * 1e3)

@@ -122,14 +122,14 @@ def cmd_optimize(args) -> int:
     import torch
     from planner.checkpoint import load_planner
     from planner.model import plan_cost
-    from planner.optimize import ControlOptimizer, finetune, multistart
+    from planner.optimize import ControlOptimizer, finetune, mixed, multistart
     from planner.scene import Scene
     from planner.synthetic import generate
     torch.set_num_threads(1)
-    if args.mode == "finetune" and (args.continuation or args.lattice_start):
-        raise UsageError("--continuation and --lattice-start apply to --mode controls, not finetune")
-    if args.continuation and args.method == "lbfgs":
-        raise UsageError("--continuation needs --method newton or pnewton")
+    if args.mode == "finetune" and (args.continuation or args.lattice_start or args.mixed):
+        raise UsageError("--continuation, --lattice-start and --mixed apply to --mode controls, not finetune")
+    if (args.continuation or args.mixed) and args.method == "lbfgs":
+        raise UsageError(f"--{'continuation' if args.continuation else 'mixed'} needs --method newton or pnewton")
     net = load_planner(args.checkpoint)
     if args.scene:
         scenes, _ = Scene.load(args.scene)
@@ -148,13 +148,14 @@ def cmd_optimize(args) -> int:
     else:
         opt = ControlOptimizer(net.cfg, iterations=args.iterations, method=args.method,
                                continuation=CONTINUATION if args.continuation else None)
-        if args.lattice_start:
+        if args.lattice_start or args.mixed:
             from planner.lattice import LatticePlanner
-            r = multistart(opt, scene, [net.plan(scene), LatticePlanner(net.cfg).plan(scene)])
+            u, lat = net.plan(scene), LatticePlanner(net.cfg).plan(scene)
+            r = mixed(opt, scene, u, lat) if args.mixed else multistart(opt, scene, [u, lat])
         else:
             r = opt.optimize(scene, net.plan(scene))
         out = {"mode": "controls", "method": args.method, "continuation": args.continuation,
-               "lattice_start": args.lattice_start, "network_cost": c0, "optimized_cost": float(r.cost[0]),
+               "lattice_start": args.lattice_start, "mixed": args.mixed, "network_cost": c0, "optimized_cost": float(r.cost[0]),
                "iterations": r.iterations}
     out["seconds"] = time.perf_counter() - t0
     print(json.dumps(out, indent=2))
@@ -262,6 +263,9 @@ def build_parser() -> argparse.ArgumentParser:
     z.add_argument("--lattice-start", action="store_true",
                    help="controls: also start from the lattice planner's cheapest candidate (both starts advance "
                         "each iteration; the cheaper result is kept)")
+    z.add_argument("--mixed", action="store_true",
+                   help="controls: three starts (planner.optimize.MIXED): the network's and the lattice's plans under "
+                        "Newton, the network's also under projected Newton (--method is then per start)")
     z.add_argument("--checkpoint", default=None)
     z.add_argument("--scene", default=None, help="scene file (default: one synthetic scene from --seed)")
     z.add_argument("--index", type=int, default=0, help="scene index in --scene")

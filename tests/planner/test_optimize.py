@@ -7,7 +7,7 @@ import torch
 
 from planner.config import PlannerConfig, SyntheticConfig
 from planner.model import PlannerNet, plan_cost
-from planner.optimize import ControlOptimizer, finetune, multistart
+from planner.optimize import MIXED, ControlOptimizer, finetune, mixed, multistart
 from planner.synthetic import generate
 
 CFG = PlannerConfig()
@@ -62,6 +62,30 @@ def test_multistart_keeps_each_scenes_best_start_and_stops_at_target():
     target = both.history[2] * 1.0001  # every scene reaches it after two iterations from one of its starts
     early = multistart(ControlOptimizer(CFG, iterations=50, method="lbfgs"), scenes, [warm, None], target=target)
     assert (early.cost <= target).all() and early.iterations <= 2
+
+
+def test_mixed_rows_run_each_start_under_its_own_method():
+    """A multistart with one start under Newton and one under projected Newton ends where the two
+    optimisers end alone (rows of one batch, each with its own variables and active set)."""
+    scenes, _ = generate(3, 8, CFG, SyntheticConfig())
+    warm = torch.full((3, CFG.dynamics.horizon, 2), 0.3)
+    warm[:, :, 0] = -0.99  # near the braking limit, where the two methods' variables differ
+    both = multistart(ControlOptimizer(CFG, iterations=5, method="newton"), scenes, [warm, warm],
+                      methods=["newton", "pnewton"])
+    alone = [ControlOptimizer(CFG, iterations=5, method=m).optimize(scenes, warm).cost for m in ("newton", "pnewton")]
+    assert torch.allclose(both.cost, torch.minimum(*alone), rtol=1e-3)
+    assert torch.allclose(plan_cost(scenes, both.controls, CFG)["total"], both.cost, rtol=1e-4)
+    assert both.controls.abs().max() <= 1.0
+    lat = torch.zeros(3, CFG.dynamics.horizon, 2)
+    m = mixed(ControlOptimizer(CFG, iterations=3, method="newton"), scenes, warm, lat)
+    plans = {"network": warm, "lattice": lat}
+    want = multistart(ControlOptimizer(CFG, iterations=3, method="newton"), scenes, [plans[p] for p, _ in MIXED],
+                      methods=[k for _, k in MIXED])
+    assert torch.equal(m.cost, want.cost)
+    with pytest.raises(ValueError, match="one of newton/pnewton per start"):
+        multistart(ControlOptimizer(CFG, iterations=1), scenes, [warm], methods=["lbfgs"])
+    with pytest.raises(ValueError, match="need a Newton method"):
+        multistart(ControlOptimizer(CFG, iterations=1, method="lbfgs"), scenes, [warm], methods=["newton"])
 
 
 def test_finetune_converges_and_improves():

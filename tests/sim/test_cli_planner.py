@@ -64,7 +64,8 @@ def test_train_resume_cli_and_optimize(tmp_path):
     assert "already holds" in one_error_line(run("train", *common))
     p = run("train", "--out", str(out), "--resume", "--quiet")
     assert p.returncode == 0, p.stderr
-    for extra in (["--mode", "controls"], ["--mode", "finetune"], ["--continuation", "--lattice-start"]):
+    for extra in (["--mode", "controls"], ["--mode", "finetune"], ["--continuation", "--lattice-start"],
+                  ["--continuation", "--mixed"]):
         p = run("optimize", "--checkpoint", str(out / "model.pt"), *extra, "--iterations", "5")
         assert p.returncode == 0, p.stderr
         r = json.loads(p.stdout)
@@ -76,6 +77,8 @@ def test_control_options_refused_in_finetune_mode():
     assert "--mode controls" in line
     line = one_error_line(run("optimize", "--method", "lbfgs", "--continuation"))
     assert "--method newton or pnewton" in line
+    line = one_error_line(run("optimize", "--method", "lbfgs", "--mixed"))
+    assert "--mixed needs --method newton or pnewton" in line
 
 
 def test_scene_file_input_errors(tmp_path):
@@ -119,4 +122,4 @@ def test_bench_quick_prints_every_issue_figure():
     assert res["plan_latency_process"] == "fresh" and res["plan_ms_p50"] <= res["plan_ms_p99"]
     assert res["train_process"] == "fresh" and res["train_rollouts_per_s_eager"] > 0
     assert res["opt_method"] in ("newton", "pnewton", "lbfgs", "newton_cont", "pnewton_cont", "newton_cont_lattice",
-                                 "pnewton_cont_lattice")
+                                 "pnewton_cont_lattice", "mixed_cont")
