@@ -17,7 +17,8 @@ Two modes:
   ``z`` lie at infinity, where ``tanh``'s vanishing slope makes every method
   crawl. It holds the controls at a bound whose gradient points outward and
   takes the same saddle-free Newton step in the others (projected Newton,
-  Bertsekas 1982).
+  Bertsekas 1982). The two can share one batch, row by row
+  (``optimize(projected=)``, :func:`multistart`'s ``methods``, :func:`mixed`).
 - :func:`finetune` is the paper's mode: "the model solely as an optimiser over
   a single set of states" — Adam on the network's weights, on one scene,
   until the cost stops improving.

@@ -155,8 +155,8 @@ def cmd_optimize(args) -> int:
         else:
             r = opt.optimize(scene, net.plan(scene))
         out = {"mode": "controls", "method": args.method, "continuation": args.continuation,
-               "lattice_start": args.lattice_start, "mixed": args.mixed, "network_cost": c0, "optimized_cost": float(r.cost[0]),
-               "iterations": r.iterations}
+               "lattice_start": args.lattice_start, "mixed": args.mixed, "network_cost": c0,
+               "optimized_cost": float(r.cost[0]), "iterations": r.iterations}
     out["seconds"] = time.perf_counter() - t0
     print(json.dumps(out, indent=2))
     return 0
