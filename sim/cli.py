@@ -128,8 +128,11 @@ def cmd_optimize(args) -> int:
     torch.set_num_threads(1)
     if args.mode == "finetune" and (args.continuation or args.lattice_start or args.mixed):
         raise UsageError("--continuation, --lattice-start and --mixed apply to --mode controls, not finetune")
-    if (args.continuation or args.mixed) and args.method == "lbfgs":
-        raise UsageError(f"--{'continuation' if args.continuation else 'mixed'} needs --method newton or pnewton")
+    if args.continuation and args.method == "lbfgs":
+        raise UsageError("--continuation needs --method newton or pnewton")
+    if args.mixed and (args.method != "newton" or args.lattice_start):
+        raise UsageError("--mixed sets its own starts and a method per start: give it without --method and "
+                         "--lattice-start")
     net = load_planner(args.checkpoint)
     if args.scene:
         scenes, _ = Scene.load(args.scene)
@@ -154,7 +157,7 @@ def cmd_optimize(args) -> int:
             r = mixed(opt, scene, u, lat) if args.mixed else multistart(opt, scene, [u, lat])
         else:
             r = opt.optimize(scene, net.plan(scene))
-        out = {"mode": "controls", "method": args.method, "continuation": args.continuation,
+        out = {"mode": "controls", "method": "mixed" if args.mixed else args.method, "continuation": args.continuation,
                "lattice_start": args.lattice_start, "mixed": args.mixed, "network_cost": c0,
                "optimized_cost": float(r.cost[0]), "iterations": r.iterations}
     out["seconds"] = time.perf_counter() - t0
@@ -265,7 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "each iteration; the cheaper result is kept)")
     z.add_argument("--mixed", action="store_true",
                    help="controls: three starts (planner.optimize.MIXED): the network's and the lattice's plans under "
-                        "Newton, the network's also under projected Newton (--method is then per start)")
+                        "Newton, the network's also under projected Newton")
     z.add_argument("--checkpoint", default=None)
     z.add_argument("--scene", default=None, help="scene file (default: one synthetic scene from --seed)")
     z.add_argument("--index", type=int, default=0, help="scene index in --scene")

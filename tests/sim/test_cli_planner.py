@@ -77,8 +77,9 @@ def test_control_options_refused_in_finetune_mode():
     assert "--mode controls" in line
     line = one_error_line(run("optimize", "--method", "lbfgs", "--continuation"))
     assert "--method newton or pnewton" in line
-    line = one_error_line(run("optimize", "--method", "lbfgs", "--mixed"))
-    assert "--mixed needs --method newton or pnewton" in line
+    for extra in (["--method", "lbfgs"], ["--method", "pnewton"], ["--lattice-start"]):
+        line = one_error_line(run("optimize", "--mixed", *extra))
+        assert "--mixed sets its own starts" in line
 
 
 def test_scene_file_input_errors(tmp_path):
