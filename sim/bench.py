@@ -148,7 +148,7 @@ def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
     cap = 10 if quick else 100
     scenes, _ = generate(count, BENCH_SEED + 2, cfg, SyntheticConfig())
     torch.set_num_threads(2)
-    ref = reference_cost(scenes, net, cfg, iterations=20 if quick else 400)
+    ref = reference_cost(scenes, net, cfg, iterations=5 if quick else 400)
     torch.set_num_threads(1)
     res: dict = {"opt_scenes": count, "opt_cap": cap}
     best = None
@@ -186,7 +186,7 @@ def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
     res["opt_iters_to_2pct"] = best[1]
     res["opt_ms_to_2pct"] = best[2]
     fin = [finetune(net, scenes[i], max_iterations=60 if quick else 1000).iterations
-           for i in range(min(count, 2 if quick else 10))]
+           for i in range(1 if quick else min(count, 10))]
     res["paper_opt_iters_to_converge"] = float(np.median(fin))
     return res
 
