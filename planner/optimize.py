@@ -306,8 +306,9 @@ def multistart(opt: ControlOptimizer, scene: Scene, inits: list[Tensor | None], 
     brake or swerve), and a warm start from the network settles in the
     network's basin; a second start costs one more batch row, not more
     iterations. Measured (stop 26, README "Speed"): with the continuation,
-    the lattice planner's cheapest candidate as the second start takes the
-    median iterations to within 2 % from 37 to 17 on 30 synthetic scenes
+    the lattice planner's plan (its cheapest candidate without a violation)
+    as the second start takes the median iterations to within 2 % from 37
+    to 17 on 30 synthetic scenes
     (on the bench's 30 from 31, the network alone at decay 0.85, to 23);
     zeros as a second start add nothing. Stop 27: a third row, the network's
     start under projected Newton (which ends lower than Newton in ``tanh``

@@ -133,11 +133,11 @@ def bench_optimizer(net: PlannerNet, quick: bool) -> dict:
     The reference is :func:`planner.optimize.reference_cost` (the lowest of cold and
     warm-started 400-iteration Newton and projected Newton). Every method is measured, the
     Newton ones also with the smoothing continuation (``*_cont``, :data:`planner.optimize.CONTINUATION`), and
-    with it from two starts at once (``*_cont_lattice``: the network's plan and the lattice planner's
-    cheapest candidate, :func:`planner.optimize.multistart`; an iteration advances both, so it costs about
-    twice the work of one), and ``mixed_cont``: :func:`planner.optimize.mixed`, those two starts and the
-    network's under projected Newton (three rows). A scene that never gets within 2% in ``cap`` iterations
-    counts as ``cap + 1``.
+    with it from two starts at once (``*_cont_lattice``: the network's plan and the lattice planner's,
+    its cheapest candidate without a violation, :func:`planner.optimize.multistart`; an iteration advances
+    both, so it costs about twice the work of one), and ``mixed_cont``: :func:`planner.optimize.mixed`, those
+    two starts and the network's under projected Newton (three rows). A scene that never gets within 2% in
+    ``cap`` iterations counts as ``cap + 1``.
     ``opt_iters_to_2pct`` / ``opt_ms_to_2pct`` are the medians of the method
     with the fewest median iterations (then the least time);
     ``paper_opt_iters_to_converge`` is the paper's weight fine-tuning.

@@ -264,8 +264,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="newton/pnewton: step on a cost whose |x| kinks start wide and narrow to the cost's own "
                         "(planner.optimize.CONTINUATION; fewer iterations to the optimum, README \"Speed\")")
     z.add_argument("--lattice-start", action="store_true",
-                   help="controls: also start from the lattice planner's cheapest candidate (both starts advance "
-                        "each iteration; the cheaper result is kept)")
+                   help="controls: also start from the lattice planner's plan (its cheapest candidate without a "
+                        "collision or off-road step; both starts advance each iteration, the cheaper result is kept)")
     z.add_argument("--mixed", action="store_true",
                    help="controls: three starts (planner.optimize.MIXED): the network's and the lattice's plans under "
                         "Newton, the network's also under projected Newton")

@@ -72,7 +72,7 @@ def test_train_resume_cli_and_optimize(tmp_path):
         assert r["optimized_cost"] <= r["network_cost"] + 1e-6
 
 
-def test_control_options_refused_in_finetune_mode():
+def test_conflicting_optimize_options_are_one_error_line():
     line = one_error_line(run("optimize", "--mode", "finetune", "--lattice-start"))
     assert "--mode controls" in line
     line = one_error_line(run("optimize", "--method", "lbfgs", "--continuation"))
