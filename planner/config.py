@@ -269,6 +269,13 @@ class TrainConfig:
                                   "previous plan's first control for unroll_dt, this many times (planner.unroll); 0: off")
     unroll_dt: float = fld(0.1, "closed-loop unroll: how long each first control is executed [s] (the loop's step)")
     init: str = fld("", "start from this planner checkpoint's weights (its planner config must equal this run's); empty: random")
+    imitation_scenes: int = fld(0, "self-imitation (planner.self_imitation): this many synthetic scenes get the "
+                                   "cheapest L-BFGS plan from the network's and the lattice's starts once, at the "
+                                   "start of the run; each step then pulls the network towards those plans where "
+                                   "they are still cheaper than its own; 0: off")
+    imitation_weight: float = fld(1.0, "self-imitation: weight of the mean squared control error in the loss")
+    imitation_batch: int = fld(64, "self-imitation: pool scenes per step")
+    imitation_iterations: int = fld(200, "self-imitation: L-BFGS iterations per start when building the pool")
     compile: bool = fld(False, "compile the training loss's cost and (feedback net) the recurrence's step with "
                                "torch.compile (~2x faster here; ~1 min to compile at the first step, then cached; "
                                "results equal to float rounding, not bit for bit)")
@@ -291,7 +298,11 @@ class TrainConfig:
             raise ConfigError(f"train.on_policy_steps={self.on_policy_steps} must be >= 1")
         if self.unroll_steps < 0:
             raise ConfigError(f"train.unroll_steps={self.unroll_steps} must be >= 0")
-        _positive(self, "unroll_dt")
+        _positive(self, "unroll_dt", "imitation_batch", "imitation_iterations")
+        if self.imitation_scenes < 0:
+            raise ConfigError(f"train.imitation_scenes={self.imitation_scenes} must be >= 0")
+        if not self.imitation_weight >= 0.0:
+            raise ConfigError(f"train.imitation_weight={self.imitation_weight} must be >= 0")
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,9 @@ them, so a resumed run trains on the same scenes.
 Run folder ``runs/<name>/``: ``config.json`` (resolved TrainRunConfig),
 ``metrics.csv`` (one row per epoch), ``checkpoints/last.pt`` (full training
 state, written atomically every ``checkpoint_every`` epochs and at the end),
-``model.pt`` (the planner alone, loadable by :func:`planner.checkpoint.load_planner`).
+``model.pt`` (the planner alone, loadable by :func:`planner.checkpoint.load_planner`),
+``imitation.pt`` (with ``train.imitation_scenes``: the self-imitation pool,
+:mod:`planner.self_imitation`, built once and reused on resume).
 """
 
 from __future__ import annotations
@@ -30,11 +32,13 @@ from planner.config import ConfigError, TrainRunConfig, dumps, from_dict, to_dic
 from planner.cost import TERMS
 from planner.model import LANE_INPUTS, PlannerNet, plan_cost
 from planner.scene import Scene, SceneError
+from planner.self_imitation import Pool, build_pool, imitation_loss
 from planner.dynamics import initial_state
 from planner.synthetic import World, generate, generate_world, pose_after, scene_at
 from planner.unroll import unroll_costs
 
 EVAL_SEED = 987_654_321
+POOL_SEED = 555_555_555  # added to train.seed for the self-imitation pool's scenes
 STATE_FORMAT = "rnnplan.trainstate/1"
 FIELDS = ["epoch", "lr", "train_loss", "eval_cost", "eval_log_cost", *[f"eval_{t}" for t in TERMS], "seconds",
           "rollouts_per_s"]
@@ -82,6 +86,37 @@ def loss_fn(costs: dict, kind: str, horizon: int, safety_weight: float = 0.0, po
     return loss
 
 
+def step_seed(cfg: TrainRunConfig, epoch: int, step: int) -> int:
+    """The seed of one step's scenes (and of its self-imitation minibatch, plus 2)."""
+    return (cfg.train.seed * 1_000_003 + epoch) * 10_007 + step
+
+
+def imitation_pool(cfg: TrainRunConfig, run: Path, start_net, progress: bool = True) -> Pool | None:
+    """The run's self-imitation pool (``train.imitation_scenes``; None when off), built once.
+
+    ``start_net()``: the network as the run started (its plans are one start of
+    the pool's optimisation). The pool is saved as ``run/imitation.pt`` and reused
+    when resuming; its scenes are seeded by ``train.seed`` + ``POOL_SEED``, never by
+    the evaluation seeds.
+    """
+    t = cfg.train
+    if not t.imitation_scenes:
+        return None
+    # what the pool depends on (not the loss's settings, so runs that differ only there can share it)
+    meta = {"planner": to_dict(cfg.planner), "synthetic": to_dict(cfg.synthetic), "seed": t.seed, "init": t.init,
+            "scenes": t.imitation_scenes, "iterations": t.imitation_iterations}
+    path = run / "imitation.pt"
+    pool = Pool.load(path, meta) if path.is_file() else None
+    if pool is None:
+        bar = _bar(t.imitation_scenes, progress, unit="scene")
+        bar.note(f"self-imitation: optimising the plans of {t.imitation_scenes} pool scenes (once per run)")
+        pool = build_pool(start_net(), t.imitation_scenes, t.seed + POOL_SEED, cfg.synthetic,
+                          t.imitation_iterations, progress=lambda n: bar.update(n, {}))
+        bar.close()
+        pool.save(path, meta)
+    return pool
+
+
 def scene_batch(cfg: TrainRunConfig, epoch: int, step: int, real: Scene | None = None,
                 net: PlannerNet | None = None) -> Scene:
     """The training scenes of one step (see :func:`training_batch`)."""
@@ -107,7 +142,7 @@ def training_batch(cfg: TrainRunConfig, epoch: int, step: int, real: Scene | Non
     synthetic ones (None when there are none), for :mod:`planner.unroll`.
     """
     t = cfg.train
-    seed = (t.seed * 1_000_003 + epoch) * 10_007 + step
+    seed = step_seed(cfg, epoch, step)
     n_real = round(t.real_fraction * t.batch_size) if real is not None else 0
     parts, world, pose = [], None, None
     if n_real < t.batch_size:
@@ -240,6 +275,8 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
         with open(run / "metrics.csv", "w", newline="") as f:
             csv.writer(f).writerow(FIELDS)
 
+    start_state = {k: v.clone() for k, v in net.state_dict().items()} if not resume else None
+    pool = imitation_pool(cfg, run, lambda: _start_net(cfg, start_state), progress)
     eval_scenes, _ = generate(cfg.train.eval_scenes, EVAL_SEED, cfg.planner, cfg.synthetic)
     t_cfg = cfg.train
     total_steps = (t_cfg.epochs - start_epoch) * t_cfg.steps_per_epoch
@@ -257,6 +294,12 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
         for step in range(t_cfg.steps_per_epoch):
             scenes, world, pose = training_batch(cfg, epoch, step, real, net)
             loss, c = training_loss(net, cfg, scenes, world, pose, compiled)
+            post = {}
+            if pool is not None:
+                im, share = imitation_loss(net, *pool.batch(t_cfg.imitation_batch, step_seed(cfg, epoch, step) + 2),
+                                           compiled=compiled)
+                loss = loss + t_cfg.imitation_weight * im
+                post = {"im": float(im.detach()), "im_share": float(share)}
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if t_cfg.grad_clip > 0:
@@ -264,7 +307,7 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
             opt.step()
             losses.append(float(loss.detach()))
             bar.update(1, {"epoch": epoch, "loss": losses[-1], "col": float(c["col"].detach().mean()),
-                           "cte": float(c["cte"].detach().mean())})
+                           "cte": float(c["cte"].detach().mean()), **post})
         secs = time.perf_counter() - t0
         net.eval()
         row = {"epoch": epoch + 1, "lr": lr, "train_loss": sum(losses) / len(losses), **evaluate_cost(net, eval_scenes),
@@ -281,6 +324,21 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
             return net
     bar.close()
     save_planner(net, run / "model.pt", meta={"train_config": to_dict(cfg)})
+    return net
+
+
+def _start_net(cfg: TrainRunConfig, state: dict | None) -> PlannerNet:
+    """The network a run started from: ``state`` (its weights then) or, when resuming, rebuilt
+    as :func:`train` builds it (seeded init, then ``train.init``)."""
+    rng = torch.get_rng_state()  # building a network draws from the global generator; the run must not see it
+    torch.manual_seed(cfg.train.seed)
+    net = PlannerNet(cfg.planner)
+    if state is not None:
+        net.load_state_dict(state)
+    elif cfg.train.init:
+        _init_from(net, cfg)
+    torch.set_rng_state(rng)
+    net.eval()
     return net
 
 
@@ -346,11 +404,11 @@ def _truncate_csv(path: Path, epochs: int) -> None:
 class _bar:
     """tqdm progress bar (rate and ETA) or nothing."""
 
-    def __init__(self, total: int, enabled: bool):
+    def __init__(self, total: int, enabled: bool, unit: str = "step"):
         self.t = None
         if enabled:
             from tqdm import tqdm
-            self.t = tqdm(total=total, unit="step", dynamic_ncols=True)
+            self.t = tqdm(total=total, unit=unit, dynamic_ncols=True)
 
     def update(self, n: int, post: dict) -> None:
         if self.t is not None:

@@ -1,0 +1,90 @@
+"""Tier 2: self-imitation pulls the network only towards plans the cost prefers; its pool is built once."""
+
+import math
+
+import pytest
+import torch
+
+from planner.config import ConfigError, replace_path
+from planner.model import PlannerNet, plan_cost
+from planner.self_imitation import Pool, build_pool, imitation_loss
+from planner.synthetic import generate
+from planner.train import train
+from tests.planner.test_train import tiny
+
+
+def _net_and_scenes(n=8):
+    cfg = tiny()
+    torch.manual_seed(0)
+    net = PlannerNet(cfg.planner)
+    scenes, _ = generate(n, 3, cfg.planner, cfg.synthetic)
+    return cfg, net, scenes
+
+
+def test_the_pull_is_weighted_by_how_much_cheaper_the_target_is():
+    _, net, scenes = _net_and_scenes()
+    with torch.no_grad():
+        u = net(scenes)
+        now = plan_cost(scenes, u, net.cfg)["total"]
+    target = torch.zeros_like(u)
+    err = (u - target).pow(2).mean((1, 2))
+    # a target dearer than the network's plan: no pull at all
+    loss, share = imitation_loss(net, scenes, target, now * 1.5)
+    assert float(loss.detach()) == 0.0 and float(share) == 0.0
+    # e^2 times cheaper: weight 1 (clamped), so the loss is the plain mean squared error
+    loss, share = imitation_loss(net, scenes, target, now / math.exp(2))
+    assert torch.isclose(loss, err.mean(), rtol=1e-5) and float(share) == 1.0
+    # 1.2 times cheaper: weight log 1.2
+    loss, _ = imitation_loss(net, scenes, target, now / 1.2)
+    assert torch.isclose(loss, (err * math.log(1.2)).mean(), rtol=1e-4)
+    # the gradient step moves the plans towards the target
+    opt = torch.optim.SGD(net.parameters(), lr=0.05)
+    loss, _ = imitation_loss(net, scenes, target, now / math.exp(2))
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+    with torch.no_grad():
+        assert float((net(scenes) - target).pow(2).mean()) < float(err.mean())
+
+
+def test_the_pool_is_no_dearer_than_the_networks_plans_and_round_trips(tmp_path):
+    cfg, net, _ = _net_and_scenes()
+    pool = build_pool(net, 6, 11, cfg.synthetic, iterations=5, chunk=4)
+    assert pool.controls.shape == (6, cfg.planner.dynamics.horizon, 2) and pool.controls.abs().max() <= 1
+    with torch.no_grad():
+        own = plan_cost(pool.scenes, net.plan(pool.scenes), cfg.planner)["total"]
+    assert (pool.cost <= own * (1 + 1e-5)).all() and (pool.cost < own).any()
+    assert torch.allclose(plan_cost(pool.scenes, pool.controls, cfg.planner)["total"], pool.cost, rtol=1e-5)
+    pool.save(tmp_path / "p.pt", {"a": 1})
+    back = Pool.load(tmp_path / "p.pt", {"a": 1})
+    assert torch.equal(back.controls, pool.controls) and torch.equal(back.scenes.objects, pool.scenes.objects)
+    assert Pool.load(tmp_path / "p.pt", {"a": 2}) is None                 # built for another run
+    (tmp_path / "bad.pt").write_bytes(b"not a pool")
+    assert Pool.load(tmp_path / "bad.pt", {"a": 1}) is None
+    s1, u1, c1 = pool.batch(5, 7)
+    s2, u2, c2 = pool.batch(5, 7)
+    assert torch.equal(u1, u2) and torch.equal(c1, c2) and s1.batch == 5  # seeded
+
+
+def test_imitation_training_resumes_exactly_with_its_pool_kept_or_rebuilt(tmp_path):
+    cfg = tiny(epochs=2, **{"train.imitation_scenes": 12, "train.imitation_iterations": 3,
+                            "train.imitation_batch": 8, "train.imitation_weight": 5.0,
+                            "train.compile": False})
+    full = train(cfg, tmp_path / "full", progress=False)
+    plain = train(replace_path(cfg, "train.imitation_scenes", 0), tmp_path / "plain", progress=False)
+    assert (tmp_path / "full" / "imitation.pt").is_file() and not (tmp_path / "plain" / "imitation.pt").exists()
+    assert not torch.equal(next(iter(full.state_dict().values())), next(iter(plain.state_dict().values())))
+    for name, drop_pool in (("cut", False), ("cut_rebuilt", True)):
+        train(cfg, tmp_path / name, progress=False, stop_after_epochs=1)
+        if drop_pool:  # killed before the pool was saved: resuming rebuilds it from the start weights
+            (tmp_path / name / "imitation.pt").unlink()
+        resumed = train(cfg, tmp_path / name, resume=True, progress=False)
+        for a, b in zip(full.state_dict().values(), resumed.state_dict().values()):
+            assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("key,value", [("train.imitation_scenes", -1), ("train.imitation_weight", -0.5),
+                                       ("train.imitation_batch", 0), ("train.imitation_iterations", 0)])
+def test_bad_imitation_options_are_refused(key, value):
+    with pytest.raises(ConfigError, match=key.split(".")[1]):
+        replace_path(tiny(), key, value).validate()
