@@ -272,8 +272,13 @@ class TrainConfig:
     imitation_scenes: int = fld(0, "self-imitation (planner.self_imitation): this many synthetic scenes get the "
                                    "cheapest L-BFGS plan from the network's and the lattice's starts once, at the "
                                    "start of the run; each step then pulls the network towards those plans where "
-                                   "they are still cheaper than its own; 0: off")
+                                   "they are still cheaper than its own; 0: off (measured: a weak pull changed "
+                                   "nothing, a strong one made the network collide; README \"Training\")")
     imitation_weight: float = fld(1.0, "self-imitation: weight of the mean squared control error in the loss")
+    imitation_space: str = fld("controls", "self-imitation: controls (mean squared control error) or path (mean "
+                                           "distance between the rolled-out positions [m])", choices=("controls", "path"))
+    imitation_clean: bool = fld(False, "self-imitation: only the pool scenes whose optimised plan is free of contact "
+                                       "and inside the boundaries (many optima pass through a collision penalty)")
     imitation_batch: int = fld(64, "self-imitation: pool scenes per step")
     imitation_iterations: int = fld(200, "self-imitation: L-BFGS iterations per start when building the pool")
     compile: bool = fld(False, "compile the training loss's cost and (feedback net) the recurrence's step with "
@@ -299,6 +304,8 @@ class TrainConfig:
         if self.unroll_steps < 0:
             raise ConfigError(f"train.unroll_steps={self.unroll_steps} must be >= 0")
         _positive(self, "unroll_dt", "imitation_batch", "imitation_iterations")
+        if self.imitation_space not in ("controls", "path"):
+            raise ConfigError(f"train.imitation_space={self.imitation_space!r}: expected controls or path")
         if self.imitation_scenes < 0:
             raise ConfigError(f"train.imitation_scenes={self.imitation_scenes} must be >= 0")
         if not self.imitation_weight >= 0.0:

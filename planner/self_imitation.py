@@ -21,6 +21,7 @@ the planner's own optimiser.
 
 from __future__ import annotations
 
+import math
 import pickle
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +31,7 @@ from torch import Tensor
 
 from planner.config import PlannerConfig, SyntheticConfig
 from planner.lattice import LatticePlanner
-from planner.model import PlannerNet, plan_cost
+from planner.model import PlannerNet, plan_cost, trajectory
 from planner.optimize import ControlOptimizer
 from planner.scene import Scene
 from planner.synthetic import generate
@@ -43,6 +44,7 @@ class Pool:
     scenes: Scene      # (P, ...) the pool's scenes
     controls: Tensor   # (P, T, 2) in [-1, 1]: the cheapest optimised plan
     cost: Tensor       # (P,) its cost
+    clean: Tensor      # (P,) bool: that plan is free of contact and inside the boundaries (planner.openloop's tests)
 
     def save(self, path: str | Path, meta: dict) -> None:
         """Written atomically: a run killed while writing leaves no pool behind."""
@@ -55,7 +57,7 @@ class Pool:
         tmp.replace(path)
 
     @staticmethod
-    def load(path: str | Path, meta: dict) -> "Pool | None":
+    def load(path: str | Path, meta: dict, cfg: PlannerConfig) -> "Pool | None":
         """The pool at ``path`` if it was built with ``meta``; None otherwise (rebuild it)."""
         try:
             d = torch.load(path, map_location="cpu", weights_only=True)
@@ -64,12 +66,24 @@ class Pool:
         if not isinstance(d, dict) or d.get("format") != POOL_FORMAT or d.get("meta") != meta:
             return None
         scenes = Scene(d["state"], d["centerline"], d["left"], d["right"], d["objects"], d["object_mask"])
-        return Pool(scenes, d["controls"], d["cost"])
+        return Pool(scenes, d["controls"], d["cost"], _clean(scenes, d["controls"], cfg))
 
-    def batch(self, size: int, seed: int) -> tuple[Scene, Tensor, Tensor]:
-        """``size`` scenes drawn with replacement, seeded: ``(scenes, controls (size, T, 2), cost (size,))``."""
-        idx = torch.randint(self.scenes.batch, (size,), generator=torch.Generator().manual_seed(seed))
-        return self.scenes[idx], self.controls[idx], self.cost[idx]
+    def batch(self, size: int, seed: int, clean_only: bool = False) -> tuple[Scene, Tensor, Tensor]:
+        """``size`` scenes drawn with replacement, seeded: ``(scenes, controls (size, T, 2), cost (size,))``;
+        ``clean_only``: from the scenes whose plan is clean."""
+        rows = self.clean.nonzero()[:, 0] if clean_only else torch.arange(self.scenes.batch)
+        none = len(rows) == 0  # no clean plan at all: draw any, with an infinite cost, so none pulls
+        rows = torch.arange(self.scenes.batch) if none else rows
+        idx = rows[torch.randint(len(rows), (size,), generator=torch.Generator().manual_seed(seed))]
+        cost = torch.full((size,), math.inf) if none else self.cost[idx]
+        return self.scenes[idx], self.controls[idx], cost
+
+
+def _clean(scenes: Scene, controls: Tensor, cfg: PlannerConfig) -> Tensor:
+    from planner.openloop import contact, inside  # openloop's own tests, so "clean" means what its rates count
+
+    states = trajectory(scenes, controls, cfg)
+    return ~contact(scenes, states, cfg) & inside(scenes, states, cfg)
 
 
 def build_pool(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig, iterations: int,
@@ -99,12 +113,18 @@ def build_pool(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig, ite
         costs.append(c)
         if progress is not None:
             progress(sc.batch)
-    return Pool(scenes, torch.cat(controls), torch.cat(costs))
+    u = torch.cat(controls)
+    return Pool(scenes, u, torch.cat(costs), _clean(scenes, u, cfg))
+
+
+SPACES = ("controls", "path")
 
 
 def imitation_loss(net: PlannerNet, scenes: Scene, target: Tensor, target_cost: Tensor,
-                   compiled: bool = False) -> tuple[Tensor, Tensor]:
-    """Squared control error to ``target (B, T, 2)``, each scene weighted by how much cheaper the
+                   compiled: bool = False, space: str = "controls") -> tuple[Tensor, Tensor]:
+    """The distance to ``target (B, T, 2)``: ``controls``, the mean squared control error; ``path``,
+    the mean distance [m] between the two rolled-out rear-axle positions (an optimiser's controls
+    jitter along directions the cost barely sees; its path does not). Each scene weighted by how much cheaper the
     target is than the network's current plan: ``clamp(log(now / target_cost), 0, 1)``, so a plan
     the cost prefers to the target's is left alone and a target 1 % cheaper (often a flat
     direction the optimiser moved along, not another basin) barely pulls; a 2.7x cheaper one
@@ -113,5 +133,10 @@ def imitation_loss(net: PlannerNet, scenes: Scene, target: Tensor, target_cost: 
     with torch.no_grad():
         now = plan_cost(scenes, u.detach(), net.cfg, compiled)["total"]
         w = torch.log(now.clamp_min(1e-6) / target_cost.clamp_min(1e-6)).clamp(0.0, 1.0)
-    err = (u - target).pow(2).mean((1, 2))
+    if space == "controls":
+        err = (u - target).pow(2).mean((1, 2))
+    else:
+        with torch.no_grad():
+            goal = trajectory(scenes, target, net.cfg)[..., :2]
+        err = (trajectory(scenes, u, net.cfg)[..., :2] - goal).norm(dim=-1).mean(-1)
     return (err * w).mean(), (w > 0).to(u.dtype).mean()

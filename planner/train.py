@@ -106,7 +106,7 @@ def imitation_pool(cfg: TrainRunConfig, run: Path, start_net, progress: bool = T
     meta = {"planner": to_dict(cfg.planner), "synthetic": to_dict(cfg.synthetic), "seed": t.seed, "init": t.init,
             "scenes": t.imitation_scenes, "iterations": t.imitation_iterations}
     path = run / "imitation.pt"
-    pool = Pool.load(path, meta) if path.is_file() else None
+    pool = Pool.load(path, meta, cfg.planner) if path.is_file() else None
     if pool is None:
         bar = _bar(t.imitation_scenes, progress, unit="scene")
         bar.note(f"self-imitation: optimising the plans of {t.imitation_scenes} pool scenes (once per run)")
@@ -296,8 +296,9 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
             loss, c = training_loss(net, cfg, scenes, world, pose, compiled)
             post = {}
             if pool is not None:
-                im, share = imitation_loss(net, *pool.batch(t_cfg.imitation_batch, step_seed(cfg, epoch, step) + 2),
-                                           compiled=compiled)
+                im, share = imitation_loss(net, *pool.batch(t_cfg.imitation_batch, step_seed(cfg, epoch, step) + 2,
+                                                            t_cfg.imitation_clean),
+                                           compiled=compiled, space=t_cfg.imitation_space)
                 loss = loss + t_cfg.imitation_weight * im
                 post = {"im": float(im.detach()), "im_share": float(share)}
             opt.zero_grad(set_to_none=True)

@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from planner.config import ConfigError, replace_path
-from planner.model import PlannerNet, plan_cost
+from planner.model import PlannerNet, plan_cost, trajectory
+from planner.openloop import contact, inside
 from planner.self_imitation import Pool, build_pool, imitation_loss
 from planner.synthetic import generate
 from planner.train import train
@@ -37,6 +38,13 @@ def test_the_pull_is_weighted_by_how_much_cheaper_the_target_is():
     # 1.2 times cheaper: weight log 1.2
     loss, _ = imitation_loss(net, scenes, target, now / 1.2)
     assert torch.isclose(loss, (err * math.log(1.2)).mean(), rtol=1e-4)
+    # path space: the mean distance between the rolled-out positions, zero for the network's own plan
+    loss, _ = imitation_loss(net, scenes, u, now / math.exp(2), space="path")
+    assert float(loss.detach()) < 1e-5
+    xy = trajectory(scenes, u, net.cfg)[..., :2]
+    held = trajectory(scenes, target, net.cfg)[..., :2]
+    loss, _ = imitation_loss(net, scenes, target, now / math.exp(2), space="path")
+    assert torch.isclose(loss, (xy - held).norm(dim=-1).mean(), rtol=1e-4)
     # the gradient step moves the plans towards the target
     opt = torch.optim.SGD(net.parameters(), lr=0.05)
     loss, _ = imitation_loss(net, scenes, target, now / math.exp(2))
@@ -56,11 +64,22 @@ def test_the_pool_is_no_dearer_than_the_networks_plans_and_round_trips(tmp_path)
     assert (pool.cost <= own * (1 + 1e-5)).all() and (pool.cost < own).any()
     assert torch.allclose(plan_cost(pool.scenes, pool.controls, cfg.planner)["total"], pool.cost, rtol=1e-5)
     pool.save(tmp_path / "p.pt", {"a": 1})
-    back = Pool.load(tmp_path / "p.pt", {"a": 1})
+    back = Pool.load(tmp_path / "p.pt", {"a": 1}, cfg.planner)
     assert torch.equal(back.controls, pool.controls) and torch.equal(back.scenes.objects, pool.scenes.objects)
-    assert Pool.load(tmp_path / "p.pt", {"a": 2}) is None                 # built for another run
+    assert torch.equal(back.clean, pool.clean)
+    assert Pool.load(tmp_path / "p.pt", {"a": 2}, cfg.planner) is None     # built for another run
     (tmp_path / "bad.pt").write_bytes(b"not a pool")
-    assert Pool.load(tmp_path / "bad.pt", {"a": 1}) is None
+    assert Pool.load(tmp_path / "bad.pt", {"a": 1}, cfg.planner) is None
+    # clean: the open-loop figures' own contact and boundary tests on the pool's plans
+    states = trajectory(pool.scenes, pool.controls, cfg.planner)
+    assert torch.equal(pool.clean, ~contact(pool.scenes, states, cfg.planner) & inside(pool.scenes, states, cfg.planner))
+    pool.clean = torch.tensor([False, True, False, False, True, False])
+    _, u_clean, _ = pool.batch(20, 3, clean_only=True)
+    assert all(any(torch.equal(u, pool.controls[i]) for i in (1, 4)) for u in u_clean)
+    pool.clean = torch.zeros(6, dtype=torch.bool)                         # nothing clean: nothing pulls
+    s_none, u_none, c_none = pool.batch(4, 3, clean_only=True)
+    assert torch.isinf(c_none).all()
+    assert float(imitation_loss(net, s_none, u_none, c_none)[0].detach()) == 0.0
     s1, u1, c1 = pool.batch(5, 7)
     s2, u2, c2 = pool.batch(5, 7)
     assert torch.equal(u1, u2) and torch.equal(c1, c2) and s1.batch == 5  # seeded
@@ -68,7 +87,7 @@ def test_the_pool_is_no_dearer_than_the_networks_plans_and_round_trips(tmp_path)
 
 def test_imitation_training_resumes_exactly_with_its_pool_kept_or_rebuilt(tmp_path):
     cfg = tiny(epochs=2, **{"train.imitation_scenes": 12, "train.imitation_iterations": 3,
-                            "train.imitation_batch": 8, "train.imitation_weight": 5.0,
+                            "train.imitation_batch": 8, "train.imitation_weight": 5.0, "train.imitation_space": "path",
                             "train.compile": False})
     full = train(cfg, tmp_path / "full", progress=False)
     plain = train(replace_path(cfg, "train.imitation_scenes", 0), tmp_path / "plain", progress=False)
@@ -84,6 +103,7 @@ def test_imitation_training_resumes_exactly_with_its_pool_kept_or_rebuilt(tmp_pa
 
 
 @pytest.mark.parametrize("key,value", [("train.imitation_scenes", -1), ("train.imitation_weight", -0.5),
+                                       ("train.imitation_space", "states"),
                                        ("train.imitation_batch", 0), ("train.imitation_iterations", 0)])
 def test_bad_imitation_options_are_refused(key, value):
     with pytest.raises(ConfigError, match=key.split(".")[1]):
