@@ -279,6 +279,8 @@ class TrainConfig:
                                            "distance between the rolled-out positions [m])", choices=("controls", "path"))
     imitation_clean: bool = fld(False, "self-imitation: only the pool scenes whose optimised plan is free of contact "
                                        "and inside the boundaries (many optima pass through a collision penalty)")
+    imitation_margin: float = fld(0.0, "self-imitation: added to the collision radius while the pool's plans are "
+                                       "optimised [m], so they pass with room for the network's error")
     imitation_batch: int = fld(64, "self-imitation: pool scenes per step")
     imitation_iterations: int = fld(200, "self-imitation: L-BFGS iterations per start when building the pool")
     compile: bool = fld(False, "compile the training loss's cost and (feedback net) the recurrence's step with "
@@ -308,6 +310,8 @@ class TrainConfig:
             raise ConfigError(f"train.imitation_space={self.imitation_space!r}: expected controls or path")
         if self.imitation_scenes < 0:
             raise ConfigError(f"train.imitation_scenes={self.imitation_scenes} must be >= 0")
+        if not self.imitation_margin >= 0.0:
+            raise ConfigError(f"train.imitation_margin={self.imitation_margin} must be >= 0")
         if not self.imitation_weight >= 0.0:
             raise ConfigError(f"train.imitation_weight={self.imitation_weight} must be >= 0")
 

@@ -21,6 +21,7 @@ the planner's own optimiser.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import pickle
 from dataclasses import dataclass
@@ -87,8 +88,13 @@ def _clean(scenes: Scene, controls: Tensor, cfg: PlannerConfig) -> Tensor:
 
 
 def build_pool(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig, iterations: int,
-               chunk: int = 250, progress=None) -> Pool:
+               chunk: int = 250, progress=None, margin: float = 0.0) -> Pool:
     """``count`` scenes from ``seed`` with their optimised plans (see module docstring).
+
+    ``margin`` [m]: the plans are optimised with the collision radius this much larger (their
+    ``cost`` is still the training cost's). Why: the optimum passes an object as close as the
+    cost allows; fitted to 0.0016 mean squared control error on 149 such plans, the network's
+    own plans cost 40x theirs in collisions (stop 28, README "Training").
 
     ``progress(n)``: called after each chunk of ``n`` scenes (a progress bar's update).
     Cost here: ~0.5 ms per scene, start and iteration (L-BFGS, 2 threads), so
@@ -97,7 +103,9 @@ def build_pool(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig, ite
     cfg: PlannerConfig = net.cfg
     scenes, _ = generate(count, seed, cfg, syn)
     lattice = LatticePlanner(cfg)
-    opt = ControlOptimizer(cfg, iterations=iterations, tol=0.0, method="lbfgs")
+    wide = dataclasses.replace(cfg, cost=dataclasses.replace(cfg.cost, collision_radius=cfg.cost.collision_radius
+                                                             + margin))
+    opt = ControlOptimizer(wide, iterations=iterations, tol=0.0, method="lbfgs")
     controls, costs = [], []
     for lo in range(0, count, chunk):
         sc = scenes[lo:lo + chunk]
@@ -114,7 +122,8 @@ def build_pool(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig, ite
         if progress is not None:
             progress(sc.batch)
     u = torch.cat(controls)
-    return Pool(scenes, u, torch.cat(costs), _clean(scenes, u, cfg))
+    cost = torch.cat(costs) if not margin else plan_cost(scenes, u, cfg)["total"]
+    return Pool(scenes, u, cost, _clean(scenes, u, cfg))
 
 
 SPACES = ("controls", "path")

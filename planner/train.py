@@ -104,14 +104,14 @@ def imitation_pool(cfg: TrainRunConfig, run: Path, start_net, progress: bool = T
         return None
     # what the pool depends on (not the loss's settings, so runs that differ only there can share it)
     meta = {"planner": to_dict(cfg.planner), "synthetic": to_dict(cfg.synthetic), "seed": t.seed, "init": t.init,
-            "scenes": t.imitation_scenes, "iterations": t.imitation_iterations}
+            "scenes": t.imitation_scenes, "iterations": t.imitation_iterations, "margin": t.imitation_margin}
     path = run / "imitation.pt"
     pool = Pool.load(path, meta, cfg.planner) if path.is_file() else None
     if pool is None:
         bar = _bar(t.imitation_scenes, progress, unit="scene")
         bar.note(f"self-imitation: optimising the plans of {t.imitation_scenes} pool scenes (once per run)")
         pool = build_pool(start_net(), t.imitation_scenes, t.seed + POOL_SEED, cfg.synthetic,
-                          t.imitation_iterations, progress=lambda n: bar.update(n, {}))
+                          t.imitation_iterations, progress=lambda n: bar.update(n, {}), margin=t.imitation_margin)
         bar.close()
         pool.save(path, meta)
     return pool

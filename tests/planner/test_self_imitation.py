@@ -63,6 +63,10 @@ def test_the_pool_is_no_dearer_than_the_networks_plans_and_round_trips(tmp_path)
         own = plan_cost(pool.scenes, net.plan(pool.scenes), cfg.planner)["total"]
     assert (pool.cost <= own * (1 + 1e-5)).all() and (pool.cost < own).any()
     assert torch.allclose(plan_cost(pool.scenes, pool.controls, cfg.planner)["total"], pool.cost, rtol=1e-5)
+    # a margin: the plans are optimised with a wider collision radius, their cost is still the training cost's
+    wide = build_pool(net, 6, 11, cfg.synthetic, iterations=5, chunk=4, margin=2.0)
+    assert torch.allclose(plan_cost(wide.scenes, wide.controls, cfg.planner)["total"], wide.cost, rtol=1e-5)
+    assert not torch.allclose(wide.controls, pool.controls)
     pool.save(tmp_path / "p.pt", {"a": 1})
     back = Pool.load(tmp_path / "p.pt", {"a": 1}, cfg.planner)
     assert torch.equal(back.controls, pool.controls) and torch.equal(back.scenes.objects, pool.scenes.objects)
@@ -103,7 +107,7 @@ def test_imitation_training_resumes_exactly_with_its_pool_kept_or_rebuilt(tmp_pa
 
 
 @pytest.mark.parametrize("key,value", [("train.imitation_scenes", -1), ("train.imitation_weight", -0.5),
-                                       ("train.imitation_space", "states"),
+                                       ("train.imitation_space", "states"), ("train.imitation_margin", -1.0),
                                        ("train.imitation_batch", 0), ("train.imitation_iterations", 0)])
 def test_bad_imitation_options_are_refused(key, value):
     with pytest.raises(ConfigError, match=key.split(".")[1]):
