@@ -274,7 +274,7 @@ class TrainConfig:
                                    "start of the run; each step then pulls the network towards those plans where "
                                    "they are still cheaper than its own; 0: off (measured: a weak pull changed "
                                    "nothing, a strong one made the network collide; README \"Training\")")
-    imitation_weight: float = fld(1.0, "self-imitation: weight of the mean squared control error in the loss")
+    imitation_weight: float = fld(1.0, "self-imitation: weight of the distance to the pool's plans (imitation_space) in the loss")
     imitation_space: str = fld("controls", "self-imitation: controls (mean squared control error) or path (mean "
                                            "distance between the rolled-out positions [m])", choices=("controls", "path"))
     imitation_clean: bool = fld(False, "self-imitation: only the pool scenes whose optimised plan is free of contact "

@@ -37,7 +37,7 @@ from planner import geometry
 from planner.config import PlannerConfig, SyntheticConfig
 from planner.dynamics import box_center
 from planner.model import PlannerNet, plan_cost, trajectory
-from planner.optimize import ControlOptimizer
+from planner.optimize import ControlOptimizer, best_of
 from planner.scene import Scene
 from planner.synthetic import SceneInfo, generate
 
@@ -104,12 +104,8 @@ def evaluate(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig | None
         info = SceneInfo(*[getattr(info_all, f)[sl] for f in info_all.__dataclass_fields__])
         u_net = net.plan(scene)
         c_net = plan_cost(scene, u_net, cfg)["total"]
-        runs = [r for opt in opts for r in (opt.optimize(scene, u_net), opt.optimize(scene, None))]
-        u_ref, c_ref = runs[0].controls, runs[0].cost
-        for r in runs[1:]:  # the first lowest is kept on ties (warm before cold, as before)
-            better = r.cost < c_ref
-            u_ref = torch.where(better[:, None, None], r.controls, u_ref)
-            c_ref = torch.where(better, r.cost, c_ref)
+        # warm before cold: on ties the warm start's plan is kept, as before
+        u_ref, c_ref = best_of([r for opt in opts for r in (opt.optimize(scene, u_net), opt.optimize(scene, None))])
         s_net = trajectory(scene, u_net, cfg)
         s_ref = trajectory(scene, u_ref, cfg)
         for key, states in (("", s_net), ("_ref", s_ref)):

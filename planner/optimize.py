@@ -332,6 +332,17 @@ def multistart(opt: ControlOptimizer, scene: Scene, inits: list[Tensor | None], 
     return OptResult(controls, cost.amin(0), history, res.iterations)
 
 
+def best_of(results: list[OptResult]) -> tuple[Tensor, Tensor]:
+    """Per scene, the lowest-cost run of ``results`` (same scenes): ``(controls (B, T, 2), cost (B,))``;
+    on ties the earlier run is kept."""
+    u, c = results[0].controls, results[0].cost
+    for r in results[1:]:
+        better = r.cost < c
+        u = torch.where(better[:, None, None], r.controls, u)
+        c = torch.where(better, r.cost, c)
+    return u, c
+
+
 # the starts of :func:`mixed`: (which plan, method)
 MIXED = (("network", "newton"), ("lattice", "newton"), ("network", "pnewton"))
 

@@ -11,7 +11,8 @@ A pool of synthetic scenes (seeded by the run's seed, never the evaluation
 seeds) gets, once at the start of a run, the cheapest of two batched
 L-BFGS runs on the cost: from the network's plan and from the lattice
 planner's (which accelerates and passes). Each training step then adds
-``weight * mean((u_net - u_pool)^2)`` over a minibatch of the pool, each
+``weight * distance(u_net, u_pool)`` (squared control error, or the distance
+between the rolled-out paths) over a minibatch of the pool, each
 scene weighted by how much cheaper the pool's plan is than the network's
 current one (zero where it is not), so it never pulls the network away from
 a plan the cost prefers (the rule of self-imitation learning, Oh et al. 2018). Still no
@@ -33,7 +34,7 @@ from torch import Tensor
 from planner.config import PlannerConfig, SyntheticConfig
 from planner.lattice import LatticePlanner
 from planner.model import PlannerNet, plan_cost, trajectory
-from planner.optimize import ControlOptimizer
+from planner.optimize import ControlOptimizer, best_of
 from planner.scene import Scene
 from planner.synthetic import generate
 
@@ -97,8 +98,8 @@ def build_pool(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig, ite
     own plans cost 40x theirs in collisions (stop 28, README "Training").
 
     ``progress(n)``: called after each chunk of ``n`` scenes (a progress bar's update).
-    Cost here: ~0.5 ms per scene, start and iteration (L-BFGS, 2 threads), so
-    4,000 scenes at 200 iterations take ~11 min.
+    Cost here: ~0.4 ms per scene, start and iteration (L-BFGS, 2 threads; measured:
+    1,500 scenes at 200 iterations in ~5 min).
     """
     cfg: PlannerConfig = net.cfg
     scenes, _ = generate(count, seed, cfg, syn)
@@ -111,12 +112,7 @@ def build_pool(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig, ite
         sc = scenes[lo:lo + chunk]
         with torch.no_grad():
             starts = [net.plan(sc), lattice.plan(sc)]
-        runs = [opt.optimize(sc, u) for u in starts]
-        u, c = runs[0].controls, runs[0].cost
-        for r in runs[1:]:
-            better = r.cost < c
-            u = torch.where(better[:, None, None], r.controls, u)
-            c = torch.where(better, r.cost, c)
+        u, c = best_of([opt.optimize(sc, u) for u in starts])
         controls.append(u)
         costs.append(c)
         if progress is not None:
@@ -124,9 +120,6 @@ def build_pool(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig, ite
     u = torch.cat(controls)
     cost = torch.cat(costs) if not margin else plan_cost(scenes, u, cfg)["total"]
     return Pool(scenes, u, cost, _clean(scenes, u, cfg))
-
-
-SPACES = ("controls", "path")
 
 
 def imitation_loss(net: PlannerNet, scenes: Scene, target: Tensor, target_cost: Tensor,
