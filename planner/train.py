@@ -275,8 +275,8 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
         with open(run / "metrics.csv", "w", newline="") as f:
             csv.writer(f).writerow(FIELDS)
 
-    start_state = {k: v.clone() for k, v in net.state_dict().items()} if not resume else None
-    pool = imitation_pool(cfg, run, lambda: _start_net(cfg, start_state), progress)
+    # a fresh run's network is still at its start weights here; a resumed one is rebuilt
+    pool = imitation_pool(cfg, run, (lambda: net) if not resume else (lambda: _start_net(cfg)), progress)
     eval_scenes, _ = generate(cfg.train.eval_scenes, EVAL_SEED, cfg.planner, cfg.synthetic)
     t_cfg = cfg.train
     total_steps = (t_cfg.epochs - start_epoch) * t_cfg.steps_per_epoch
@@ -328,15 +328,13 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
     return net
 
 
-def _start_net(cfg: TrainRunConfig, state: dict | None) -> PlannerNet:
-    """The network a run started from: ``state`` (its weights then) or, when resuming, rebuilt
-    as :func:`train` builds it (seeded init, then ``train.init``)."""
+def _start_net(cfg: TrainRunConfig) -> PlannerNet:
+    """The network a resumed run started from, rebuilt as :func:`train` builds it (seeded init, then
+    ``train.init``)."""
     rng = torch.get_rng_state()  # building a network draws from the global generator; the run must not see it
     torch.manual_seed(cfg.train.seed)
     net = PlannerNet(cfg.planner)
-    if state is not None:
-        net.load_state_dict(state)
-    elif cfg.train.init:
+    if cfg.train.init:
         _init_from(net, cfg)
     torch.set_rng_state(rng)
     net.eval()
