@@ -1,0 +1,76 @@
+"""Widening a trained planner without changing a single plan.
+
+A fine-tuning run may start from a checkpoint whose layers are narrower than
+its own (``planner.model.hidden``, ``poly_embed``, ``obj_embed``): every old
+weight is copied into the top-left block of the wider layer, the weights by
+which the *new* units feed the *old* ones are zero, the new units' own rows
+keep the wider network's random initialisation, and the head reads nothing
+from them. The old units therefore compute exactly what they did, so the
+widened network plans as the checkpoint did, while the new units carry a
+gradient from the first step (their outputs reach the loss through the head's
+new columns, which start at zero but not frozen). This is the function-
+preserving growth of Net2Net (Chen et al., 2016) with zero outgoing weights
+instead of split units.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from planner.config import ModelConfig
+
+WIDENED = ("hidden", "poly_embed", "obj_embed")
+
+
+def widen_state(src: dict[str, Tensor], old: ModelConfig, new: ModelConfig,
+                fresh: dict[str, Tensor]) -> dict[str, Tensor]:
+    """``src`` (a state dict of the ``old`` model) placed into ``fresh`` (the ``new`` model's initial state).
+
+    ``old`` and ``new`` may differ only in :data:`WIDENED`, each no smaller in
+    ``new``. Returns a state dict for the ``new`` model whose plans equal the
+    ``old`` model's to float rounding.
+    """
+    for name in WIDENED:
+        if getattr(new, name) < getattr(old, name):
+            raise ValueError(f"model.{name}: {getattr(new, name)} is narrower than the checkpoint's {getattr(old, name)}")
+    h, h2 = old.hidden, new.hidden
+    same = torch.arange
+    poly, obj = same(old.poly_embed), same(old.obj_embed)
+    hid = same(h)
+    ctx_in = torch.cat((same(6), 6 + poly, 6 + new.poly_embed + obj))
+    gates = lambda n: torch.cat([g * h2 + hid for g in range(n)])  # noqa: E731  rows of stacked gates
+    # (rows kept, columns kept) of each 2-D weight in the new layer; its bias takes the same rows
+    blocks: dict[str, tuple[Tensor | None, Tensor | None]] = {
+        "poly_mlp.0": (poly, None), "poly_mlp.2": (poly, poly),
+        "obj_mlp.0": (obj, None), "obj_mlp.2": (obj, obj),
+        "ctx_mlp.0": (hid, ctx_in), "h0": (hid, hid), "head": (None, hid),
+    }
+    for prefix in ("cell", "rnn"):
+        key = f"{prefix}.weight_hh" + ("" if prefix == "cell" else "_l0")
+        if key not in src:
+            continue
+        n = src[key].shape[0] // h
+        tail = src[key.replace("hh", "ih")].shape[1] - h  # time (and feedback features) after the context
+        suffix = "" if prefix == "cell" else "_l0"
+        blocks[f"{prefix}.weight_ih{suffix}"] = (gates(n), torch.cat((hid, h2 + same(tail))))
+        blocks[f"{prefix}.weight_hh{suffix}"] = (gates(n), hid)
+        blocks[f"{prefix}.bias_ih{suffix}"] = (gates(n), None)
+        blocks[f"{prefix}.bias_hh{suffix}"] = (gates(n), None)
+    out = {}
+    for key, value in fresh.items():
+        if key not in src:
+            raise KeyError(key)
+        layer = key.rsplit(".", 1)[0] if key.endswith((".weight", ".bias")) else key
+        rows, cols = blocks.get(layer, blocks.get(key, (None, None)))
+        w = value.clone()
+        s = src[key]
+        r = rows if rows is not None else same(w.shape[0])
+        if w.dim() == 1:
+            w[r] = s
+        else:
+            c = cols if cols is not None else same(w.shape[1])
+            w[r] = 0.0  # the old units read nothing from the new ones
+            w[r[:, None], c[None, :]] = s
+        out[key] = w
+    return out
