@@ -268,7 +268,9 @@ class TrainConfig:
     unroll_steps: int = fld(0, "closed-loop unroll: the loss also counts the plans made after executing the "
                                   "previous plan's first control for unroll_dt, this many times (planner.unroll); 0: off")
     unroll_dt: float = fld(0.1, "closed-loop unroll: how long each first control is executed [s] (the loop's step)")
-    init: str = fld("", "start from this planner checkpoint's weights (its planner config must equal this run's); empty: random")
+    init: str = fld("", "start from this planner checkpoint's weights (its planner config must equal this run's, except "
+                        "the cost, dynamics.dt, the object range/fade, object_lane on, and wider hidden/poly_embed/"
+                        "obj_embed: planner.widen); empty: random")
     imitation_scenes: int = fld(0, "self-imitation (planner.self_imitation): this many synthetic scenes get the "
                                    "cheapest L-BFGS plan from the network's and the lattice's starts once, at the "
                                    "start of the run; each step then pulls the network towards those plans where "
