@@ -35,10 +35,10 @@ def widen_state(src: dict[str, Tensor], old: ModelConfig, new: ModelConfig,
         if getattr(new, name) < getattr(old, name):
             raise ValueError(f"model.{name}: {getattr(new, name)} is narrower than the checkpoint's {getattr(old, name)}")
     h, h2 = old.hidden, new.hidden
-    same = torch.arange
-    poly, obj = same(old.poly_embed), same(old.obj_embed)
-    hid = same(h)
-    ctx_in = torch.cat((same(6), 6 + poly, 6 + new.poly_embed + obj))
+    idx = torch.arange
+    poly, obj = idx(old.poly_embed), idx(old.obj_embed)
+    hid = idx(h)
+    ctx_in = torch.cat((idx(6), 6 + poly, 6 + new.poly_embed + obj))
     gates = lambda n: torch.cat([g * h2 + hid for g in range(n)])  # noqa: E731  rows of stacked gates
     # (rows kept, columns kept) of each 2-D weight in the new layer; its bias takes the same rows
     blocks: dict[str, tuple[Tensor | None, Tensor | None]] = {
@@ -46,14 +46,12 @@ def widen_state(src: dict[str, Tensor], old: ModelConfig, new: ModelConfig,
         "obj_mlp.0": (obj, None), "obj_mlp.2": (obj, obj),
         "ctx_mlp.0": (hid, ctx_in), "h0": (hid, hid), "head": (None, hid),
     }
-    for prefix in ("cell", "rnn"):
-        key = f"{prefix}.weight_hh" + ("" if prefix == "cell" else "_l0")
-        if key not in src:
+    for prefix, suffix in (("cell", ""), ("rnn", "_l0")):  # the feedback GRUCell/LSTMCell or the plain GRU/LSTM
+        if f"{prefix}.weight_hh{suffix}" not in src:
             continue
-        n = src[key].shape[0] // h
-        tail = src[key.replace("hh", "ih")].shape[1] - h  # time (and feedback features) after the context
-        suffix = "" if prefix == "cell" else "_l0"
-        blocks[f"{prefix}.weight_ih{suffix}"] = (gates(n), torch.cat((hid, h2 + same(tail))))
+        n = src[f"{prefix}.weight_hh{suffix}"].shape[0] // h
+        tail = src[f"{prefix}.weight_ih{suffix}"].shape[1] - h  # time (and feedback features) after the context
+        blocks[f"{prefix}.weight_ih{suffix}"] = (gates(n), torch.cat((hid, h2 + idx(tail))))
         blocks[f"{prefix}.weight_hh{suffix}"] = (gates(n), hid)
         blocks[f"{prefix}.bias_ih{suffix}"] = (gates(n), None)
         blocks[f"{prefix}.bias_hh{suffix}"] = (gates(n), None)
@@ -65,11 +63,11 @@ def widen_state(src: dict[str, Tensor], old: ModelConfig, new: ModelConfig,
         rows, cols = blocks.get(layer, blocks.get(key, (None, None)))
         w = value.clone()
         s = src[key]
-        r = rows if rows is not None else same(w.shape[0])
+        r = rows if rows is not None else idx(w.shape[0])
         if w.dim() == 1:
             w[r] = s
         else:
-            c = cols if cols is not None else same(w.shape[1])
+            c = cols if cols is not None else idx(w.shape[1])
             w[r] = 0.0  # the old units read nothing from the new ones
             w[r[:, None], c[None, :]] = s
         out[key] = w
