@@ -35,7 +35,7 @@ class PlannerNet(nn.Module):
         self.obj_mlp = nn.Sequential(
             nn.Linear(OBJECT_INPUTS + (LANE_INPUTS if m.object_lane else 0), m.obj_embed), nn.ReLU(),
             nn.Linear(m.obj_embed, m.obj_embed), nn.ReLU())
-        ctx = 6 + m.poly_embed + m.obj_embed
+        ctx = STATE_INPUTS + m.poly_embed + m.obj_embed
         self.ctx_mlp = nn.Sequential(nn.Linear(ctx, m.hidden), nn.ReLU())
         self.h0 = nn.Linear(m.hidden, m.hidden)
         if m.feedback:
@@ -287,6 +287,7 @@ def object_weight(scene: Scene, cfg: PlannerConfig) -> Tensor:
 FEEDBACK_FEATURES = 13
 
 
+STATE_INPUTS = 6  # encode's state features: v0, sin h0, cos h0, vd, vd - v0, vd == 0 (ahead of the embeddings)
 OBJECT_INPUTS = 3  # per object point: x, y, distance (normalised)
 LANE_INPUTS = 3  # object_lane: and its offsets from the target centerline and both boundaries
 

@@ -36,7 +36,7 @@ from planner.self_imitation import Pool, build_pool, imitation_loss
 from planner.dynamics import initial_state
 from planner.synthetic import World, generate, generate_world, pose_after, scene_at
 from planner.unroll import unroll_costs
-from planner.widen import WIDENED, widen_state
+from planner.widen import WIDENED, narrowed, widen_state
 
 EVAL_SEED = 987_654_321
 POOL_SEED = 555_555_555  # added to train.seed for the self-imitation pool's scenes
@@ -364,8 +364,7 @@ def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:
         dynamics=dataclasses.replace(src.cfg.dynamics, dt=cfg.planner.dynamics.dt),
         model=dataclasses.replace(src.cfg.model, object_range=m.object_range, object_fade=m.object_fade,
                                   object_lane=m.object_lane, **{k: getattr(m, k) for k in WIDENED}))
-    narrower = [k for k in WIDENED if getattr(m, k) < getattr(src.cfg.model, k)]
-    if same != cfg.planner or (src.cfg.model.object_lane and not m.object_lane) or narrower:
+    if same != cfg.planner or (src.cfg.model.object_lane and not m.object_lane) or narrowed(src.cfg.model, m):
         raise TrainError(f"train.init: {cfg.train.init} was trained with another planner config "
                          f"(only planner.cost, planner.dynamics.dt, the model's object_range/object_fade, "
                          f"switching object_lane on and widening hidden/poly_embed/obj_embed may differ)")

@@ -19,8 +19,14 @@ import torch
 from torch import Tensor
 
 from planner.config import ModelConfig
+from planner.model import STATE_INPUTS
 
 WIDENED = ("hidden", "poly_embed", "obj_embed")
+
+
+def narrowed(old: ModelConfig, new: ModelConfig) -> list[str]:
+    """The :data:`WIDENED` sizes that ``new`` has smaller than ``old`` (which widening cannot do)."""
+    return [name for name in WIDENED if getattr(new, name) < getattr(old, name)]
 
 
 def widen_state(src: dict[str, Tensor], old: ModelConfig, new: ModelConfig,
@@ -31,14 +37,13 @@ def widen_state(src: dict[str, Tensor], old: ModelConfig, new: ModelConfig,
     ``new``. Returns a state dict for the ``new`` model whose plans equal the
     ``old`` model's to float rounding.
     """
-    for name in WIDENED:
-        if getattr(new, name) < getattr(old, name):
-            raise ValueError(f"model.{name}: {getattr(new, name)} is narrower than the checkpoint's {getattr(old, name)}")
+    for name in narrowed(old, new):
+        raise ValueError(f"model.{name}: {getattr(new, name)} is narrower than the checkpoint's {getattr(old, name)}")
     h, h2 = old.hidden, new.hidden
     idx = torch.arange
     poly, obj = idx(old.poly_embed), idx(old.obj_embed)
     hid = idx(h)
-    ctx_in = torch.cat((idx(6), 6 + poly, 6 + new.poly_embed + obj))
+    ctx_in = torch.cat((idx(STATE_INPUTS), STATE_INPUTS + poly, STATE_INPUTS + new.poly_embed + obj))
     gates = lambda n: torch.cat([g * h2 + hid for g in range(n)])  # noqa: E731  rows of stacked gates
     # (rows kept, columns kept) of each 2-D weight in the new layer; its bias takes the same rows
     blocks: dict[str, tuple[Tensor | None, Tensor | None]] = {
