@@ -268,6 +268,11 @@ class TrainConfig:
     unroll_steps: int = fld(0, "closed-loop unroll: the loss also counts the plans made after executing the "
                                   "previous plan's first control for unroll_dt, this many times (planner.unroll); 0: off")
     unroll_dt: float = fld(0.1, "closed-loop unroll: how long each first control is executed [s] (the loop's step)")
+    unroll_batch: int = fld(0, "closed-loop unroll: only the first this many synthetic scenes of each batch are "
+                               "unrolled, the rest count their plan's cost alone (an open-loop and an unroll "
+                               "stage in one); 0: all")
+    unroll_weight: float = fld(1.0, "closed-loop unroll: each re-plan's loss counts this much against the first "
+                                    "plan's 1 (the loss is (L0 + w * sum L_k) / (1 + w * unroll_steps))")
     init: str = fld("", "start from this planner checkpoint's weights (its planner config must equal this run's, except "
                         "the cost, dynamics.dt, the object range/fade, object_lane on, and wider hidden/poly_embed/"
                         "obj_embed: planner.widen); empty: random")
@@ -308,6 +313,10 @@ class TrainConfig:
         if self.unroll_steps < 0:
             raise ConfigError(f"train.unroll_steps={self.unroll_steps} must be >= 0")
         _positive(self, "unroll_dt", "imitation_batch", "imitation_iterations")
+        if self.unroll_batch < 0:
+            raise ConfigError(f"train.unroll_batch={self.unroll_batch} must be >= 0")
+        if not self.unroll_weight > 0.0:
+            raise ConfigError(f"train.unroll_weight={self.unroll_weight} must be > 0")
         if self.imitation_space not in ("controls", "path"):
             raise ConfigError(f"train.imitation_space={self.imitation_space!r}: expected controls or path")
         if self.imitation_scenes < 0:

@@ -171,8 +171,10 @@ def training_loss(net: PlannerNet, cfg: TrainRunConfig, scenes: Scene, world: Wo
 
     ``scenes``, ``world``, ``pose``: :func:`training_batch`'s; with
     ``train.unroll_steps`` and a world, the loss averages the plan's and the
-    re-plans' (:mod:`planner.unroll`). ``compiled``: the cost through
-    ``torch.compile`` (:func:`planner.cost.step_terms`).
+    re-plans' (:mod:`planner.unroll`), each re-plan weighted by
+    ``train.unroll_weight``; ``train.unroll_batch`` limits the re-plans to
+    the first scenes. ``compiled``: the cost through ``torch.compile``
+    (:func:`planner.cost.step_terms`).
     """
     t = cfg.train
     horizon = cfg.planner.dynamics.horizon
@@ -181,9 +183,12 @@ def training_loss(net: PlannerNet, cfg: TrainRunConfig, scenes: Scene, world: Wo
     loss = loss_fn(c, t.loss, horizon, t.safety_weight, t.loss_power)
     if t.unroll_steps and world is not None:
         # re-plans exist only for the synthetic scenes (the first n), which have a world
-        n = pose.shape[0]
-        later = unroll_costs(net, world, pose, controls[:n], t.unroll_steps, t.unroll_dt, cfg.planner, compiled)
-        loss = (loss + sum(loss_fn(x, t.loss, horizon, t.safety_weight, t.loss_power) for x in later)) / (1 + len(later))
+        n = pose.shape[0] if not t.unroll_batch else min(t.unroll_batch, pose.shape[0])
+        later = unroll_costs(net, world[:n], pose[:n], controls[:n], t.unroll_steps, t.unroll_dt, cfg.planner,
+                             compiled)
+        w = t.unroll_weight
+        loss = (loss + w * sum(loss_fn(x, t.loss, horizon, t.safety_weight, t.loss_power) for x in later)) \
+            / (1 + w * len(later))
     return loss, c
 
 

@@ -135,6 +135,33 @@ def test_unroll_training_changes_the_loss_and_resumes_exactly(tmp_path):
         assert torch.equal(a, b)
 
 
+def test_unroll_batch_and_weight_mix_the_open_loop_and_the_unroll_loss():
+    from planner.model import plan_cost
+    from planner.train import training_batch, training_loss
+    from planner.unroll import unroll_costs
+    cfg = replace_path(replace_path(tiny(), "train.unroll_steps", 2), "train.batch_size", 16)
+    torch.manual_seed(0)
+    net = PlannerNet(cfg.planner)
+    scenes, world, pose = training_batch(cfg, 0, 0)
+    T, t = cfg.planner.dynamics.horizon, cfg.train
+
+    def loss(c):
+        return loss_fn(c, t.loss, T)
+    controls = net(scenes)
+    first = loss(plan_cost(scenes, controls, cfg.planner))
+    later = [loss(c) for c in unroll_costs(net, world[:5], pose[:5], controls[:5], 2, t.unroll_dt, cfg.planner)]
+    mixed = replace_path(replace_path(cfg, "train.unroll_batch", 5), "train.unroll_weight", 0.25)
+    got, _ = training_loss(net, mixed, scenes, world, pose)
+    assert torch.isclose(got, (first + 0.25 * sum(later)) / (1 + 0.25 * 2), rtol=1e-6)
+    # unroll_batch 0 and unroll_batch >= the batch both unroll every synthetic scene
+    whole, _ = training_loss(net, cfg, scenes, world, pose)
+    big, _ = training_loss(net, replace_path(cfg, "train.unroll_batch", 999), scenes, world, pose)
+    assert torch.equal(whole, big) and not torch.isclose(whole, got, rtol=1e-3)
+    for key, bad in (("train.unroll_batch", -1), ("train.unroll_weight", 0.0)):
+        with pytest.raises(ConfigError):
+            replace_path(cfg, key, bad).validate()
+
+
 def test_safety_weight_adds_the_log_of_the_collision_and_boundary_terms():
     T = 30
     costs = {"total": torch.tensor([60000.0, 300.0]), "col": torch.tensor([500.0, 30.0]),
