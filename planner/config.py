@@ -312,11 +312,9 @@ class TrainConfig:
             raise ConfigError(f"train.on_policy_steps={self.on_policy_steps} must be >= 1")
         if self.unroll_steps < 0:
             raise ConfigError(f"train.unroll_steps={self.unroll_steps} must be >= 0")
-        _positive(self, "unroll_dt", "imitation_batch", "imitation_iterations")
+        _positive(self, "unroll_dt", "unroll_weight", "imitation_batch", "imitation_iterations")
         if self.unroll_batch < 0:
             raise ConfigError(f"train.unroll_batch={self.unroll_batch} must be >= 0")
-        if not self.unroll_weight > 0.0:
-            raise ConfigError(f"train.unroll_weight={self.unroll_weight} must be > 0")
         if self.imitation_space not in ("controls", "path"):
             raise ConfigError(f"train.imitation_space={self.imitation_space!r}: expected controls or path")
         if self.imitation_scenes < 0:

@@ -183,7 +183,7 @@ def training_loss(net: PlannerNet, cfg: TrainRunConfig, scenes: Scene, world: Wo
     loss = loss_fn(c, t.loss, horizon, t.safety_weight, t.loss_power)
     if t.unroll_steps and world is not None:
         # re-plans exist only for the synthetic scenes (the first n), which have a world
-        n = pose.shape[0] if not t.unroll_batch else min(t.unroll_batch, pose.shape[0])
+        n = min(t.unroll_batch or pose.shape[0], pose.shape[0])
         later = unroll_costs(net, world[:n], pose[:n], controls[:n], t.unroll_steps, t.unroll_dt, cfg.planner,
                              compiled)
         w = t.unroll_weight

@@ -9,9 +9,10 @@ import torch
 
 from planner.checkpoint import load_planner
 from planner.config import PRESETS, ConfigError, TrainConfig, replace_path
-from planner.model import PlannerNet
+from planner.model import PlannerNet, plan_cost
 from planner.synthetic import generate
-from planner.train import EVAL_SEED, TrainError, evaluate_cost, loss_fn, train
+from planner.train import EVAL_SEED, TrainError, evaluate_cost, loss_fn, train, training_batch, training_loss
+from planner.unroll import unroll_costs
 
 
 def tiny(epochs=4, **over):
@@ -136,9 +137,6 @@ def test_unroll_training_changes_the_loss_and_resumes_exactly(tmp_path):
 
 
 def test_unroll_batch_and_weight_mix_the_open_loop_and_the_unroll_loss():
-    from planner.model import plan_cost
-    from planner.train import training_batch, training_loss
-    from planner.unroll import unroll_costs
     cfg = replace_path(replace_path(tiny(), "train.unroll_steps", 2), "train.batch_size", 16)
     torch.manual_seed(0)
     net = PlannerNet(cfg.planner)
