@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 import math
 import time
@@ -177,18 +178,18 @@ def training_loss(net: PlannerNet, cfg: TrainRunConfig, scenes: Scene, world: Wo
     (:func:`planner.cost.step_terms`).
     """
     t = cfg.train
-    horizon = cfg.planner.dynamics.horizon
+    score = functools.partial(loss_fn, kind=t.loss, horizon=cfg.planner.dynamics.horizon,
+                              safety_weight=t.safety_weight, power=t.loss_power)
     controls = net(scenes)
     c = plan_cost(scenes, controls, cfg.planner, compiled)
-    loss = loss_fn(c, t.loss, horizon, t.safety_weight, t.loss_power)
+    loss = score(c)
     if t.unroll_steps and world is not None:
         # re-plans exist only for the synthetic scenes (the first n), which have a world
         n = min(t.unroll_batch or pose.shape[0], pose.shape[0])
         later = unroll_costs(net, world[:n], pose[:n], controls[:n], t.unroll_steps, t.unroll_dt, cfg.planner,
                              compiled)
         w = t.unroll_weight
-        loss = (loss + w * sum(loss_fn(x, t.loss, horizon, t.safety_weight, t.loss_power) for x in later)) \
-            / (1 + w * len(later))
+        loss = (loss + w * sum(score(x) for x in later)) / (1 + w * len(later))
     return loss, c
 
 
