@@ -31,6 +31,7 @@ _MAX_LANES = 4
 _ROW_SPACING = 1.5  # red-light row point spacing [m]
 _MAX_ALONGSIDE = 2  # vehicles alongside per scene (synthetic.p_alongside)
 _HALF_CAR = 0.9     # half width of a static vehicle [m] (its points lie on its axis)
+_CLOSE_SPEED = 3.0  # fastest start of a close scene (synthetic.p_close) [m/s]
 
 
 @dataclass(frozen=True)
@@ -149,6 +150,15 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
     v0 = U(0, syn.max_speed)
     vd = torch.where(torch.rand(b, generator=g) < 0.3, (v0 + torch.randn(b, generator=g)).clamp(0, syn.max_speed),
                      U(0, syn.max_speed))
+    # close scenes: slow, nearly aligned, a stopped car just ahead in the ego's lane (below). The
+    # closed loop reaches this state by braking behind a car and then creeps into it, which fresh
+    # starts at >= v0 + min_gap never show (drawn only when enabled, as below)
+    close = torch.zeros(b, dtype=torch.bool)
+    if syn.p_close > 0:
+        close = torch.rand(b, generator=g) < syn.p_close
+        v0 = torch.where(close, U(0.0, _CLOSE_SPEED), v0)
+        h0 = torch.where(close, h_small, h0)
+        close_gap = U(0.3, 6.0) + v0 * v0 / (2 * cfg.dynamics.max_accel)  # bumper to bumper
     # the ego sits at s = 0 (road heading 0 there): its pose is (0, r) in this road frame,
     # and the target centerline's tangent at the nearest point is the road heading, 0.
     ego_r = _keep_box_on_road(ego_r, h0, road_width, cfg)
@@ -177,6 +187,18 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
         veh_w = widths.gather(1, veh_lane)
         # a vehicle between lanes straddles the line away from the target lane
         side = torch.where(clear[:, None], torch.sign(veh_lane - target[:, None]).float(), side)
+    if syn.p_close > 0:
+        near_s = cfg.vehicle.front_offset + close_gap + syn.vehicle_length / 2  # its centre
+        first = torch.zeros_like(veh_on)
+        first[:, 0] = close
+        veh_on = veh_on | first
+        # the other vehicles of that lane queue beyond it instead of overlapping it
+        behind_it = close[:, None] & ~first & (veh_lane == current[:, None])
+        veh_s = torch.where(behind_it, veh_s + (near_s + syn.vehicle_length)[:, None], veh_s)
+        veh_s = torch.where(first, near_s[:, None], veh_s)
+        veh_lane = torch.where(first, current[:, None], veh_lane)
+        veh_w = widths.gather(1, veh_lane)
+        between = between & ~first
     veh_r = centers.gather(1, veh_lane) + torch.where(between, side / 2, wobble) * veh_w
     # distractors: what a closed loop's k nearest vehicles also hold -- parked cars behind
     # the ego, and cars on other streets beside the road -- that the plan must ignore

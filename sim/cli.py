@@ -14,7 +14,7 @@ import sys
 import typing
 from pathlib import Path
 
-from planner.config import ConfigError, TrainRunConfig, preset, replace_path, PRESETS
+from planner.config import ConfigError, SyntheticConfig, TrainRunConfig, preset, replace_path, PRESETS
 from planner.openloop import REF_METHODS
 from planner.optimize import CONTINUATION, METHODS
 
@@ -104,8 +104,14 @@ def cmd_openloop(args) -> int:
     from planner.checkpoint import load_planner
     from planner.openloop import evaluate
     torch.set_num_threads(args.threads)
+    changed = {k[len("cfg:synthetic."):]: v for k, v in vars(args).items()
+               if k.startswith("cfg:synthetic.") and v is not None}
+    syn = dataclasses.replace(SyntheticConfig(), **changed)
+    syn.validate()
     net = load_planner(args.checkpoint)
-    result = evaluate(net, args.count, args.seed, ref_iterations=args.ref_iters, ref_method=args.ref_method)
+    result = evaluate(net, args.count, args.seed, syn, ref_iterations=args.ref_iters, ref_method=args.ref_method)
+    if changed:  # the scene distribution, where it is not the default one
+        result["synthetic"] = changed
     text = json.dumps(result, indent=2)
     if args.out:
         out = Path(args.out)
@@ -140,7 +146,6 @@ def cmd_optimize(args) -> int:
             raise UsageError(f"--index {args.index} outside the {scenes.batch} scenes of {args.scene}")
         scene = scenes[args.index]
     else:
-        from planner.config import SyntheticConfig
         scene = generate(1, args.seed, net.cfg, SyntheticConfig())[0]
     c0 = float(plan_cost(scene, net.plan(scene), net.cfg)["total"])
     t0 = time.perf_counter()
@@ -254,6 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "lower costs) or the better of both per scene")
     o.add_argument("--threads", type=positive_int, default=2)
     o.add_argument("--out", default=None, help="also write openloop.json and plans.png here")
+    add_config_args(o, SyntheticConfig, "synthetic.")  # the scenes' distribution (default: SyntheticConfig's)
     o.set_defaults(func=cmd_openloop)
 
     z = sub.add_parser("optimize", help="per-scene optimisation (controls, or the paper's weight fine-tuning)")

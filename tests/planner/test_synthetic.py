@@ -187,3 +187,24 @@ def test_clear_target_scenes_keep_every_vehicle_out_of_the_target_lane():
     assert inside[~multi].float().mean() > 0.5
     _, info0, inside0 = inside_target(SyntheticConfig(**base))
     assert inside0[info0.lanes > 1].float().mean() > 0.5
+
+
+def test_close_scenes_start_slow_just_behind_a_vehicle_in_the_ego_lane():
+    """p_close = 1 on straight roads: every scene starts at <= 3 m/s within 20 deg of the road, and the
+    rear of its nearest vehicle ahead (1 m behind the vehicle's rear point) stands 0.3-6 m plus the
+    stopping distance v0^2 / (2 a_max) ahead of the front bumper (vehicles drawn as usual stand >= v0 + 8
+    - 1.5 m ahead of the rear axle, so the nearest one is the close one or no nearer)."""
+    syn = SyntheticConfig(p_close=1.0, max_curvature=0.0, p_stop_row=0.0)
+    s, _ = generate(500, 21, CFG, syn)
+    v0, h0 = s.state[:, 0], s.state[:, 1]
+    assert (v0 >= 0).all() and (v0 <= 3.0).all() and (h0.abs() <= math.radians(20) + 1e-6).all()
+    # straight roads: the frame's x runs along the road, the ego's rear axle at the origin; its lane's
+    # vehicle stands within 1.6 m (the ego's offset in its lane) + 1.2 m (the vehicle's) to the side
+    pts = s.objects
+    ahead = s.object_mask & (pts[..., 0] > 0) & (pts[..., 1].abs() < 3.0)
+    near = torch.where(ahead, pts[..., 0], torch.full_like(pts[..., 0], float("inf"))).amin(1)
+    gap = near - 1.0 - CFG.vehicle.front_offset - v0 * v0 / (2 * CFG.dynamics.max_accel)
+    assert torch.isfinite(near).all() and (gap >= 0.3 - 1e-4).all() and (gap <= 6.0 + 1e-4).all()
+    assert (gap < 0.5).any() and (gap > 5.5).any()
+    with pytest.raises(ConfigError, match="p_close"):
+        SyntheticConfig(p_close=1.5).validate()

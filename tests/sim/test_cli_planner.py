@@ -51,6 +51,14 @@ def test_bad_count_rejected_by_argparse():
     assert p.returncode == 2 and "must be > 0" in p.stderr and "Traceback" not in p.stderr
 
 
+def test_openloop_takes_the_scene_distribution_from_synthetic_options():
+    p = run("openloop", "--count", "6", "--ref-iters", "3", "--synthetic.p_close", "1", "--synthetic.lanes_max", "2")
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout)
+    assert r["synthetic"] == {"p_close": 1.0, "lanes_max": 2} and r["count"] == 6
+    assert "synthetic.p_close=1.5 must be in [0, 1]" in one_error_line(run("openloop", "--synthetic.p_close", "1.5"))
+
+
 def test_train_resume_cli_and_optimize(tmp_path):
     out = tmp_path / "run"
     # eager: the compiled step has its own test (test_model.py), and compiling costs ~30 s per process
