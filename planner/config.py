@@ -112,6 +112,10 @@ class CostConfig:
                                        "flat (T at every step: leaving the road now costs what it costs at the "
                                        "horizon's end, since a receding-horizon loop executes the first step)",
                                   choices=("t", "flat"))
+    collision_weighting: str = fld("t", "per-step weight of the collision term: t, or flat (T at every step: "
+                                        "nearing a vehicle now costs what it costs at the horizon's end, so a "
+                                        "re-planning loop cannot keep putting the stop off)",
+                                   choices=("t", "flat"))
     collision_radius: float = fld(5.0, "d0 in exp((d0 - d) / s) [m]")
     collision_scale: float = fld(1.0, "s in exp((d0 - d) / s) [m] (paper: 1)")
     boundary_margin: float = fld(0.25, "extra clearance beyond the half width before the boundary term rises [m]")
@@ -129,6 +133,8 @@ class CostConfig:
             raise ConfigError(f"cost.collision_scale={self.collision_scale} must be > 0")
         if self.boundary_weighting not in ("t", "flat"):
             raise ConfigError(f"cost.boundary_weighting={self.boundary_weighting!r}: expected t or flat")
+        if self.collision_weighting not in ("t", "flat"):
+            raise ConfigError(f"cost.collision_weighting={self.collision_weighting!r}: expected t or flat")
         if self.boundary not in ("hinge", "exp"):
             raise ConfigError(f"cost.boundary={self.boundary!r}: expected hinge or exp")
         if not self.abs_smoothing > 0:

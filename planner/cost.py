@@ -2,7 +2,8 @@
 
     L = sum_t w_t * (alpha*E_cte + beta*E_he + gamma*E_ve + mu*E_col + rho*E_bnd),
     w_t = t (t = 1..T; the paper's t-weighting) or 1; optionally the boundary
-    term alone weighs every step by T (``boundary_weighting = "flat"``).
+    and the collision term weigh every step by T (``boundary_weighting``,
+    ``collision_weighting = "flat"``).
 
 - ``E_cte``: distance of the reference point to the target centerline: the
   paper's nearest-segment-midpoint distance, or the exact point-to-segment one
@@ -167,11 +168,12 @@ def weights(cfg: CostConfig, horizon: int, like: Tensor, term: str = "cte") -> T
     """Per-step weights ``(T,)`` of ``term``: t for t = 1..T, or ones (``time_weighting`` off).
 
     With ``boundary_weighting = "flat"`` the boundary term weighs every step
-    like the last one (T, or 1 without the t-weighting).
+    like the last one (T, or 1 without the t-weighting); ``collision_weighting``
+    the same for the collision term.
     """
     if not cfg.time_weighting:
         return torch.ones(horizon, dtype=like.dtype, device=like.device)
-    if term == "bnd" and cfg.boundary_weighting == "flat":
+    if (term, "flat") in (("bnd", cfg.boundary_weighting), ("col", cfg.collision_weighting)):
         return torch.full((horizon,), float(horizon), dtype=like.dtype, device=like.device)
     return torch.arange(1, horizon + 1, dtype=like.dtype, device=like.device)
 

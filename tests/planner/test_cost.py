@@ -160,3 +160,21 @@ def test_flat_boundary_weighting_weighs_every_step_like_the_last():
 
     with pytest.raises(ConfigError, match="boundary_weighting"):
         CostConfig(boundary_weighting="late").validate()
+
+
+def test_flat_collision_weighting_weighs_every_step_like_the_last():
+    sc = road(objects=[[8.0, 0.0]])
+    st = states_at(torch.arange(1, 31) * 0.1)  # creeping towards a car 8 m ahead
+    t_cost = C.evaluate(sc, st, CostConfig(), VEH)
+    flat = C.evaluate(sc, st, CostConfig(collision_weighting="flat"), VEH)
+    per_step = t_cost["steps"]["col"][0]
+    mu = CostConfig().mu
+    assert float(per_step.min()) > 0 and t_cost["col"].item() == pytest.approx(
+        mu * float((per_step * torch.arange(1, 31)).sum()), rel=1e-5)
+    assert flat["col"].item() == pytest.approx(mu * 30 * float(per_step.sum()), rel=1e-5)
+    for k in ("cte", "he", "ve", "bnd"):  # only the collision term changes
+        assert flat[k].item() == t_cost[k].item()
+    from planner.config import ConfigError
+
+    with pytest.raises(ConfigError, match="collision_weighting"):
+        CostConfig(collision_weighting="late").validate()
