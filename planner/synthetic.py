@@ -153,7 +153,6 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
     # close scenes: slow, nearly aligned, a stopped car just ahead in the ego's lane (below). The
     # closed loop reaches this state by braking behind a car and then creeps into it, which fresh
     # starts at >= v0 + min_gap never show (drawn only when enabled, as below)
-    close = torch.zeros(b, dtype=torch.bool)
     if syn.p_close > 0:
         close = torch.rand(b, generator=g) < syn.p_close
         v0 = torch.where(close, U(0.0, _CLOSE_SPEED), v0)
