@@ -131,10 +131,9 @@ class CostConfig:
             raise ConfigError(f"cost.cte={self.cte!r}: expected midpoint or exact")
         if not self.collision_scale > 0:
             raise ConfigError(f"cost.collision_scale={self.collision_scale} must be > 0")
-        if self.boundary_weighting not in ("t", "flat"):
-            raise ConfigError(f"cost.boundary_weighting={self.boundary_weighting!r}: expected t or flat")
-        if self.collision_weighting not in ("t", "flat"):
-            raise ConfigError(f"cost.collision_weighting={self.collision_weighting!r}: expected t or flat")
+        for name in ("boundary_weighting", "collision_weighting"):
+            if getattr(self, name) not in ("t", "flat"):
+                raise ConfigError(f"cost.{name}={getattr(self, name)!r}: expected t or flat")
         if self.boundary not in ("hinge", "exp"):
             raise ConfigError(f"cost.boundary={self.boundary!r}: expected hinge or exp")
         if not self.abs_smoothing > 0:

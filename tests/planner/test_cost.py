@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from planner import cost as C
-from planner.config import CostConfig, PlannerConfig, VehicleConfig
+from planner.config import ConfigError, CostConfig, PlannerConfig, VehicleConfig
 from planner.model import plan_cost, trajectory
 from planner.scene import Scene
 
@@ -136,8 +136,6 @@ def test_exp_boundary_barrier_closed_form():
 
 
 def test_boundary_option_validated():
-    from planner.config import ConfigError
-
     with pytest.raises(ConfigError, match="cost.boundary"):
         CostConfig(boundary="square").validate()
     with pytest.raises(ConfigError, match="boundary_scale"):
@@ -156,8 +154,6 @@ def test_flat_boundary_weighting_weighs_every_step_like_the_last():
         assert flat[k].item() == t_cost[k].item()
     none = C.evaluate(road(half_width=hw), st, CostConfig(boundary_weighting="flat", time_weighting=False), VEH)
     assert none["bnd"].item() == pytest.approx(30.0 * float(per_step.sum()), rel=1e-5)
-    from planner.config import ConfigError
-
     with pytest.raises(ConfigError, match="boundary_weighting"):
         CostConfig(boundary_weighting="late").validate()
 
@@ -174,7 +170,5 @@ def test_flat_collision_weighting_weighs_every_step_like_the_last():
     assert flat["col"].item() == pytest.approx(mu * 30 * float(per_step.sum()), rel=1e-5)
     for k in ("cte", "he", "ve", "bnd"):  # only the collision term changes
         assert flat[k].item() == t_cost[k].item()
-    from planner.config import ConfigError
-
     with pytest.raises(ConfigError, match="collision_weighting"):
         CostConfig(collision_weighting="late").validate()
