@@ -116,6 +116,10 @@ class CostConfig:
                                         "nearing a vehicle now costs what it costs at the horizon's end, so a "
                                         "re-planning loop cannot keep putting the stop off)",
                                    choices=("t", "flat"))
+    speed_weighting: str = fld("t", "per-step weight of the speed term: t, or flat (T at every step: crawling now "
+                                    "costs what it costs at the horizon's end, so braking early and speeding up late "
+                                    "is no cheaper than passing an object at speed)",
+                               choices=("t", "flat"))
     collision_radius: float = fld(5.0, "d0 in exp((d0 - d) / s) [m]")
     collision_scale: float = fld(1.0, "s in exp((d0 - d) / s) [m] (paper: 1)")
     boundary_margin: float = fld(0.25, "extra clearance beyond the half width before the boundary term rises [m]")
@@ -131,7 +135,7 @@ class CostConfig:
             raise ConfigError(f"cost.cte={self.cte!r}: expected midpoint or exact")
         if not self.collision_scale > 0:
             raise ConfigError(f"cost.collision_scale={self.collision_scale} must be > 0")
-        for name in ("boundary_weighting", "collision_weighting"):
+        for name in ("boundary_weighting", "collision_weighting", "speed_weighting"):
             if getattr(self, name) not in ("t", "flat"):
                 raise ConfigError(f"cost.{name}={getattr(self, name)!r}: expected t or flat")
         if self.boundary not in ("hinge", "exp"):

@@ -1,9 +1,9 @@
 """The paper's differentiable driving cost, with a defined boundary term.
 
     L = sum_t w_t * (alpha*E_cte + beta*E_he + gamma*E_ve + mu*E_col + rho*E_bnd),
-    w_t = t (t = 1..T; the paper's t-weighting) or 1; optionally the boundary
-    and the collision term weigh every step by T (``boundary_weighting``,
-    ``collision_weighting = "flat"``).
+    w_t = t (t = 1..T; the paper's t-weighting) or 1; optionally the boundary,
+    the collision and the speed term weigh every step by T (``boundary_weighting``,
+    ``collision_weighting``, ``speed_weighting = "flat"``).
 
 - ``E_cte``: distance of the reference point to the target centerline: the
   paper's nearest-segment-midpoint distance, or the exact point-to-segment one
@@ -169,11 +169,12 @@ def weights(cfg: CostConfig, horizon: int, like: Tensor, term: str = "cte") -> T
 
     With ``boundary_weighting = "flat"`` the boundary term weighs every step
     like the last one (T, or 1 without the t-weighting); ``collision_weighting``
-    the same for the collision term.
+    and ``speed_weighting`` the same for the collision and the speed term.
     """
     if not cfg.time_weighting:
         return torch.ones(horizon, dtype=like.dtype, device=like.device)
-    if (term, "flat") in (("bnd", cfg.boundary_weighting), ("col", cfg.collision_weighting)):
+    if (term, "flat") in (("bnd", cfg.boundary_weighting), ("col", cfg.collision_weighting),
+                          ("ve", cfg.speed_weighting)):
         return torch.full((horizon,), float(horizon), dtype=like.dtype, device=like.device)
     return torch.arange(1, horizon + 1, dtype=like.dtype, device=like.device)
 

@@ -172,3 +172,18 @@ def test_flat_collision_weighting_weighs_every_step_like_the_last():
         assert flat[k].item() == t_cost[k].item()
     with pytest.raises(ConfigError, match="collision_weighting"):
         CostConfig(collision_weighting="late").validate()
+
+
+def test_flat_speed_weighting_weighs_every_step_like_the_last():
+    sc = road()
+    st = states_at(torch.arange(1, 31) * 0.2, v=1.0)  # crawling at 1 m/s under vd = 5 m/s
+    t_cost = C.evaluate(sc, st, CostConfig(), VEH)
+    flat = C.evaluate(sc, st, CostConfig(speed_weighting="flat"), VEH)
+    per_step = t_cost["steps"]["ve"][0]
+    gamma = CostConfig().gamma
+    assert float(per_step.min()) > 0
+    assert flat["ve"].item() == pytest.approx(gamma * 30 * float(per_step.sum()), rel=1e-5)
+    for k in ("cte", "he", "col", "bnd"):  # only the speed term changes
+        assert flat[k].item() == t_cost[k].item()
+    with pytest.raises(ConfigError, match="speed_weighting"):
+        CostConfig(speed_weighting="late").validate()
