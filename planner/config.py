@@ -227,6 +227,9 @@ class SyntheticConfig:
     p_close: float = fld(0.0, "share of scenes that start slow (0-3 m/s, |h0| <= 20 deg) close behind a vehicle in "
                               "the ego's lane: its rear 0.3-6 m plus the stopping distance ahead of the front "
                               "bumper; the closed loop creeps there into stopped cars, README")
+    p_edge: float = fld(0.0, "share of scenes that start slow (0-3 m/s) turned 45 deg up to max_heading_deg towards "
+                             "a road edge, in the outer lane on that side, the box 0.2-1.5 m from that edge: "
+                             "the states where only backing up first stays on the road (reverse_then_forward, README)")
     points_per_vehicle: int = fld(3, "object points per vehicle, spread along its length")
     vehicle_length: float = fld(5.0, "static vehicle length [m]")
 
@@ -240,7 +243,7 @@ class SyntheticConfig:
         if not 30.0 <= self.turn_max_deg <= 180.0:
             raise ConfigError(f"synthetic.turn_max_deg={self.turn_max_deg} must be in [30, 180]")
         for name in ("p_turn", "p_large_heading", "p_stop_row", "p_objects", "p_distractors", "p_alongside",
-                     "p_clear_target", "p_close"):
+                     "p_clear_target", "p_close", "p_edge"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"synthetic.{name}={getattr(self, name)} must be in [0, 1]")
         if not self.distractor_behind >= 6.0 or not (self.distractor_far == 0.0 or self.distractor_far > 70.0):

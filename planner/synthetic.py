@@ -31,7 +31,8 @@ _MAX_LANES = 4
 _ROW_SPACING = 1.5  # red-light row point spacing [m]
 _MAX_ALONGSIDE = 2  # vehicles alongside per scene (synthetic.p_alongside)
 _HALF_CAR = 0.9     # half width of a static vehicle [m] (its points lie on its axis)
-_CLOSE_SPEED = 3.0  # fastest start of a close scene (synthetic.p_close) [m/s]
+_CLOSE_SPEED = 3.0  # fastest start of a close scene (synthetic.p_close) and of an edge scene (p_edge) [m/s]
+_EDGE_MIN_DEG = 45.0  # the smallest heading towards the edge of an edge scene (synthetic.p_edge)
 
 
 @dataclass(frozen=True)
@@ -137,6 +138,11 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
 
     # --- ego ------------------------------------------------------------------
     current = (torch.rand(b, generator=g) * lanes).long().clamp(max=_MAX_LANES - 1)
+    # edge scenes: the outer lane on the side the ego faces (drawn only when enabled, as below)
+    if syn.p_edge > 0:
+        edge = torch.rand(b, generator=g) < syn.p_edge
+        edge_left = torch.rand(b, generator=g) < 0.5
+        current = torch.where(edge, torch.where(edge_left, lanes - 1, 0), current)
     other = (torch.rand(b, generator=g) * lanes).long()
     change = (torch.rand(b, generator=g) < 0.5) & (lanes > 1)
     target = torch.where(change, other, current)
@@ -158,6 +164,18 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
         v0 = torch.where(close, U(0.0, _CLOSE_SPEED), v0)
         h0 = torch.where(close, h_small, h0)
         close_gap = U(0.3, 6.0) + v0 * v0 / (2 * cfg.dynamics.max_accel)  # bumper to bumper
+    # edge scenes: slow and turned towards the edge it stands near, where turning forwards leaves
+    # the road and the cost's optimum backs up first; random starts almost never show it
+    if syn.p_edge > 0:
+        lo_deg = min(_EDGE_MIN_DEG, syn.max_heading_deg)
+        mag = U(math.radians(lo_deg), math.radians(syn.max_heading_deg))
+        h0 = torch.where(edge, torch.where(edge_left, mag, -mag), h0)
+        v0 = torch.where(edge, U(0.0, _CLOSE_SPEED), v0)
+        reach_left, reach_right = _reach(h0, cfg)
+        gap = U(0.2, 1.5)
+        ego_r = torch.where(edge, torch.where(edge_left, road_width - reach_left - gap, reach_right + gap), ego_r)
+        if syn.p_close > 0:
+            close = close & ~edge
     # the ego sits at s = 0 (road heading 0 there): its pose is (0, r) in this road frame,
     # and the target centerline's tangent at the nearest point is the road heading, 0.
     ego_r = _keep_box_on_road(ego_r, h0, road_width, cfg)
@@ -309,17 +327,21 @@ def _turn_curvature(b: int, s: Tensor, road_width: Tensor, syn: SyntheticConfig,
     return on, within * (sign / radius)[:, None]
 
 
-def _keep_box_on_road(r: Tensor, h: Tensor, width: Tensor, cfg: PlannerConfig, margin: float = 0.2) -> Tensor:
-    """Shift the ego laterally so its whole box starts on the road (where the road is wide enough).
+def _reach(h: Tensor, cfg: PlannerConfig) -> tuple[Tensor, Tensor]:
+    """How far the ego box reaches left and right of its rear axle at heading ``h (B,)`` [rad] from the road. [m]
 
     A car turned across the road reaches ``front_offset * sin h`` to one side
-    and ``rear_overhang * sin h`` to the other, plus its half width. ``(B,)`` tensors [m, rad].
-    """
+    and ``rear_overhang * sin h`` to the other, plus its half width."""
     veh = cfg.vehicle
-    sn, cs = torch.sin(h), torch.cos(h).abs()
-    hw = veh.width / 2 * cs
-    reach_left = torch.maximum(veh.front_offset * sn, -veh.rear_overhang * sn) + hw
-    reach_right = torch.maximum(-veh.front_offset * sn, veh.rear_overhang * sn) + hw
+    sn, hw = torch.sin(h), veh.width / 2 * torch.cos(h).abs()
+    return (torch.maximum(veh.front_offset * sn, -veh.rear_overhang * sn) + hw,
+            torch.maximum(-veh.front_offset * sn, veh.rear_overhang * sn) + hw)
+
+
+def _keep_box_on_road(r: Tensor, h: Tensor, width: Tensor, cfg: PlannerConfig, margin: float = 0.2) -> Tensor:
+    """Shift the ego laterally so its whole box starts on the road (where the road is wide enough,
+    :func:`_reach`). ``(B,)`` tensors [m, rad]."""
+    reach_left, reach_right = _reach(h, cfg)
     lo = reach_right + margin
     hi = width - reach_left - margin
     return torch.where(lo <= hi, torch.minimum(torch.maximum(r, lo), hi), r)

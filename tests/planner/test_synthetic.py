@@ -208,3 +208,40 @@ def test_close_scenes_start_slow_just_behind_a_vehicle_in_the_ego_lane():
     assert (gap < 0.5).any() and (gap > 5.5).any()
     with pytest.raises(ConfigError, match="p_close"):
         SyntheticConfig(p_close=1.5).validate()
+
+
+def test_edge_scenes_start_slow_turned_towards_the_edge_they_stand_near():
+    """p_edge = 1 on straight roads: every scene starts at <= 3 m/s turned 45-90 deg towards one road
+    edge, the nearest corner of the ego box 0.2-1.5 m inside that edge (the far one untouched), in
+    the outer lane on that side."""
+    syn = SyntheticConfig(p_edge=1.0, max_curvature=0.0, p_turn=0.0)
+    s, info = generate(400, 23, CFG, syn)
+    v0, h0 = s.state[:, 0], s.state[:, 1]
+    assert (v0 >= 0).all() and (v0 <= 3.0).all()
+    assert (h0.abs() >= math.radians(45) - 1e-6).all() and (h0.abs() <= math.radians(90) + 1e-6).all()
+    veh = CFG.vehicle
+    corners = torch.tensor([[-veh.rear_overhang, -veh.width / 2], [-veh.rear_overhang, veh.width / 2],
+                            [veh.front_offset, -veh.width / 2], [veh.front_offset, veh.width / 2]])
+
+    # the scene frame keeps the road's axes (the ego at the origin, heading h0 in it)
+    c, sn = torch.cos(h0)[:, None], torch.sin(h0)[:, None]
+    world = torch.stack((c * corners[:, 0] - sn * corners[:, 1], sn * corners[:, 0] + c * corners[:, 1]), -1)
+
+    def inside(line, sign):  # distance of each scene's corners inside a straight boundary (B, 4)
+        p0, d = line[:, :1], line[:, -1:] - line[:, :1]
+        d = d / d.norm(dim=-1, keepdim=True)
+        rel = world - p0
+        return sign * (d[..., 1] * rel[..., 0] - d[..., 0] * rel[..., 1])
+
+    left_in = inside(s.left, 1.0).amin(1)  # the road lies right of the left edge
+    right_in = inside(s.right, -1.0).amin(1)
+    facing = torch.where(h0 > 0, left_in, right_in)
+    far = torch.where(h0 > 0, right_in, left_in)
+    assert (facing >= 0.2 - 1e-3).all() and (facing <= 1.5 + 1e-3).all()
+    assert (facing < 0.3).any() and (facing > 1.4).any()
+    assert (h0 > 0).any() and (h0 < 0).any()
+    outer = torch.where(h0 > 0, info.lanes - 1, torch.zeros_like(info.lanes))
+    assert (info.current_lane == outer).all()
+    assert (far > 0).float().mean() > 0.5  # narrow roads cannot hold a car turned across them
+    with pytest.raises(ConfigError, match="p_edge"):
+        SyntheticConfig(p_edge=-0.1).validate()
