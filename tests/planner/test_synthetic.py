@@ -7,6 +7,8 @@ import pytest
 import torch
 
 from planner.config import ConfigError, PlannerConfig, SyntheticConfig
+from planner.dynamics import box_center
+from planner.geometry import box_corners, signed_offset
 from planner.synthetic import generate
 
 CFG, SYN = PlannerConfig(), SyntheticConfig()
@@ -219,22 +221,11 @@ def test_edge_scenes_start_slow_turned_towards_the_edge_they_stand_near():
     v0, h0 = s.state[:, 0], s.state[:, 1]
     assert (v0 >= 0).all() and (v0 <= 3.0).all()
     assert (h0.abs() >= math.radians(45) - 1e-6).all() and (h0.abs() <= math.radians(90) + 1e-6).all()
-    veh = CFG.vehicle
-    corners = torch.tensor([[-veh.rear_overhang, -veh.width / 2], [-veh.rear_overhang, veh.width / 2],
-                            [veh.front_offset, -veh.width / 2], [veh.front_offset, veh.width / 2]])
-
-    # the scene frame keeps the road's axes (the ego at the origin, heading h0 in it)
-    c, sn = torch.cos(h0)[:, None], torch.sin(h0)[:, None]
-    world = torch.stack((c * corners[:, 0] - sn * corners[:, 1], sn * corners[:, 0] + c * corners[:, 1]), -1)
-
-    def inside(line, sign):  # distance of each scene's corners inside a straight boundary (B, 4)
-        p0, d = line[:, :1], line[:, -1:] - line[:, :1]
-        d = d / d.norm(dim=-1, keepdim=True)
-        rel = world - p0
-        return sign * (d[..., 1] * rel[..., 0] - d[..., 0] * rel[..., 1])
-
-    left_in = inside(s.left, 1.0).amin(1)  # the road lies right of the left edge
-    right_in = inside(s.right, -1.0).amin(1)
+    # the scene frame keeps the road's axes (the ego's rear axle at the origin, heading h0 in it)
+    states = torch.stack((torch.zeros_like(v0), torch.zeros_like(v0), h0, v0), -1)
+    corners = box_corners(box_center(states, CFG.vehicle), h0, CFG.vehicle.length, CFG.vehicle.width)
+    left_in = (-signed_offset(corners, s.left)).amin(1)  # the road lies right of the left edge
+    right_in = signed_offset(corners, s.right).amin(1)
     facing = torch.where(h0 > 0, left_in, right_in)
     far = torch.where(h0 > 0, right_in, left_in)
     assert (facing >= 0.2 - 1e-3).all() and (facing <= 1.5 + 1e-3).all()
