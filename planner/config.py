@@ -297,14 +297,26 @@ class TrainConfig:
                                    "they are still cheaper than its own; 0: off (measured: a weak pull changed "
                                    "nothing, a strong one made the network collide; README \"Training\")")
     imitation_weight: float = fld(1.0, "self-imitation: weight of the distance to the pool's plans (imitation_space) in the loss")
-    imitation_space: str = fld("controls", "self-imitation: controls (mean squared control error) or path (mean "
-                                           "distance between the rolled-out positions [m])", choices=("controls", "path"))
+    imitation_space: str = fld("controls", "self-imitation: controls (mean squared control error), logits (mean "
+                                           "squared error of atanh of the controls: a control saturated at +-1 "
+                                           "passes its tanh no gradient otherwise) or path (mean distance between "
+                                           "the rolled-out positions [m])", choices=("controls", "logits", "path"))
     imitation_clean: bool = fld(False, "self-imitation: only the pool scenes whose optimised plan is free of contact "
                                        "and inside the boundaries (many optima pass through a collision penalty)")
     imitation_margin: float = fld(0.0, "self-imitation: added to the collision radius while the pool's plans are "
                                        "optimised [m], so they pass with room for the network's error")
     imitation_batch: int = fld(64, "self-imitation: pool scenes per step")
     imitation_iterations: int = fld(200, "self-imitation: L-BFGS iterations per start when building the pool")
+    imitation_reverse: bool = fld(False, "self-imitation: two more starts per pool scene that back up at opposite lock "
+                                         "for 1 s or 2 s, then drive forward (the three-point turn the network's own "
+                                         "gradient never reaches from a standstill, README \"Training\")")
+    imitation_p_edge: float = fld(-1.0, "self-imitation: synthetic.p_edge of the pool's scenes; < 0: the run's")
+    imitation_p_close: float = fld(-1.0, "self-imitation: synthetic.p_close of the pool's scenes; < 0: the run's")
+    saturation_weight: float = fld(0.0, "weight of saturation_penalty in the loss: mean(relu(|atanh(u)| - "
+                                        "saturation_limit)^2) over the plan's controls u (a control deep in the "
+                                        "tanh's tail passes the cost no gradient; README \"Training\"); 0: off")
+    saturation_limit: float = fld(1.0, "pre-activation [tanh units] beyond which saturation_penalty counts "
+                                        "(1: |u| > 0.76)")
     compile: bool = fld(False, "compile the training loss's cost and (feedback net) the recurrence's step with "
                                "torch.compile (~2x faster here; ~1 min to compile at the first step, then cached; "
                                "results equal to float rounding, not bit for bit)")
@@ -330,14 +342,20 @@ class TrainConfig:
         _positive(self, "unroll_dt", "unroll_weight", "imitation_batch", "imitation_iterations")
         if self.unroll_batch < 0:
             raise ConfigError(f"train.unroll_batch={self.unroll_batch} must be >= 0")
-        if self.imitation_space not in ("controls", "path"):
-            raise ConfigError(f"train.imitation_space={self.imitation_space!r}: expected controls or path")
+        if self.imitation_space not in ("controls", "logits", "path"):
+            raise ConfigError(f"train.imitation_space={self.imitation_space!r}: expected controls, logits or path")
         if self.imitation_scenes < 0:
             raise ConfigError(f"train.imitation_scenes={self.imitation_scenes} must be >= 0")
         if not self.imitation_margin >= 0.0:
             raise ConfigError(f"train.imitation_margin={self.imitation_margin} must be >= 0")
         if not self.imitation_weight >= 0.0:
             raise ConfigError(f"train.imitation_weight={self.imitation_weight} must be >= 0")
+        if not self.saturation_weight >= 0.0:
+            raise ConfigError(f"train.saturation_weight={self.saturation_weight} must be >= 0")
+        _positive(self, "saturation_limit")
+        for name in ("imitation_p_edge", "imitation_p_close"):
+            if not getattr(self, name) <= 1.0:
+                raise ConfigError(f"train.{name}={getattr(self, name)} must be <= 1 (< 0: the run's own)")
 
 
 @dataclass(frozen=True)

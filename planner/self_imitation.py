@@ -33,7 +33,7 @@ from torch import Tensor
 
 from planner.config import PlannerConfig, SyntheticConfig
 from planner.lattice import LatticePlanner
-from planner.model import PlannerNet, plan_cost, trajectory
+from planner.model import PlannerNet, plan_cost, pre_tanh, trajectory
 from planner.optimize import ControlOptimizer, best_of
 from planner.scene import Scene
 from planner.synthetic import generate
@@ -88,9 +88,30 @@ def _clean(scenes: Scene, controls: Tensor, cfg: PlannerConfig) -> Tensor:
     return ~contact(scenes, states, cfg) & inside(scenes, states, cfg)
 
 
+def reverse_start(scenes: Scene, horizon: int, steps: int, level: float = 0.9) -> Tensor:
+    """A three-point-turn start ``(B, horizon, 2)`` in [-1, 1]: ``steps`` steps backing up at ``level``
+    lock towards the side the ego is turned to (which turns it back towards the road's heading), then
+    forward at the opposite lock.
+
+    Why: from a standstill the steering turns nothing, so the gradient of a forward plan never points
+    to backing up first; stop 33 found this start reaching the cheaper basin in reverse_then_forward
+    (README "Training"). ``level`` < 1 keeps L-BFGS's ``tanh`` space finite.
+    """
+    side = torch.sign(scenes.state[:, 1])[:, None]                       # h0 > 0: turned left
+    back = torch.arange(horizon, device=side.device)[None, :] < steps    # (1, T)
+    accel = torch.where(back, -level, level).expand(scenes.batch, horizon)
+    steer = torch.where(back, level * side, -level * side)
+    return torch.stack((accel, steer), -1).to(scenes.state.dtype)
+
+
+REVERSE_STEPS = (5, 10)  # the reversing starts' lengths (1 s, 2 s at the 0.2 s step)
+
+
 def build_pool(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig, iterations: int,
-               chunk: int = 250, progress=None, margin: float = 0.0) -> Pool:
+               chunk: int = 250, progress=None, margin: float = 0.0, reverse: bool = False) -> Pool:
     """``count`` scenes from ``seed`` with their optimised plans (see module docstring).
+
+    ``reverse``: two more starts per scene, :func:`reverse_start` with :data:`REVERSE_STEPS`.
 
     ``margin`` [m]: the plans are optimised with the collision radius this much larger (their
     ``cost`` is still the training cost's). Why: the optimum passes an object as close as the
@@ -112,6 +133,8 @@ def build_pool(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig, ite
         sc = scenes[lo:lo + chunk]
         with torch.no_grad():
             starts = [net.plan(sc), lattice.plan(sc)]
+            if reverse:
+                starts += [reverse_start(sc, cfg.dynamics.horizon, k) for k in REVERSE_STEPS]
         u, c = best_of([opt.optimize(sc, u) for u in starts])
         controls.append(u)
         costs.append(c)
@@ -122,9 +145,14 @@ def build_pool(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig, ite
     return Pool(scenes, u, cost, _clean(scenes, u, cfg))
 
 
+_TARGET_EDGE = 1e-2  # a target at full lock asks for atanh(0.99) = 2.65, not for ever larger pre-activations
+
+
 def imitation_loss(net: PlannerNet, scenes: Scene, target: Tensor, target_cost: Tensor,
                    compiled: bool = False, space: str = "controls") -> tuple[Tensor, Tensor]:
-    """The distance to ``target (B, T, 2)``: ``controls``, the mean squared control error; ``path``,
+    """The distance to ``target (B, T, 2)``: ``controls``, the mean squared control error; ``logits``, that of
+    their atanh (the network's pre-tanh output: the pull reaches a control saturated at +-1, where the
+    tanh's derivative, ~1e-5 there, starves a control-space error; stop 34, README "Training"); ``path``,
     the mean distance [m] between the two rolled-out rear-axle positions (an optimiser's controls
     jitter along directions the cost barely sees; its path does not). Each scene weighted by how much cheaper the
     target is than the network's current plan: ``clamp(log(now / target_cost), 0, 1)``, so a plan
@@ -137,6 +165,8 @@ def imitation_loss(net: PlannerNet, scenes: Scene, target: Tensor, target_cost: 
         w = torch.log(now.clamp_min(1e-6) / target_cost.clamp_min(1e-6)).clamp(0.0, 1.0)
     if space == "controls":
         err = (u - target).pow(2).mean((1, 2))
+    elif space == "logits":
+        err = (pre_tanh(u) - pre_tanh(target, _TARGET_EDGE)).pow(2).mean((1, 2))
     else:
         with torch.no_grad():
             goal = trajectory(scenes, target, net.cfg)[..., :2]

@@ -31,7 +31,7 @@ import torch
 from planner.checkpoint import CheckpointError, load_planner, save_planner
 from planner.config import ConfigError, TrainRunConfig, dumps, from_dict, to_dict
 from planner.cost import TERMS
-from planner.model import LANE_INPUTS, PlannerNet, plan_cost
+from planner.model import LANE_INPUTS, PlannerNet, plan_cost, saturation_penalty
 from planner.scene import Scene, SceneError
 from planner.self_imitation import Pool, build_pool, imitation_loss
 from planner.dynamics import initial_state
@@ -105,15 +105,19 @@ def imitation_pool(cfg: TrainRunConfig, run: Path, start_net, progress: bool = T
     if not t.imitation_scenes:
         return None
     # what the pool depends on (not the loss's settings, so runs that differ only there can share it)
-    meta = {"planner": to_dict(cfg.planner), "synthetic": to_dict(cfg.synthetic), "seed": t.seed, "init": t.init,
+    syn = dataclasses.replace(cfg.synthetic, **{k: getattr(t, f"imitation_{k}") for k in ("p_edge", "p_close")
+                                                if getattr(t, f"imitation_{k}") >= 0})
+    meta = {"planner": to_dict(cfg.planner), "synthetic": to_dict(syn), "seed": t.seed, "init": t.init,
             "scenes": t.imitation_scenes, "iterations": t.imitation_iterations, "margin": t.imitation_margin}
+    if t.imitation_reverse:  # only then, so pools built before the option still match
+        meta["reverse"] = True
     path = run / "imitation.pt"
     pool = Pool.load(path, meta, cfg.planner) if path.is_file() else None
     if pool is None:
         bar = _bar(t.imitation_scenes, progress, unit="scene")
         bar.note(f"self-imitation: optimising the plans of {t.imitation_scenes} pool scenes (once per run)")
-        pool = build_pool(start_net(), t.imitation_scenes, t.seed + POOL_SEED, cfg.synthetic,
-                          t.imitation_iterations, progress=lambda n: bar.update(n, {}), margin=t.imitation_margin)
+        pool = build_pool(start_net(), t.imitation_scenes, t.seed + POOL_SEED, syn, t.imitation_iterations,
+                          progress=lambda n: bar.update(n, {}), margin=t.imitation_margin, reverse=t.imitation_reverse)
         bar.close()
         pool.save(path, meta)
     return pool
@@ -190,6 +194,8 @@ def training_loss(net: PlannerNet, cfg: TrainRunConfig, scenes: Scene, world: Wo
                              compiled)
         w = t.unroll_weight
         loss = (loss + w * sum(score(x) for x in later)) / (1 + w * len(later))
+    if t.saturation_weight:
+        loss = loss + t.saturation_weight * saturation_penalty(controls, t.saturation_limit)
     return loss, c
 
 

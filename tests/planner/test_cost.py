@@ -158,32 +158,22 @@ def test_flat_boundary_weighting_weighs_every_step_like_the_last():
         CostConfig(boundary_weighting="late").validate()
 
 
-def test_flat_collision_weighting_weighs_every_step_like_the_last():
-    sc = road(objects=[[8.0, 0.0]])
-    st = states_at(torch.arange(1, 31) * 0.1)  # creeping towards a car 8 m ahead
+@pytest.mark.parametrize("term,option,coef,scene,states", [
+    # creeping towards a car 8 m ahead
+    ("col", "collision_weighting", "mu", lambda: road(objects=[[8.0, 0.0]]), lambda: states_at(torch.arange(1, 31) * 0.1)),
+    # crawling at 1 m/s under vd = 5 m/s
+    ("ve", "speed_weighting", "gamma", road, lambda: states_at(torch.arange(1, 31) * 0.2, v=1.0)),
+], ids=["collision", "speed"])
+def test_flat_weighting_weighs_every_step_like_the_last(term, option, coef, scene, states):
+    sc, st = scene(), states()
     t_cost = C.evaluate(sc, st, CostConfig(), VEH)
-    flat = C.evaluate(sc, st, CostConfig(collision_weighting="flat"), VEH)
-    per_step = t_cost["steps"]["col"][0]
-    mu = CostConfig().mu
-    assert float(per_step.min()) > 0 and t_cost["col"].item() == pytest.approx(
-        mu * float((per_step * torch.arange(1, 31)).sum()), rel=1e-5)
-    assert flat["col"].item() == pytest.approx(mu * 30 * float(per_step.sum()), rel=1e-5)
-    for k in ("cte", "he", "ve", "bnd"):  # only the collision term changes
+    flat = C.evaluate(sc, st, CostConfig(**{option: "flat"}), VEH)
+    per_step = t_cost["steps"][term][0]
+    c = getattr(CostConfig(), coef)
+    assert float(per_step.min()) > 0 and t_cost[term].item() == pytest.approx(
+        c * float((per_step * torch.arange(1, 31)).sum()), rel=1e-5)
+    assert flat[term].item() == pytest.approx(c * 30 * float(per_step.sum()), rel=1e-5)
+    for k in set(C.TERMS) - {term}:  # only that term changes
         assert flat[k].item() == t_cost[k].item()
-    with pytest.raises(ConfigError, match="collision_weighting"):
-        CostConfig(collision_weighting="late").validate()
-
-
-def test_flat_speed_weighting_weighs_every_step_like_the_last():
-    sc = road()
-    st = states_at(torch.arange(1, 31) * 0.2, v=1.0)  # crawling at 1 m/s under vd = 5 m/s
-    t_cost = C.evaluate(sc, st, CostConfig(), VEH)
-    flat = C.evaluate(sc, st, CostConfig(speed_weighting="flat"), VEH)
-    per_step = t_cost["steps"]["ve"][0]
-    gamma = CostConfig().gamma
-    assert float(per_step.min()) > 0
-    assert flat["ve"].item() == pytest.approx(gamma * 30 * float(per_step.sum()), rel=1e-5)
-    for k in ("cte", "he", "col", "bnd"):  # only the speed term changes
-        assert flat[k].item() == t_cost[k].item()
-    with pytest.raises(ConfigError, match="speed_weighting"):
-        CostConfig(speed_weighting="late").validate()
+    with pytest.raises(ConfigError, match=option):
+        CostConfig(**{option: "late"}).validate()

@@ -9,7 +9,7 @@ import torch
 from planner.config import ConfigError, PlannerConfig, SyntheticConfig
 from planner.dynamics import initial_state, step
 from planner.model import (FEEDBACK_FEATURES, FeedbackFeatures, PlannerNet, object_lane_offsets, object_weight,
-                           plan_cost, trajectory)
+                           plan_cost, pre_tanh, saturation_penalty, trajectory)
 from planner.scene import Scene
 from planner.synthetic import generate
 
@@ -203,3 +203,17 @@ def test_compiled_training_step_matches_the_eager_one():
     eager = PlannerNet(cfg)
     eager.load_state_dict(weights)
     assert torch.equal(net.plan(scenes), eager.plan(scenes))  # plans without a gradient keep the eager step
+
+
+def test_the_saturation_penalty_counts_pre_activations_beyond_the_limit_and_reaches_a_saturated_tanh():
+    z = torch.tensor([[[0.5, 1.5], [-3.0, 6.0]]], requires_grad=True)   # (1, 2, 2) pre-activations
+    u = torch.tanh(z)
+    assert torch.allclose(pre_tanh(u), z, rtol=1e-2)                   # float32 atanh at 1 - 1.2e-5: ~0.5 %
+    pen = saturation_penalty(u, 1.0)
+    assert float(pen.detach()) == pytest.approx((0 + 0.5 ** 2 + 2 ** 2 + 5 ** 2) / 4, rel=1e-2)
+    pen.backward()
+    # d/dz of (|z| - 1)^2 / 4, through the tanh: 2 (|z| - 1) sign(z) / 4, where tanh's own derivative is 2e-5 at z = 6
+    want = torch.tensor([[[0.0, 0.25], [-1.0, 2.5]]])
+    assert torch.allclose(z.grad, want, rtol=2e-2, atol=1e-6)
+    assert float(saturation_penalty(torch.tanh(torch.tensor([[[0.9, -0.99]]])), 1.0)) == 0.0
+

@@ -8,7 +8,8 @@ import torch
 from planner.config import ConfigError, replace_path
 from planner.model import PlannerNet, plan_cost, trajectory
 from planner.openloop import contact, inside
-from planner.self_imitation import Pool, build_pool, imitation_loss
+from planner.dynamics import initial_state, rollout
+from planner.self_imitation import Pool, build_pool, imitation_loss, reverse_start
 from planner.synthetic import generate
 from planner.train import train
 from tests.planner.test_train import tiny
@@ -55,6 +56,26 @@ def test_the_pull_is_weighted_by_how_much_cheaper_the_target_is():
         assert float((net(scenes) - target).pow(2).mean()) < float(err.mean())
 
 
+def test_the_logit_pull_reaches_saturated_controls():
+    _, net, scenes = _net_and_scenes()
+    with torch.no_grad():
+        net.head.bias.fill_(6.0)                  # every control within ~1e-5 of +1, as the network plans a full lock
+        u = net(scenes)
+        now = plan_cost(scenes, u, net.cfg)["total"]
+    assert float(u.min()) > 0.9999
+    target = -torch.ones_like(u)                  # full reverse at full right lock
+    grads = {}
+    for space in ("controls", "logits"):
+        net.zero_grad()
+        loss, _ = imitation_loss(net, scenes, target, now / math.exp(2), space=space)
+        loss.backward()
+        grads[space] = float(net.head.bias.grad.abs().max())
+        if space == "logits":  # atanh of both, the target clipped to +-0.99 and the network's plan to 1 - 1e-6
+            clip = torch.atanh(u.clamp(max=1 - 1e-6)) - math.atanh(-0.99)
+            assert torch.isclose(loss, clip.pow(2).mean(), rtol=1e-4)
+    assert grads["controls"] < 1e-4 and grads["logits"] > 100 * grads["controls"]
+
+
 def test_the_pool_is_no_dearer_than_the_networks_plans_and_round_trips(tmp_path):
     cfg, net, _ = _net_and_scenes()
     pool = build_pool(net, 6, 11, cfg.synthetic, iterations=5, chunk=4)
@@ -89,6 +110,43 @@ def test_the_pool_is_no_dearer_than_the_networks_plans_and_round_trips(tmp_path)
     assert torch.equal(u1, u2) and torch.equal(c1, c2) and s1.batch == 5  # seeded
 
 
+def test_the_reversing_start_backs_up_towards_the_road_heading_then_drives_on():
+    cfg, _, scenes = _net_and_scenes(4)
+    scenes.state[:, 0] = 0.0                                              # standing still
+    scenes.state[:, 1] = torch.tensor([1.4, -1.4, 0.5, -0.5])             # turned left, right [rad]
+    u = reverse_start(scenes, 30, 5)
+    assert u.shape == (4, 30, 2) and u.abs().max() <= 1
+    dyn, veh = cfg.planner.dynamics, cfg.planner.vehicle
+    st = rollout(initial_state(scenes.state[:, 0], scenes.state[:, 1]), u, dyn, veh)
+    v, yaw = st[..., 3], st[..., 2]
+    side = torch.sign(scenes.state[:, 1])
+    assert (v[:, 4] < 0).all() and (v[:, -1] > 0).all()                    # backs up, then forward
+    # backing up turns the heading back towards the road's (0 in the frame h0 is measured in) ...
+    assert (yaw[:, 4] * side < scenes.state[:, 1] * side - 0.1).all()
+    # ... and driving forward at the opposite lock turns it further the same way
+    assert (yaw[:, -1] * side < yaw[:, 4] * side - 0.1).all()
+
+
+def test_reversing_starts_never_make_the_pool_dearer():
+    cfg, net, _ = _net_and_scenes()
+    plain = build_pool(net, 6, 11, cfg.synthetic, iterations=5, chunk=4)
+    more = build_pool(net, 6, 11, cfg.synthetic, iterations=5, chunk=4, reverse=True)
+    assert torch.equal(plain.scenes.state, more.scenes.state)
+    assert (more.cost <= plain.cost * (1 + 1e-6)).all()
+    assert torch.allclose(plan_cost(more.scenes, more.controls, cfg.planner)["total"], more.cost, rtol=1e-5)
+
+
+def test_the_pool_draws_its_own_share_of_edge_scenes(tmp_path):
+    from planner.train import imitation_pool
+
+    cfg = tiny(**{"train.imitation_scenes": 40, "train.imitation_iterations": 1, "train.imitation_p_edge": 1.0,
+                  "train.imitation_p_close": 0.0})
+    net = PlannerNet(cfg.planner)
+    pool = imitation_pool(cfg, tmp_path, lambda: net, progress=False)
+    # every edge scene starts slow (0-3 m/s) and turned at least 45 deg
+    assert (pool.scenes.state[:, 0] <= 3.0 + 1e-6).all() and (pool.scenes.state[:, 1].abs() >= math.radians(45) - 1e-6).all()
+
+
 def test_imitation_training_resumes_exactly_with_its_pool_kept_or_rebuilt(tmp_path):
     cfg = tiny(epochs=2, **{"train.imitation_scenes": 12, "train.imitation_iterations": 3,
                             "train.imitation_batch": 8, "train.imitation_weight": 5.0, "train.imitation_space": "path",
@@ -108,7 +166,8 @@ def test_imitation_training_resumes_exactly_with_its_pool_kept_or_rebuilt(tmp_pa
 
 @pytest.mark.parametrize("key,value", [("train.imitation_scenes", -1), ("train.imitation_weight", -0.5),
                                        ("train.imitation_space", "states"), ("train.imitation_margin", -1.0),
-                                       ("train.imitation_batch", 0), ("train.imitation_iterations", 0)])
+                                       ("train.imitation_batch", 0), ("train.imitation_iterations", 0),
+                                       ("train.imitation_p_edge", 1.5), ("train.imitation_p_close", float("nan"))])
 def test_bad_imitation_options_are_refused(key, value):
     with pytest.raises(ConfigError, match=key.split(".")[1]):
         replace_path(tiny(), key, value).validate()

@@ -9,7 +9,7 @@ import torch
 
 from planner.checkpoint import load_planner
 from planner.config import PRESETS, ConfigError, TrainConfig, replace_path
-from planner.model import PlannerNet, plan_cost
+from planner.model import PlannerNet, plan_cost, saturation_penalty
 from planner.synthetic import generate
 from planner.train import EVAL_SEED, TrainError, evaluate_cost, loss_fn, train, training_batch, training_loss
 from planner.unroll import unroll_costs
@@ -157,6 +157,25 @@ def test_unroll_batch_and_weight_mix_the_open_loop_and_the_unroll_loss():
     assert torch.equal(whole, big) and not torch.isclose(whole, got, rtol=1e-3)
     for key, bad in (("train.unroll_batch", -1), ("train.unroll_weight", 0.0)):
         with pytest.raises(ConfigError):
+            replace_path(cfg, key, bad).validate()
+
+
+def test_saturation_weight_adds_the_penalty_of_the_first_plans_controls_after_the_unroll_mix():
+    cfg = replace_path(replace_path(tiny(), "train.unroll_steps", 2), "train.batch_size", 16)
+    torch.manual_seed(0)
+    net = PlannerNet(cfg.planner)
+    with torch.no_grad():
+        net.head.bias.fill_(2.0)                 # plans beyond the limit: a penalty to add
+    scenes, world, pose = training_batch(cfg, 0, 0)
+    plain, _ = training_loss(net, cfg, scenes, world, pose)
+    pen = saturation_penalty(net(scenes), 0.5)
+    assert float(pen) > 0.1
+    on = replace_path(replace_path(cfg, "train.saturation_weight", 3.0), "train.saturation_limit", 0.5)
+    got, _ = training_loss(net, on, scenes, world, pose)
+    assert torch.isclose(got, plain + 3.0 * pen, rtol=1e-5)
+    for key, bad in (("train.saturation_weight", -1.0), ("train.saturation_limit", 0.0),
+                     ("train.saturation_weight", float("nan"))):
+        with pytest.raises(ConfigError, match=key.split(".")[1]):
             replace_path(cfg, key, bad).validate()
 
 
