@@ -292,7 +292,8 @@ class TrainConfig:
                         "the cost, dynamics.dt, the object range/fade, object_lane on, and wider hidden/poly_embed/"
                         "obj_embed: planner.widen); empty: random")
     imitation_scenes: int = fld(0, "self-imitation (planner.self_imitation): this many synthetic scenes get the "
-                                   "cheapest L-BFGS plan from the network's and the lattice's starts once, at the "
+                                   "cheapest L-BFGS plan from the network's and the lattice's starts (and "
+                                   "imitation_reverse's) once, at the "
                                    "start of the run; each step then pulls the network towards those plans where "
                                    "they are still cheaper than its own; 0: off (measured: a weak pull changed "
                                    "nothing, a strong one made the network collide; README \"Training\")")
@@ -317,6 +318,9 @@ class TrainConfig:
                                         "tanh's tail passes the cost no gradient; README \"Training\"); 0: off")
     saturation_limit: float = fld(1.0, "pre-activation [tanh units] beyond which saturation_penalty counts "
                                         "(1: |u| > 0.76)")
+    saturation_braking: bool = fld(True, "saturation_penalty counts negative accelerations too; false: braking "
+                                         "and backing up are free (measured: the penalty on all controls cost "
+                                         "collisions, README \"Training\")")
     compile: bool = fld(False, "compile the training loss's cost and (feedback net) the recurrence's step with "
                                "torch.compile (~2x faster here; ~1 min to compile at the first step, then cached; "
                                "results equal to float rounding, not bit for bit)")

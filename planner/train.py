@@ -195,7 +195,7 @@ def training_loss(net: PlannerNet, cfg: TrainRunConfig, scenes: Scene, world: Wo
         w = t.unroll_weight
         loss = (loss + w * sum(score(x) for x in later)) / (1 + w * len(later))
     if t.saturation_weight:
-        loss = loss + t.saturation_weight * saturation_penalty(controls, t.saturation_limit)
+        loss = loss + t.saturation_weight * saturation_penalty(controls, t.saturation_limit, t.saturation_braking)
     return loss, c
 
 

@@ -216,4 +216,7 @@ def test_the_saturation_penalty_counts_pre_activations_beyond_the_limit_and_reac
     want = torch.tensor([[[0.0, 0.25], [-1.0, 2.5]]])
     assert torch.allclose(z.grad, want, rtol=2e-2, atol=1e-6)
     assert float(saturation_penalty(torch.tanh(torch.tensor([[[0.9, -0.99]]])), 1.0)) == 0.0
+    # braking free: the -3 acceleration counts nothing, the +6 steering still does
+    free = saturation_penalty(torch.tanh(torch.tensor([[[-3.0, 6.0], [2.0, 0.0]]])), 1.0, braking=False)
+    assert float(free) == pytest.approx((0 + 5 ** 2 + 1 ** 2 + 0) / 4, rel=1e-2)
 
