@@ -169,7 +169,7 @@ def test_saturation_weight_adds_the_penalty_of_the_first_plans_controls_after_th
     scenes, world, pose = training_batch(cfg, 0, 0)
     plain, _ = training_loss(net, cfg, scenes, world, pose)
     pen = saturation_penalty(net(scenes), 0.5)
-    assert float(pen) > 0.1
+    assert float(pen.detach()) > 0.1
     on = replace_path(replace_path(cfg, "train.saturation_weight", 3.0), "train.saturation_limit", 0.5)
     got, _ = training_loss(net, on, scenes, world, pose)
     assert torch.isclose(got, plain + 3.0 * pen, rtol=1e-5)
