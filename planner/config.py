@@ -333,30 +333,17 @@ class TrainConfig:
             raise ConfigError(f"train.loss={self.loss!r}: expected sum or log")
         if not 0.0 <= self.loss_power <= 1.0:
             raise ConfigError(f"train.loss_power={self.loss_power} must be in [0, 1]")
-        if not self.safety_weight >= 0.0:
-            raise ConfigError(f"train.safety_weight={self.safety_weight} must be >= 0")
         if not 0.0 <= self.real_fraction <= 1.0:
             raise ConfigError(f"train.real_fraction={self.real_fraction} must be in [0, 1]")
         if not 0.0 <= self.on_policy_fraction <= 1.0:
             raise ConfigError(f"train.on_policy_fraction={self.on_policy_fraction} must be in [0, 1]")
         if self.on_policy_steps < 1:
             raise ConfigError(f"train.on_policy_steps={self.on_policy_steps} must be >= 1")
-        if self.unroll_steps < 0:
-            raise ConfigError(f"train.unroll_steps={self.unroll_steps} must be >= 0")
-        _positive(self, "unroll_dt", "unroll_weight", "imitation_batch", "imitation_iterations")
-        if self.unroll_batch < 0:
-            raise ConfigError(f"train.unroll_batch={self.unroll_batch} must be >= 0")
+        _positive(self, "unroll_dt", "unroll_weight", "imitation_batch", "imitation_iterations", "saturation_limit")
         if self.imitation_space not in ("controls", "logits", "path"):
             raise ConfigError(f"train.imitation_space={self.imitation_space!r}: expected controls, logits or path")
-        if self.imitation_scenes < 0:
-            raise ConfigError(f"train.imitation_scenes={self.imitation_scenes} must be >= 0")
-        if not self.imitation_margin >= 0.0:
-            raise ConfigError(f"train.imitation_margin={self.imitation_margin} must be >= 0")
-        if not self.imitation_weight >= 0.0:
-            raise ConfigError(f"train.imitation_weight={self.imitation_weight} must be >= 0")
-        if not self.saturation_weight >= 0.0:
-            raise ConfigError(f"train.saturation_weight={self.saturation_weight} must be >= 0")
-        _positive(self, "saturation_limit")
+        _nonnegative(self, "safety_weight", "unroll_steps", "unroll_batch", "imitation_scenes", "imitation_margin",
+                     "imitation_weight", "saturation_weight")
         for name in ("imitation_p_edge", "imitation_p_close"):
             if not getattr(self, name) <= 1.0:
                 raise ConfigError(f"train.{name}={getattr(self, name)} must be <= 1 (< 0: the run's own)")
@@ -383,6 +370,15 @@ def _positive(obj: Any, *names: str) -> None:
         value = getattr(obj, name)
         if not value > 0:
             raise ConfigError(f"{section}.{name}={value} must be > 0")
+
+
+def _nonnegative(obj: Any, *names: str) -> None:
+    """:func:`_positive`'s twin for ``>= 0`` (NaN refused too)."""
+    section = type(obj).__name__.replace("Config", "").lower()
+    for name in names:
+        value = getattr(obj, name)
+        if not value >= 0:
+            raise ConfigError(f"{section}.{name}={value} must be >= 0")
 
 
 PRESETS: dict[str, TrainRunConfig] = {
