@@ -70,10 +70,7 @@ class SceneConfig:
         if self.k_objects < 1:
             raise ConfigError(f"scene.k_objects={self.k_objects} must be >= 1")
         _positive(self, "spacing")
-        if self.back < 0:
-            raise ConfigError(f"scene.back={self.back} must be >= 0")
-        if self.blocked_decel < 0:
-            raise ConfigError(f"scene.blocked_decel={self.blocked_decel} must be >= 0")
+        _nonnegative(self, "back", "blocked_decel")
         if not 0 <= self.center_smoothing <= self.spacing:
             raise ConfigError(f"scene.center_smoothing={self.center_smoothing} must be in [0, scene.spacing]")
 
@@ -140,13 +137,8 @@ class CostConfig:
                 raise ConfigError(f"cost.{name}={getattr(self, name)!r}: expected t or flat")
         if self.boundary not in ("hinge", "exp"):
             raise ConfigError(f"cost.boundary={self.boundary!r}: expected hinge or exp")
-        if not self.abs_smoothing > 0:
-            raise ConfigError(f"cost.abs_smoothing={self.abs_smoothing} must be > 0")
-        if not self.boundary_scale > 0:
-            raise ConfigError(f"cost.boundary_scale={self.boundary_scale} must be > 0")
-        for name in ("alpha", "beta", "gamma", "mu", "rho", "boundary_margin"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"cost.{name}={getattr(self, name)} must be >= 0")
+        _positive(self, "abs_smoothing", "boundary_scale")
+        _nonnegative(self, "alpha", "beta", "gamma", "mu", "rho", "boundary_margin")
 
 
 @dataclass(frozen=True)
@@ -169,11 +161,19 @@ class ModelConfig:
     feedback: bool = fld(False, "closed-loop recurrence: each RNN step also sees the pose its own controls have "
                                 "reached so far, relative to the target centerline, the boundaries and the nearest "
                                 "object (the paper's RNN sees only the scene encoding)")
+    hypotheses: int = fld(1, "plans the network proposes per scene, each from its own learned offsets of the "
+                             "RNN's initial state (and, with feedback, of its input); the plan is the one the "
+                             "network's own cost rates cheapest (1: the paper's single plan; README \"Training\")")
+    hypothesis_spread: float = fld(0.5, "std of the initial offsets of hypotheses 2.. (the first starts at zero, "
+                                        "so a network widened from a one-plan checkpoint plans as it did) "
+                                        "[pre-tanh units]")
 
     def validate(self) -> None:
         if self.rnn not in ("gru", "lstm"):
             raise ConfigError(f"model.rnn={self.rnn!r}: expected gru or lstm")
-        _positive(self, "hidden", "poly_embed", "obj_embed", "pos_scale", "speed_scale", "object_range")
+        _positive(self, "hidden", "poly_embed", "obj_embed", "pos_scale", "speed_scale", "object_range",
+                  "hypotheses")
+        _nonnegative(self, "hypothesis_spread")
         if not 0.0 <= self.object_fade < self.object_range:
             raise ConfigError(f"model.object_fade={self.object_fade} must be in [0, object_range)")
 
@@ -313,6 +313,9 @@ class TrainConfig:
                                          "gradient never reaches from a standstill, README \"Training\")")
     imitation_p_edge: float = fld(-1.0, "self-imitation: synthetic.p_edge of the pool's scenes; < 0: the run's")
     imitation_p_close: float = fld(-1.0, "self-imitation: synthetic.p_close of the pool's scenes; < 0: the run's")
+    hypothesis_weight: float = fld(0.0, "with planner.model.hypotheses > 1: weight of every hypothesis's own loss "
+                                        "beside the cheapest one's (relaxed winner-takes-all); 0: only each "
+                                        "scene's winner learns")
     saturation_weight: float = fld(0.0, "weight of saturation_penalty in the loss: mean(relu(|atanh(u)| - "
                                         "saturation_limit)^2) over the plan's controls u (a control deep in the "
                                         "tanh's tail passes the cost no gradient; README \"Training\"); 0: off")
@@ -343,7 +346,7 @@ class TrainConfig:
         if self.imitation_space not in ("controls", "logits", "path"):
             raise ConfigError(f"train.imitation_space={self.imitation_space!r}: expected controls, logits or path")
         _nonnegative(self, "safety_weight", "unroll_steps", "unroll_batch", "imitation_scenes", "imitation_margin",
-                     "imitation_weight", "saturation_weight")
+                     "imitation_weight", "saturation_weight", "hypothesis_weight")
         for name in ("imitation_p_edge", "imitation_p_close"):
             if not getattr(self, name) <= 1.0:
                 raise ConfigError(f"train.{name}={getattr(self, name)} must be <= 1 (< 0: the run's own)")

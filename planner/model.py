@@ -45,6 +45,16 @@ class PlannerNet(nn.Module):
             cell = nn.GRU if m.rnn == "gru" else nn.LSTM
             self.rnn = cell(m.hidden + 1, m.hidden, batch_first=True)
         self.head = nn.Linear(m.hidden, 2)
+        if m.hypotheses > 1:
+            # per-hypothesis offsets of the initial hidden state and (feedback) of the cell's input
+            # projection at every step; the first hypothesis's are zero (see ModelConfig.hypothesis_spread)
+            def offsets(width: int) -> nn.Parameter:
+                w = torch.randn(m.hypotheses, width) * m.hypothesis_spread
+                w[0] = 0.0
+                return nn.Parameter(w)
+            self.hyp_h0 = offsets(m.hidden)
+            if m.feedback:
+                self.hyp_input = offsets(self.cell.weight_ih.shape[0])
         # start from near-zero controls (hold speed, drive straight): a saturated
         # tanh at initialisation would starve the cost's gradient
         with torch.no_grad():
@@ -70,23 +80,51 @@ class PlannerNet(nn.Module):
         return self.ctx_mlp(torch.cat((st, self.poly_mlp(polys), emb.amax(1)), -1))
 
     def forward(self, scene: Scene) -> Tensor:
+        """Controls ``(B, T, 2)``: the plan, or with ``model.hypotheses`` K > 1 the cheapest of the K."""
+        if self.cfg.model.hypotheses == 1:
+            return self.proposals(scene)[:, 0]
+        return self.select(scene, self.proposals(scene))[0]
+
+    def select(self, scene: Scene, proposals: Tensor) -> tuple[Tensor, Tensor]:
+        """``proposals (B, K, T, 2)`` -> ``(the cheapest (B, T, 2), their costs (B, K))`` by the network's cost.
+
+        The choice carries no gradient; the chosen plan does, so a loss on it trains
+        the hypothesis that won each scene (winner-takes-all)."""
+        b, k = proposals.shape[:2]
+        with torch.no_grad():
+            total = plan_cost(repeated(scene, k), proposals.detach().flatten(0, 1), self.cfg)["total"]
+            cost = total.view(b, k)
+            best = cost.argmin(1)
+        return proposals[torch.arange(b, device=best.device), best], cost
+
+    def proposals(self, scene: Scene) -> Tensor:
+        """Every hypothesis's plan: ``(B, K, T, 2)`` with ``K = model.hypotheses``."""
         m = self.cfg.model
+        k = m.hypotheses
         # the feedback features and the lane offsets project onto the same segments: built once a plan
         segs = road_segments(scene) if m.feedback or m.object_lane else None
         ctx = self.encode(scene, segs)
-        if m.feedback:
-            return self._closed_loop(scene, ctx, segs)
         b = ctx.shape[0]
-        inp = torch.cat((ctx[:, None, :].expand(b, self.time.shape[1], ctx.shape[1]),
-                         self.time.expand(b, -1, -1)), -1)
-        h = torch.tanh(self.h0(ctx))[None]
+        h_init = self.h0(ctx)
+        if k > 1:
+            # hypothesis j of scene i at row i * K + j
+            ctx, h_init = ctx.repeat_interleave(k, 0), h_init.repeat_interleave(k, 0) + self.hyp_h0.repeat(b, 1)
+        if m.feedback:
+            if k > 1:
+                scene = repeated(scene, k)
+                segs = road_segments(scene)
+            return self._closed_loop(scene, ctx, segs, h_init).view(b, k, -1, 2)
+        bk = ctx.shape[0]
+        inp = torch.cat((ctx[:, None, :].expand(bk, self.time.shape[1], ctx.shape[1]),
+                         self.time.expand(bk, -1, -1)), -1)
+        h = torch.tanh(h_init)[None]
         if isinstance(self.rnn, nn.LSTM):
             out, _ = self.rnn(inp, (h, torch.zeros_like(h)))
         else:
             out, _ = self.rnn(inp, h)
-        return torch.tanh(self.head(out))
+        return torch.tanh(self.head(out)).view(b, k, -1, 2)
 
-    def _closed_loop(self, scene: Scene, ctx: Tensor, segs: geometry.Segments | None = None) -> Tensor:
+    def _closed_loop(self, scene: Scene, ctx: Tensor, segs: geometry.Segments | None, h_init: Tensor) -> Tensor:
         """Controls ``(B, T, 2)``, one RNN step per control, each fed the pose reached so far.
 
         An open-loop sequence from one context vector has to get every later
@@ -97,7 +135,7 @@ class PlannerNet(nn.Module):
         """
         cfg = self.cfg
         state = initial_state(scene.state[:, 0], scene.state[:, 1])
-        h = torch.tanh(self.h0(ctx))
+        h = torch.tanh(h_init)
         c = torch.zeros_like(h)
         features = FeedbackFeatures(scene, cfg, segs)
         # The context is the same at every step of a plan and the time adds
@@ -108,6 +146,8 @@ class PlannerNet(nn.Module):
         # nn.LSTMCell on the concatenated input.
         w_ih, n_ctx = self.cell.weight_ih, ctx.shape[1]
         gi_ctx = nn.functional.linear(ctx, w_ih[:, :n_ctx], self.cell.bias_ih)
+        if self.cfg.model.hypotheses > 1:
+            gi_ctx = gi_ctx + self.hyp_input.repeat(ctx.shape[0] // self.cfg.model.hypotheses, 1)
         w_time, w_feat = w_ih[:, n_ctx], w_ih[:, n_ctx + 1:]
         lstm = isinstance(self.cell, nn.LSTMCell)
         horizon = cfg.dynamics.horizon
@@ -359,6 +399,11 @@ class _TensorPlanner(nn.Module):
 
     def forward(self, *tensors: Tensor) -> Tensor:
         return self.net(Scene.unchecked(*tensors))
+
+
+def repeated(scene: Scene, k: int) -> Scene:
+    """Each scene ``k`` times in a row (``(B * k, ...)``), for the hypotheses' plans."""
+    return Scene.unchecked(*(t.repeat_interleave(k, 0) for t in scene.tensors().values()))
 
 
 def _example_scene(cfg: PlannerConfig) -> Scene:

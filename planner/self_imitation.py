@@ -33,7 +33,7 @@ from torch import Tensor
 
 from planner.config import PlannerConfig, SyntheticConfig
 from planner.lattice import LatticePlanner
-from planner.model import PlannerNet, plan_cost, pre_tanh, trajectory
+from planner.model import PlannerNet, plan_cost, pre_tanh, repeated, trajectory
 from planner.optimize import ControlOptimizer, best_of
 from planner.scene import Scene
 from planner.synthetic import generate
@@ -158,17 +158,25 @@ def imitation_loss(net: PlannerNet, scenes: Scene, target: Tensor, target_cost: 
     target is than the network's current plan: ``clamp(log(now / target_cost), 0, 1)``, so a plan
     the cost prefers to the target's is left alone and a target 1 % cheaper (often a flat
     direction the optimiser moved along, not another basin) barely pulls; a 2.7x cheaper one
-    pulls fully. ``-> (loss, share of scenes with a positive weight)``."""
-    u = net(scenes)
+    pulls fully. With ``planner.model.hypotheses`` K > 1 the weight compares the target with the
+    network's plan (the cheapest hypothesis) and the pull reaches only the hypothesis nearest the
+    target, so a three-point turn can become one hypothesis's plan without bending the others.
+    ``-> (loss, share of scenes with a positive weight)``."""
+    k = net.cfg.model.hypotheses
+    props = net.proposals(scenes)                                   # (B, K, T, 2)
+    u = net.select(scenes, props)[0] if k > 1 else props[:, 0]
     with torch.no_grad():
         now = plan_cost(scenes, u.detach(), net.cfg, compiled)["total"]
         w = torch.log(now.clamp_min(1e-6) / target_cost.clamp_min(1e-6)).clamp(0.0, 1.0)
+    goal = target[:, None]
     if space == "controls":
-        err = (u - target).pow(2).mean((1, 2))
+        err = (props - goal).pow(2).mean((2, 3))
     elif space == "logits":
-        err = (pre_tanh(u) - pre_tanh(target, _TARGET_EDGE)).pow(2).mean((1, 2))
+        err = (pre_tanh(props) - pre_tanh(goal, _TARGET_EDGE)).pow(2).mean((2, 3))
     else:
+        b = scenes.batch
         with torch.no_grad():
-            goal = trajectory(scenes, target, net.cfg)[..., :2]
-        err = (trajectory(scenes, u, net.cfg)[..., :2] - goal).norm(dim=-1).mean(-1)
-    return (err * w).mean(), (w > 0).to(u.dtype).mean()
+            path = trajectory(scenes, target, net.cfg)[:, None, :, :2]
+        mine = trajectory(repeated(scenes, k), props.flatten(0, 1), net.cfg)[..., :2].view(b, k, -1, 2)
+        err = (mine - path).norm(dim=-1).mean(-1)
+    return (err.amin(1) * w).mean(), (w > 0).to(u.dtype).mean()

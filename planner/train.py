@@ -31,7 +31,7 @@ import torch
 from planner.checkpoint import CheckpointError, load_planner, save_planner
 from planner.config import ConfigError, TrainRunConfig, dumps, from_dict, to_dict
 from planner.cost import TERMS
-from planner.model import LANE_INPUTS, PlannerNet, plan_cost, saturation_penalty
+from planner.model import LANE_INPUTS, PlannerNet, plan_cost, repeated, saturation_penalty
 from planner.scene import Scene, SceneError
 from planner.self_imitation import Pool, build_pool, imitation_loss
 from planner.dynamics import initial_state
@@ -184,9 +184,19 @@ def training_loss(net: PlannerNet, cfg: TrainRunConfig, scenes: Scene, world: Wo
     t = cfg.train
     score = functools.partial(loss_fn, kind=t.loss, horizon=cfg.planner.dynamics.horizon,
                               safety_weight=t.safety_weight, power=t.loss_power)
-    controls = net(scenes)
+    k = cfg.planner.model.hypotheses
+    if k > 1:
+        proposals = net.proposals(scenes)
+        controls = net.select(scenes, proposals)[0]
+    else:
+        controls = net(scenes)
     c = plan_cost(scenes, controls, cfg.planner, compiled)
     loss = score(c)
+    if k > 1 and t.hypothesis_weight:
+        # relaxed winner-takes-all: every hypothesis also learns a little from every scene, so
+        # one that never wins still drifts into reach instead of staying where it started
+        every = plan_cost(repeated(scenes, k), proposals.flatten(0, 1), cfg.planner, compiled)
+        loss = loss + t.hypothesis_weight * score(every)
     if t.unroll_steps and world is not None:
         # re-plans exist only for the synthetic scenes (the first n), which have a world
         n = min(t.unroll_batch or pose.shape[0], pose.shape[0])
@@ -375,12 +385,23 @@ def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:
         src.cfg, cost=cfg.planner.cost,
         dynamics=dataclasses.replace(src.cfg.dynamics, dt=cfg.planner.dynamics.dt),
         model=dataclasses.replace(src.cfg.model, object_range=m.object_range, object_fade=m.object_fade,
-                                  object_lane=m.object_lane, **{k: getattr(m, k) for k in WIDENED}))
-    if same != cfg.planner or (src.cfg.model.object_lane and not m.object_lane) or narrowed(src.cfg.model, m):
+                                  object_lane=m.object_lane, hypotheses=m.hypotheses,
+                                  hypothesis_spread=m.hypothesis_spread, **{k: getattr(m, k) for k in WIDENED}))
+    if (same != cfg.planner or (src.cfg.model.object_lane and not m.object_lane) or narrowed(src.cfg.model, m)
+            or src.cfg.model.hypotheses > m.hypotheses):
         raise TrainError(f"train.init: {cfg.train.init} was trained with another planner config "
                          f"(only planner.cost, planner.dynamics.dt, the model's object_range/object_fade, "
-                         f"switching object_lane on and widening hidden/poly_embed/obj_embed may differ)")
+                         f"switching object_lane on, widening hidden/poly_embed/obj_embed and adding "
+                         f"hypotheses may differ)")
     state = src.state_dict()
+    own = net.state_dict()
+    for name in ("hyp_h0", "hyp_input"):
+        # added hypotheses keep their own seeded offsets; the source's carry over row by row
+        if name in own:
+            rows = own[name].clone()
+            if name in state:
+                rows[:state[name].shape[0]] = state[name]
+            state[name] = rows
     if m.object_lane and not src.cfg.model.object_lane:
         # the new inputs enter with zero weights: the network starts as the source's, plan for plan
         w = state["obj_mlp.0.weight"]

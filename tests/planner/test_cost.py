@@ -142,6 +142,19 @@ def test_boundary_option_validated():
         CostConfig(boundary="exp", boundary_scale=0.0).validate()
 
 
+@pytest.mark.parametrize("make,key", [
+    (lambda v: CostConfig(rho=v), "cost.rho"), (lambda v: CostConfig(alpha=v), "cost.alpha"),
+    (lambda v: CostConfig(boundary_margin=v), "cost.boundary_margin"),
+    (lambda v: CostConfig(abs_smoothing=v), "cost.abs_smoothing"),
+    (lambda v: PlannerConfig().scene.__class__(back=v), "scene.back"),
+    (lambda v: PlannerConfig().scene.__class__(blocked_decel=v), "scene.blocked_decel")])
+def test_negative_and_nan_weights_and_distances_are_refused(make, key):
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ConfigError, match=key):
+            make(bad).validate()
+    make(1.0).validate()
+
+
 def test_flat_boundary_weighting_weighs_every_step_like_the_last():
     hw = 3.0
     st = states_at(torch.arange(1, 31) * 1.0, y=hw - 0.9)  # box edge on the boundary at every step

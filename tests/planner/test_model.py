@@ -220,3 +220,33 @@ def test_the_saturation_penalty_counts_pre_activations_beyond_the_limit_and_reac
     free = saturation_penalty(torch.tanh(torch.tensor([[[-3.0, 6.0], [2.0, 0.0]]])), 1.0, braking=False)
     assert float(free) == pytest.approx((0 + 5 ** 2 + 1 ** 2 + 0) / 4, rel=1e-2)
 
+
+
+@pytest.mark.parametrize("feedback", [True, False])
+def test_hypotheses_plan_the_cheapest_and_only_each_scenes_winner_learns(feedback):
+    torch.manual_seed(0)
+    one_cfg = dataclasses.replace(feedback_cfg(), model=dataclasses.replace(feedback_cfg().model, feedback=feedback))
+    cfg = dataclasses.replace(one_cfg, model=dataclasses.replace(one_cfg.model, hypotheses=3, hypothesis_spread=1.0))
+    one, net = PlannerNet(one_cfg), PlannerNet(cfg)
+    extra = {k: v for k, v in net.state_dict().items() if k.startswith("hyp_")}
+    assert sorted(extra) == (["hyp_h0", "hyp_input"] if feedback else ["hyp_h0"])
+    net.load_state_dict({**one.state_dict(), **extra})
+    scenes, _ = generate(16, 4, cfg, SyntheticConfig())
+    props = net.proposals(scenes)
+    assert props.shape == (16, 3, cfg.dynamics.horizon, 2)
+    # the first hypothesis has zero offsets: the one-plan network's plan
+    assert torch.allclose(props[:, 0], one(scenes), atol=1e-6)
+    u, cost = net.select(scenes, props)
+    each = torch.stack([plan_cost(scenes, props[:, j], cfg)["total"] for j in range(3)], 1)
+    assert torch.allclose(cost, each, rtol=1e-5)
+    best = each.argmin(1)
+    assert torch.equal(u, props[torch.arange(16), best]) and torch.equal(net(scenes), u)
+    assert len(set(best.tolist())) > 1              # offsets of spread 1 win somewhere
+    # a loss on the chosen plans reaches only the offsets of hypotheses that won a scene
+    plan_cost(scenes, net(scenes), cfg)["total"].sum().backward()
+    won = torch.bincount(best, minlength=3) > 0
+    assert torch.equal(net.hyp_h0.grad.abs().sum(1) > 0, won)
+    assert torch.allclose(net.compiled()(scenes), net.plan(scenes), atol=1e-5)
+    for key, bad in (("hypotheses", 0), ("hypothesis_spread", -0.5), ("hypothesis_spread", float("nan"))):
+        with pytest.raises(ConfigError, match=key):
+            dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **{key: bad})).validate()

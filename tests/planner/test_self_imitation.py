@@ -76,6 +76,26 @@ def test_the_logit_pull_reaches_saturated_controls():
     assert grads["controls"] < 1e-4 and grads["logits"] > 100 * grads["controls"]
 
 
+def test_with_hypotheses_the_pull_reaches_only_the_hypothesis_nearest_the_target():
+    cfg = replace_path(replace_path(tiny(), "planner.model.hypotheses", 3), "planner.model.hypothesis_spread", 1.0)
+    torch.manual_seed(0)
+    net = PlannerNet(cfg.planner)
+    scenes, _ = generate(8, 3, cfg.planner, cfg.synthetic)
+    with torch.no_grad():
+        props = net.proposals(scenes)
+        now = plan_cost(scenes, net.select(scenes, props)[0], net.cfg)["total"]
+    for space in ("controls", "path"):  # a target that is hypothesis 3's plan costs no pull in any space
+        loss, share = imitation_loss(net, scenes, props[:, 2], now / math.exp(2), space=space)
+        assert float(share) == 1.0 and float(loss.detach()) < 1e-5
+    far = props[:, 2].flip(-1)          # another plan, nearer another hypothesis on some scenes
+    loss, _ = imitation_loss(net, scenes, far, now / math.exp(2))
+    err = (props - far[:, None]).pow(2).mean((2, 3))
+    assert torch.isclose(loss, err.amin(1).mean(), rtol=1e-5)
+    loss.backward()
+    nearest = torch.bincount(err.argmin(1), minlength=3) > 0
+    assert torch.equal(net.hyp_h0.grad.abs().sum(1) > 0, nearest)
+
+
 def test_the_pool_is_no_dearer_than_the_networks_plans_and_round_trips(tmp_path):
     cfg, net, _ = _net_and_scenes()
     pool = build_pool(net, 6, 11, cfg.synthetic, iterations=5, chunk=4)

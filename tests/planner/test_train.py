@@ -179,6 +179,41 @@ def test_saturation_weight_adds_the_penalty_of_the_first_plans_controls_after_th
             replace_path(cfg, key, bad).validate()
 
 
+def test_hypothesis_weight_adds_every_hypothesis_loss_to_the_winners():
+    cfg = replace_path(replace_path(tiny(), "train.batch_size", 16), "planner.model.hypotheses", 3)
+    torch.manual_seed(0)
+    net = PlannerNet(cfg.planner)
+    scenes, world, pose = training_batch(cfg, 0, 0)
+    T = cfg.planner.dynamics.horizon
+    props = net.proposals(scenes)
+    winners = loss_fn(plan_cost(scenes, net.select(scenes, props)[0], cfg.planner), "log", T)
+    plain, c = training_loss(net, cfg, scenes, world, pose)
+    assert torch.isclose(plain, winners, rtol=1e-6)
+    every = torch.stack([loss_fn(plan_cost(scenes, props[:, j], cfg.planner), "log", T) for j in range(3)]).mean()
+    relaxed, _ = training_loss(net, replace_path(cfg, "train.hypothesis_weight", 0.1), scenes, world, pose)
+    assert torch.isclose(relaxed, winners + 0.1 * every, rtol=1e-5)
+    with pytest.raises(ConfigError, match="hypothesis_weight"):
+        replace_path(cfg, "train.hypothesis_weight", -1.0).validate()
+
+
+def test_init_adds_hypotheses_to_a_one_plan_checkpoint_and_never_drops_them(tmp_path):
+    cfg = tiny(epochs=1)
+    first = train(cfg, tmp_path / "a", progress=False)
+    grown_cfg = replace_path(replace_path(replace_path(cfg, "train.init", str(tmp_path / "a" / "model.pt")),
+                                          "train.lr", 1e-9), "planner.model.hypotheses", 3)
+    grown = train(grown_cfg, tmp_path / "b", progress=False)
+    scenes, _ = generate(16, 5, cfg.planner, cfg.synthetic)
+    with torch.no_grad():
+        props = grown.proposals(scenes)
+        assert torch.allclose(props[:, 0], first.plan(scenes), atol=1e-4)   # hypothesis 1 is the source
+        ours = plan_cost(scenes, grown.plan(scenes), grown.cfg)["total"]
+        theirs = plan_cost(scenes, first.plan(scenes), first.cfg)["total"]
+    assert bool((ours <= theirs * (1 + 1e-4)).all())                      # the cheapest of 3 never costs more
+    back = replace_path(replace_path(cfg, "train.init", str(tmp_path / "b" / "model.pt")), "train.lr", 1e-9)
+    with pytest.raises(TrainError, match="another planner config"):
+        train(back, tmp_path / "c", progress=False)
+
+
 def test_safety_weight_adds_the_log_of_the_collision_and_boundary_terms():
     T = 30
     costs = {"total": torch.tensor([60000.0, 300.0]), "col": torch.tensor([500.0, 30.0]),
