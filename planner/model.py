@@ -85,16 +85,17 @@ class PlannerNet(nn.Module):
             return self.proposals(scene)[:, 0]
         return self.select(scene, self.proposals(scene))[0]
 
-    def select(self, scene: Scene, proposals: Tensor) -> tuple[Tensor, Tensor]:
+    def select(self, scene: Scene, proposals: Tensor, cost: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """``proposals (B, K, T, 2)`` -> ``(the cheapest (B, T, 2), their costs (B, K))`` by the network's cost.
 
+        ``cost (B, K)``: the proposals' total costs where the caller has them already.
         The choice carries no gradient; the chosen plan does, so a loss on it trains
         the hypothesis that won each scene (winner-takes-all)."""
         b, k = proposals.shape[:2]
         with torch.no_grad():
-            total = plan_cost(repeated(scene, k), proposals.detach().flatten(0, 1), self.cfg)["total"]
-            cost = total.view(b, k)
-            best = cost.argmin(1)
+            if cost is None:
+                cost = plan_cost(repeated(scene, k), proposals.detach().flatten(0, 1), self.cfg)["total"].view(b, k)
+            best = cost.detach().argmin(1)
         return proposals[torch.arange(b, device=best.device), best], cost
 
     def proposals(self, scene: Scene) -> Tensor:

@@ -185,17 +185,20 @@ def training_loss(net: PlannerNet, cfg: TrainRunConfig, scenes: Scene, world: Wo
     score = functools.partial(loss_fn, kind=t.loss, horizon=cfg.planner.dynamics.horizon,
                               safety_weight=t.safety_weight, power=t.loss_power)
     k = cfg.planner.model.hypotheses
+    every = None
     if k > 1:
         proposals = net.proposals(scenes)
-        controls = net.select(scenes, proposals)[0]
+        if t.hypothesis_weight:
+            # relaxed winner-takes-all: every hypothesis also learns a little from every scene, so
+            # one that never wins still drifts into reach instead of staying where it started;
+            # the same costs pick the winner
+            every = plan_cost(repeated(scenes, k), proposals.flatten(0, 1), cfg.planner, compiled)
+        controls = net.select(scenes, proposals, None if every is None else every["total"].view(-1, k))[0]
     else:
         controls = net(scenes)
     c = plan_cost(scenes, controls, cfg.planner, compiled)
     loss = score(c)
-    if k > 1 and t.hypothesis_weight:
-        # relaxed winner-takes-all: every hypothesis also learns a little from every scene, so
-        # one that never wins still drifts into reach instead of staying where it started
-        every = plan_cost(repeated(scenes, k), proposals.flatten(0, 1), cfg.planner, compiled)
+    if every is not None:
         loss = loss + t.hypothesis_weight * score(every)
     if t.unroll_steps and world is not None:
         # re-plans exist only for the synthetic scenes (the first n), which have a world
@@ -388,11 +391,12 @@ def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:
                                   object_lane=m.object_lane, hypotheses=m.hypotheses,
                                   hypothesis_spread=m.hypothesis_spread, **{k: getattr(m, k) for k in WIDENED}))
     if (same != cfg.planner or (src.cfg.model.object_lane and not m.object_lane) or narrowed(src.cfg.model, m)
-            or src.cfg.model.hypotheses > m.hypotheses):
+            or src.cfg.model.hypotheses > m.hypotheses
+            or (src.cfg.model.hypotheses > 1 and any(getattr(m, k) != getattr(src.cfg.model, k) for k in WIDENED))):
         raise TrainError(f"train.init: {cfg.train.init} was trained with another planner config "
                          f"(only planner.cost, planner.dynamics.dt, the model's object_range/object_fade, "
                          f"switching object_lane on, widening hidden/poly_embed/obj_embed and adding "
-                         f"hypotheses may differ)")
+                         f"hypotheses may differ, widening only a one-hypothesis checkpoint)")
     state = src.state_dict()
     own = net.state_dict()
     for name in ("hyp_h0", "hyp_input"):
