@@ -164,9 +164,13 @@ def imitation_loss(net: PlannerNet, scenes: Scene, target: Tensor, target_cost: 
     ``-> (loss, share of scenes with a positive weight)``."""
     k = net.cfg.model.hypotheses
     props = net.proposals(scenes)                                   # (B, K, T, 2)
-    u = net.select(scenes, props)[0] if k > 1 else props[:, 0]
     with torch.no_grad():
-        now = plan_cost(scenes, u.detach(), net.cfg, compiled)["total"]
+        if k > 1:  # select has costed every hypothesis already: the chosen one's is the cheapest
+            u, cost = net.select(scenes, props)
+            now = cost.amin(1)
+        else:
+            u = props[:, 0]
+            now = plan_cost(scenes, u, net.cfg, compiled)["total"]
         w = torch.log(now.clamp_min(1e-6) / target_cost.clamp_min(1e-6)).clamp(0.0, 1.0)
     goal = target[:, None]
     if space == "controls":
