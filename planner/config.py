@@ -167,13 +167,25 @@ class ModelConfig:
     hypothesis_spread: float = fld(0.5, "std of the initial offsets of hypotheses 2.. (the first starts at zero, "
                                         "so a network widened from a one-plan checkpoint plans as it did) "
                                         "[pre-tanh units]")
+    reverse_hypotheses: int = fld(0, "of the K hypotheses, the last this many plan their first reverse_steps "
+                                     "controls in reverse gear: the network's acceleration and steering both "
+                                     "negated, the same turn of the heading driven backwards. Backing up from "
+                                     "standstill lies across a ridge of the cost that the plan's gradient does "
+                                     "not cross (at v = 0 steering turns nothing); the gear is chosen by comparing "
+                                     "costs instead (README \"The planner\")")
+    reverse_steps: int = fld(3, "planned steps driven in reverse gear by the reverse hypotheses, from the "
+                                "plan's start (then forward, fed the pose reached)")
 
     def validate(self) -> None:
         if self.rnn not in ("gru", "lstm"):
             raise ConfigError(f"model.rnn={self.rnn!r}: expected gru or lstm")
         _positive(self, "hidden", "poly_embed", "obj_embed", "pos_scale", "speed_scale", "object_range",
                   "hypotheses")
-        _nonnegative(self, "hypothesis_spread")
+        _nonnegative(self, "hypothesis_spread", "reverse_hypotheses")
+        if not self.reverse_hypotheses < self.hypotheses:
+            raise ConfigError(f"model.reverse_hypotheses={self.reverse_hypotheses} must be below "
+                              f"model.hypotheses={self.hypotheses} (the first hypothesis drives forward)")
+        _positive(self, "reverse_steps")
         if not 0.0 <= self.object_fade < self.object_range:
             raise ConfigError(f"model.object_fade={self.object_fade} must be in [0, object_range)")
 
@@ -191,6 +203,9 @@ class PlannerConfig:
     def validate(self) -> None:
         for part in (self.scene, self.vehicle, self.dynamics, self.cost, self.model):
             part.validate()
+        if self.model.reverse_hypotheses and self.model.reverse_steps > self.dynamics.horizon:
+            raise ConfigError(f"model.reverse_steps={self.model.reverse_steps} must be at most "
+                              f"dynamics.horizon={self.dynamics.horizon}")
 
 
 @dataclass(frozen=True)

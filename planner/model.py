@@ -62,6 +62,13 @@ class PlannerNet(nn.Module):
             self.head.bias.zero_()
         t = torch.arange(cfg.dynamics.horizon, dtype=torch.float32) / cfg.dynamics.horizon
         self.register_buffer("time", t[None, :, None], persistent=False)
+        if m.reverse_hypotheses:
+            # (K, T, 1): -1 where a reverse hypothesis drives in reverse gear (ModelConfig.reverse_hypotheses)
+            gear = torch.ones(m.hypotheses, cfg.dynamics.horizon, 1)
+            gear[m.hypotheses - m.reverse_hypotheses:, :m.reverse_steps] = -1.0
+            self.register_buffer("gear", gear, persistent=False)
+        else:
+            self.register_buffer("gear", None, persistent=False)
         object.__setattr__(self, "_compiled_step", None)  # see compile_training_step
 
     def encode(self, scene: Scene, segs: geometry.Segments | None = None) -> Tensor:
@@ -123,7 +130,10 @@ class PlannerNet(nn.Module):
             out, _ = self.rnn(inp, (h, torch.zeros_like(h)))
         else:
             out, _ = self.rnn(inp, h)
-        return torch.tanh(self.head(out)).view(b, k, -1, 2)
+        u = torch.tanh(self.head(out))
+        if self.gear is not None:
+            u = u * self.gear.repeat(b, 1, 1)
+        return u.view(b, k, -1, 2)
 
     def _closed_loop(self, scene: Scene, ctx: Tensor, segs: geometry.Segments | None, h_init: Tensor) -> Tensor:
         """Controls ``(B, T, 2)``, one RNN step per control, each fed the pose reached so far.
@@ -135,6 +145,7 @@ class PlannerNet(nn.Module):
         integration as the cost's rollout, and gradients flow through it.
         """
         cfg = self.cfg
+        k = cfg.model.hypotheses
         state = initial_state(scene.state[:, 0], scene.state[:, 1])
         h = torch.tanh(h_init)
         c = torch.zeros_like(h)
@@ -147,8 +158,8 @@ class PlannerNet(nn.Module):
         # nn.LSTMCell on the concatenated input.
         w_ih, n_ctx = self.cell.weight_ih, ctx.shape[1]
         gi_ctx = nn.functional.linear(ctx, w_ih[:, :n_ctx], self.cell.bias_ih)
-        if self.cfg.model.hypotheses > 1:
-            gi_ctx = gi_ctx + self.hyp_input.repeat(ctx.shape[0] // self.cfg.model.hypotheses, 1)
+        if k > 1:
+            gi_ctx = gi_ctx + self.hyp_input.repeat(ctx.shape[0] // k, 1)
         w_time, w_feat = w_ih[:, n_ctx], w_ih[:, n_ctx + 1:]
         lstm = isinstance(self.cell, nn.LSTMCell)
         horizon = cfg.dynamics.horizon
@@ -156,11 +167,13 @@ class PlannerNet(nn.Module):
             steps_fn, chunk = self._compiled_step, TRAINING_CHUNK
         else:
             steps_fn, chunk = feedback_steps, horizon
+        # (T, B * K, 1) signs of the reverse hypotheses' controls, step by step
+        gears = None if self.gear is None else self.gear.repeat(ctx.shape[0] // k, 1, 1).transpose(0, 1)
         out = []
         for t0 in range(0, horizon, chunk):
             state, h, c, u = steps_fn(features, state, h, c, gi_ctx, w_time, self.time[0, t0:t0 + chunk, 0], w_feat,
                                       self.cell.weight_hh, self.cell.bias_hh, self.head.weight, self.head.bias,
-                                      cfg.dynamics, cfg.vehicle, lstm)
+                                      cfg.dynamics, cfg.vehicle, lstm, None if gears is None else gears[t0:t0 + chunk])
             out.append(u)
         return out[0] if len(out) == 1 else torch.cat(out, 1)
 
@@ -253,31 +266,33 @@ TRAINING_CHUNK = 5
 
 def feedback_steps(features: "FeedbackFeatures", state: Tensor, h: Tensor, c: Tensor, gi_ctx: Tensor, w_time: Tensor,
                    times: Tensor, w_feat: Tensor, w_hh: Tensor, b_hh: Tensor, head_w: Tensor, head_b: Tensor,
-                   dyn: DynamicsConfig, veh: VehicleConfig, lstm: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+                   dyn: DynamicsConfig, veh: VehicleConfig, lstm: bool,
+                   gears: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """``len(times)`` steps of :func:`feedback_step` -> ``(state, h, c, u (B, K, 2))``.
 
     ``gi_ctx (B, G)``: the cell's input projection of the context plus its
     bias; ``w_time (G,)``: its column for the normalised time; ``times (K,)``:
-    those steps' times. A function of tensors and configs only, so that
-    :meth:`PlannerNet.compile_training_step` can compile it.
+    those steps' times; ``gears (K, B, 1)``: each step's sign of every row's
+    controls (-1: reverse gear), None: all forward. A function of tensors and
+    configs only, so that :meth:`PlannerNet.compile_training_step` can compile it.
     """
     us = []
-    for t in times:
+    for i, t in enumerate(times):
         state, h, c, u = feedback_step(features, state, h, c, gi_ctx + t * w_time, w_feat, w_hh, b_hh, head_w, head_b,
-                                       dyn, veh, lstm)
+                                       dyn, veh, lstm, None if gears is None else gears[i])
         us.append(u)
     return state, h, c, torch.stack(us, 1)
 
 
 def feedback_step(features: "FeedbackFeatures", state: Tensor, h: Tensor, c: Tensor, gi_t: Tensor, w_feat: Tensor,
                   w_hh: Tensor, b_hh: Tensor, head_w: Tensor, head_b: Tensor, dyn: DynamicsConfig,
-                  veh: VehicleConfig, lstm: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+                  veh: VehicleConfig, lstm: bool, gear: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """One step of the feedback recurrence: ``(state (B, 4), h, c (B, H)) -> (state, h, c, u (B, 2))``.
 
     ``gi_t (B, G)``: this step's share of the cell's input projection that
     does not depend on the pose (context, time, bias); ``w_feat (G, 13)``:
     the projection's pose-feature columns; ``c`` is carried unchanged by a
-    GRU.
+    GRU; ``gear (B, 1)``: the sign of each row's controls (-1: reverse gear).
     """
     gi = nn.functional.linear(features(state), w_feat) + gi_t
     gh = nn.functional.linear(h, w_hh, b_hh)
@@ -286,6 +301,8 @@ def feedback_step(features: "FeedbackFeatures", state: Tensor, h: Tensor, c: Ten
     else:
         h = _gru_gates(gi, gh, h)
     u = torch.tanh(nn.functional.linear(h, head_w, head_b))
+    if gear is not None:
+        u = u * gear
     return step(state, u, dyn, veh, dyn.dt), h, c, u
 
 

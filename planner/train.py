@@ -389,14 +389,15 @@ def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:
         dynamics=dataclasses.replace(src.cfg.dynamics, dt=cfg.planner.dynamics.dt),
         model=dataclasses.replace(src.cfg.model, object_range=m.object_range, object_fade=m.object_fade,
                                   object_lane=m.object_lane, hypotheses=m.hypotheses,
-                                  hypothesis_spread=m.hypothesis_spread, **{k: getattr(m, k) for k in WIDENED}))
+                                  hypothesis_spread=m.hypothesis_spread, reverse_hypotheses=m.reverse_hypotheses,
+                                  reverse_steps=m.reverse_steps, **{k: getattr(m, k) for k in WIDENED}))
     if (same != cfg.planner or (src.cfg.model.object_lane and not m.object_lane) or narrowed(src.cfg.model, m)
             or src.cfg.model.hypotheses > m.hypotheses
             or (src.cfg.model.hypotheses > 1 and any(getattr(m, k) != getattr(src.cfg.model, k) for k in WIDENED))):
         raise TrainError(f"train.init: {cfg.train.init} was trained with another planner config "
                          f"(only planner.cost, planner.dynamics.dt, the model's object_range/object_fade, "
-                         f"switching object_lane on, widening hidden/poly_embed/obj_embed and adding "
-                         f"hypotheses may differ, widening only a one-hypothesis checkpoint)")
+                         f"switching object_lane on, widening hidden/poly_embed/obj_embed, adding "
+                         f"hypotheses and their gears may differ, widening only a one-hypothesis checkpoint)")
     state = src.state_dict()
     own = net.state_dict()
     for name in ("hyp_h0", "hyp_input"):

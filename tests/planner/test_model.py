@@ -250,3 +250,33 @@ def test_hypotheses_plan_the_cheapest_and_only_each_scenes_winner_learns(feedbac
     for key, bad in (("hypotheses", 0), ("hypothesis_spread", -0.5), ("hypothesis_spread", float("nan"))):
         with pytest.raises(ConfigError, match=key):
             dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **{key: bad})).validate()
+
+
+@pytest.mark.parametrize("feedback", [True, False])
+def test_reverse_hypotheses_drive_their_first_steps_in_reverse_gear(feedback):
+    torch.manual_seed(1)
+    base = dataclasses.replace(feedback_cfg(), model=dataclasses.replace(feedback_cfg().model, feedback=feedback,
+                                                                        hypotheses=3, hypothesis_spread=1.0))
+    cfg = dataclasses.replace(base, model=dataclasses.replace(base.model, reverse_hypotheses=1, reverse_steps=4))
+    plain, geared = PlannerNet(base), PlannerNet(cfg)
+    geared.load_state_dict(plain.state_dict())      # the gear adds no weights
+    scenes, _ = generate(8, 6, cfg, SyntheticConfig())
+    p0, p1 = plain.proposals(scenes), geared.proposals(scenes)
+    assert torch.equal(p1[:, :2], p0[:, :2])         # forward hypotheses unchanged
+    # the same controls negated while in reverse gear; then forward (fed the pose reached, with feedback)
+    first = 1 if feedback else 4
+    assert torch.equal(p1[:, 2, :first], -p0[:, 2, :first])
+    if feedback:
+        assert not torch.allclose(p1[:, 2, 4:], p0[:, 2, 4:])
+    else:
+        assert torch.equal(p1[:, 2, 4:], p0[:, 2, 4:])
+    # from standstill the throttle the forward gear would give pushes backwards: v1 = -a * max_accel * dt
+    still = dataclasses.replace(scenes, state=torch.cat((torch.zeros(8, 1), scenes.state[:, 1:]), 1))
+    v1 = trajectory(still, geared.proposals(still)[:, 2], cfg)[:, 0, 3]
+    a = plain.proposals(still)[:, 2, 0, 0]
+    assert torch.allclose(v1, -a * cfg.dynamics.max_accel * cfg.dynamics.dt, atol=1e-6)
+    assert torch.allclose(geared.compiled()(scenes), geared.plan(scenes), atol=1e-5)
+    for key, bad in (("reverse_hypotheses", 3), ("reverse_hypotheses", -1), ("reverse_steps", 0),
+                     ("reverse_steps", 31)):
+        with pytest.raises(ConfigError, match=key):
+            dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **{key: bad})).validate()

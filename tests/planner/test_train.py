@@ -201,6 +201,7 @@ def test_init_adds_hypotheses_to_a_one_plan_checkpoint_and_never_drops_them(tmp_
     first = train(cfg, tmp_path / "a", progress=False)
     grown_cfg = replace_path(replace_path(replace_path(cfg, "train.init", str(tmp_path / "a" / "model.pt")),
                                           "train.lr", 1e-9), "planner.model.hypotheses", 3)
+    grown_cfg = replace_path(grown_cfg, "planner.model.reverse_hypotheses", 1)   # the last one in reverse gear
     grown = train(grown_cfg, tmp_path / "b", progress=False)
     scenes, _ = generate(16, 5, cfg.planner, cfg.synthetic)
     with torch.no_grad():
