@@ -175,6 +175,13 @@ class ModelConfig:
                                      "costs instead (README \"The planner\")")
     reverse_steps: int = fld(3, "planned steps driven in reverse gear by the reverse hypotheses, from the "
                                 "plan's start (then forward, fed the pose reached)")
+    reverse_speed: float = fld(0.5, "the reverse gear engages only in plans that start at most this fast "
+                                    "(signed, so always while backing up) [m/s]: as a driver shifts into reverse "
+                                    "at standstill; at speed the negated controls would be a 'brake now, go "
+                                    "later' plan whose first step the loop executes again and again")
+    reverse_margin: float = fld(0.2, "a plan in reverse gear is chosen only when it costs less than (1 - this) "
+                                     "times the cheapest forward plan: near-equal plans would otherwise alternate "
+                                     "gears from one re-plan to the next")
 
     def validate(self) -> None:
         if self.rnn not in ("gru", "lstm"):
@@ -186,6 +193,9 @@ class ModelConfig:
             raise ConfigError(f"model.reverse_hypotheses={self.reverse_hypotheses} must be below "
                               f"model.hypotheses={self.hypotheses} (the first hypothesis drives forward)")
         _positive(self, "reverse_steps")
+        _nonnegative(self, "reverse_speed", "reverse_margin")
+        if not self.reverse_margin < 1.0:
+            raise ConfigError(f"model.reverse_margin={self.reverse_margin} must be below 1")
         if not 0.0 <= self.object_fade < self.object_range:
             raise ConfigError(f"model.object_fade={self.object_fade} must be in [0, object_range)")
 

@@ -102,8 +102,30 @@ class PlannerNet(nn.Module):
         with torch.no_grad():
             if cost is None:
                 cost = plan_cost(repeated(scene, k), proposals.detach().flatten(0, 1), self.cfg)["total"].view(b, k)
-            best = cost.detach().argmin(1)
+            rank = cost.detach()
+            if self.gear is not None:
+                # a plan in reverse gear must beat the forward ones by the margin (ModelConfig.reverse_margin)
+                rank = torch.where(self.engaged(scene), rank / (1.0 - self.cfg.model.reverse_margin), rank)
+            best = rank.argmin(1)
         return proposals[torch.arange(b, device=best.device), best], cost
+
+    def engaged(self, scene: Scene) -> Tensor:
+        """``(B, K)`` bool: which hypotheses start this scene's plan in reverse gear
+        (a reverse hypothesis, and ``v0 <= model.reverse_speed``); all False without reverse hypotheses."""
+        m = self.cfg.model
+        b = scene.state.shape[0]
+        if self.gear is None:
+            return torch.zeros(b, m.hypotheses, dtype=torch.bool, device=scene.state.device)
+        slow = scene.state[:, 0] <= m.reverse_speed
+        return slow[:, None] & (self.gear[None, :, 0, 0] < 0)
+
+    def _gears(self, scene: Scene) -> Tensor | None:
+        """``(B * K, T, 1)``: the sign of every hypothesis's controls at every step (-1: reverse gear)."""
+        if self.gear is None:
+            return None
+        on = self.engaged(scene)[..., None, None]                        # (B, K, 1, 1)
+        g = self.gear[None].expand(on.shape[0], -1, -1, -1)
+        return torch.where(on, g, torch.ones_like(g)).flatten(0, 1)
 
     def proposals(self, scene: Scene) -> Tensor:
         """Every hypothesis's plan: ``(B, K, T, 2)`` with ``K = model.hypotheses``."""
@@ -112,6 +134,7 @@ class PlannerNet(nn.Module):
         # the feedback features and the lane offsets project onto the same segments: built once a plan
         segs = road_segments(scene) if m.feedback or m.object_lane else None
         ctx = self.encode(scene, segs)
+        gears = self._gears(scene)
         b = ctx.shape[0]
         h_init = self.h0(ctx)
         if k > 1:
@@ -121,7 +144,7 @@ class PlannerNet(nn.Module):
             if k > 1:
                 scene = repeated(scene, k)
                 segs = road_segments(scene)
-            return self._closed_loop(scene, ctx, segs, h_init).view(b, k, -1, 2)
+            return self._closed_loop(scene, ctx, segs, h_init, gears).view(b, k, -1, 2)
         bk = ctx.shape[0]
         inp = torch.cat((ctx[:, None, :].expand(bk, self.time.shape[1], ctx.shape[1]),
                          self.time.expand(bk, -1, -1)), -1)
@@ -131,12 +154,14 @@ class PlannerNet(nn.Module):
         else:
             out, _ = self.rnn(inp, h)
         u = torch.tanh(self.head(out))
-        if self.gear is not None:
-            u = u * self.gear.repeat(b, 1, 1)
+        if gears is not None:
+            u = u * gears
         return u.view(b, k, -1, 2)
 
-    def _closed_loop(self, scene: Scene, ctx: Tensor, segs: geometry.Segments | None, h_init: Tensor) -> Tensor:
-        """Controls ``(B, T, 2)``, one RNN step per control, each fed the pose reached so far.
+    def _closed_loop(self, scene: Scene, ctx: Tensor, segs: geometry.Segments | None, h_init: Tensor,
+                     gears: Tensor | None = None) -> Tensor:
+        """Controls ``(B, T, 2)``, one RNN step per control, each fed the pose reached so far;
+        ``gears (B, T, 1)``: the sign of each row's controls at each step (:meth:`_gears`), None: forward.
 
         An open-loop sequence from one context vector has to get every later
         control right without seeing where the earlier ones led; here the
@@ -167,8 +192,7 @@ class PlannerNet(nn.Module):
             steps_fn, chunk = self._compiled_step, TRAINING_CHUNK
         else:
             steps_fn, chunk = feedback_steps, horizon
-        # (T, B * K, 1) signs of the reverse hypotheses' controls, step by step
-        gears = None if self.gear is None else self.gear.repeat(ctx.shape[0] // k, 1, 1).transpose(0, 1)
+        gears = None if gears is None else gears.transpose(0, 1)      # (T, B, 1): step by step
         out = []
         for t0 in range(0, horizon, chunk):
             state, h, c, u = steps_fn(features, state, h, c, gi_ctx, w_time, self.time[0, t0:t0 + chunk, 0], w_feat,

@@ -390,7 +390,8 @@ def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:
         model=dataclasses.replace(src.cfg.model, object_range=m.object_range, object_fade=m.object_fade,
                                   object_lane=m.object_lane, hypotheses=m.hypotheses,
                                   hypothesis_spread=m.hypothesis_spread, reverse_hypotheses=m.reverse_hypotheses,
-                                  reverse_steps=m.reverse_steps, **{k: getattr(m, k) for k in WIDENED}))
+                                  reverse_steps=m.reverse_steps, reverse_speed=m.reverse_speed,
+                                  reverse_margin=m.reverse_margin, **{k: getattr(m, k) for k in WIDENED}))
     if (same != cfg.planner or (src.cfg.model.object_lane and not m.object_lane) or narrowed(src.cfg.model, m)
             or src.cfg.model.hypotheses > m.hypotheses
             or (src.cfg.model.hypotheses > 1 and any(getattr(m, k) != getattr(src.cfg.model, k) for k in WIDENED))):

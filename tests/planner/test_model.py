@@ -253,7 +253,7 @@ def test_hypotheses_plan_the_cheapest_and_only_each_scenes_winner_learns(feedbac
 
 
 @pytest.mark.parametrize("feedback", [True, False])
-def test_reverse_hypotheses_drive_their_first_steps_in_reverse_gear(feedback):
+def test_reverse_hypotheses_start_slow_plans_in_reverse_gear_and_must_beat_the_forward_ones_by_the_margin(feedback):
     torch.manual_seed(1)
     base = dataclasses.replace(feedback_cfg(), model=dataclasses.replace(feedback_cfg().model, feedback=feedback,
                                                                         hypotheses=3, hypothesis_spread=1.0))
@@ -261,22 +261,32 @@ def test_reverse_hypotheses_drive_their_first_steps_in_reverse_gear(feedback):
     plain, geared = PlannerNet(base), PlannerNet(cfg)
     geared.load_state_dict(plain.state_dict())      # the gear adds no weights
     scenes, _ = generate(8, 6, cfg, SyntheticConfig())
+    v0 = torch.tensor([0.0, 0.0, 0.5, -2.0, 0.51, 3.0, 8.0, 15.0])   # reverse_speed 0.5: the first four engage
+    scenes = dataclasses.replace(scenes, state=torch.cat((v0[:, None], scenes.state[:, 1:]), 1))
+    slow = v0 <= 0.5
+    assert torch.equal(geared.engaged(scenes), torch.stack((torch.zeros_like(slow), torch.zeros_like(slow), slow), 1))
     p0, p1 = plain.proposals(scenes), geared.proposals(scenes)
     assert torch.equal(p1[:, :2], p0[:, :2])         # forward hypotheses unchanged
-    # the same controls negated while in reverse gear; then forward (fed the pose reached, with feedback)
+    assert torch.equal(p1[~slow], p0[~slow])          # at speed no gear engages
+    # slow starts: the same controls negated while in reverse gear; then forward (fed the pose reached, with feedback)
     first = 1 if feedback else 4
-    assert torch.equal(p1[:, 2, :first], -p0[:, 2, :first])
+    assert torch.equal(p1[slow, 2, :first], -p0[slow, 2, :first])
     if feedback:
-        assert not torch.allclose(p1[:, 2, 4:], p0[:, 2, 4:])
+        assert not torch.allclose(p1[slow, 2, 4:], p0[slow, 2, 4:])
     else:
-        assert torch.equal(p1[:, 2, 4:], p0[:, 2, 4:])
+        assert torch.equal(p1[slow, 2, 4:], p0[slow, 2, 4:])
     # from standstill the throttle the forward gear would give pushes backwards: v1 = -a * max_accel * dt
-    still = dataclasses.replace(scenes, state=torch.cat((torch.zeros(8, 1), scenes.state[:, 1:]), 1))
-    v1 = trajectory(still, geared.proposals(still)[:, 2], cfg)[:, 0, 3]
-    a = plain.proposals(still)[:, 2, 0, 0]
-    assert torch.allclose(v1, -a * cfg.dynamics.max_accel * cfg.dynamics.dt, atol=1e-6)
+    v1 = trajectory(scenes, p1[:, 2], cfg)[:2, 0, 3]
+    assert torch.allclose(v1, -p0[:2, 2, 0, 0] * cfg.dynamics.max_accel * cfg.dynamics.dt, atol=1e-6)
     assert torch.allclose(geared.compiled()(scenes), geared.plan(scenes), atol=1e-5)
+    # the choice: a reverse plan 10 % cheaper than the best forward one loses (margin 0.2), 30 % cheaper wins;
+    # at speed the same hypothesis drives forward and needs no margin
+    cost = torch.tensor([[100.0, 120.0, 90.0], [100.0, 120.0, 70.0]]).repeat(4, 1)
+    _, got = geared.select(scenes, p1, cost)
+    best = torch.tensor([0, 2, 0, 2, 2, 2, 2, 2])
+    assert torch.equal(geared.select(scenes, p1, cost)[0], p1[torch.arange(8), best]) and torch.equal(got, cost)
     for key, bad in (("reverse_hypotheses", 3), ("reverse_hypotheses", -1), ("reverse_steps", 0),
-                     ("reverse_steps", 31)):
+                     ("reverse_steps", 31), ("reverse_margin", 1.0), ("reverse_margin", -0.1),
+                     ("reverse_speed", float("nan"))):
         with pytest.raises(ConfigError, match=key):
             dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **{key: bad})).validate()
