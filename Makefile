@@ -16,7 +16,8 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
-# The shipped model's batch-1 plan compiled ahead of time (~4 min once; cached in
+# The shipped model's batch-1 plan compiled ahead of time (~12 min once here: the two-plan network with
+# the reverse gear, 8.6 min, and the one-plan twin it runs at speed, 3.8 min; cached in
 # ~/.cache/rnnplan, keyed by the weights): the closed loop's planner then runs as one C++
 # call. Without it, plans run on TorchScript (same results to float rounding, slower).
 compile: setup
@@ -31,7 +32,7 @@ test: setup
 bench: compile
 	$(RNNPLAN) bench
 
-# The shipped model, from scratch (~2.7 h on 2 CPU cores): the default preset (the feedback
+# The shipped model, from scratch (~3.7 h on 2 CPU cores): the default preset (the feedback
 # recurrence, 60 epochs), then four fine-tuning stages on the closed-loop unroll loss with
 # parked-car distractors; the last three fade objects in over the range's outer 30 m, the
 # fourth unrolls 8 re-plans of 0.25 s, the fifth 10 re-plans at the loop's own 0.1 s, the sixth adds scenes whose
@@ -42,6 +43,14 @@ bench: compile
 EAGER := --train.compile false
 DIS := --synthetic.p_distractors 0.5 --synthetic.distractor_behind 90 --synthetic.distractor_far 100
 STAGE := $(EAGER) --train.unroll_steps 4 --train.epochs 10 --train.batch_size 256 --train.lr 3e-4 --train.threads 2 $(DIS)
+# stops 31-36 (README "Training"): lane-relative object inputs, the joint open-loop + unroll stage, close
+# vehicles, flat boundary and collision weights, rho 400, edge starts; then the reverse gear, grown without training
+W := --planner.model.obj_embed 128 --planner.model.object_lane true --planner.model.object_fade 30 $(DIS) \
+	--synthetic.p_clear_target 0.4 --train.compile true
+JOINT := --train.unroll_steps 10 --train.unroll_dt 0.1 --train.unroll_batch 128 --train.batch_size 512 \
+	--train.lr 2e-4 --train.lr_min 1e-5 --train.threads 2
+CLOSE := --synthetic.p_close 0.2
+FLAT := --planner.cost.boundary_weighting flat --planner.cost.collision_weighting flat
 model: setup
 	$(RNNPLAN) train --preset default $(EAGER) --name train_fb
 	$(RNNPLAN) train $(STAGE) --train.unroll_dt 0.5 --train.seed 11 --name train_fb_dis \
@@ -57,7 +66,21 @@ model: setup
 	$(RNNPLAN) train --train.unroll_steps 10 --train.unroll_dt 0.1 --train.epochs 6 --train.batch_size 128 \
 		--train.lr 2e-4 --train.lr_min 1e-5 --train.threads 2 --train.seed 43 $(DIS) --planner.model.object_fade 30 \
 		--synthetic.p_clear_target 0.4 --name s24_clear --train.init runs/train_fb_dt01/model.pt
-	cp runs/s24_clear/model.pt planner/models/default.pt
+	$(RNNPLAN) train --train.epochs 8 --train.lr 3e-4 --train.lr_min 1e-5 --train.seed 137 $(W) \
+		--name s31_olane8 --train.init runs/s24_clear/model.pt
+	$(RNNPLAN) train $(JOINT) $(W) --train.epochs 6 --train.seed 151 --name s31_olane8_j --train.init runs/s31_olane8/model.pt
+	$(RNNPLAN) train $(JOINT) $(W) $(CLOSE) --train.epochs 4 --train.seed 161 --name s32_close_j \
+		--train.init runs/s31_olane8_j/model.pt
+	$(RNNPLAN) train $(JOINT) $(W) $(CLOSE) --train.epochs 6 --train.seed 171 --planner.cost.boundary_weighting flat \
+		--name s32_flat_j --train.init runs/s32_close_j/model.pt
+	$(RNNPLAN) train $(JOINT) $(W) $(CLOSE) --train.epochs 6 --train.seed 173 $(FLAT) --name s32_flat2_j \
+		--train.init runs/s32_flat_j/model.pt
+	$(RNNPLAN) train $(JOINT) $(W) $(CLOSE) --train.epochs 6 --train.seed 191 $(FLAT) --planner.cost.rho 400 \
+		--name s33_rho --train.init runs/s32_flat2_j/model.pt
+	$(RNNPLAN) train $(JOINT) $(W) $(CLOSE) --train.epochs 6 --train.seed 193 $(FLAT) --planner.cost.rho 400 \
+		--synthetic.p_edge 0.15 --name s33_edge --train.init runs/s33_rho/model.pt
+	$(RNNPLAN) grow --checkpoint runs/s33_edge/model.pt --out planner/models/default.pt --overwrite \
+		--planner.model.hypotheses 2 --planner.model.reverse_hypotheses 1 --planner.model.hypothesis_spread 0
 
 networks: setup
 	$(PY) networks/build.py

@@ -7,6 +7,7 @@ Input normalisation is part of the model (positions / ``pos_scale``, speeds /
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import warnings
 
@@ -118,6 +119,31 @@ class PlannerNet(nn.Module):
             return torch.zeros(b, m.hypotheses, dtype=torch.bool, device=scene.state.device)
         slow = scene.state[:, 0] <= m.reverse_speed
         return slow[:, None] & (self.gear[None, :, 0, 0] < 0)
+
+    def forward_twin(self) -> "PlannerNet | None":
+        """This network without its reverse hypotheses, where each of them repeats a forward one.
+
+        A reverse hypothesis with the same offsets as a forward hypothesis
+        (as when the gear was added to a one-plan checkpoint with
+        ``hypothesis_spread 0``) plans exactly that hypothesis's plan wherever
+        the gear does not engage (``v0 > model.reverse_speed``), and loses the
+        tie to it; there the twin plans what this network plans without
+        planning and costing the copies. None where the gear hypotheses have
+        offsets of their own, or where there is no gear.
+        """
+        m = self.cfg.model
+        if not m.reverse_hypotheses:
+            return None
+        kf = m.hypotheses - m.reverse_hypotheses
+        rows = torch.cat([getattr(self, n).detach() for n in ("hyp_h0", "hyp_input") if hasattr(self, n)], 1)
+        if not all(bool((rows[:kf] == r).all(1).any()) for r in rows[kf:]):
+            return None
+        twin = PlannerNet(dataclasses.replace(self.cfg, model=dataclasses.replace(m, hypotheses=kf,
+                                                                                  reverse_hypotheses=0)))
+        own = twin.state_dict()
+        twin.load_state_dict({k: (v[:kf] if k in ("hyp_h0", "hyp_input") else v)
+                              for k, v in self.state_dict().items() if k in own})
+        return twin.train(self.training)
 
     def _gears(self, scene: Scene) -> Tensor | None:
         """``(B * K, T, 1)``: the sign of every hypothesis's controls at every step (-1: reverse gear)."""
@@ -247,6 +273,10 @@ class PlannerNet(nn.Module):
 
         self.eval()
         aoti = load_runner(self)
+        twin = self.forward_twin()
+        # at speed the gear cannot engage: the twin's plan is this network's, for less work
+        twin_fast = None if twin is None else twin.compiled()
+        slow = self.cfg.model.reverse_speed
         traced: list = []  # built on first use: see below
 
         def script():
@@ -272,6 +302,8 @@ class PlannerNet(nn.Module):
                 return ts(*scene.tensors().values())
 
         def fast(scene: Scene) -> Tensor:
+            if twin_fast is not None and bool((scene.state[:, 0] > slow).all()):
+                return twin_fast(scene)
             if aoti is not None and scene.state.shape[0] == 1:
                 return aoti(scene)
             return general(scene)

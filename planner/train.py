@@ -31,13 +31,13 @@ import torch
 from planner.checkpoint import CheckpointError, load_planner, save_planner
 from planner.config import ConfigError, TrainRunConfig, dumps, from_dict, to_dict
 from planner.cost import TERMS
-from planner.model import LANE_INPUTS, PlannerNet, plan_cost, repeated, saturation_penalty
+from planner.model import PlannerNet, plan_cost, repeated, saturation_penalty
 from planner.scene import Scene, SceneError
 from planner.self_imitation import Pool, build_pool, imitation_loss
 from planner.dynamics import initial_state
 from planner.synthetic import World, generate, generate_world, pose_after, scene_at
 from planner.unroll import unroll_costs
-from planner.widen import WIDENED, narrowed, widen_state
+from planner.widen import WIDENED, narrowed, transfer_state
 
 EVAL_SEED = 987_654_321
 POOL_SEED = 555_555_555  # added to train.seed for the self-imitation pool's scenes
@@ -399,22 +399,7 @@ def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:
                          f"(only planner.cost, planner.dynamics.dt, the model's object_range/object_fade, "
                          f"switching object_lane on, widening hidden/poly_embed/obj_embed, adding "
                          f"hypotheses and their gears may differ, widening only a one-hypothesis checkpoint)")
-    state = src.state_dict()
-    own = net.state_dict()
-    for name in ("hyp_h0", "hyp_input"):
-        # added hypotheses keep their own seeded offsets; the source's carry over row by row
-        if name in own:
-            rows = own[name].clone()
-            if name in state:
-                rows[:state[name].shape[0]] = state[name]
-            state[name] = rows
-    if m.object_lane and not src.cfg.model.object_lane:
-        # the new inputs enter with zero weights: the network starts as the source's, plan for plan
-        w = state["obj_mlp.0.weight"]
-        state["obj_mlp.0.weight"] = torch.cat((w, w.new_zeros(w.shape[0], LANE_INPUTS)), 1)
-    if any(getattr(m, k) != getattr(src.cfg.model, k) for k in WIDENED):
-        state = widen_state(state, src.cfg.model, m, net.state_dict())
-    net.load_state_dict(state)
+    transfer_state(src, net)
 
 
 def load_run_config(run_dir: str | Path) -> TrainRunConfig:

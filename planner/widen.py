@@ -15,11 +15,13 @@ instead of split units.
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 from torch import Tensor
 
 from planner.config import ModelConfig
-from planner.model import STATE_INPUTS
+from planner.model import LANE_INPUTS, STATE_INPUTS, PlannerNet
 
 WIDENED = ("hidden", "poly_embed", "obj_embed")
 
@@ -77,3 +79,54 @@ def widen_state(src: dict[str, Tensor], old: ModelConfig, new: ModelConfig,
             w[r[:, None], c[None, :]] = s
         out[key] = w
     return out
+
+
+def transfer_state(src: PlannerNet, net: PlannerNet) -> None:
+    """Load ``src``'s weights into ``net``, a model grown from it, so that ``net`` plans as ``src`` did.
+
+    ``net`` may have more hypotheses (the added ones keep ``net``'s own offsets,
+    seeded, zero with ``hypothesis_spread 0``; the gear adds no weights),
+    ``object_lane`` switched on (the new inputs enter with zero weights), and
+    wider layers (:func:`widen_state`); the caller checks that nothing else differs.
+    """
+    m, old = net.cfg.model, src.cfg.model
+    state = src.state_dict()
+    own = net.state_dict()
+    for name in ("hyp_h0", "hyp_input"):
+        # added hypotheses keep their own seeded offsets; the source's carry over row by row
+        if name in own:
+            rows = own[name].clone()
+            if name in state:
+                rows[:state[name].shape[0]] = state[name]
+            state[name] = rows
+    if m.object_lane and not old.object_lane:
+        w = state["obj_mlp.0.weight"]
+        state["obj_mlp.0.weight"] = torch.cat((w, w.new_zeros(w.shape[0], LANE_INPUTS)), 1)
+    if any(getattr(m, k) != getattr(old, k) for k in WIDENED):
+        state = widen_state(state, old, m, own)
+    net.load_state_dict(state)
+
+
+def grown(src: PlannerNet, seed: int = 0, **model) -> PlannerNet:
+    """``src`` with its :class:`ModelConfig` fields changed by ``model`` (``hypotheses``,
+    ``hypothesis_spread``, the reverse gear's fields), in eval mode.
+
+    The added hypotheses' offsets are drawn from ``seed`` times the spread, so
+    with ``hypothesis_spread=0`` every hypothesis plans the source's plan and a
+    reverse hypothesis is its copy in reverse gear (:meth:`PlannerNet.forward_twin`).
+    """
+    allowed = {"hypotheses", "hypothesis_spread", "reverse_hypotheses", "reverse_steps", "reverse_speed",
+               "reverse_margin"}
+    for key in model:
+        if key not in allowed:
+            raise ValueError(f"model.{key} cannot change when growing a checkpoint (only {', '.join(sorted(allowed))})")
+    cfg = dataclasses.replace(src.cfg, model=dataclasses.replace(src.cfg.model, **model))
+    cfg.validate()
+    if cfg.model.hypotheses < src.cfg.model.hypotheses:
+        raise ValueError(f"model.hypotheses={cfg.model.hypotheses} is fewer than the checkpoint's "
+                         f"{src.cfg.model.hypotheses}")
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        net = PlannerNet(cfg)
+    transfer_state(src, net)
+    return net.eval()

@@ -9,6 +9,7 @@ co-simulation part is added by :mod:`sim.bench_cosim`.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -55,6 +56,15 @@ def plan_latency(net: PlannerNet, quick: bool = False) -> dict:
             fast.general(one)
         lat = _timeit(lambda: fast.general(one), 50 if quick else 500)
         res["plan_ms_p50_torchscript"] = float(np.percentile(lat, 50))
+    if cfg.model.reverse_hypotheses:
+        # the same scene from standstill, where the reverse gear engages (ModelConfig.reverse_speed)
+        still = dataclasses.replace(one, state=one.state * torch.tensor([0.0, 1.0, 1.0]))
+        for _ in range(50):
+            fast(still)
+        lat = _timeit(lambda: fast(still), 200 if quick else 3000)
+        res["plan_ms_p50_standstill"] = float(np.percentile(lat, 50))
+        res["plan_ms_p99_standstill"] = float(np.percentile(lat, 99))
+        res["plan_v0"] = float(one.state[0, 0])
     return res
 
 

@@ -210,20 +210,51 @@ def cmd_compile(args) -> int:
     from planner.checkpoint import load_planner
     from planner.compiled import cache_path, timed_compile
     net = load_planner(args.checkpoint)
-    path = cache_path(net)
-    if path.is_file() and not args.force:
-        print(json.dumps({"path": str(path), "cached": True}))
-        return 0
-    print(f"compiling the batch-1 plan of {args.checkpoint or 'the shipped model'} (a few minutes) ...",
-          file=sys.stderr, flush=True)
+    # a network whose gear hypotheses repeat forward ones plans at speed as its twin (PlannerNet.forward_twin)
+    nets = [("plan", net)] + ([("forward_twin", net.forward_twin())] if net.forward_twin() is not None else [])
+    for what, n in nets:
+        path = cache_path(n)
+        if path.is_file() and not args.force:
+            print(json.dumps({"plan": what, "path": str(path), "cached": True}))
+            continue
+        print(f"compiling the batch-1 {what.replace('_', ' ')} of {args.checkpoint or 'the shipped model'} "
+              "(a few minutes) ...", file=sys.stderr, flush=True)
+        try:
+            res = timed_compile(n, autotune=not args.no_autotune)
+        except Exception as e:  # no compiler, unsupported op: the TorchScript path still works
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
+            print(f"error: compiling the plan failed ({type(e).__name__}: {first}); "
+                  "plans keep running on TorchScript", file=sys.stderr)
+            return 1
+        print(json.dumps({"plan": what, **res, "cached": False}))
+    return 0
+
+
+GROWN = {"hypotheses": int, "hypothesis_spread": float, "reverse_hypotheses": int, "reverse_steps": int,
+         "reverse_speed": float, "reverse_margin": float}
+
+
+def _model_help(key: str) -> str:
+    from planner.config import ModelConfig
+    return next(f.metadata.get("help", "") for f in dataclasses.fields(ModelConfig) if f.name == key)
+
+
+def cmd_grow(args) -> int:
+    from planner.checkpoint import load_planner, save_planner
+    from planner.widen import grown
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise UsageError(f"--out {out}: exists (pass --overwrite to replace it)")
+    src = load_planner(args.checkpoint)
+    changes = {k: getattr(args, f"planner.model.{k}") for k in GROWN if getattr(args, f"planner.model.{k}") is not None}
     try:
-        res = timed_compile(net, autotune=not args.no_autotune)
-    except Exception as e:  # no compiler, unsupported op: the TorchScript path still works
-        first = (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
-        print(f"error: compiling the plan failed ({type(e).__name__}: {first}); "
-              "plans keep running on TorchScript", file=sys.stderr)
-        return 1
-    print(json.dumps({**res, "cached": False}))
+        net = grown(src, seed=args.seed, **changes)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    save_planner(net, out, {"grown_from": str(args.checkpoint), "changes": changes, "seed": args.seed})
+    m = net.cfg.model
+    print(json.dumps({"checkpoint": str(out), "hypotheses": m.hypotheses, "reverse_hypotheses": m.reverse_hypotheses,
+                      "reverse_steps": m.reverse_steps, "forward_twin": net.forward_twin() is not None}))
     return 0
 
 
@@ -310,6 +341,21 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--force", action="store_true", help="recompile even if cached")
     k.add_argument("--no-autotune", action="store_true", help="skip the GEMM autotuning (faster compile, slower plan)")
     k.set_defaults(func=cmd_compile)
+
+    w = sub.add_parser("grow", help="add hypotheses or the reverse gear to a checkpoint without training",
+                       description="Write CHECKPOINT grown to more hypotheses and/or the reverse gear "
+                                   "(README \"The planner\"): the weights are copied, the added hypotheses' "
+                                   "offsets drawn from --seed times hypothesis_spread, so with spread 0 every "
+                                   "hypothesis plans the checkpoint's plan and a reverse one is its copy in "
+                                   "reverse gear.")
+    w.add_argument("--checkpoint", required=True, help="the planner checkpoint to grow")
+    w.add_argument("--out", required=True, help="the grown checkpoint's path")
+    w.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    w.add_argument("--seed", type=int, default=0, help="seed of the added hypotheses' offsets")
+    for key, kind in GROWN.items():
+        w.add_argument(f"--planner.model.{key}", type=kind, default=None,
+                       help=f"(default: the checkpoint's) {_model_help(key)}")
+    w.set_defaults(func=cmd_grow)
 
     from sim import cli_episode, report  # episode / evaluate / report (import no SUMO until a run starts)
     cli_episode.register(sub)

@@ -290,3 +290,29 @@ def test_reverse_hypotheses_start_slow_plans_in_reverse_gear_and_must_beat_the_f
                      ("reverse_speed", float("nan"))):
         with pytest.raises(ConfigError, match=key):
             dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **{key: bad})).validate()
+
+
+def test_forward_twin_plans_what_a_gear_that_repeats_a_forward_hypothesis_plans_at_speed():
+    torch.manual_seed(2)
+    m = feedback_cfg().model
+    cfg = dataclasses.replace(feedback_cfg(), model=dataclasses.replace(m, hypotheses=2, reverse_hypotheses=1,
+                                                                       hypothesis_spread=0.0))
+    net = PlannerNet(cfg).eval()
+    twin = net.forward_twin()
+    assert twin is not None and twin.cfg.model.hypotheses == 1 and twin.cfg.model.reverse_hypotheses == 0
+    scenes, _ = generate(6, 8, cfg, SyntheticConfig())
+    v0 = torch.tensor([0.6, 2.0, 5.0, 9.0, 12.0, 15.0])
+    fast = dataclasses.replace(scenes, state=torch.cat((v0[:, None], scenes.state[:, 1:]), 1))
+    still = dataclasses.replace(fast, state=fast.state * torch.tensor([0.0, 1.0, 1.0]))
+    with torch.no_grad():
+        assert torch.allclose(twin.plan(fast), net.plan(fast), atol=1e-6)
+        p = net.proposals(still)
+        assert not torch.allclose(p[:, 0], p[:, 1])      # from standstill the copy drives in reverse gear
+        planner = net.compiled()
+        for i in range(6):                               # batch 1, the closed loop's: the twin's path at speed
+            assert torch.allclose(planner(fast[i]), net.plan(fast[i]), atol=1e-5)
+            assert torch.allclose(planner(still[i]), net.plan(still[i]), atol=1e-5)
+    # a gear hypothesis with offsets of its own is no copy
+    own = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hypothesis_spread=0.5))
+    assert PlannerNet(own).forward_twin() is None
+    assert PlannerNet(feedback_cfg()).forward_twin() is None

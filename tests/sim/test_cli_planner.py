@@ -132,3 +132,44 @@ def test_bench_quick_prints_every_issue_figure():
     assert res["train_process"] == "fresh" and res["train_rollouts_per_s_eager"] > 0
     assert res["opt_method"] in ("newton", "pnewton", "lbfgs", "newton_cont", "pnewton_cont", "newton_cont_lattice",
                                  "pnewton_cont_lattice", "mixed_cont")
+
+
+def test_grow_adds_the_reverse_gear_without_changing_the_forward_plan_and_rejects_bad_growth(tmp_path):
+    import torch
+
+    from planner.checkpoint import load_planner
+    from planner.config import SyntheticConfig
+    from planner.synthetic import generate
+
+    torch.manual_seed(3)
+    cfg = PlannerConfig()
+    src = tmp_path / "one.pt"
+    save_planner(PlannerNet(cfg), src)
+    out = tmp_path / "geared.pt"
+    grow = ("grow", "--checkpoint", str(src), "--out", str(out))
+    proc = run(*grow, "--planner.model.hypotheses", "2", "--planner.model.reverse_hypotheses", "1",
+               "--planner.model.hypothesis_spread", "0")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout) == {"checkpoint": str(out), "hypotheses": 2, "reverse_hypotheses": 1,
+                                       "reverse_steps": 3, "forward_twin": True}
+    one, geared = load_planner(src), load_planner(out)
+    scenes, _ = generate(6, 4, cfg, SyntheticConfig())
+    with torch.no_grad():
+        p = geared.proposals(scenes)
+        assert torch.allclose(p[:, 0], one.plan(scenes), atol=1e-6)           # the first hypothesis: the source's plan
+        at_speed = scenes.state[:, 0] > 0.5
+        assert at_speed.any() and torch.allclose(p[at_speed, 1], p[at_speed, 0], atol=1e-6)   # its copy at speed
+    # an existing --out is kept; growth that cannot be: fewer hypotheses, a gear on the only one, other fields
+    before = out.read_bytes()
+    assert "exists" in one_error_line(run(*grow, "--planner.model.hypotheses", "3"))
+    assert out.read_bytes() == before
+    bad = tmp_path / "bad.pt"
+    for args, msg in ((("--planner.model.reverse_hypotheses", "1"), "reverse_hypotheses"),
+                      (("--planner.model.reverse_margin", "1.5"), "reverse_margin")):
+        assert msg in one_error_line(run("grow", "--checkpoint", str(src), "--out", str(bad), *args))
+        assert not bad.exists()
+    assert "fewer" in one_error_line(run("grow", "--checkpoint", str(out), "--out", str(bad),
+                                         "--planner.model.hypotheses", "1", "--planner.model.reverse_hypotheses", "0"))
+    assert "no such checkpoint" in one_error_line(run("grow", "--checkpoint", str(tmp_path / "none.pt"),
+                                                      "--out", str(bad)))
+    assert not bad.exists()
