@@ -173,15 +173,15 @@ class ModelConfig:
                                      "standstill lies across a ridge of the cost that the plan's gradient does "
                                      "not cross (at v = 0 steering turns nothing); the gear is chosen by comparing "
                                      "costs instead (README \"The planner\")")
-    reverse_steps: int = fld(3, "planned steps driven in reverse gear by the reverse hypotheses, from the "
-                                "plan's start (then forward, fed the pose reached)")
+    reverse_steps: int = fld(3, "planned steps (of dynamics.dt) driven in reverse gear by the reverse hypotheses, "
+                                "from the plan's start (then forward, fed the pose reached)")
     reverse_speed: float = fld(0.5, "the reverse gear engages only in plans that start at most this fast "
                                     "(signed, so always while backing up) [m/s]: as a driver shifts into reverse "
                                     "at standstill; at speed the negated controls would be a 'brake now, go "
                                     "later' plan whose first step the loop executes again and again")
-    reverse_margin: float = fld(0.2, "a plan in reverse gear is chosen only when it costs less than (1 - this) "
-                                     "times the cheapest forward plan: near-equal plans would otherwise alternate "
-                                     "gears from one re-plan to the next")
+    reverse_margin: float = fld(0.2, "a plan in reverse gear is chosen only when it costs less than (1 - this "
+                                     "fraction) times the cheapest forward plan: near-equal plans would otherwise "
+                                     "alternate gears from one re-plan to the next")
 
     def validate(self) -> None:
         if self.rnn not in ("gru", "lstm"):

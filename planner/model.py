@@ -88,13 +88,14 @@ class PlannerNet(nn.Module):
         return self.ctx_mlp(torch.cat((st, self.poly_mlp(polys), emb.amax(1)), -1))
 
     def forward(self, scene: Scene) -> Tensor:
-        """Controls ``(B, T, 2)``: the plan, or with ``model.hypotheses`` K > 1 the cheapest of the K."""
+        """Controls ``(B, T, 2)``: the plan, or with ``model.hypotheses`` K > 1 the chosen of the K (:meth:`select`)."""
         if self.cfg.model.hypotheses == 1:
             return self.proposals(scene)[:, 0]
         return self.select(scene, self.proposals(scene))[0]
 
     def select(self, scene: Scene, proposals: Tensor, cost: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        """``proposals (B, K, T, 2)`` -> ``(the cheapest (B, T, 2), their costs (B, K))`` by the network's cost.
+        """``proposals (B, K, T, 2)`` -> ``(the chosen (B, T, 2), their costs (B, K))``: the cheapest by the
+        network's cost, a plan in reverse gear only by the margin (:meth:`choose`).
 
         ``cost (B, K)``: the proposals' total costs where the caller has them already.
         The choice carries no gradient; the chosen plan does, so a loss on it trains
@@ -103,12 +104,17 @@ class PlannerNet(nn.Module):
         with torch.no_grad():
             if cost is None:
                 cost = plan_cost(repeated(scene, k), proposals.detach().flatten(0, 1), self.cfg)["total"].view(b, k)
-            rank = cost.detach()
-            if self.gear is not None:
-                # a plan in reverse gear must beat the forward ones by the margin (ModelConfig.reverse_margin)
-                rank = torch.where(self.engaged(scene), rank / (1.0 - self.cfg.model.reverse_margin), rank)
-            best = rank.argmin(1)
+            best = self.choose(scene, cost)
         return proposals[torch.arange(b, device=best.device), best], cost
+
+    def choose(self, scene: Scene, cost: Tensor) -> Tensor:
+        """``cost (B, K)`` of the hypotheses' plans -> the chosen hypothesis ``(B,)`` (long): the cheapest,
+        where a plan in reverse gear must cost less than ``1 - model.reverse_margin`` times the
+        cheapest forward one, so near-equal plans do not alternate gears from one re-plan to the next."""
+        rank = cost.detach()
+        if self.gear is not None:
+            rank = torch.where(self.engaged(scene), rank / (1.0 - self.cfg.model.reverse_margin), rank)
+        return rank.argmin(1)
 
     def engaged(self, scene: Scene) -> Tensor:
         """``(B, K)`` bool: which hypotheses start this scene's plan in reverse gear
@@ -127,9 +133,10 @@ class PlannerNet(nn.Module):
         (as when the gear was added to a one-plan checkpoint with
         ``hypothesis_spread 0``) plans exactly that hypothesis's plan wherever
         the gear does not engage (``v0 > model.reverse_speed``), and loses the
-        tie to it; there the twin plans what this network plans without
-        planning and costing the copies. None where the gear hypotheses have
-        offsets of their own, or where there is no gear.
+        tie to it; there the twin plans what this network plans (to float
+        rounding: fewer rows, another compiled library) without planning and
+        costing the copies. None where the gear hypotheses have offsets of
+        their own, or where there is no gear.
         """
         m = self.cfg.model
         if not m.reverse_hypotheses:
@@ -138,8 +145,11 @@ class PlannerNet(nn.Module):
         rows = torch.cat([getattr(self, n).detach() for n in ("hyp_h0", "hyp_input") if hasattr(self, n)], 1)
         if not all(bool((rows[:kf] == r).all(1).any()) for r in rows[kf:]):
             return None
-        twin = PlannerNet(dataclasses.replace(self.cfg, model=dataclasses.replace(m, hypotheses=kf,
-                                                                                  reverse_hypotheses=0)))
+        if kf == 1 and not bool((rows[0] == 0).all()):
+            return None  # a one-plan network has no offsets: trained ones of the first hypothesis would be lost
+        with torch.random.fork_rng():  # building it must not move the caller's random stream
+            twin = PlannerNet(dataclasses.replace(self.cfg, model=dataclasses.replace(m, hypotheses=kf,
+                                                                                      reverse_hypotheses=0)))
         own = twin.state_dict()
         twin.load_state_dict({k: (v[:kf] if k in ("hyp_h0", "hyp_input") else v)
                               for k, v in self.state_dict().items() if k in own})
@@ -269,13 +279,17 @@ class PlannerNet(nn.Module):
         """
         if getattr(self, "_compiled", None) is not None:
             return self._compiled
-        from planner.compiled import load_runner
+        from planner.compiled import cache_path, load_runner
 
         self.eval()
         aoti = load_runner(self)
         twin = self.forward_twin()
-        # at speed the gear cannot engage: the twin's plan is this network's, for less work
-        twin_fast = None if twin is None else twin.compiled()
+        # at speed the gear cannot engage: the twin's plan is this network's, for less work. Not where
+        # only this network has a library: the twin's TorchScript would slow this one's library plans
+        if twin is not None and (cache_path(twin).is_file() or aoti is None):
+            twin_fast = twin.compiled()
+        else:
+            twin_fast = None
         slow = self.cfg.model.reverse_speed
         traced: list = []  # built on first use: see below
 
@@ -310,6 +324,7 @@ class PlannerNet(nn.Module):
 
         fast.runtime = "aoti" if aoti is not None else "torchscript" if script() is not None else "eager"
         fast.general = general  # the path without the library (bench compares the two)
+        fast.twin_runtime = None if twin_fast is None else twin_fast.runtime  # what batch 1 runs at speed
         object.__setattr__(self, "_compiled", fast)
         return fast
 
@@ -324,11 +339,11 @@ def feedback_steps(features: "FeedbackFeatures", state: Tensor, h: Tensor, c: Te
                    times: Tensor, w_feat: Tensor, w_hh: Tensor, b_hh: Tensor, head_w: Tensor, head_b: Tensor,
                    dyn: DynamicsConfig, veh: VehicleConfig, lstm: bool,
                    gears: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """``len(times)`` steps of :func:`feedback_step` -> ``(state, h, c, u (B, K, 2))``.
+    """``S = len(times)`` steps of :func:`feedback_step` -> ``(state, h, c, u (B, S, 2))``.
 
     ``gi_ctx (B, G)``: the cell's input projection of the context plus its
-    bias; ``w_time (G,)``: its column for the normalised time; ``times (K,)``:
-    those steps' times; ``gears (K, B, 1)``: each step's sign of every row's
+    bias; ``w_time (G,)``: its column for the normalised time; ``times (S,)``:
+    those steps' times; ``gears (S, B, 1)``: each step's sign of every row's
     controls (-1: reverse gear), None: all forward. A function of tensors and
     configs only, so that :meth:`PlannerNet.compile_training_step` can compile it.
     """

@@ -165,9 +165,9 @@ def imitation_loss(net: PlannerNet, scenes: Scene, target: Tensor, target_cost: 
     k = net.cfg.model.hypotheses
     props = net.proposals(scenes)                                   # (B, K, T, 2)
     with torch.no_grad():
-        if k > 1:  # select has costed every hypothesis already: the chosen one's is the cheapest
+        if k > 1:  # select has costed every hypothesis already
             u, cost = net.select(scenes, props)
-            now = cost.amin(1)
+            now = cost.gather(1, net.choose(scenes, cost)[:, None])[:, 0]
         else:
             u = props[:, 0]
             now = plan_cost(scenes, u, net.cfg, compiled)["total"]

@@ -211,7 +211,8 @@ def cmd_compile(args) -> int:
     from planner.compiled import cache_path, timed_compile
     net = load_planner(args.checkpoint)
     # a network whose gear hypotheses repeat forward ones plans at speed as its twin (PlannerNet.forward_twin)
-    nets = [("plan", net)] + ([("forward_twin", net.forward_twin())] if net.forward_twin() is not None else [])
+    twin = net.forward_twin()
+    nets = [("plan", net)] + ([("forward_twin", twin)] if twin is not None else [])
     for what, n in nets:
         path = cache_path(n)
         if path.is_file() and not args.force:

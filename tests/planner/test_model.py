@@ -285,6 +285,7 @@ def test_reverse_hypotheses_start_slow_plans_in_reverse_gear_and_must_beat_the_f
     _, got = geared.select(scenes, p1, cost)
     best = torch.tensor([0, 2, 0, 2, 2, 2, 2, 2])
     assert torch.equal(geared.select(scenes, p1, cost)[0], p1[torch.arange(8), best]) and torch.equal(got, cost)
+    assert torch.equal(geared.choose(scenes, cost), best)        # the index self-imitation weighs the pull by
     for key, bad in (("reverse_hypotheses", 3), ("reverse_hypotheses", -1), ("reverse_steps", 0),
                      ("reverse_steps", 31), ("reverse_margin", 1.0), ("reverse_margin", -0.1),
                      ("reverse_speed", float("nan"))):
@@ -309,6 +310,7 @@ def test_forward_twin_plans_what_a_gear_that_repeats_a_forward_hypothesis_plans_
         p = net.proposals(still)
         assert not torch.allclose(p[:, 0], p[:, 1])      # from standstill the copy drives in reverse gear
         planner = net.compiled()
+        assert planner.twin_runtime in ("torchscript", "eager")   # no library cached here: the twin's trace
         for i in range(6):                               # batch 1, the closed loop's: the twin's path at speed
             assert torch.allclose(planner(fast[i]), net.plan(fast[i]), atol=1e-5)
             assert torch.allclose(planner(still[i]), net.plan(still[i]), atol=1e-5)
@@ -316,3 +318,8 @@ def test_forward_twin_plans_what_a_gear_that_repeats_a_forward_hypothesis_plans_
     own = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hypothesis_spread=0.5))
     assert PlannerNet(own).forward_twin() is None
     assert PlannerNet(feedback_cfg()).forward_twin() is None
+    # equal but trained (non-zero) offsets of the only forward hypothesis: a one-plan twin has none to carry them
+    moved = PlannerNet(cfg)
+    with torch.no_grad():
+        moved.hyp_h0.add_(0.1)
+    assert moved.forward_twin() is None
