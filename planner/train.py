@@ -37,7 +37,7 @@ from planner.self_imitation import Pool, build_pool, imitation_loss
 from planner.dynamics import initial_state
 from planner.synthetic import World, generate, generate_world, pose_after, scene_at
 from planner.unroll import unroll_costs
-from planner.widen import WIDENED, narrowed, transfer_state
+from planner.widen import GROWN, WIDENED, narrowed, transfer_state
 
 EVAL_SEED = 987_654_321
 POOL_SEED = 555_555_555  # added to train.seed for the self-imitation pool's scenes
@@ -388,10 +388,7 @@ def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:
         src.cfg, cost=cfg.planner.cost,
         dynamics=dataclasses.replace(src.cfg.dynamics, dt=cfg.planner.dynamics.dt),
         model=dataclasses.replace(src.cfg.model, object_range=m.object_range, object_fade=m.object_fade,
-                                  object_lane=m.object_lane, hypotheses=m.hypotheses,
-                                  hypothesis_spread=m.hypothesis_spread, reverse_hypotheses=m.reverse_hypotheses,
-                                  reverse_steps=m.reverse_steps, reverse_speed=m.reverse_speed,
-                                  reverse_margin=m.reverse_margin, **{k: getattr(m, k) for k in WIDENED}))
+                                  object_lane=m.object_lane, **{k: getattr(m, k) for k in GROWN + WIDENED}))
     if (same != cfg.planner or (src.cfg.model.object_lane and not m.object_lane) or narrowed(src.cfg.model, m)
             or src.cfg.model.hypotheses > m.hypotheses
             or (src.cfg.model.hypotheses > 1 and any(getattr(m, k) != getattr(src.cfg.model, k) for k in WIDENED))):

@@ -24,6 +24,8 @@ from planner.config import ModelConfig
 from planner.model import LANE_INPUTS, STATE_INPUTS, PlannerNet
 
 WIDENED = ("hidden", "poly_embed", "obj_embed")
+# the model fields a grown checkpoint may change besides WIDENED: more hypotheses, and the reverse gear
+GROWN = ("hypotheses", "hypothesis_spread", "reverse_hypotheses", "reverse_steps", "reverse_speed", "reverse_margin")
 
 
 def narrowed(old: ModelConfig, new: ModelConfig) -> list[str]:
@@ -115,11 +117,9 @@ def grown(src: PlannerNet, seed: int = 0, **model) -> PlannerNet:
     with ``hypothesis_spread=0`` every hypothesis plans the source's plan and a
     reverse hypothesis is its copy in reverse gear (:meth:`PlannerNet.forward_twin`).
     """
-    allowed = {"hypotheses", "hypothesis_spread", "reverse_hypotheses", "reverse_steps", "reverse_speed",
-               "reverse_margin"}
     for key in model:
-        if key not in allowed:
-            raise ValueError(f"model.{key} cannot change when growing a checkpoint (only {', '.join(sorted(allowed))})")
+        if key not in GROWN:
+            raise ValueError(f"model.{key} cannot change when growing a checkpoint (only {', '.join(GROWN)})")
     cfg = dataclasses.replace(src.cfg, model=dataclasses.replace(src.cfg.model, **model))
     cfg.validate()
     if cfg.model.hypotheses < src.cfg.model.hypotheses:

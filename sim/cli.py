@@ -14,9 +14,10 @@ import sys
 import typing
 from pathlib import Path
 
-from planner.config import ConfigError, SyntheticConfig, TrainRunConfig, preset, replace_path, PRESETS
+from planner.config import ConfigError, ModelConfig, SyntheticConfig, TrainRunConfig, preset, replace_path, PRESETS
 from planner.openloop import REF_METHODS
 from planner.optimize import CONTINUATION, METHODS
+from planner.widen import GROWN
 
 RUNS = Path("runs")
 
@@ -231,15 +232,6 @@ def cmd_compile(args) -> int:
     return 0
 
 
-GROWN = {"hypotheses": int, "hypothesis_spread": float, "reverse_hypotheses": int, "reverse_steps": int,
-         "reverse_speed": float, "reverse_margin": float}
-
-
-def _model_help(key: str) -> str:
-    from planner.config import ModelConfig
-    return next(f.metadata.get("help", "") for f in dataclasses.fields(ModelConfig) if f.name == key)
-
-
 def cmd_grow(args) -> int:
     from planner.checkpoint import load_planner, save_planner
     from planner.widen import grown
@@ -247,7 +239,7 @@ def cmd_grow(args) -> int:
     if out.exists() and not args.overwrite:
         raise UsageError(f"--out {out}: exists (pass --overwrite to replace it)")
     src = load_planner(args.checkpoint)
-    changes = {k: getattr(args, f"planner.model.{k}") for k in GROWN if getattr(args, f"planner.model.{k}") is not None}
+    changes = {k: v for k in GROWN if (v := getattr(args, f"planner.model.{k}")) is not None}
     try:
         net = grown(src, seed=args.seed, **changes)
     except ValueError as e:
@@ -353,9 +345,11 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--out", required=True, help="the grown checkpoint's path")
     w.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     w.add_argument("--seed", type=int, default=0, help="seed of the added hypotheses' offsets")
-    for key, kind in GROWN.items():
-        w.add_argument(f"--planner.model.{key}", type=kind, default=None,
-                       help=f"(default: the checkpoint's) {_model_help(key)}")
+    fields = {f.name: f for f in dataclasses.fields(ModelConfig)}
+    kinds = typing.get_type_hints(ModelConfig)
+    for key in GROWN:
+        w.add_argument(f"--planner.model.{key}", type=kinds[key], default=None,
+                       help=f"(default: the checkpoint's) {fields[key].metadata.get('help', '')}")
     w.set_defaults(func=cmd_grow)
 
     from sim import cli_episode, report  # episode / evaluate / report (import no SUMO until a run starts)
