@@ -35,10 +35,14 @@ def _known_errors() -> tuple[type[BaseException], ...]:
 
 
 # ---- dataclass -> argparse ------------------------------------------------------------
-def add_config_args(parser: argparse.ArgumentParser, cls: type, prefix: str = "") -> None:
-    """One ``--a.b.c`` option per leaf field of the (nested) dataclass ``cls``; defaults come from the preset."""
+def add_config_args(parser: argparse.ArgumentParser, cls: type, prefix: str = "",
+                    only: tuple[str, ...] | None = None) -> None:
+    """One ``--a.b.c`` option per leaf field of the (nested) dataclass ``cls`` (``only``: of these fields);
+    defaults come from the preset."""
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
+        if only is not None and f.name not in only:
+            continue
         name = prefix + f.name
         ftype = hints[f.name]
         if dataclasses.is_dataclass(ftype):
@@ -239,7 +243,7 @@ def cmd_grow(args) -> int:
     if out.exists() and not args.overwrite:
         raise UsageError(f"--out {out}: exists (pass --overwrite to replace it)")
     src = load_planner(args.checkpoint)
-    changes = {k: v for k in GROWN if (v := getattr(args, f"planner.model.{k}")) is not None}
+    changes = {k: v for k in GROWN if (v := getattr(args, f"cfg:planner.model.{k}")) is not None}
     try:
         net = grown(src, seed=args.seed, **changes)
     except ValueError as e:
@@ -340,16 +344,12 @@ def build_parser() -> argparse.ArgumentParser:
                                    "(README \"The planner\"): the weights are copied, the added hypotheses' "
                                    "offsets drawn from --seed times hypothesis_spread, so with spread 0 every "
                                    "hypothesis plans the checkpoint's plan and a reverse one is its copy in "
-                                   "reverse gear.")
+                                   "reverse gear. Model options left out keep the checkpoint's values.")
     w.add_argument("--checkpoint", required=True, help="the planner checkpoint to grow")
     w.add_argument("--out", required=True, help="the grown checkpoint's path")
     w.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     w.add_argument("--seed", type=int, default=0, help="seed of the added hypotheses' offsets")
-    fields = {f.name: f for f in dataclasses.fields(ModelConfig)}
-    kinds = typing.get_type_hints(ModelConfig)
-    for key in GROWN:
-        w.add_argument(f"--planner.model.{key}", type=kinds[key], default=None,
-                       help=f"(default: the checkpoint's) {fields[key].metadata.get('help', '')}")
+    add_config_args(w, ModelConfig, "planner.model.", only=GROWN)  # unset ones keep the checkpoint's
     w.set_defaults(func=cmd_grow)
 
     from sim import cli_episode, report  # episode / evaluate / report (import no SUMO until a run starts)
