@@ -117,6 +117,12 @@ class CostConfig:
                                     "costs what it costs at the horizon's end, so braking early and speeding up late "
                                     "is no cheaper than passing an object at speed)",
                                choices=("t", "flat"))
+    stop_lookahead: int = fld(0, "points on the braking path from the plan's last state (braking at stop_decel "
+                                 "until standstill) where the collision term is also evaluated, each weighted like "
+                                 "the last step (0: off, the paper): a plan must end where it can still stop short "
+                                 "of every object, or a re-planning loop keeps planning to reach vd just before an "
+                                 "object the horizon ends ahead of (README \"The planner\")")
+    stop_decel: float = fld(3.0, "deceleration of the stop look-ahead's braking path [m/s^2]")
     collision_radius: float = fld(5.0, "d0 in exp((d0 - d) / s) [m]")
     collision_scale: float = fld(1.0, "s in exp((d0 - d) / s) [m] (paper: 1)")
     boundary_margin: float = fld(0.25, "extra clearance beyond the half width before the boundary term rises [m]")
@@ -137,7 +143,9 @@ class CostConfig:
                 raise ConfigError(f"cost.{name}={getattr(self, name)!r}: expected t or flat")
         if self.boundary not in ("hinge", "exp"):
             raise ConfigError(f"cost.boundary={self.boundary!r}: expected hinge or exp")
-        _positive(self, "abs_smoothing", "boundary_scale")
+        _positive(self, "abs_smoothing", "boundary_scale", "stop_decel")
+        if self.stop_lookahead < 0:
+            raise ConfigError(f"cost.stop_lookahead={self.stop_lookahead} must be >= 0")
         _nonnegative(self, "alpha", "beta", "gamma", "mu", "rho", "boundary_margin")
 
 
@@ -252,6 +260,9 @@ class SyntheticConfig:
     p_close: float = fld(0.0, "share of scenes that start slow (0-3 m/s, |h0| <= 20 deg) close behind a vehicle in "
                               "the ego's lane: its rear 0.3-6 m plus the stopping distance ahead of the front "
                               "bumper; the closed loop creeps there into stopped cars, README")
+    p_block: float = fld(0.0, "share of multi-lane scenes that start slow (0-4 m/s, |h0| <= 20 deg, vd >= 5 m/s) on "
+                              "the target lane with a stopped vehicle in it 8-30 m ahead of the front bumper: "
+                              "where a loop that braked behind a car it could pass stands (around_object, README)")
     p_edge: float = fld(0.0, "share of scenes that start slow (0-3 m/s) turned 45 deg up to max_heading_deg towards "
                              "a road edge, in the outer lane on that side, the box 0.2-1.5 m from that edge: "
                              "the states where only backing up first stays on the road (reverse_then_forward, README)")
@@ -268,7 +279,7 @@ class SyntheticConfig:
         if not 30.0 <= self.turn_max_deg <= 180.0:
             raise ConfigError(f"synthetic.turn_max_deg={self.turn_max_deg} must be in [30, 180]")
         for name in ("p_turn", "p_large_heading", "p_stop_row", "p_objects", "p_distractors", "p_alongside",
-                     "p_clear_target", "p_close", "p_edge"):
+                     "p_clear_target", "p_close", "p_edge", "p_block"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"synthetic.{name}={getattr(self, name)} must be in [0, 1]")
         if not self.distractor_behind >= 6.0 or not (self.distractor_far == 0.0 or self.distractor_far > 70.0):

@@ -191,6 +191,32 @@ def weighted_steps(cfg: CostConfig, terms: dict[str, Tensor], horizon: int, like
     return {k: coef[k] * terms[k] * weights(cfg, horizon, like, k).repeat(repeat) for k in TERMS}
 
 
+def stop_lookahead(states: Tensor, objects: Tensor, mask: Tensor, cfg: CostConfig, veh: VehicleConfig) -> Tensor:
+    """The collision term, unweighted, summed over ``cfg.stop_lookahead`` poses of the braking path
+    from each plan's last state: ``states (B, T, 4)`` -> ``(B,)``.
+
+    The path keeps the last heading and brakes at ``cfg.stop_decel`` to
+    standstill (backwards while reversing); its poses lie at equal times, the
+    i-th of n at ``s = v|v| / (2 a) * (2f - f^2)``, ``f = i / n``, ahead of the
+    last pose. Why: a plan's last steps weigh most, and without this a plan
+    that reaches ``vd`` just short of an object costs no collision at all; a
+    receding-horizon loop then plans the same approach again at every step
+    and ends standing in front of an object it could have passed. With it a
+    plan must end where it can still stop (a terminal constraint of MPC),
+    so "approach now, avoid later" costs what the stop would cost.
+    """
+    n = cfg.stop_lookahead
+    x, y, yaw, v = states[:, -1].unbind(-1)                                   # (B,)
+    f = torch.arange(1, n + 1, dtype=states.dtype, device=states.device) / n
+    s = (v * v.abs() / (2 * cfg.stop_decel))[:, None] * (2 * f - f * f)       # (B, n) [m] along the heading
+    cos, sin = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]
+    ahead = s + veh.center_offset
+    d = geometry.point_box_distance_xy(objects[..., 0][:, None, :], objects[..., 1][:, None, :],
+                                       (x[:, None] + ahead * cos)[..., None], (y[:, None] + ahead * sin)[..., None],
+                                       yaw[:, None, None], veh.length, veh.width)  # (B, n, k)
+    return (torch.exp((cfg.collision_radius - d) / cfg.collision_scale) * mask[:, None, :]).sum((-2, -1))
+
+
 def evaluate(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig,
              compiled: bool = False) -> dict[str, Tensor]:
     """Total cost and each weighted term.
@@ -200,6 +226,9 @@ def evaluate(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig,
     """
     terms = step_terms(scene, states, cfg, veh, compiled)
     out: dict = {k: w.sum(-1) for k, w in weighted_steps(cfg, terms, states.shape[-2], states).items()}
+    if cfg.stop_lookahead:
+        last = weights(cfg, states.shape[-2], states, "col")[-1]
+        out["col"] = out["col"] + cfg.mu * last * stop_lookahead(states, scene.objects, scene.object_mask, cfg, veh)
     out["total"] = sum(out[k] for k in TERMS)
     out["steps"] = terms
     return out

@@ -33,6 +33,9 @@ _MAX_ALONGSIDE = 2  # vehicles alongside per scene (synthetic.p_alongside)
 _HALF_CAR = 0.9     # half width of a static vehicle [m] (its points lie on its axis)
 _CLOSE_SPEED = 3.0  # fastest start of a close scene (synthetic.p_close) and of an edge scene (p_edge) [m/s]
 _EDGE_MIN_DEG = 45.0  # the smallest heading towards the edge of an edge scene (synthetic.p_edge)
+_BLOCK_SPEED = 4.0    # fastest start of a blocked-lane scene (synthetic.p_block) [m/s]
+_BLOCK_GAP = (8.0, 30.0)   # its bumper-to-bumper distance to the vehicle in the lane [m]
+_BLOCK_VD = 5.0       # its slowest desired speed [m/s]
 
 
 @dataclass(frozen=True)
@@ -176,6 +179,21 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
         ego_r = torch.where(edge, torch.where(edge_left, road_width - reach_left - gap, reach_right + gap), ego_r)
         if syn.p_close > 0:
             close = close & ~edge
+    # blocked-lane scenes: slow on the target lane of a multi-lane road, a stopped car 8-30 m
+    # ahead in it. A re-planning loop that brakes behind a car it could pass reaches this state
+    # and stays (around_object); where the cost's optimum passes, the network stopped in most
+    # (README "Training", stop 38; drawn only when enabled, as above)
+    if syn.p_block > 0:
+        block = (torch.rand(b, generator=g) < syn.p_block) & (lanes > 1)
+        if syn.p_edge > 0:
+            block = block & ~edge
+        if syn.p_close > 0:
+            close = close & ~block
+        v0 = torch.where(block, U(0.0, _BLOCK_SPEED), v0)
+        h0 = torch.where(block, h_small, h0)
+        vd = torch.where(block, U(_BLOCK_VD, max(syn.max_speed, _BLOCK_VD)), vd)
+        target = torch.where(block, current, target)
+        block_gap = U(*_BLOCK_GAP)
     # the ego sits at s = 0 (road heading 0 there): its pose is (0, r) in this road frame,
     # and the target centerline's tangent at the nearest point is the road heading, 0.
     ego_r = _keep_box_on_road(ego_r, h0, road_width, cfg)
@@ -204,13 +222,19 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
         veh_w = widths.gather(1, veh_lane)
         # a vehicle between lanes straddles the line away from the target lane
         side = torch.where(clear[:, None], torch.sign(veh_lane - target[:, None]).float(), side)
-    if syn.p_close > 0:
-        near_s = cfg.vehicle.front_offset + close_gap + syn.vehicle_length / 2  # its centre
+    if syn.p_close > 0 or syn.p_block > 0:
+        lead = torch.zeros(b, dtype=torch.bool)
+        gap = torch.zeros(b)
+        if syn.p_close > 0:
+            lead, gap = close, torch.where(close, close_gap, gap)
+        if syn.p_block > 0:
+            lead, gap = lead | block, torch.where(block, block_gap, gap)
+        near_s = cfg.vehicle.front_offset + gap + syn.vehicle_length / 2  # its centre
         first = torch.zeros_like(veh_on)
-        first[:, 0] = close
+        first[:, 0] = lead
         veh_on = veh_on | first
         # the other vehicles of that lane queue beyond it instead of overlapping it
-        behind_it = close[:, None] & ~first & (veh_lane == current[:, None])
+        behind_it = lead[:, None] & ~first & (veh_lane == current[:, None])
         veh_s = torch.where(behind_it, veh_s + (near_s + syn.vehicle_length)[:, None], veh_s)
         veh_s = torch.where(first, near_s[:, None], veh_s)
         veh_lane = torch.where(first, current[:, None], veh_lane)

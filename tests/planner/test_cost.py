@@ -190,3 +190,32 @@ def test_flat_weighting_weighs_every_step_like_the_last(term, option, coef, scen
         assert flat[k].item() == t_cost[k].item()
     with pytest.raises(ConfigError, match=option):
         CostConfig(**{option: "late"}).validate()
+
+
+@pytest.mark.parametrize("v", [6.0, -6.0, 0.0], ids=["forward", "reversing", "standing"])
+def test_stop_lookahead_costs_the_collision_term_along_the_braking_path_weighted_like_the_last_step(v):
+    # the plan ends 2 m short of (forward: in front of, reversing: behind) an object, 6 m/s braking at 3 m/s^2
+    # stops 6 m on: its n poses lie s_i = 6 (2f - f^2), f = i/n, along the way, d_i = 2 + 6 - s_i from the object
+    n, gap, stop = 4, 2.0, v * abs(v) / 6.0
+    st = states_at(torch.linspace(0.0, 20.0, 30), v=v)
+    ahead = 20.0 + VEH.front_offset + gap if v >= 0 else 20.0 - (VEH.length - VEH.front_offset) - gap
+    scene = road(objects=[[ahead + (stop if v >= 0 else -abs(stop)), 0.0]])
+    f = torch.arange(1, n + 1) / n
+    d = gap + abs(stop) * (1 - (2 * f - f * f))
+    expected = float(torch.exp(5.0 - d).sum())
+    cfg = CostConfig(stop_lookahead=n, stop_decel=3.0)
+    assert C.stop_lookahead(st, scene.objects, scene.object_mask, cfg, VEH).item() == pytest.approx(expected, rel=1e-4)
+    off, on = C.evaluate(scene, st, CostConfig(), VEH), C.evaluate(scene, st, cfg, VEH)
+    assert on["col"].item() - off["col"].item() == pytest.approx(100.0 * 30 * expected, rel=1e-4)
+    for k in set(C.TERMS) - {"col"}:
+        assert on[k].item() == off[k].item()
+    # the look-ahead's gradient reaches the last speed: braking harder before the end lowers it
+    if v > 0:
+        vel = torch.full((1, 30), v, requires_grad=True)
+        s2 = torch.cat((st[..., :3], vel[..., None]), -1)
+        C.evaluate(scene, s2, cfg, VEH)["col"].sum().backward()
+        assert vel.grad[0, -1] > 0
+    with pytest.raises(ConfigError, match="stop_lookahead"):
+        CostConfig(stop_lookahead=-1).validate()
+    with pytest.raises(ConfigError, match="stop_decel"):
+        CostConfig(stop_decel=0.0).validate()

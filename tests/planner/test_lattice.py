@@ -168,9 +168,11 @@ def test_blocked_road_stops_before_the_objects():
     assert min_clearance(hist, ROW) >= HIT and float(hist[:, 0].max()) < ROW[0][0]
 
 
-def test_controls_in_range_and_rollout_reproduces_candidates():
+@pytest.mark.parametrize("lookahead", [0, 4])
+def test_controls_in_range_and_rollout_reproduces_candidates(lookahead):
+    cfg = dataclasses.replace(CFG, cost=dataclasses.replace(CFG.cost, stop_lookahead=lookahead))
     scenes, _ = generate(6, 3, CFG, SyntheticConfig())
-    planner = LatticePlanner(CFG)
+    planner = LatticePlanner(cfg)
     r = planner.candidates(scenes)
     b, c, t = scenes.batch, planner.n_candidates, CFG.dynamics.horizon
     assert r.controls.shape == (b, c, t, 2) and r.controls.abs().max() <= 1.0
@@ -181,7 +183,7 @@ def test_controls_in_range_and_rollout_reproduces_candidates():
     assert torch.equal(u, r.controls[torch.arange(b), r.best])
     # the scores are the training cost of each candidate's trajectory
     each = Scene(**{k: v.repeat_interleave(c, 0) for k, v in scenes.tensors().items()})
-    ref = evaluate(each, r.states.reshape(b * c, t, 4), CFG.cost, CFG.vehicle)["total"].reshape(b, c)
+    ref = evaluate(each, r.states.reshape(b * c, t, 4), cfg.cost, CFG.vehicle)["total"].reshape(b, c)
     assert torch.allclose(r.cost, ref, rtol=1e-4, atol=1e-2)
 
 

@@ -212,6 +212,36 @@ def test_close_scenes_start_slow_just_behind_a_vehicle_in_the_ego_lane():
         SyntheticConfig(p_close=1.5).validate()
 
 
+def test_blocked_lane_scenes_start_slow_on_the_target_lane_behind_a_stopped_vehicle():
+    """p_block = 1 on straight multi-lane roads: every scene starts at <= 4 m/s within 20 deg of the
+    road with vd >= 5 m/s, on the target lane (the centerline within the ego's 0.4-lane offset), and
+    the nearest vehicle on the target centerline stands 8-30 m ahead of the front bumper (its rear
+    point 1 m inside its rear); its lane's other vehicles queue beyond it."""
+    syn = SyntheticConfig(p_block=1.0, lanes_min=2, max_curvature=0.0, p_turn=0.0, p_stop_row=0.0)
+    s, _ = generate(400, 29, CFG, syn)
+    v0, h0, vd = s.state.unbind(-1)
+    assert (v0 >= 0).all() and (v0 <= 4.0).all() and (h0.abs() <= math.radians(20) + 1e-6).all()
+    assert (vd >= 5.0).all()
+    cl_y = s.centerline[:, :, 1].mean(1)           # straight roads: the centerline's offset from the ego
+    assert (cl_y.abs() <= 0.4 * 4.0 + 1e-4).all()
+    pts = s.objects
+    lat = pts[..., 1] - cl_y[:, None]
+    # a vehicle straddling a lane line stands >= 1.4 m off the centerline; the blocking one wobbles
+    # about it (10 % of the lane width, so beyond 1.3 m in a few scenes, where a farther one is found)
+    on = s.object_mask & (lat.abs() < 1.3) & (pts[..., 0] > 0)
+    near = torch.where(on, pts[..., 0], torch.full_like(pts[..., 0], float("inf"))).amin(1)
+    found = torch.isfinite(near)
+    assert found.float().mean() > 0.95
+    gap = near[found] - 1.0 - CFG.vehicle.front_offset
+    assert (gap >= 8.0 - 1e-4).all() and (gap <= 30.0 + 1e-4).float().mean() > 0.95
+    assert (gap < 10).any() and (gap > 28).any()
+    # a one-lane road cannot be passed on: never a blocked-lane scene
+    one, _ = generate(50, 29, CFG, dataclasses.replace(syn, lanes_max=1, lanes_min=1))
+    assert one.state[:, 0].max() > 4.0
+    with pytest.raises(ConfigError, match="p_block"):
+        SyntheticConfig(p_block=1.5).validate()
+
+
 def test_edge_scenes_start_slow_turned_towards_the_edge_they_stand_near():
     """p_edge = 1 on straight roads: every scene starts at <= 3 m/s turned 45-90 deg towards one road
     edge, the nearest corner of the ego box 0.2-1.5 m inside that edge (the far one untouched), in
