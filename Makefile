@@ -44,7 +44,7 @@ EAGER := --train.compile false
 DIS := --synthetic.p_distractors 0.5 --synthetic.distractor_behind 90 --synthetic.distractor_far 100
 STAGE := $(EAGER) --train.unroll_steps 4 --train.epochs 10 --train.batch_size 256 --train.lr 3e-4 --train.threads 2 $(DIS)
 # stops 31-36 (README "Training"): lane-relative object inputs, the joint open-loop + unroll stage, close
-# vehicles, flat boundary and collision weights, rho 400, edge starts; then the reverse gear, grown without training
+# vehicles, flat boundary and collision weights, rho 400, edge starts, blocked-lane starts (stop 38); then the reverse gear, grown without training
 W := --planner.model.obj_embed 128 --planner.model.object_lane true --planner.model.object_fade 30 $(DIS) \
 	--synthetic.p_clear_target 0.4 --train.compile true
 JOINT := --train.unroll_steps 10 --train.unroll_dt 0.1 --train.unroll_batch 128 --train.batch_size 512 \
@@ -79,7 +79,9 @@ model: setup
 		--name s33_rho --train.init runs/s32_flat2_j/model.pt
 	$(RNNPLAN) train $(JOINT) $(W) $(CLOSE) --train.epochs 6 --train.seed 193 $(FLAT) --planner.cost.rho 400 \
 		--synthetic.p_edge 0.15 --name s33_edge --train.init runs/s33_rho/model.pt
-	$(RNNPLAN) grow --checkpoint runs/s33_edge/model.pt --out planner/models/default.pt --overwrite \
+	$(RNNPLAN) train $(JOINT) $(W) $(CLOSE) --train.epochs 6 --train.seed 211 $(FLAT) --planner.cost.rho 400 \
+		--synthetic.p_edge 0.15 --synthetic.p_block 0.3 --name s38_blk0 --train.init runs/s33_edge/model.pt
+	$(RNNPLAN) grow --checkpoint runs/s38_blk0/model.pt --out planner/models/default.pt --overwrite \
 		--planner.model.hypotheses 2 --planner.model.reverse_hypotheses 1 --planner.model.hypothesis_spread 0
 
 networks: setup

@@ -199,11 +199,11 @@ def stop_lookahead(states: Tensor, objects: Tensor, mask: Tensor, cfg: CostConfi
     standstill (backwards while reversing); its poses lie at equal times, the
     i-th of n at ``s = v|v| / (2 a) * (2f - f^2)``, ``f = i / n``, ahead of the
     last pose. Why: a plan's last steps weigh most, and without this a plan
-    that reaches ``vd`` just short of an object costs no collision at all; a
-    receding-horizon loop then plans the same approach again at every step
-    and ends standing in front of an object it could have passed. With it a
-    plan must end where it can still stop (a terminal constraint of MPC),
-    so "approach now, avoid later" costs what the stop would cost.
+    that reaches ``vd`` just short of an object costs no collision at all,
+    so a receding-horizon loop can plan that approach again at every step.
+    With it a plan must end where it can still stop (a terminal constraint
+    of MPC). Measured (stop 38, README "Training"): a network trained with it
+    still stops in around_object.
     """
     n = cfg.stop_lookahead
     x, y, yaw, v = states[:, -1].unbind(-1)                                   # (B,)
