@@ -217,6 +217,12 @@ def stop_lookahead(states: Tensor, objects: Tensor, mask: Tensor, cfg: CostConfi
     return (torch.exp((cfg.collision_radius - d) / cfg.collision_scale) * mask[:, None, :]).sum((-2, -1))
 
 
+def stop_cost(states: Tensor, objects: Tensor, mask: Tensor, cfg: CostConfig, veh: VehicleConfig) -> Tensor:
+    """:func:`stop_lookahead` as the collision term weighs it ``(B,)``: ``mu`` times the last step's weight."""
+    last = weights(cfg, states.shape[-2], states, "col")[-1]
+    return cfg.mu * last * stop_lookahead(states, objects, mask, cfg, veh)
+
+
 def evaluate(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig,
              compiled: bool = False) -> dict[str, Tensor]:
     """Total cost and each weighted term.
@@ -227,8 +233,7 @@ def evaluate(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig,
     terms = step_terms(scene, states, cfg, veh, compiled)
     out: dict = {k: w.sum(-1) for k, w in weighted_steps(cfg, terms, states.shape[-2], states).items()}
     if cfg.stop_lookahead:
-        last = weights(cfg, states.shape[-2], states, "col")[-1]
-        out["col"] = out["col"] + cfg.mu * last * stop_lookahead(states, scene.objects, scene.object_mask, cfg, veh)
+        out["col"] = out["col"] + stop_cost(states, scene.objects, scene.object_mask, cfg, veh)
     out["total"] = sum(out[k] for k in TERMS)
     out["steps"] = terms
     return out

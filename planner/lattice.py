@@ -60,7 +60,7 @@ from torch import Tensor
 
 from planner import geometry
 from planner.config import ConfigError, PlannerConfig, _positive, fld
-from planner.cost import boundary_term, step_terms, stop_lookahead, weighted_steps, weights
+from planner.cost import boundary_term, step_terms, stop_cost, weighted_steps
 from planner.dynamics import box_center, initial_state, step
 from planner.scene import Scene
 
@@ -199,8 +199,7 @@ class LatticePlanner:
         cc = self.cfg.cost
         if cc.stop_lookahead:  # as planner.cost.evaluate adds it: each candidate's braking path
             rep = slim.objects.repeat_interleave(c, 0), slim.object_mask.repeat_interleave(c, 0)
-            last = float(weights(cc, t, flat, "col")[-1])
-            cost = cost + cc.mu * last * stop_lookahead(traj, *rep, cc, self.cfg.vehicle).view(b, c)
+            cost = cost + stop_cost(traj, *rep, cc, self.cfg.vehicle).view(b, c)
         if side is not None:
             flip = (torch.sign(self._offset)[None] * side[:, None]) < 0
             cost = torch.where(flip, cost * (1.0 + self.config.side_hysteresis), cost)
