@@ -159,18 +159,17 @@ def imitation_loss(net: PlannerNet, scenes: Scene, target: Tensor, target_cost: 
     the cost prefers to the target's is left alone and a target 1 % cheaper (often a flat
     direction the optimiser moved along, not another basin) barely pulls; a 2.7x cheaper one
     pulls fully. With ``planner.model.hypotheses`` K > 1 the weight compares the target with the
-    network's plan (the cheapest hypothesis) and the pull reaches only the hypothesis nearest the
+    network's plan (the hypothesis it executes, :meth:`PlannerNet.choose`) and the pull reaches only the hypothesis nearest the
     target, so a three-point turn can become one hypothesis's plan without bending the others.
     ``-> (loss, share of scenes with a positive weight)``."""
     k = net.cfg.model.hypotheses
     props = net.proposals(scenes)                                   # (B, K, T, 2)
     with torch.no_grad():
-        if k > 1:  # select has costed every hypothesis already
-            u, cost = net.select(scenes, props)
+        if k > 1:  # the plan the network executes: the hypothesis PlannerNet.choose picks
+            cost = plan_cost(repeated(scenes, k), props.flatten(0, 1), net.cfg)["total"].view(-1, k)
             now = cost.gather(1, net.choose(scenes, cost)[:, None])[:, 0]
         else:
-            u = props[:, 0]
-            now = plan_cost(scenes, u, net.cfg, compiled)["total"]
+            now = plan_cost(scenes, props[:, 0], net.cfg, compiled)["total"]
         w = torch.log(now.clamp_min(1e-6) / target_cost.clamp_min(1e-6)).clamp(0.0, 1.0)
     goal = target[:, None]
     if space == "controls":
@@ -183,4 +182,4 @@ def imitation_loss(net: PlannerNet, scenes: Scene, target: Tensor, target_cost: 
             path = trajectory(scenes, target, net.cfg)[:, None, :, :2]
         mine = trajectory(repeated(scenes, k), props.flatten(0, 1), net.cfg)[..., :2].view(b, k, -1, 2)
         err = (mine - path).norm(dim=-1).mean(-1)
-    return (err.amin(1) * w).mean(), (w > 0).to(u.dtype).mean()
+    return (err.amin(1) * w).mean(), (w > 0).to(w.dtype).mean()
