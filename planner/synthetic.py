@@ -223,13 +223,14 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
         # a vehicle between lanes straddles the line away from the target lane
         side = torch.where(clear[:, None], torch.sign(veh_lane - target[:, None]).float(), side)
     if syn.p_close > 0 or syn.p_block > 0:
+        # the lead vehicle of a close or a blocked-lane scene, lead_gap ahead of the front bumper
         lead = torch.zeros(b, dtype=torch.bool)
-        gap = torch.zeros(b)
+        lead_gap = torch.zeros(b)
         if syn.p_close > 0:
-            lead, gap = close, torch.where(close, close_gap, gap)
+            lead, lead_gap = close, torch.where(close, close_gap, lead_gap)
         if syn.p_block > 0:
-            lead, gap = lead | block, torch.where(block, block_gap, gap)
-        near_s = cfg.vehicle.front_offset + gap + syn.vehicle_length / 2  # its centre
+            lead, lead_gap = lead | block, torch.where(block, block_gap, lead_gap)
+        near_s = cfg.vehicle.front_offset + lead_gap + syn.vehicle_length / 2  # its centre
         first = torch.zeros_like(veh_on)
         first[:, 0] = lead
         veh_on = veh_on | first
