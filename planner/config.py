@@ -349,6 +349,8 @@ class TrainConfig:
                                          "gradient never reaches from a standstill, README \"Training\")")
     imitation_p_edge: float = fld(-1.0, "self-imitation: synthetic.p_edge of the pool's scenes; < 0: the run's")
     imitation_p_close: float = fld(-1.0, "self-imitation: synthetic.p_close of the pool's scenes; < 0: the run's")
+    imitation_p_block: float = fld(-1.0, "self-imitation: synthetic.p_block of the pool's scenes (blocked-lane "
+                                         "starts, where the optimiser passes and the network brakes); < 0: the run's")
     hypothesis_weight: float = fld(0.0, "with planner.model.hypotheses > 1: weight of every hypothesis's own loss "
                                         "beside the cheapest one's (relaxed winner-takes-all); 0: only each "
                                         "scene's winner learns")
@@ -383,7 +385,7 @@ class TrainConfig:
             raise ConfigError(f"train.imitation_space={self.imitation_space!r}: expected controls, logits or path")
         _nonnegative(self, "safety_weight", "unroll_steps", "unroll_batch", "imitation_scenes", "imitation_margin",
                      "imitation_weight", "saturation_weight", "hypothesis_weight")
-        for name in ("imitation_p_edge", "imitation_p_close"):
+        for name in ("imitation_p_edge", "imitation_p_close", "imitation_p_block"):
             if not getattr(self, name) <= 1.0:
                 raise ConfigError(f"train.{name}={getattr(self, name)} must be <= 1 (< 0: the run's own)")
 

@@ -105,7 +105,7 @@ def imitation_pool(cfg: TrainRunConfig, run: Path, start_net, progress: bool = T
     if not t.imitation_scenes:
         return None
     # what the pool depends on (not the loss's settings, so runs that differ only there can share it)
-    syn = dataclasses.replace(cfg.synthetic, **{k: getattr(t, f"imitation_{k}") for k in ("p_edge", "p_close")
+    syn = dataclasses.replace(cfg.synthetic, **{k: getattr(t, f"imitation_{k}") for k in ("p_edge", "p_close", "p_block")
                                                 if getattr(t, f"imitation_{k}") >= 0})
     meta = {"planner": to_dict(cfg.planner), "synthetic": to_dict(syn), "seed": t.seed, "init": t.init,
             "scenes": t.imitation_scenes, "iterations": t.imitation_iterations, "margin": t.imitation_margin}

@@ -167,6 +167,22 @@ def test_the_pool_draws_its_own_share_of_edge_scenes(tmp_path):
     assert (pool.scenes.state[:, 0] <= 3.0 + 1e-6).all() and (pool.scenes.state[:, 1].abs() >= math.radians(45) - 1e-6).all()
 
 
+def test_the_pool_draws_its_own_share_of_blocked_lane_scenes(tmp_path):
+    """imitation_p_block 1 on multi-lane roads: every pool scene is a blocked-lane start (<= 4 m/s,
+    |h0| <= 20 deg, vd >= 5) although the run itself draws none; the run's scenes stay its own."""
+    from planner.train import imitation_pool, scene_batch
+
+    cfg = tiny(**{"train.imitation_scenes": 40, "train.imitation_iterations": 1, "train.imitation_p_block": 1.0,
+                  "train.imitation_p_close": 0.0, "train.imitation_p_edge": 0.0, "synthetic.lanes_min": 2,
+                  "synthetic.p_stop_row": 0.0})  # a stop row sets vd = 0
+    assert cfg.synthetic.p_block == 0.0
+    net = PlannerNet(cfg.planner)
+    pool = imitation_pool(cfg, tmp_path, lambda: net, progress=False)
+    v0, h0, vd = pool.scenes.state.unbind(-1)
+    assert (v0 <= 4.0 + 1e-6).all() and (h0.abs() <= math.radians(20) + 1e-6).all() and (vd >= 5.0 - 1e-6).all()
+    assert (scene_batch(cfg, 0, 0).state[:, 0] > 4.0).any()
+
+
 def test_imitation_training_resumes_exactly_with_its_pool_kept_or_rebuilt(tmp_path):
     cfg = tiny(epochs=2, **{"train.imitation_scenes": 12, "train.imitation_iterations": 3,
                             "train.imitation_batch": 8, "train.imitation_weight": 5.0, "train.imitation_space": "path",
@@ -187,7 +203,8 @@ def test_imitation_training_resumes_exactly_with_its_pool_kept_or_rebuilt(tmp_pa
 @pytest.mark.parametrize("key,value", [("train.imitation_scenes", -1), ("train.imitation_weight", -0.5),
                                        ("train.imitation_space", "states"), ("train.imitation_margin", -1.0),
                                        ("train.imitation_batch", 0), ("train.imitation_iterations", 0),
-                                       ("train.imitation_p_edge", 1.5), ("train.imitation_p_close", float("nan"))])
+                                       ("train.imitation_p_edge", 1.5), ("train.imitation_p_close", float("nan")),
+                                       ("train.imitation_p_block", 2.0)])
 def test_bad_imitation_options_are_refused(key, value):
     with pytest.raises(ConfigError, match=key.split(".")[1]):
         replace_path(tiny(), key, value).validate()
