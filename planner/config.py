@@ -291,6 +291,10 @@ class SyntheticConfig:
                               f"ego's rear axle; use >= {4.0 + self.vehicle_length / 2 - 1.0:g}")
 
 
+# the synthetic shares the self-imitation pool may draw with values of its own (train.imitation_<share>)
+IMITATION_SHARES = ("p_edge", "p_close", "p_block")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     lr: float = fld(3e-3, "Adam learning rate")
@@ -385,7 +389,7 @@ class TrainConfig:
             raise ConfigError(f"train.imitation_space={self.imitation_space!r}: expected controls, logits or path")
         _nonnegative(self, "safety_weight", "unroll_steps", "unroll_batch", "imitation_scenes", "imitation_margin",
                      "imitation_weight", "saturation_weight", "hypothesis_weight")
-        for name in ("imitation_p_edge", "imitation_p_close", "imitation_p_block"):
+        for name in (f"imitation_{k}" for k in IMITATION_SHARES):
             if not getattr(self, name) <= 1.0:
                 raise ConfigError(f"train.{name}={getattr(self, name)} must be <= 1 (< 0: the run's own)")
 

@@ -29,7 +29,7 @@ from pathlib import Path
 import torch
 
 from planner.checkpoint import CheckpointError, load_planner, save_planner
-from planner.config import ConfigError, TrainRunConfig, dumps, from_dict, to_dict
+from planner.config import IMITATION_SHARES, ConfigError, TrainRunConfig, dumps, from_dict, to_dict
 from planner.cost import TERMS
 from planner.model import PlannerNet, plan_cost, repeated, saturation_penalty
 from planner.scene import Scene, SceneError
@@ -105,7 +105,7 @@ def imitation_pool(cfg: TrainRunConfig, run: Path, start_net, progress: bool = T
     if not t.imitation_scenes:
         return None
     # what the pool depends on (not the loss's settings, so runs that differ only there can share it)
-    syn = dataclasses.replace(cfg.synthetic, **{k: getattr(t, f"imitation_{k}") for k in ("p_edge", "p_close", "p_block")
+    syn = dataclasses.replace(cfg.synthetic, **{k: getattr(t, f"imitation_{k}") for k in IMITATION_SHARES
                                                 if getattr(t, f"imitation_{k}") >= 0})
     meta = {"planner": to_dict(cfg.planner), "synthetic": to_dict(syn), "seed": t.seed, "init": t.init,
             "scenes": t.imitation_scenes, "iterations": t.imitation_iterations, "margin": t.imitation_margin}
