@@ -43,7 +43,7 @@ bench: compile
 EAGER := --train.compile false
 DIS := --synthetic.p_distractors 0.5 --synthetic.distractor_behind 90 --synthetic.distractor_far 100
 STAGE := $(EAGER) --train.unroll_steps 4 --train.epochs 10 --train.batch_size 256 --train.lr 3e-4 --train.threads 2 $(DIS)
-# stops 31-36 (README "Training"): lane-relative object inputs, the joint open-loop + unroll stage, close
+# stops 31-38 (README "Training"): lane-relative object inputs, the joint open-loop + unroll stage, close
 # vehicles, flat boundary and collision weights, rho 400, edge starts, blocked-lane starts (stop 38); then the reverse gear, grown without training
 W := --planner.model.obj_embed 128 --planner.model.object_lane true --planner.model.object_fade 30 $(DIS) \
 	--synthetic.p_clear_target 0.4 --train.compile true
