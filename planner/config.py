@@ -262,7 +262,8 @@ class SyntheticConfig:
                               "bumper; the closed loop creeps there into stopped cars, README")
     p_block: float = fld(0.0, "share of multi-lane scenes that start slow (0-4 m/s, |h0| <= 20 deg, vd >= 5 m/s) on "
                               "the target lane with a stopped vehicle in it 8-30 m ahead of the front bumper: "
-                              "where a loop that braked behind a car it could pass stands (around_object, README)")
+                              "where a loop that braked behind a car it could pass stands (around_object, README); "
+                              "a p_stop_row share of them also get a red-light row and vd = 0")
     p_edge: float = fld(0.0, "share of scenes that start slow (0-3 m/s) turned 45 deg up to max_heading_deg towards "
                              "a road edge, in the outer lane on that side, the box 0.2-1.5 m from that edge: "
                              "the states where only backing up first stays on the road (reverse_then_forward, README)")
