@@ -89,6 +89,20 @@ def segment_headings(poly: Tensor) -> Tensor:
     return torch.atan2(d[..., 1], d[..., 0])
 
 
+def offset_polyline(poly: Tensor, d: float | Tensor) -> Tensor:
+    """``poly (..., n, 2)`` moved ``d [m]`` to its left (negative: right), each point along the normal
+    of the segment that starts there (the last point along the last segment's).
+
+    On a straight line this is the parallel line at distance |d|; on a curve
+    each point keeps its offset from the segment it starts, so the line's
+    length changes by about ``d`` times the turned angle.
+    """
+    h = segment_headings(poly)                                     # (..., n - 1)
+    h = torch.cat((h, h[..., -1:]), -1)
+    d = torch.as_tensor(d, dtype=poly.dtype, device=poly.device)
+    return poly + d[..., None, None] * torch.stack((-torch.sin(h), torch.cos(h)), -1)
+
+
 def cross_track_midpoint(p: Tensor, poly: Tensor) -> tuple[Tensor, Tensor]:
     """The paper's cross-track error: distance to the nearest segment midpoint.
 

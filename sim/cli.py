@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import json
 import sys
 import typing
@@ -89,6 +90,27 @@ def positive_int(s: str) -> int:
     return v
 
 
+def lane_shifts(s: str) -> tuple[float, ...]:
+    """``3.2,-3.2`` -> (3.2, -3.2): non-zero finite distances [m]."""
+    try:
+        v = tuple(float(x) for x in s.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated distances in m, got {s!r}") from None
+    if not all(math.isfinite(d) and d != 0 for d in v):
+        raise argparse.ArgumentTypeError(f"every shift must be finite and non-zero, got {s!r}")
+    return v
+
+
+def unit_margin(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
+    if not 0.0 <= v < 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {v}")
+    return v
+
+
 # ---- commands ---------------------------------------------------------------------------
 def cmd_train(args) -> int:
     from planner.train import load_run_config, train
@@ -114,9 +136,14 @@ def cmd_openloop(args) -> int:
     syn = dataclasses.replace(SyntheticConfig(), **changed)
     syn.validate()
     net = load_planner(args.checkpoint)
+    if args.lane_shifts:
+        from planner.lanes import LanePlanner
+        net = LanePlanner(net, args.lane_shifts, args.lane_margin)
     result = evaluate(net, args.count, args.seed, syn, ref_iterations=args.ref_iters, ref_method=args.ref_method)
     if changed:  # the scene distribution, where it is not the default one
         result["synthetic"] = changed
+    if args.lane_shifts:
+        result["lane_shifts"], result["lane_margin"] = list(args.lane_shifts), args.lane_margin
     text = json.dumps(result, indent=2)
     if args.out:
         out = Path(args.out)
@@ -287,6 +314,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "lower costs) or the better of both per scene")
     o.add_argument("--threads", type=positive_int, default=2)
     o.add_argument("--out", default=None, help="also write openloop.json and plans.png here")
+    o.add_argument("--lane-shifts", type=lane_shifts, default=None, metavar="D,...",
+                   help="lane hypotheses (planner/lanes.py): the network also plans on its centerline moved by "
+                        "each distance [m, left positive], e.g. 3.2,-3.2, and the cheapest plan on the real "
+                        "scene is kept (default: the network's plan alone)")
+    o.add_argument("--lane-margin", type=unit_margin, default=0.2,
+                   help="a moved plan must cost below (1 - this) times the network's own")
     add_config_args(o, SyntheticConfig, "synthetic.")  # the scenes' distribution (default: SyntheticConfig's)
     o.set_defaults(func=cmd_openloop)
 

@@ -133,7 +133,8 @@ def register(subparsers) -> None:
                    help="instead of --scenario: a random episode on this .net.xml (start, route, traffic from --seed)")
     _random_args(p)
     p.add_argument("--planner", choices=PLANNERS, default="rnn",
-                   help="rnn: the network; rnn+opt / optimizer: L-BFGS on its controls; lattice: sampling "
+                   help="rnn: the network; rnn+lanes: it also plans one lane left and right, the cheapest kept; "
+                        "rnn+opt / optimizer: L-BFGS on its controls; lattice: sampling "
                         "baseline; sumo: SUMO's own driver")
     p.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
     p.add_argument("--out", default=None, help="run folder (default: runs/<scenario>-<planner>)")

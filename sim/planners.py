@@ -7,6 +7,9 @@ no ``plan``: ``drives_itself`` tells :func:`sim.loop.run_episode` to let
 SUMO's own driver move the ego.
 
 - ``rnn``: the network (TorchScript-frozen);
+- ``rnn+lanes``: the network's plan, or its plan on the centerline moved one
+  lane (3.2 m) left or right, whichever costs least on the real Scene
+  (:class:`planner.lanes.LanePlanner`, margin 0.2);
 - ``rnn+opt``: the network's plan refined by a few L-BFGS iterations on the
   controls (:data:`RNN_OPT_ITERATIONS`);
 - ``optimizer``: the quality reference: L-BFGS on the controls run to
@@ -37,7 +40,7 @@ from planner.lattice import LatticePlanner
 from planner.optimize import ControlOptimizer, multistart
 from sim.errors import SimError
 
-PLANNERS = ("rnn", "rnn+opt", "optimizer", "lattice", "sumo")
+PLANNERS = ("rnn", "rnn+lanes", "rnn+opt", "optimizer", "lattice", "sumo")
 RNN_OPT_ITERATIONS = 8
 OPTIMIZER_ITERATIONS = 40
 
@@ -74,6 +77,20 @@ class NetPlanner:
 
     def plan(self, scene):
         return self._plan(scene)
+
+
+class LaneNetPlanner(NetPlanner):
+    """``rnn+lanes``: :class:`planner.lanes.LanePlanner` on the network's fastest batch-1 plan."""
+
+    def __init__(self, net: Any, cfg: PlannerConfig | None = None):
+        from planner.lanes import LanePlanner
+
+        super().__init__(net, cfg)
+        self.lanes = LanePlanner(net, plan=self._plan)
+        self.lanes.cfg = self.cfg  # an ablation's cost chooses, as it records
+
+    def plan(self, scene):
+        return self.lanes.plan(scene)
 
 
 class RefinedPlanner:
@@ -162,6 +179,8 @@ def make_planner(name: str, checkpoint: str | None = None) -> Any:
         cfg = ABLATIONS[ablation](cfg)
     if base == "rnn":
         return NetPlanner(net, cfg)
+    if base == "rnn+lanes":
+        return LaneNetPlanner(net, cfg)
     if base == "rnn+opt":
         return RefinedPlanner(net, cfg, RNN_OPT_ITERATIONS, ("net",))
     if base == "optimizer":

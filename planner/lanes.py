@@ -1,0 +1,68 @@
+"""Lane hypotheses: the network also plans as if its target were the lane to either side.
+
+Why: the network's plan stays in one basin of the cost. Where a vehicle stands
+in the target lane closer than braking can stop for, it brakes into it
+(open-loop scenes 343 and 993 of ``rnnplan openloop``'s seed: 1.4-2.1 million,
+where the optimiser swerves past for 42,000-140,000; README "Open loop"). The
+same network, shown the centerline moved one lane over, plans the swerve: each
+of its plans is costed on the real Scene (the real target), and a moved plan
+is kept only where it is cheaper than the own by the margin, so the choice is
+the cost's and near-ties keep the network's own plan.
+
+Pure PyTorch on :class:`~planner.scene.Scene` batches; the Scene has no lane
+widths, so the shifts are fixed distances (SUMO's default lane is 3.2 m wide).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+from planner import geometry
+from planner.model import PlannerNet, plan_cost
+from planner.scene import Scene
+
+DEFAULT_SHIFTS = (3.2, -3.2)   # [m], left then right
+
+
+class LanePlanner:
+    """``net``'s plan, or its plan on the centerline moved by one of ``shifts [m]`` (left positive),
+    whichever costs least on the real Scene; a moved plan must cost below ``(1 - margin)`` times the
+    network's own. Offers ``cfg`` and ``plan(scene)`` like :class:`~planner.model.PlannerNet`.
+
+    ``plan``: what runs the network on a Scene (default ``net.plan``; the closed loop passes its
+    compiled batch-1 plan, :meth:`~planner.model.PlannerNet.compiled`)."""
+
+    def __init__(self, net: PlannerNet, shifts: tuple[float, ...] = DEFAULT_SHIFTS, margin: float = 0.2,
+                 plan: Callable[[Scene], Tensor] | None = None):
+        if not 0.0 <= margin < 1.0:
+            raise ValueError(f"lane margin {margin} must be in [0, 1)")
+        if any(not abs(d) > 0 for d in shifts):
+            raise ValueError(f"lane shifts {shifts} must be non-zero")
+        self.net, self.shifts, self.margin = net, tuple(float(d) for d in shifts), margin
+        self.cfg = net.cfg
+        self._plan = plan or net.plan
+
+    def choose(self, scene: Scene) -> tuple[Tensor, Tensor, Tensor]:
+        """``-> (controls (B, T, 2), cost (B,), lane (B,) long)``: lane 0 is the network's own plan,
+        i > 0 the plan on the centerline moved by ``shifts[i - 1]``."""
+        with torch.no_grad():
+            u = self._plan(scene)
+            own = plan_cost(scene, u, self.cfg)["total"]
+            cost, lane = own.clone(), torch.zeros(scene.batch, dtype=torch.long, device=own.device)
+            for i, d in enumerate(self.shifts, 1):
+                moved = dataclasses.replace(scene, centerline=geometry.offset_polyline(scene.centerline, d))
+                u_i = self._plan(moved)
+                c_i = plan_cost(scene, u_i, self.cfg)["total"]
+                take = (c_i < (1.0 - self.margin) * own) & (c_i < cost)
+                u = torch.where(take[:, None, None], u_i, u)
+                cost = torch.where(take, c_i, cost)
+                lane = torch.where(take, torch.full_like(lane, i), lane)
+        return u, cost, lane
+
+    def plan(self, scene: Scene) -> Tensor:
+        """The chosen controls ``(B, T, 2)`` in [-1, 1]."""
+        return self.choose(scene)[0]

@@ -1,0 +1,81 @@
+"""Lane hypotheses (planner/lanes.py): the moved centerline, the choice by cost, the shipped model."""
+import math
+
+import pytest
+import torch
+
+from planner import geometry
+from planner.checkpoint import load_planner
+from planner.config import PlannerConfig, SyntheticConfig
+from planner.lanes import LanePlanner
+from planner.model import PlannerNet, plan_cost, trajectory
+from planner.openloop import contact
+from planner.scene import Scene
+from planner.synthetic import generate
+
+
+def test_offset_polyline_is_the_parallel_line_on_a_straight_road():
+    """A line at 30 deg moved 3.2 m left: every point 3.2 m from it along its left normal."""
+    a = math.radians(30)
+    s = torch.linspace(0, 50, 11)
+    line = torch.stack((s * math.cos(a), s * math.sin(a)), -1)[None]
+    for d in (3.2, -1.5):
+        moved = geometry.offset_polyline(line, d)
+        want = line + d * torch.tensor([-math.sin(a), math.cos(a)])
+        assert torch.allclose(moved, want, atol=1e-5)
+        assert torch.allclose(geometry.signed_offset(moved, line), torch.full((1, 11), d), atol=1e-4)
+
+
+def test_offset_polyline_on_a_circle_lies_inside_by_the_shift():
+    """A counter-clockwise circle of radius 50 moved 3 m left: each point at the radius of the
+    segment-start normal's foot, sqrt((R - d cos(b/2))^2 + (d sin(b/2))^2) with b the segment's angle."""
+    r, d, b = 50.0, 3.0, math.radians(5)
+    th = torch.arange(0, 19) * b
+    circle = torch.stack((r * torch.sin(th), r - r * torch.cos(th)), -1)[None]   # centre (0, r)
+    moved = geometry.offset_polyline(circle, d)
+    rad = (moved[0, :-1] - torch.tensor([0.0, r])).norm(dim=-1)
+    want = math.hypot(r - d * math.cos(b / 2), d * math.sin(b / 2))
+    assert torch.allclose(rad, torch.full_like(rad, want), atol=1e-3)
+
+
+def test_the_choice_is_the_cost_s_and_keeps_the_own_plan_on_near_ties():
+    """On synthetic scenes with an untrained network: a moved plan is kept only where it costs
+    below (1 - margin) x the own; elsewhere the plan is the network's own, bit for bit."""
+    cfg = PlannerConfig()
+    torch.manual_seed(0)
+    net = PlannerNet(cfg).eval()
+    scenes, _ = generate(64, 5, cfg, SyntheticConfig())
+    lp = LanePlanner(net, (3.2, -3.2), margin=0.2)
+    u, cost, lane = lp.choose(scenes)
+    with torch.no_grad():
+        own_u = net.plan(scenes)
+        own = plan_cost(scenes, own_u, cfg)["total"]
+    assert torch.allclose(plan_cost(scenes, u, cfg)["total"], cost, rtol=1e-5)
+    moved = lane > 0
+    assert (cost[moved] < 0.8 * own[moved]).all()
+    assert torch.equal(u[~moved], own_u[~moved]) and (cost <= own).all()
+    assert ((lane >= 0) & (lane <= 2)).all()
+
+
+def test_bad_lane_options_are_refused():
+    net = PlannerNet(PlannerConfig())
+    with pytest.raises(ValueError, match="margin"):
+        LanePlanner(net, margin=1.0)
+    with pytest.raises(ValueError, match="non-zero"):
+        LanePlanner(net, (3.2, 0.0))
+
+
+def test_the_shipped_model_swerves_past_a_car_it_cannot_stop_for():
+    """14 m/s on the middle lane of a straight three-lane road, a stopped car 28 m ahead (three points,
+    0.3 m left of the centerline; braking at 3 m/s^2 needs 33 m): the network's own plan brakes into
+    it, the lane hypotheses keep a contact-free plan into the right lane at a tenth of the cost."""
+    net = load_planner(None).eval()
+    car = [[28.0 + dx, 0.3] for dx in (0.0, 1.5, 3.0)]
+    s = Scene.from_polylines([14.0, 0.0, 13.0], [[-10, 0], [300, 0]], [[-10, 4.8], [300, 4.8]],
+                             [[-10, -4.8], [300, -4.8]], car, n=20, spacing=5.0, k=20)
+    u, cost, lane = LanePlanner(net).choose(s)
+    with torch.no_grad():
+        own = net.plan(s)
+    assert bool(contact(s, trajectory(s, own, net.cfg), net.cfg)[0])
+    assert int(lane[0]) == 2 and not bool(contact(s, trajectory(s, u, net.cfg), net.cfg)[0])
+    assert float(cost[0]) < 0.1 * float(plan_cost(s, own, net.cfg)["total"][0])
