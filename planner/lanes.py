@@ -15,14 +15,14 @@ widths, so the shifts are fixed distances (SUMO's default lane is 3.2 m wide).
 
 from __future__ import annotations
 
-import dataclasses
+import math
 from typing import Callable
 
 import torch
 from torch import Tensor
 
 from planner import geometry
-from planner.model import PlannerNet, plan_cost
+from planner.model import PlannerNet, plan_cost, repeated
 from planner.scene import Scene
 
 DEFAULT_SHIFTS = (3.2, -3.2)   # [m], left then right
@@ -49,19 +49,22 @@ class LanePlanner:
     def choose(self, scene: Scene) -> tuple[Tensor, Tensor, Tensor]:
         """``-> (controls (B, T, 2), cost (B,), lane (B,) long)``: lane 0 is the network's own plan,
         i > 0 the plan on the centerline moved by ``shifts[i - 1]``."""
+        n = len(self.shifts) + 1
         with torch.no_grad():
-            u = self._plan(scene)
-            own = plan_cost(scene, u, self.cfg)["total"]
-            cost, lane = own.clone(), torch.zeros(scene.batch, dtype=torch.long, device=own.device)
-            for i, d in enumerate(self.shifts, 1):
-                moved = dataclasses.replace(scene, centerline=geometry.offset_polyline(scene.centerline, d))
-                u_i = self._plan(moved)
-                c_i = plan_cost(scene, u_i, self.cfg)["total"]
-                take = (c_i < (1.0 - self.margin) * own) & (c_i < cost)
-                u = torch.where(take[:, None, None], u_i, u)
-                cost = torch.where(take, c_i, cost)
-                lane = torch.where(take, torch.full_like(lane, i), lane)
-        return u, cost, lane
+            plans = [self._plan(scene)]
+            for d in self.shifts:
+                moved = geometry.offset_polyline(scene.centerline, d)   # finite where the scene's is
+                plans.append(self._plan(Scene.unchecked(scene.state, moved, scene.left, scene.right,
+                                                        scene.objects, scene.object_mask)))
+            u = torch.stack(plans, 1)                                           # (B, n, T, 2)
+            # one cost call for all n plans (at batch 1 a call costs about as much as three scenes)
+            cost = plan_cost(repeated(scene, n), u.flatten(0, 1), self.cfg)["total"].view(-1, n)
+            own = cost[:, :1]
+            rank = torch.where(cost < (1.0 - self.margin) * own, cost, torch.full_like(cost, math.inf))
+            rank[:, 0] = own[:, 0]
+            lane = rank.argmin(1)
+            pick = lane[:, None, None, None].expand(-1, 1, *u.shape[2:])
+        return u.gather(1, pick)[:, 0], cost.gather(1, lane[:, None])[:, 0], lane
 
     def plan(self, scene: Scene) -> Tensor:
         """The chosen controls ``(B, T, 2)`` in [-1, 1]."""
