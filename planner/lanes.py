@@ -22,6 +22,7 @@ import torch
 from torch import Tensor
 
 from planner import geometry
+from planner.config import PlannerConfig
 from planner.model import PlannerNet, plan_cost, repeated
 from planner.scene import Scene
 
@@ -34,16 +35,17 @@ class LanePlanner:
     network's own. Offers ``cfg`` and ``plan(scene)`` like :class:`~planner.model.PlannerNet`.
 
     ``plan``: what runs the network on a Scene (default ``net.plan``; the closed loop passes its
-    compiled batch-1 plan, :meth:`~planner.model.PlannerNet.compiled`)."""
+    compiled batch-1 plan, :meth:`~planner.model.PlannerNet.compiled`); ``cfg``: the cost that
+    chooses (default the network's; an ablation's in the closed loop, as it records)."""
 
     def __init__(self, net: PlannerNet, shifts: tuple[float, ...] = DEFAULT_SHIFTS, margin: float = 0.2,
-                 plan: Callable[[Scene], Tensor] | None = None):
+                 plan: Callable[[Scene], Tensor] | None = None, cfg: PlannerConfig | None = None):
         if not 0.0 <= margin < 1.0:
             raise ValueError(f"lane margin {margin} must be in [0, 1)")
         if any(not abs(d) > 0 for d in shifts):
             raise ValueError(f"lane shifts {shifts} must be non-zero")
         self.net, self.shifts, self.margin = net, tuple(float(d) for d in shifts), margin
-        self.cfg = net.cfg
+        self.cfg = cfg or net.cfg
         self._plan = plan or net.plan
 
     def choose(self, scene: Scene) -> tuple[Tensor, Tensor, Tensor]:

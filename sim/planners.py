@@ -86,8 +86,7 @@ class LaneNetPlanner(NetPlanner):
         from planner.lanes import LanePlanner
 
         super().__init__(net, cfg)
-        self.lanes = LanePlanner(net, plan=self._plan)
-        self.lanes.cfg = self.cfg  # an ablation's cost chooses, as it records
+        self.lanes = LanePlanner(net, plan=self._plan, cfg=self.cfg)
 
     def plan(self, scene):
         return self.lanes.plan(scene)

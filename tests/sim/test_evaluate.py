@@ -157,3 +157,4 @@ def test_ablations_change_the_planners_config():
     lat = make_planner("lattice[midpoint_cte]").cfg
     assert lat.cost.cte == "midpoint" and lat.scene.blocked_decel == 2.0
     assert make_planner("optimizer[no_t_weight]").cfg.cost.time_weighting is False
+    assert make_planner("rnn+lanes[no_t_weight]").lanes.cfg.cost.time_weighting is False  # the ablation chooses
