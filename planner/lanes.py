@@ -9,6 +9,16 @@ of its plans is costed on the real Scene (the real target), and a moved plan
 is kept only where it is cheaper than the own by the margin, so the choice is
 the cost's and near-ties keep the network's own plan.
 
+Why a look-ahead (``segments``): from a slow start the pass does not complete
+inside one horizon, so over one horizon braking behind a stopped car costs
+less than the swerve that ends beside it (around_object: 10,000-33,000 against
+31,700-32,200 at every Scene of its episode, stop 39), and the loop brakes
+until it stands. Followed by the network's own plan from where it ends, each
+hypothesis is costed over ``segments`` horizons as one t-weighted plan: the
+braking plan's continuation stands or drives into the car, the swerve's
+continuation passes and returns (stop 20 measured that the cost's optimum over
+a 12 s horizon passes).
+
 Pure PyTorch on :class:`~planner.scene.Scene` batches; the Scene has no lane
 widths, so the shifts are fixed distances (SUMO's default lane is 3.2 m wide).
 """
@@ -23,8 +33,9 @@ from torch import Tensor
 
 from planner import geometry
 from planner.config import PlannerConfig
-from planner.model import PlannerNet, plan_cost, repeated
+from planner.model import PlannerNet, plan_cost, repeated, trajectory
 from planner.scene import Scene
+from planner.synthetic import World, scene_at
 
 DEFAULT_SHIFTS = (3.2, -3.2)   # [m], left then right
 
@@ -36,17 +47,23 @@ class LanePlanner:
 
     ``plan``: what runs the network on a Scene (default ``net.plan``; the closed loop passes its
     compiled batch-1 plan, :meth:`~planner.model.PlannerNet.compiled`); ``cfg``: the cost that
-    chooses (default the network's; an ablation's in the closed loop, as it records)."""
+    chooses (default the network's; an ablation's in the closed loop, as it records); ``segments``:
+    each plan is followed by the network's own plan from where it ends ``segments - 1`` times and
+    costed over all of it (1: one horizon, the plans alone)."""
 
     def __init__(self, net: PlannerNet, shifts: tuple[float, ...] = DEFAULT_SHIFTS, margin: float = 0.2,
-                 plan: Callable[[Scene], Tensor] | None = None, cfg: PlannerConfig | None = None):
+                 plan: Callable[[Scene], Tensor] | None = None, cfg: PlannerConfig | None = None,
+                 segments: int = 1):
         if not 0.0 <= margin < 1.0:
             raise ValueError(f"lane margin {margin} must be in [0, 1)")
         if any(not abs(d) > 0 for d in shifts):
             raise ValueError(f"lane shifts {shifts} must be non-zero")
-        self.net, self.shifts, self.margin = net, tuple(float(d) for d in shifts), margin
+        if not (isinstance(segments, int) and 1 <= segments <= 4):
+            raise ValueError(f"look-ahead segments {segments} must be an integer in 1..4")
+        self.net, self.shifts, self.margin, self.segments = net, tuple(float(d) for d in shifts), margin, segments
         self.cfg = cfg or net.cfg
         self._plan = plan or net.plan
+        self._one_at_a_time = plan is not None   # a given plan may be a batch-1 compiled library
 
     def choose(self, scene: Scene) -> tuple[Tensor, Tensor, Tensor]:
         """``-> (controls (B, T, 2), cost (B,), lane (B,) long)``: lane 0 is the network's own plan,
@@ -59,14 +76,32 @@ class LanePlanner:
                 plans.append(self._plan(Scene.unchecked(scene.state, moved, scene.left, scene.right,
                                                         scene.objects, scene.object_mask)))
             u = torch.stack(plans, 1)                                           # (B, n, T, 2)
+            every = repeated(scene, n)
+            ahead = self._continued(every, u.flatten(0, 1))                     # (B * n, segments * T, 2)
             # one cost call for all n plans (at batch 1 a call costs about as much as three scenes)
-            cost = plan_cost(repeated(scene, n), u.flatten(0, 1), self.cfg)["total"].view(-1, n)
+            cost = plan_cost(every, ahead, self.cfg)["total"].view(-1, n)
             own = cost[:, :1]
             rank = torch.where(cost < (1.0 - self.margin) * own, cost, torch.full_like(cost, math.inf))
             rank[:, 0] = own[:, 0]
             lane = rank.argmin(1)
             pick = lane[:, None, None, None].expand(-1, 1, *u.shape[2:])
         return u.gather(1, pick)[:, 0], cost.gather(1, lane[:, None])[:, 0], lane
+
+    def _continued(self, scene: Scene, u: Tensor) -> Tensor:
+        """``u (B, T, 2)`` followed ``segments - 1`` times by the network's plan on ``scene`` seen from
+        where the controls so far end (:func:`planner.synthetic.scene_at`, the real target) -> ``(B, segments * T, 2)``."""
+        if self.segments == 1:
+            return u
+        world = World(scene.centerline, scene.left, scene.right, scene.objects, scene.object_mask, scene.state[:, 2])
+        for _ in range(self.segments - 1):
+            seen = scene_at(world, trajectory(scene, u, self.cfg)[:, -1], self.cfg)
+            if self._one_at_a_time:
+                nxt = torch.cat([self._plan(Scene.unchecked(*(t[i:i + 1] for t in seen.tensors().values())))
+                                 for i in range(seen.batch)])
+            else:
+                nxt = self._plan(seen)
+            u = torch.cat((u, nxt), 1)
+        return u
 
     def plan(self, scene: Scene) -> Tensor:
         """The chosen controls ``(B, T, 2)`` in [-1, 1]."""

@@ -133,7 +133,7 @@ def register(subparsers) -> None:
                    help="instead of --scenario: a random episode on this .net.xml (start, route, traffic from --seed)")
     _random_args(p)
     p.add_argument("--planner", choices=PLANNERS, default="rnn",
-                   help="rnn: the network; rnn+lanes: it also plans one lane left and right, the cheapest kept; "
+                   help="rnn: the network; rnn+lanes: it also plans one lane left and right, the cheapest kept; rnn+look: chosen over two horizons (each plan followed by the network's next); "
                         "rnn+opt / optimizer: L-BFGS on its controls; lattice: sampling "
                         "baseline; sumo: SUMO's own driver")
     p.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")

@@ -10,6 +10,9 @@ SUMO's own driver move the ego.
 - ``rnn+lanes``: the network's plan, or its plan on the centerline moved one
   lane (3.2 m) left or right, whichever costs least on the real Scene
   (:class:`planner.lanes.LanePlanner`, margin 0.2);
+- ``rnn+look``: ``rnn+lanes`` choosing with a look-ahead: each of the three
+  plans is followed by the network's own plan from where it ends, and costed
+  over both horizons (:data:`LOOK_SEGMENTS`);
 - ``rnn+opt``: the network's plan refined by a few L-BFGS iterations on the
   controls (:data:`RNN_OPT_ITERATIONS`);
 - ``optimizer``: the quality reference: L-BFGS on the controls run to
@@ -40,8 +43,9 @@ from planner.lattice import LatticePlanner
 from planner.optimize import ControlOptimizer, multistart
 from sim.errors import SimError
 
-PLANNERS = ("rnn", "rnn+lanes", "rnn+opt", "optimizer", "lattice", "sumo")
+PLANNERS = ("rnn", "rnn+lanes", "rnn+look", "rnn+opt", "optimizer", "lattice", "sumo")
 RNN_OPT_ITERATIONS = 8
+LOOK_SEGMENTS = 2
 OPTIMIZER_ITERATIONS = 40
 
 
@@ -82,11 +86,11 @@ class NetPlanner:
 class LaneNetPlanner(NetPlanner):
     """``rnn+lanes``: :class:`planner.lanes.LanePlanner` on the network's fastest batch-1 plan."""
 
-    def __init__(self, net: Any, cfg: PlannerConfig | None = None):
+    def __init__(self, net: Any, cfg: PlannerConfig | None = None, segments: int = 1):
         from planner.lanes import LanePlanner
 
         super().__init__(net, cfg)
-        self.lanes = LanePlanner(net, plan=self._plan, cfg=self.cfg)
+        self.lanes = LanePlanner(net, plan=self._plan, cfg=self.cfg, segments=segments)
 
     def plan(self, scene):
         return self.lanes.plan(scene)
@@ -180,6 +184,8 @@ def make_planner(name: str, checkpoint: str | None = None) -> Any:
         return NetPlanner(net, cfg)
     if base == "rnn+lanes":
         return LaneNetPlanner(net, cfg)
+    if base == "rnn+look":
+        return LaneNetPlanner(net, cfg, segments=LOOK_SEGMENTS)
     if base == "rnn+opt":
         return RefinedPlanner(net, cfg, RNN_OPT_ITERATIONS, ("net",))
     if base == "optimizer":
