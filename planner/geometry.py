@@ -219,6 +219,19 @@ def project_onto(p: Tensor, seg: Segments) -> tuple[Tensor, Tensor]:
     return _signed(d, apx, apy, dx, dy).gather(-1, idx)[..., 0], idx[..., 0]
 
 
+def stations(p: Tensor, poly: Tensor) -> tuple[Tensor, Tensor]:
+    """Arc length of each point's foot on ``poly`` and its signed offset (left +).
+
+    ``p: (B, P, 2)``, ``poly: (B, N, 2)`` -> ``(s (B, P) [m], lat (B, P) [m])``; ends extended, so a
+    point behind the first point gets s < 0.
+    """
+    lat, seg = project(p, poly, extend_ends=True)
+    a = poly.gather(1, seg[..., None].expand(*seg.shape, 2))
+    ab = poly.gather(1, (seg + 1)[..., None].expand(*seg.shape, 2)) - a
+    along = ((p - a) * ab).sum(-1) / torch.linalg.vector_norm(ab, dim=-1).clamp_min(1e-9)
+    return arclength(poly).gather(1, seg) + along, lat
+
+
 def signed_offset(p: Tensor, poly: Tensor) -> Tensor:
     """Signed lateral distance of points from a polyline, positive to its left (ends extended).
 

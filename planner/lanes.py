@@ -34,6 +34,7 @@ from torch import Tensor
 from planner import geometry
 from planner.config import PlannerConfig
 from planner.model import PlannerNet, plan_cost, repeated, trajectory
+from planner.openloop import contact, inside
 from planner.scene import Scene
 from planner.synthetic import World, scene_at
 
@@ -43,24 +44,32 @@ DEFAULT_SHIFTS = (3.2, -3.2)   # [m], left then right
 class LanePlanner:
     """``net``'s plan, or its plan on the centerline moved by one of ``shifts [m]`` (left positive),
     whichever costs least on the real Scene; a moved plan must cost below ``(1 - margin)`` times the
-    network's own. Offers ``cfg`` and ``plan(scene)`` like :class:`~planner.model.PlannerNet`.
+    network's own, and keep every box corner inside the road and 1 m from every object point over its
+    horizon (:func:`planner.openloop.inside` and :func:`~planner.openloop.contact`). Offers ``cfg`` and ``plan(scene)`` like :class:`~planner.model.PlannerNet`.
 
     ``plan``: what runs the network on a Scene (default ``net.plan``; the closed loop passes its
     compiled batch-1 plan, :meth:`~planner.model.PlannerNet.compiled`); ``cfg``: the cost that
     chooses (default the network's; an ablation's in the closed loop, as it records); ``segments``:
     each plan is followed by the network's own plan from where it ends ``segments - 1`` times and
-    costed over all of it (1: one horizon, the plans alone)."""
+    costed over all of it (1: one horizon, the plans alone); ``gate [m]``: the moved plans are made
+    only where a valid object point stands ahead within ``gate`` of the centerline and within reach
+    of the look-ahead (:meth:`near`), elsewhere the network's own plan is kept
+    (None: everywhere). Why: on a free lane nothing is there to swerve round, and one plan instead
+    of 3 x ``segments`` keeps the loop's rate."""
 
     def __init__(self, net: PlannerNet, shifts: tuple[float, ...] = DEFAULT_SHIFTS, margin: float = 0.2,
                  plan: Callable[[Scene], Tensor] | None = None, cfg: PlannerConfig | None = None,
-                 segments: int = 1):
+                 segments: int = 1, gate: float | None = None):
         if not 0.0 <= margin < 1.0:
             raise ValueError(f"lane margin {margin} must be in [0, 1)")
         if any(not abs(d) > 0 for d in shifts):
             raise ValueError(f"lane shifts {shifts} must be non-zero")
         if not (isinstance(segments, int) and 1 <= segments <= 4):
             raise ValueError(f"look-ahead segments {segments} must be an integer in 1..4")
+        if gate is not None and not gate > 0:
+            raise ValueError(f"lane gate {gate} must be > 0 m")
         self.net, self.shifts, self.margin, self.segments = net, tuple(float(d) for d in shifts), margin, segments
+        self.gate = gate
         self.cfg = cfg or net.cfg
         self._plan = plan or net.plan
         self._one_at_a_time = plan is not None   # a given plan may be a batch-1 compiled library
@@ -81,9 +90,13 @@ class LanePlanner:
             # one cost call for all n plans (at batch 1 a call costs about as much as three scenes)
             cost = plan_cost(every, ahead, self.cfg)["total"].view(-1, n)
             own = cost[:, :1]
-            rank = torch.where(cost < (1.0 - self.margin) * own, cost, torch.full_like(cost, math.inf))
+            # a moved plan must also be clean over its own horizon: a look-ahead is only as good as the
+            # continuation it rates, and a bad continuation of the own plan must not buy a swerve off the road
+            first = trajectory(every, u.flatten(0, 1), self.cfg)
+            clean = (inside(every, first, self.cfg) & ~contact(every, first, self.cfg)).view(-1, n)
+            rank = torch.where(clean & (cost < (1.0 - self.margin) * own), cost, torch.full_like(cost, math.inf))
             rank[:, 0] = own[:, 0]
-            lane = rank.argmin(1)
+            lane = rank.argmin(1) * self.near(scene)          # nothing near: the own plan
             pick = lane[:, None, None, None].expand(-1, 1, *u.shape[2:])
         return u.gather(1, pick)[:, 0], cost.gather(1, lane[:, None])[:, 0], lane
 
@@ -103,6 +116,23 @@ class LanePlanner:
             u = torch.cat((u, nxt), 1)
         return u
 
+    def near(self, scene: Scene) -> Tensor:
+        """``(B,) bool``: a valid object point lies within ``gate`` m of the centerline, ahead of the ego's
+        projection and within ``segments`` horizons at max(v0, vd) plus the collision radius (all True
+        without a gate)."""
+        if self.gate is None:
+            return torch.ones(scene.batch, dtype=torch.bool, device=scene.state.device)
+        dyn = self.cfg.dynamics
+        s_obj, lateral = geometry.stations(scene.objects, scene.centerline)                    # (B, k)
+        s_ego, _ = geometry.stations(torch.zeros_like(scene.objects[:, :1]), scene.centerline)  # (B, 1)
+        reach = (self.segments * dyn.horizon * dyn.dt * scene.state[:, [0, 2]].abs().amax(1)
+                 + self.cfg.cost.collision_radius)
+        ahead = (s_obj > s_ego) & (s_obj - s_ego <= reach[:, None])
+        return (scene.object_mask & ahead & (lateral.abs() < self.gate)).any(1)
+
     def plan(self, scene: Scene) -> Tensor:
         """The chosen controls ``(B, T, 2)`` in [-1, 1]."""
+        if self.gate is not None and not bool(self.near(scene).any()):
+            with torch.no_grad():
+                return self._plan(scene)
         return self.choose(scene)[0]

@@ -274,7 +274,7 @@ class LatticePlanner:
         lc, dyn, veh = self.config, self.cfg.dynamics, self.cfg.vehicle
         cl = scene.centerline
         pts = torch.cat((torch.zeros_like(scene.objects[:, :1]), scene.objects), 1)
-        s, lat = _stations(pts, cl)                                  # (B, 1 + k)
+        s, lat = geometry.stations(pts, cl)                                  # (B, 1 + k)
         s0, d0 = s[:, :1], lat[:, :1]                                # the ego's foot and offset
         dense = geometry.resample(cl, self._m, lc.path_spacing, start=s0[:, 0] - _BACK)   # (B, M, 2)
         tan = dense[:, 1:] - dense[:, :-1]
@@ -332,15 +332,3 @@ class LatticePlanner:
         edge = dataclasses.replace(self.cfg.cost, boundary_margin=-lc.offroad_tolerance, boundary="hinge")
         out = boundary_term(scene, lat, seg, rel_yaw, edge, veh)
         return coll, out[:, 1:] > out[:, :1] + 1e-6
-
-
-def _stations(p: Tensor, poly: Tensor) -> tuple[Tensor, Tensor]:
-    """Arc length of each point's foot on ``poly`` and its signed offset (left +).
-
-    ``p: (B, P, 2)``, ``poly: (B, N, 2)`` -> ``(s (B, P) [m], lat (B, P) [m])``; ends extended.
-    """
-    lat, seg = geometry.project(p, poly, extend_ends=True)
-    a = poly.gather(1, seg[..., None].expand(*seg.shape, 2))
-    ab = poly.gather(1, (seg + 1)[..., None].expand(*seg.shape, 2)) - a
-    along = ((p - a) * ab).sum(-1) / torch.linalg.vector_norm(ab, dim=-1).clamp_min(1e-9)
-    return geometry.arclength(poly).gather(1, seg) + along, lat

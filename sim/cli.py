@@ -101,6 +101,23 @@ def lane_shifts(s: str) -> tuple[float, ...]:
     return v
 
 
+def look_segments(s: str) -> int:
+    v = positive_int(s)
+    if v > 4:
+        raise argparse.ArgumentTypeError(f"must be in 1..4, got {v}")
+    return v
+
+
+def positive_distance(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a distance in m, got {s!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite distance > 0 m, got {s!r}")
+    return v
+
+
 def unit_margin(s: str) -> float:
     try:
         v = float(s)
@@ -138,12 +155,13 @@ def cmd_openloop(args) -> int:
     net = load_planner(args.checkpoint)
     if args.lane_shifts:
         from planner.lanes import LanePlanner
-        net = LanePlanner(net, args.lane_shifts, args.lane_margin)
+        net = LanePlanner(net, args.lane_shifts, args.lane_margin, segments=args.lane_segments, gate=args.lane_gate)
     result = evaluate(net, args.count, args.seed, syn, ref_iterations=args.ref_iters, ref_method=args.ref_method)
     if changed:  # the scene distribution, where it is not the default one
         result["synthetic"] = changed
     if args.lane_shifts:
-        result["lane_shifts"], result["lane_margin"] = list(args.lane_shifts), args.lane_margin
+        result.update(lane_shifts=list(args.lane_shifts), lane_margin=args.lane_margin,
+                      lane_segments=args.lane_segments, lane_gate=args.lane_gate)
     text = json.dumps(result, indent=2)
     if args.out:
         out = Path(args.out)
@@ -320,6 +338,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "scene is kept (default: the network's plan alone)")
     o.add_argument("--lane-margin", type=unit_margin, default=0.2,
                    help="a moved plan must cost below (1 - this) times the network's own")
+    o.add_argument("--lane-segments", type=look_segments, default=1,
+                   help="with --lane-shifts: each plan is followed by the network's own plan from where it ends "
+                        "(this - 1 times) and the choice costs all of it (rnn+look: 2)")
+    o.add_argument("--lane-gate", type=positive_distance, default=None, metavar="M",
+                   help="with --lane-shifts: moved plans only where an object point stands ahead within M m of "
+                        "the centerline (rnn+look: 2.5; default: everywhere)")
     add_config_args(o, SyntheticConfig, "synthetic.")  # the scenes' distribution (default: SyntheticConfig's)
     o.set_defaults(func=cmd_openloop)
 

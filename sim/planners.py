@@ -46,6 +46,7 @@ from sim.errors import SimError
 PLANNERS = ("rnn", "rnn+lanes", "rnn+look", "rnn+opt", "optimizer", "lattice", "sumo")
 RNN_OPT_ITERATIONS = 8
 LOOK_SEGMENTS = 2
+LOOK_GATE = 2.5   # [m] from the centerline: where an object point stands, the look-ahead runs
 OPTIMIZER_ITERATIONS = 40
 
 
@@ -86,11 +87,11 @@ class NetPlanner:
 class LaneNetPlanner(NetPlanner):
     """``rnn+lanes``: :class:`planner.lanes.LanePlanner` on the network's fastest batch-1 plan."""
 
-    def __init__(self, net: Any, cfg: PlannerConfig | None = None, segments: int = 1):
+    def __init__(self, net: Any, cfg: PlannerConfig | None = None, segments: int = 1, gate: float | None = None):
         from planner.lanes import LanePlanner
 
         super().__init__(net, cfg)
-        self.lanes = LanePlanner(net, plan=self._plan, cfg=self.cfg, segments=segments)
+        self.lanes = LanePlanner(net, plan=self._plan, cfg=self.cfg, segments=segments, gate=gate)
 
     def plan(self, scene):
         return self.lanes.plan(scene)
@@ -185,7 +186,7 @@ def make_planner(name: str, checkpoint: str | None = None) -> Any:
     if base == "rnn+lanes":
         return LaneNetPlanner(net, cfg)
     if base == "rnn+look":
-        return LaneNetPlanner(net, cfg, segments=LOOK_SEGMENTS)
+        return LaneNetPlanner(net, cfg, segments=LOOK_SEGMENTS, gate=LOOK_GATE)
     if base == "rnn+opt":
         return RefinedPlanner(net, cfg, RNN_OPT_ITERATIONS, ("net",))
     if base == "optimizer":

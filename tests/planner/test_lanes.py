@@ -1,4 +1,5 @@
-"""Lane hypotheses (planner/lanes.py): the moved centerline, the choice by cost, the shipped model."""
+"""Lane hypotheses (planner/lanes.py): the moved centerline, the choice by cost, the look-ahead, the gate,
+the shipped model."""
 import math
 
 import pytest
@@ -9,9 +10,9 @@ from planner.checkpoint import load_planner
 from planner.config import PlannerConfig, SyntheticConfig
 from planner.lanes import LanePlanner
 from planner.model import PlannerNet, plan_cost, trajectory
-from planner.openloop import contact
+from planner.openloop import contact, inside
 from planner.scene import Scene
-from planner.synthetic import generate
+from planner.synthetic import World, generate, scene_at
 
 
 def test_offset_polyline_is_the_parallel_line_on_a_straight_road():
@@ -79,3 +80,77 @@ def test_the_shipped_model_swerves_past_a_car_it_cannot_stop_for():
     assert bool(contact(s, trajectory(s, own, net.cfg), net.cfg)[0])
     assert int(lane[0]) == 2 and not bool(contact(s, trajectory(s, u, net.cfg), net.cfg)[0])
     assert float(cost[0]) < 0.1 * float(plan_cost(s, own, net.cfg)["total"][0])
+
+
+def _straight(v0: float, vd: float, car_x: float, lateral: float = 0.0, half_width: float = 4.8) -> Scene:
+    """A straight road (boundaries at +-half_width), the ego on the centerline, a stopped car's
+    footprint points from car_x to car_x + 4.5 m at ``lateral``."""
+    car = [[car_x + dx, lateral] for dx in (0.0, 1.5, 3.0, 4.5)]
+    return Scene.from_polylines([v0, 0.0, vd], [[-10, 0], [300, 0]], [[-10, half_width], [300, half_width]],
+                                [[-10, -half_width], [300, -half_width]], car, n=20, spacing=5.0, k=20)
+
+
+def test_the_look_ahead_passes_a_car_one_horizon_only_brakes_for():
+    """around_object's start (2 m/s, vd 7, a car 30 m ahead on the lane, SPEC section 6): over one
+    6 s horizon the pass ends beside the car, so the one-horizon choice keeps the network's braking
+    plan; followed by the network's next plan and costed over 12 s, a moved plan wins and is clean."""
+    net = load_planner(None).eval()
+    s = _straight(2.0, 7.0, 30.0)
+    _, _, one = LanePlanner(net).choose(s)
+    u, _, two = LanePlanner(net, segments=2).choose(s)
+    assert int(one[0]) == 0 and int(two[0]) > 0
+    states = trajectory(s, u, net.cfg)
+    assert not bool(contact(s, states, net.cfg)[0]) and bool(inside(s, states, net.cfg)[0])
+
+
+def test_the_continuation_is_the_network_s_plan_from_where_the_first_ends():
+    """segments = 3: (B, 3T, 2) controls whose first T are the plan, and whose next T are the
+    network's plan on planner.synthetic.scene_at the first's end pose."""
+    cfg = PlannerConfig()
+    torch.manual_seed(1)
+    net = PlannerNet(cfg).eval()
+    scenes, _ = generate(4, 9, cfg, SyntheticConfig())
+    lp = LanePlanner(net, segments=3)
+    with torch.no_grad():
+        u = net.plan(scenes)
+        ahead = lp._continued(scenes, u)
+        world = World(scenes.centerline, scenes.left, scenes.right, scenes.objects, scenes.object_mask,
+                      scenes.state[:, 2])
+        nxt = net.plan(scene_at(world, trajectory(scenes, u, cfg)[:, -1], cfg))
+    t = cfg.dynamics.horizon
+    assert ahead.shape == (4, 3 * t, 2)
+    assert torch.equal(ahead[:, :t], u) and torch.allclose(ahead[:, t:2 * t], nxt, atol=1e-6)
+
+
+def test_a_moved_plan_that_leaves_the_road_is_never_kept():
+    """A one-lane road (boundaries +-1.8 m) and a car 28 m ahead at 14 m/s: every moved plan's box
+    leaves the road, so the own plan is kept however much it costs."""
+    net = load_planner(None).eval()
+    s = _straight(14.0, 13.0, 28.0, half_width=1.8)
+    for segments in (1, 2):
+        u, _, lane = LanePlanner(net, segments=segments, margin=0.0).choose(s)
+        assert int(lane[0]) == 0
+
+
+def test_the_gate_sees_only_objects_ahead_near_the_centerline_within_reach():
+    """near(): True for a car on the lane 30 m ahead; False for one 3.2 m aside (the next lane), one
+    behind, one beyond 2 x 6 s at max(v0, vd) + 5 m, and a masked one."""
+    net = PlannerNet(PlannerConfig())
+    lp = LanePlanner(net, segments=2, gate=2.5)
+    assert bool(lp.near(_straight(2.0, 7.0, 30.0))[0])
+    assert not bool(lp.near(_straight(2.0, 7.0, 30.0, lateral=3.2))[0])
+    assert not bool(lp.near(_straight(2.0, 7.0, -20.0))[0])
+    assert not bool(lp.near(_straight(2.0, 7.0, 12 * 7.0 + 6.0))[0])
+    s = _straight(2.0, 7.0, 30.0)
+    masked = Scene(s.state, s.centerline, s.left, s.right, s.objects, torch.zeros_like(s.object_mask))
+    assert not bool(lp.near(masked)[0])
+    assert bool(LanePlanner(net).near(masked)[0])            # no gate: everywhere
+    with torch.no_grad():
+        assert torch.equal(lp.plan(masked), net.plan(masked))
+
+
+@pytest.mark.parametrize("kw, match", [({"segments": 0}, "segments"), ({"segments": 5}, "segments"),
+                                       ({"segments": 1.5}, "segments"), ({"gate": 0.0}, "gate")])
+def test_bad_look_ahead_options_are_refused(kw, match):
+    with pytest.raises(ValueError, match=match):
+        LanePlanner(PlannerNet(PlannerConfig()), **kw)

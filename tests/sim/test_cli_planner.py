@@ -59,6 +59,19 @@ def test_openloop_takes_the_scene_distribution_from_synthetic_options():
     assert "synthetic.p_close=1.5 must be in [0, 1]" in one_error_line(run("openloop", "--synthetic.p_close", "1.5"))
 
 
+def test_openloop_of_the_look_ahead_records_its_options_and_refuses_bad_ones():
+    p = run("openloop", "--count", "4", "--ref-iters", "3", "--lane-shifts", "3.2,-3.2", "--lane-segments", "2",
+            "--lane-gate", "2.5")
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout)
+    assert (r["lane_shifts"], r["lane_segments"], r["lane_gate"], r["count"]) == ([3.2, -3.2], 2, 2.5, 4)
+    for option, value, message in (("--lane-segments", "5", "must be in 1..4"), ("--lane-gate", "-1", "> 0 m"),
+                                   ("--lane-gate", "nan", "> 0 m"), ("--lane-shifts", "3.2,0", "non-zero")):
+        q = run("openloop", "--count", "4", "--lane-shifts", "3.2", option, value) if option != "--lane-shifts" \
+            else run("openloop", "--count", "4", option, value)
+        assert q.returncode == 2 and message in q.stderr and "Traceback" not in q.stderr, (option, q.stderr)
+
+
 def test_train_resume_cli_and_optimize(tmp_path):
     out = tmp_path / "run"
     # eager: the compiled step has its own test (test_model.py), and compiling costs ~30 s per process
