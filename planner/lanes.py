@@ -34,18 +34,44 @@ from torch import Tensor
 from planner import geometry
 from planner.config import PlannerConfig
 from planner.model import PlannerNet, plan_cost, repeated, trajectory
-from planner.openloop import contact, inside
+from planner.openloop import clearance, inside
 from planner.scene import Scene
 from planner.synthetic import World, scene_at
 
 DEFAULT_SHIFTS = (3.2, -3.2)   # [m], left then right
+# [m] the least object point-to-box distance a moved plan may keep: an object point is a vehicle's
+# centre line, so 1.5 m is about 0.6 m box to box (0.9 m half width); at the 1 m of the open-loop
+# contact test a neighbour-lane car 0.1 m away passes (random highway/008 of stop 41 collided so)
+CLEARANCE = 1.5
+
+
+def select(cost: Tensor, clean: Tensor, free: Tensor, held: Tensor | None, margin: float) -> Tensor:
+    """The lane :meth:`LanePlanner.choose` keeps, from each plan's ``cost (B, n)``, whether it is
+    ``clean (B, n) bool`` and its lane ``free (B, n) bool``, and the lane ``held (B,) long`` last
+    (None: the own plan, lane 0) -> ``(B,) long``.
+
+    The own plan counts as clean. A held lane whose plan is not clean gives way to the cheapest plan
+    of all (the own one, cutting back beside the car that made the moved plan unclean, is often in
+    contact itself). Another lane replaces the held one where its plan is clean, its lane free, and
+    it costs below ``(1 - margin)`` times the held one's: a lane is switched into only where it is
+    free, while a held one need not stay free (in it the network brakes for what stands there).
+    """
+    clean = clean.clone()
+    clean[:, 0] = True
+    held = torch.zeros(cost.shape[0], dtype=torch.long, device=cost.device) if held is None else held.clone()
+    lost = ~clean.gather(1, held[:, None])[:, 0]
+    held[lost] = cost[lost].argmin(1)
+    ref = cost.gather(1, held[:, None])
+    rank = torch.where(clean & free & (cost < (1.0 - margin) * ref), cost, torch.full_like(cost, math.inf))
+    rank.scatter_(1, held[:, None], ref)
+    return rank.argmin(1)
 
 
 class LanePlanner:
     """``net``'s plan, or its plan on the centerline moved by one of ``shifts [m]`` (left positive),
     whichever costs least on the real Scene; a moved plan must cost below ``(1 - margin)`` times the
-    network's own, and keep every box corner inside the road and 1 m from every object point over its
-    horizon (:func:`planner.openloop.inside` and :func:`~planner.openloop.contact`). Offers ``cfg`` and ``plan(scene)`` like :class:`~planner.model.PlannerNet`.
+    network's own, and keep every box corner inside the road and ``clearance`` m from every object point
+    over its whole look-ahead (:func:`planner.openloop.inside`, :func:`~planner.openloop.clearance`). Offers ``cfg`` and ``plan(scene)`` like :class:`~planner.model.PlannerNet`.
 
     ``plan``: what runs the network on a Scene (default ``net.plan``; the closed loop passes its
     compiled batch-1 plan, :meth:`~planner.model.PlannerNet.compiled`); ``cfg``: the cost that
@@ -59,7 +85,7 @@ class LanePlanner:
 
     def __init__(self, net: PlannerNet, shifts: tuple[float, ...] = DEFAULT_SHIFTS, margin: float = 0.2,
                  plan: Callable[[Scene], Tensor] | None = None, cfg: PlannerConfig | None = None,
-                 segments: int = 1, gate: float | None = None):
+                 segments: int = 1, gate: float | None = None, clearance: float = CLEARANCE):
         if not 0.0 <= margin < 1.0:
             raise ValueError(f"lane margin {margin} must be in [0, 1)")
         if any(not abs(d) > 0 for d in shifts):
@@ -69,34 +95,41 @@ class LanePlanner:
         if gate is not None and not gate > 0:
             raise ValueError(f"lane gate {gate} must be > 0 m")
         self.net, self.shifts, self.margin, self.segments = net, tuple(float(d) for d in shifts), margin, segments
-        self.gate = gate
+        if not clearance >= 0:
+            raise ValueError(f"lane clearance {clearance} must be >= 0 m")
+        self.gate, self.clearance = gate, clearance
         self.cfg = cfg or net.cfg
         self._plan = plan or net.plan
         self._one_at_a_time = plan is not None   # a given plan may be a batch-1 compiled library
 
-    def choose(self, scene: Scene) -> tuple[Tensor, Tensor, Tensor]:
+    def choose(self, scene: Scene, held: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
         """``-> (controls (B, T, 2), cost (B,), lane (B,) long)``: lane 0 is the network's own plan,
-        i > 0 the plan on the centerline moved by ``shifts[i - 1]``."""
+        i > 0 the plan on the centerline moved by ``shifts[i - 1]``.
+
+        ``held (B,) long``: the lane each scene chose last (default 0, the own plan): another lane
+        must cost below ``(1 - margin)`` times the held one's to replace it, the own plan included, so
+        a receding-horizon loop does not switch back and forth between near-ties (:func:`select`)."""
         n = len(self.shifts) + 1
         with torch.no_grad():
             plans = [self._plan(scene)]
+            free = [torch.ones(scene.batch, dtype=torch.bool, device=scene.state.device)]
             for d in self.shifts:
                 moved = geometry.offset_polyline(scene.centerline, d)   # finite where the scene's is
                 plans.append(self._plan(Scene.unchecked(scene.state, moved, scene.left, scene.right,
                                                         scene.objects, scene.object_mask)))
+                # with a gate, a moved lane must be free as the gate sees it: swerving into a lane where
+                # a vehicle stands ahead traded one blocked lane for another in dense random traffic
+                free.append(torch.ones_like(free[0]) if self.gate is None else ~self._near(scene, moved))
             u = torch.stack(plans, 1)                                           # (B, n, T, 2)
             every = repeated(scene, n)
             ahead = self._continued(every, u.flatten(0, 1))                     # (B * n, segments * T, 2)
             # one cost call for all n plans (at batch 1 a call costs about as much as three scenes)
             cost = plan_cost(every, ahead, self.cfg)["total"].view(-1, n)
-            own = cost[:, :1]
-            # a moved plan must also be clean over its own horizon: a look-ahead is only as good as the
-            # continuation it rates, and a bad continuation of the own plan must not buy a swerve off the road
-            first = trajectory(every, u.flatten(0, 1), self.cfg)
-            clean = (inside(every, first, self.cfg) & ~contact(every, first, self.cfg)).view(-1, n)
-            rank = torch.where(clean & (cost < (1.0 - self.margin) * own), cost, torch.full_like(cost, math.inf))
-            rank[:, 0] = own[:, 0]
-            lane = rank.argmin(1) * self.near(scene)          # nothing near: the own plan
+            # a moved plan must also be clean over the whole look-ahead: a bad continuation of the own plan
+            # must not buy a swerve off the road, nor one that only a lucky next plan gets out of
+            path = trajectory(every, ahead, self.cfg)
+            clean = (inside(every, path, self.cfg) & (clearance(every, path, self.cfg) >= self.clearance)).view(-1, n)
+            lane = select(cost, clean, torch.stack(free, 1), held, self.margin) * self.near(scene)  # nothing near: own
             pick = lane[:, None, None, None].expand(-1, 1, *u.shape[2:])
         return u.gather(1, pick)[:, 0], cost.gather(1, lane[:, None])[:, 0], lane
 
@@ -122,9 +155,13 @@ class LanePlanner:
         without a gate)."""
         if self.gate is None:
             return torch.ones(scene.batch, dtype=torch.bool, device=scene.state.device)
+        return self._near(scene, scene.centerline)
+
+    def _near(self, scene: Scene, line: Tensor) -> Tensor:
+        """:meth:`near` for the polyline ``line (B, n, 2)`` in place of the centerline."""
         dyn = self.cfg.dynamics
-        s_obj, lateral = geometry.stations(scene.objects, scene.centerline)                    # (B, k)
-        s_ego, _ = geometry.stations(torch.zeros_like(scene.objects[:, :1]), scene.centerline)  # (B, 1)
+        s_obj, lateral = geometry.stations(scene.objects, line)                    # (B, k)
+        s_ego, _ = geometry.stations(torch.zeros_like(scene.objects[:, :1]), line)  # (B, 1)
         reach = (self.segments * dyn.horizon * dyn.dt * scene.state[:, [0, 2]].abs().amax(1)
                  + self.cfg.cost.collision_radius)
         ahead = (s_obj > s_ego) & (s_obj - s_ego <= reach[:, None])

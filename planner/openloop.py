@@ -44,12 +44,18 @@ from planner.synthetic import SceneInfo, generate
 OBJECT_RADIUS = 1.0
 
 
-def contact(scene: Scene, states: Tensor, cfg: PlannerConfig) -> Tensor:
-    """Whether any object point comes within 1 m of the ego box. ``states (B, T, 4)`` -> ``(B,)`` bool."""
+def clearance(scene: Scene, states: Tensor, cfg: PlannerConfig) -> Tensor:
+    """The least distance from a valid object point to the ego box over ``states (B, T, 4)`` -> ``(B,)`` [m]
+    (inf without objects)."""
     veh = cfg.vehicle
     d = geometry.point_box_distance(scene.objects[:, None], box_center(states, veh), states[..., 2],
                                     veh.length, veh.width)
-    return ((d < OBJECT_RADIUS) & scene.object_mask[:, None, :]).any(-1).any(-1)
+    return torch.where(scene.object_mask[:, None, :], d, torch.full_like(d, math.inf)).amin((-1, -2))
+
+
+def contact(scene: Scene, states: Tensor, cfg: PlannerConfig) -> Tensor:
+    """Whether any object point comes within 1 m of the ego box. ``states (B, T, 4)`` -> ``(B,)`` bool."""
+    return clearance(scene, states, cfg) < OBJECT_RADIUS
 
 
 def inside(scene: Scene, states: Tensor, cfg: PlannerConfig) -> Tensor:

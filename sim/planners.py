@@ -85,16 +85,32 @@ class NetPlanner:
 
 
 class LaneNetPlanner(NetPlanner):
-    """``rnn+lanes``: :class:`planner.lanes.LanePlanner` on the network's fastest batch-1 plan."""
+    """``rnn+lanes`` / ``rnn+look``: :class:`planner.lanes.LanePlanner` on the network's fastest batch-1 plan.
 
-    def __init__(self, net: Any, cfg: PlannerConfig | None = None, segments: int = 1, gate: float | None = None):
+    ``hold``: the lane chosen last is held until another beats it by the margin (``LanePlanner.choose``'s
+    ``held``; :meth:`reset` starts from the own plan)."""
+
+    def __init__(self, net: Any, cfg: PlannerConfig | None = None, segments: int = 1, gate: float | None = None,
+                 hold: bool = False):
         from planner.lanes import LanePlanner
 
         super().__init__(net, cfg)
         self.lanes = LanePlanner(net, plan=self._plan, cfg=self.cfg, segments=segments, gate=gate)
+        self.hold = hold
+        self._held: torch.Tensor | None = None
+
+    def reset(self) -> None:
+        self._held = None
 
     def plan(self, scene):
-        return self.lanes.plan(scene)
+        lp = self.lanes
+        if lp.gate is not None and not bool(lp.near(scene).any()):
+            self._held = None
+            with torch.no_grad():
+                return self._plan(scene)
+        u, _, lane = lp.choose(scene, self._held if self.hold else None)
+        self._held = lane
+        return u
 
 
 class RefinedPlanner:
@@ -186,7 +202,7 @@ def make_planner(name: str, checkpoint: str | None = None) -> Any:
     if base == "rnn+lanes":
         return LaneNetPlanner(net, cfg)
     if base == "rnn+look":
-        return LaneNetPlanner(net, cfg, segments=LOOK_SEGMENTS, gate=LOOK_GATE)
+        return LaneNetPlanner(net, cfg, segments=LOOK_SEGMENTS, gate=LOOK_GATE, hold=True)
     if base == "rnn+opt":
         return RefinedPlanner(net, cfg, RNN_OPT_ITERATIONS, ("net",))
     if base == "optimizer":

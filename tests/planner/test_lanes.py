@@ -8,7 +8,7 @@ import torch
 from planner import geometry
 from planner.checkpoint import load_planner
 from planner.config import PlannerConfig, SyntheticConfig
-from planner.lanes import LanePlanner
+from planner.lanes import LanePlanner, select
 from planner.model import PlannerNet, plan_cost, trajectory
 from planner.openloop import contact, inside
 from planner.scene import Scene
@@ -154,3 +154,18 @@ def test_the_gate_sees_only_objects_ahead_near_the_centerline_within_reach():
 def test_bad_look_ahead_options_are_refused(kw, match):
     with pytest.raises(ValueError, match=match):
         LanePlanner(PlannerNet(PlannerConfig()), **kw)
+
+
+def test_select_holds_a_lane_until_another_beats_it_by_the_margin():
+    """Rows: (1) nothing held, lane 2 at 0.7x own: switched to; (2) lane 2 held, own at 0.9x: kept;
+    (3) lane 2 held, own at 0.7x: back to own; (4) lane 1 held but not clean: the cheapest of all
+    (lane 2, even though the own plan is clean); (5) lane 2 cheapest and clean but not free, nothing
+    held: own kept; (6) lane 2 held and no longer free: kept (a held lane need not stay free)."""
+    cost = torch.tensor([[10.0, 12.0, 7.0], [9.0, 20.0, 10.0], [7.0, 20.0, 10.0], [10.0, 30.0, 5.0],
+                         [10.0, 12.0, 1.0], [10.0, 12.0, 9.0]])
+    clean = torch.tensor([[1, 1, 1], [1, 1, 1], [1, 1, 1], [1, 0, 1], [1, 1, 1], [1, 1, 1]], dtype=torch.bool)
+    free = torch.tensor([[1, 1, 1], [1, 1, 1], [1, 1, 1], [1, 1, 1], [1, 1, 0], [1, 1, 0]], dtype=torch.bool)
+    held = torch.tensor([0, 2, 2, 1, 0, 2])
+    assert select(cost, clean, free, held, 0.2).tolist() == [2, 2, 0, 2, 0, 2]
+    assert select(cost, clean, free, None, 0.2).tolist() == [2, 0, 0, 2, 0, 0]
+    assert select(cost, ~clean, free, None, 0.2).tolist() == [0] * 6       # the own plan counts as clean

@@ -53,3 +53,18 @@ def test_rnn_lanes_plans_what_the_lane_planner_plans():
             assert torch.equal(planner.plan(one), u)
             lanes.append(int(lane))
     assert max(lanes) > 0
+
+
+def test_rnn_look_passes_around_object(tmp_path: Path):
+    """The paper's around_object (2 m/s, vd 7, the car 30 m ahead): where rnn brakes and stands 3.8 m
+    short (one horizon's optimum), rnn+look passes it with >= 0.5 m box clearance and is back on
+    the lane by the end, through the CLI."""
+    out = tmp_path / "ao"
+    p = argparse.ArgumentParser()
+    cli_episode.register(p.add_subparsers(dest="cmd"))
+    args = p.parse_args(["episode", "--scenario", "around_object", "--planner", "rnn+look", "--out", str(out)])
+    assert args.func(args) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["passed"] and not m["collision"] and m["min_clearance"] >= 0.5, m
+    checks = m["criteria"][0]["checks"]
+    assert checks["objects_not_passed"]["value"] == 0 and checks["final_cte"]["ok"], checks
