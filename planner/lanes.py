@@ -45,24 +45,28 @@ DEFAULT_SHIFTS = (3.2, -3.2)   # [m], left then right
 CLEARANCE = 1.5
 
 
-def select(cost: Tensor, clean: Tensor, free: Tensor, held: Tensor | None, margin: float) -> Tensor:
-    """The lane :meth:`LanePlanner.choose` keeps, from each plan's ``cost (B, n)``, whether it is
-    ``clean (B, n) bool`` and its lane ``free (B, n) bool``, and the lane ``held (B,) long`` last
-    (None: the own plan, lane 0) -> ``(B,) long``.
+def select(cost: Tensor, keep: Tensor, enter: Tensor, held: Tensor | None, margin: float) -> Tensor:
+    """The lane :meth:`LanePlanner.choose` keeps -> ``(B,) long``, from each plan's look-ahead
+    ``cost (B, n)``, whether its lane may be kept (``keep (B, n) bool``: its plan is clean over the
+    horizon executed next) or entered (``enter (B, n) bool``: its plan is clean over the whole
+    look-ahead and its lane free), and the lane ``held (B,) long`` last (None: the own plan, lane 0).
 
-    The own plan counts as clean. A held lane whose plan is not clean gives way to the cheapest plan
-    of all (the own one, cutting back beside the car that made the moved plan unclean, is often in
-    contact itself). Another lane replaces the held one where its plan is clean, its lane free, and
-    it costs below ``(1 - margin)`` times the held one's: a lane is switched into only where it is
-    free, while a held one need not stay free (in it the network brakes for what stands there).
+    The own plan is kept while it is held (the network's plan is the default, clean or not) and
+    entered back where it may be kept. A held moved lane that may not be kept gives way to the cheapest plan
+    that may (the own one only if its plan is clean: cutting back beside the car that made the moved
+    plan unclean collided in random spreewaldring/000 and /038); where none may, it is held still.
+    Another lane replaces the held one where it may be entered and costs below ``(1 - margin)``
+    times the held one's. Entering asks more than keeping: a held lane given up for the far end of a
+    continuation (a plan of the network's from a state the loop never reaches) cut back into the car
+    it was passing.
     """
-    clean = clean.clone()
-    clean[:, 0] = True
+    enter = enter.clone()
+    enter[:, 0] = keep[:, 0]           # back to the own lane: where its plan is clean over the next horizon
     held = torch.zeros(cost.shape[0], dtype=torch.long, device=cost.device) if held is None else held.clone()
-    lost = ~clean.gather(1, held[:, None])[:, 0]
-    held[lost] = cost[lost].argmin(1)
+    lost = (held > 0) & ~keep.gather(1, held[:, None])[:, 0] & keep.any(1)
+    held[lost] = torch.where(keep, cost, torch.full_like(cost, math.inf))[lost].argmin(1)
     ref = cost.gather(1, held[:, None])
-    rank = torch.where(clean & free & (cost < (1.0 - margin) * ref), cost, torch.full_like(cost, math.inf))
+    rank = torch.where(enter & (cost < (1.0 - margin) * ref), cost, torch.full_like(cost, math.inf))
     rank.scatter_(1, held[:, None], ref)
     return rank.argmin(1)
 
@@ -125,13 +129,19 @@ class LanePlanner:
             ahead = self._continued(every, u.flatten(0, 1))                     # (B * n, segments * T, 2)
             # one cost call for all n plans (at batch 1 a call costs about as much as three scenes)
             cost = plan_cost(every, ahead, self.cfg)["total"].view(-1, n)
-            # a moved plan must also be clean over the whole look-ahead: a bad continuation of the own plan
-            # must not buy a swerve off the road, nor one that only a lucky next plan gets out of
+            # a lane is entered only where its plan is clean over the whole look-ahead: a bad continuation of
+            # the own plan must not buy a swerve off the road, nor one that only a lucky next plan gets out of
             path = trajectory(every, ahead, self.cfg)
-            clean = (inside(every, path, self.cfg) & (clearance(every, path, self.cfg) >= self.clearance)).view(-1, n)
-            lane = select(cost, clean, torch.stack(free, 1), held, self.margin) * self.near(scene)  # nothing near: own
+            t = u.shape[2]
+            enter = self._clean(every, path).view(-1, n) & torch.stack(free, 1)
+            keep = self._clean(every, path[:, :t]).view(-1, n)
+            lane = select(cost, keep, enter, held, self.margin) * self.near(scene)  # nothing near: the own plan
             pick = lane[:, None, None, None].expand(-1, 1, *u.shape[2:])
         return u.gather(1, pick)[:, 0], cost.gather(1, lane[:, None])[:, 0], lane
+
+    def _clean(self, scene: Scene, states: Tensor) -> Tensor:
+        """``(B,) bool``: every box corner inside the road and ``clearance`` m from every object point."""
+        return inside(scene, states, self.cfg) & (clearance(scene, states, self.cfg) >= self.clearance)
 
     def _continued(self, scene: Scene, u: Tensor) -> Tensor:
         """``u (B, T, 2)`` followed ``segments - 1`` times by the network's plan on ``scene`` seen from

@@ -157,15 +157,21 @@ def test_bad_look_ahead_options_are_refused(kw, match):
 
 
 def test_select_holds_a_lane_until_another_beats_it_by_the_margin():
-    """Rows: (1) nothing held, lane 2 at 0.7x own: switched to; (2) lane 2 held, own at 0.9x: kept;
-    (3) lane 2 held, own at 0.7x: back to own; (4) lane 1 held but not clean: the cheapest of all
-    (lane 2, even though the own plan is clean); (5) lane 2 cheapest and clean but not free, nothing
-    held: own kept; (6) lane 2 held and no longer free: kept (a held lane need not stay free)."""
+    """Rows: (1) nothing held, lane 2 at 0.7x own: entered; (2) lane 2 held, own at 0.9x: kept;
+    (3) lane 2 held, own at 0.7x: back to own; (4) lane 1 held, not to be kept: the cheapest that may
+    be (lane 2); (5) lane 2 cheapest but not to be entered, nothing held: own kept; (6) lane 2 held
+    and not to be entered: kept (keeping asks less); (7) lane 2 held, no plan to be kept: held still;
+    (8) lane 1 held, not to be kept, the own plan cheapest but not clean: lane 2."""
     cost = torch.tensor([[10.0, 12.0, 7.0], [9.0, 20.0, 10.0], [7.0, 20.0, 10.0], [10.0, 30.0, 5.0],
-                         [10.0, 12.0, 1.0], [10.0, 12.0, 9.0]])
-    clean = torch.tensor([[1, 1, 1], [1, 1, 1], [1, 1, 1], [1, 0, 1], [1, 1, 1], [1, 1, 1]], dtype=torch.bool)
-    free = torch.tensor([[1, 1, 1], [1, 1, 1], [1, 1, 1], [1, 1, 1], [1, 1, 0], [1, 1, 0]], dtype=torch.bool)
-    held = torch.tensor([0, 2, 2, 1, 0, 2])
-    assert select(cost, clean, free, held, 0.2).tolist() == [2, 2, 0, 2, 0, 2]
-    assert select(cost, clean, free, None, 0.2).tolist() == [2, 0, 0, 2, 0, 0]
-    assert select(cost, ~clean, free, None, 0.2).tolist() == [0] * 6       # the own plan counts as clean
+                         [10.0, 12.0, 1.0], [10.0, 12.0, 9.0], [1.0, 12.0, 9.0], [1.0, 12.0, 9.0]])
+    keep = torch.tensor([[1, 1, 1], [1, 1, 1], [1, 1, 1], [1, 0, 1], [1, 1, 1], [1, 1, 1], [0, 0, 0], [0, 0, 1]],
+                        dtype=torch.bool)
+    enter = torch.tensor([[1, 1, 1], [1, 1, 1], [1, 1, 1], [1, 0, 1], [1, 1, 0], [1, 1, 0], [0, 0, 0], [0, 0, 1]],
+                         dtype=torch.bool)
+    held = torch.tensor([0, 2, 2, 1, 0, 2, 2, 1])
+    assert select(cost, keep, enter, held, 0.2).tolist() == [2, 2, 0, 2, 0, 2, 2, 2]
+    assert select(cost, keep, enter, None, 0.2).tolist() == [2, 0, 0, 2, 0, 0, 0, 0]
+    lane2 = torch.full((8,), 2)           # held in lane 2: back to the own plan only where it may be kept
+    assert select(cost, keep, enter, lane2, 0.2).tolist() == [2, 2, 0, 2, 2, 2, 2, 2]
+    none = torch.zeros_like(keep)
+    assert select(cost, none, none, None, 0.2).tolist() == [0] * 8      # the own plan is the default
