@@ -24,7 +24,7 @@ compile: setup
 	$(RNNPLAN) compile || echo "compile failed: plans run on TorchScript"
 
 demo: compile
-	$(RNNPLAN) evaluate --suite paper --planners rnn --out runs/demo --overwrite
+	$(RNNPLAN) evaluate --suite paper --planners rnn,rnn+look --out runs/demo --overwrite
 
 test: setup
 	$(PY) -m pytest -q tests

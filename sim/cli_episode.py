@@ -15,7 +15,7 @@ from typing import Any
 
 from sim.errors import SimError
 from sim.evaluate import SUITES
-from sim.planners import ABLATIONS, PLANNERS, make_planner
+from sim.planners import ABLATIONS, DEFAULT_PLANNER, PLANNERS, make_planner
 
 DEFAULT_RUNS = Path("runs")
 
@@ -82,7 +82,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from sim.evaluate import BatchOptions, evaluate, random_specs, suite_specs
     from sim.planners import ABLATIONS, parse_name
 
-    planners = _names(args.planners) or ["rnn"]
+    planners = _names(args.planners) or [DEFAULT_PLANNER]
     for abl in _names(args.ablations):
         if abl not in ABLATIONS:
             raise SimError(f"unknown ablation {abl!r}; known: {', '.join(ABLATIONS)}")
@@ -132,10 +132,10 @@ def register(subparsers) -> None:
     p.add_argument("--net", default=None, metavar="PATH",
                    help="instead of --scenario: a random episode on this .net.xml (start, route, traffic from --seed)")
     _random_args(p)
-    p.add_argument("--planner", choices=PLANNERS, default="rnn",
+    p.add_argument("--planner", choices=PLANNERS, default=DEFAULT_PLANNER,
                    help="rnn: the network; rnn+lanes: it also plans one lane left and right, the cheapest kept; rnn+look: chosen over two horizons (each plan followed by the network's next); "
                         "rnn+opt / optimizer: L-BFGS on its controls; lattice: sampling "
-                        "baseline; sumo: SUMO's own driver")
+                        f"baseline; sumo: SUMO's own driver (default {DEFAULT_PLANNER})")
     p.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
     p.add_argument("--out", default=None, help="run folder (default: runs/<scenario>-<planner>)")
     p.add_argument("--gui", action="store_true", help="watch in sumo-gui (via traci; slower)")
@@ -152,7 +152,7 @@ def register(subparsers) -> None:
                    help="random episodes on this .net.xml (repeatable)")
     e.add_argument("--episodes", type=int, default=50, help="random episodes per network (with --net)")
     e.add_argument("--planners", action="append", default=[], metavar="NAME[,NAME]",
-                   help=f"planners on the same episodes: {', '.join(PLANNERS)} (default rnn)")
+                   help=f"planners on the same episodes: {', '.join(PLANNERS)} (default {DEFAULT_PLANNER})")
     e.add_argument("--ablations", action="append", default=[], metavar="NAME[,NAME]",
                    help="also run every planner (but sumo) with this change to its cost or observation: "
                         f"{', '.join(ABLATIONS)}")

@@ -44,6 +44,9 @@ from planner.optimize import ControlOptimizer, multistart
 from sim.errors import SimError
 
 PLANNERS = ("rnn", "rnn+lanes", "rnn+look", "rnn+opt", "optimizer", "lattice", "sumo")
+# what `rnnplan episode` and `rnnplan evaluate` run without --planner(s): the shipped network with its
+# look-ahead choice, which passes the paper suite 8/8 (rnn alone 7/8) and as many random episodes (stop 41)
+DEFAULT_PLANNER = "rnn+look"
 RNN_OPT_ITERATIONS = 8
 LOOK_SEGMENTS = 2
 LOOK_GATE = 2.5   # [m] from the centerline: where an object point stands, the look-ahead runs
