@@ -34,7 +34,7 @@ from torch import Tensor
 from planner import geometry
 from planner.config import PlannerConfig
 from planner.model import PlannerNet, plan_cost, repeated, trajectory
-from planner.openloop import clearance, inside
+from planner.openloop import clearance_steps, inside_steps
 from planner.scene import Scene
 from planner.synthetic import World, scene_at
 
@@ -106,15 +106,18 @@ class LanePlanner:
         self._plan = plan or net.plan
         self._one_at_a_time = plan is not None   # a given plan may be a batch-1 compiled library
 
-    def choose(self, scene: Scene, held: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    def choose(self, scene: Scene, held: Tensor | None = None,
+               seen: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor, Tensor]:
         """``-> (controls (B, T, 2), cost (B,), lane (B,) long)``: lane 0 is the network's own plan,
         i > 0 the plan on the centerline moved by ``shifts[i - 1]``.
 
         ``held (B,) long``: the lane each scene chose last (default 0, the own plan): another lane
         must cost below ``(1 - margin)`` times the held one's to replace it, the own plan included, so
-        a receding-horizon loop does not switch back and forth between near-ties (:func:`select`)."""
+        a receding-horizon loop does not switch back and forth between near-ties (:func:`select`).
+        ``seen``: :meth:`objects_ahead` of ``scene``, where the caller has it."""
         n = len(self.shifts) + 1
         with torch.no_grad():
+            seen = self.objects_ahead(scene) if seen is None else seen
             plans = [self._plan(scene)]
             free = [torch.ones(scene.batch, dtype=torch.bool, device=scene.state.device)]
             for d in self.shifts:
@@ -123,7 +126,7 @@ class LanePlanner:
                                                         scene.objects, scene.object_mask)))
                 # with a gate, a moved lane must be free as the gate sees it: swerving into a lane where
                 # a vehicle stands ahead traded one blocked lane for another in dense random traffic
-                free.append(torch.ones_like(free[0]) if self.gate is None else ~self._near(scene, moved))
+                free.append(torch.ones_like(free[0]) if self.gate is None else ~self.near(scene, d, seen))
             u = torch.stack(plans, 1)                                           # (B, n, T, 2)
             every = repeated(scene, n)
             ahead = self._continued(every, u.flatten(0, 1))                     # (B * n, segments * T, 2)
@@ -132,16 +135,12 @@ class LanePlanner:
             # a lane is entered only where its plan is clean over the whole look-ahead: a bad continuation of
             # the own plan must not buy a swerve off the road, nor one that only a lucky next plan gets out of
             path = trajectory(every, ahead, self.cfg)
-            t = u.shape[2]
-            enter = self._clean(every, path).view(-1, n) & torch.stack(free, 1)
-            keep = self._clean(every, path[:, :t]).view(-1, n)
-            lane = select(cost, keep, enter, held, self.margin) * self.near(scene)  # nothing near: the own plan
+            ok = inside_steps(every, path, self.cfg) & (clearance_steps(every, path, self.cfg) >= self.clearance)
+            enter = ok.all(1).view(-1, n) & torch.stack(free, 1)
+            keep = ok[:, :u.shape[2]].all(1).view(-1, n)
+            lane = select(cost, keep, enter, held, self.margin) * self.near(scene, 0.0, seen)  # nothing near: own
             pick = lane[:, None, None, None].expand(-1, 1, *u.shape[2:])
         return u.gather(1, pick)[:, 0], cost.gather(1, lane[:, None])[:, 0], lane
-
-    def _clean(self, scene: Scene, states: Tensor) -> Tensor:
-        """``(B,) bool``: every box corner inside the road and ``clearance`` m from every object point."""
-        return inside(scene, states, self.cfg) & (clearance(scene, states, self.cfg) >= self.clearance)
 
     def _continued(self, scene: Scene, u: Tensor) -> Tensor:
         """``u (B, T, 2)`` followed ``segments - 1`` times by the network's plan on ``scene`` seen from
@@ -159,27 +158,31 @@ class LanePlanner:
             u = torch.cat((u, nxt), 1)
         return u
 
-    def near(self, scene: Scene) -> Tensor:
-        """``(B,) bool``: a valid object point lies within ``gate`` m of the centerline, ahead of the ego's
-        projection and within ``segments`` horizons at max(v0, vd) plus the collision radius (all True
-        without a gate)."""
-        if self.gate is None:
-            return torch.ones(scene.batch, dtype=torch.bool, device=scene.state.device)
-        return self._near(scene, scene.centerline)
-
-    def _near(self, scene: Scene, line: Tensor) -> Tensor:
-        """:meth:`near` for the polyline ``line (B, n, 2)`` in place of the centerline."""
+    def objects_ahead(self, scene: Scene) -> tuple[Tensor, Tensor]:
+        """``(lateral (B, k) [m], ahead (B, k) bool)``: each object point's offset from the centerline
+        (left +) and whether it is valid, ahead of the ego's projection and within ``segments``
+        horizons at max(v0, vd) plus the collision radius."""
         dyn = self.cfg.dynamics
-        s_obj, lateral = geometry.stations(scene.objects, line)                    # (B, k)
-        s_ego, _ = geometry.stations(torch.zeros_like(scene.objects[:, :1]), line)  # (B, 1)
+        pts = torch.cat((scene.objects, torch.zeros_like(scene.objects[:, :1])), 1)   # the ego last
+        s, lateral = geometry.stations(pts, scene.centerline)
         reach = (self.segments * dyn.horizon * dyn.dt * scene.state[:, [0, 2]].abs().amax(1)
                  + self.cfg.cost.collision_radius)
-        ahead = (s_obj > s_ego) & (s_obj - s_ego <= reach[:, None])
-        return (scene.object_mask & ahead & (lateral.abs() < self.gate)).any(1)
+        gap = s[:, :-1] - s[:, -1:]
+        return lateral[:, :-1], scene.object_mask & (gap > 0) & (gap <= reach[:, None])
+
+    def near(self, scene: Scene, shift: float = 0.0, seen: tuple[Tensor, Tensor] | None = None) -> Tensor:
+        """``(B,) bool``: an object point ahead (:meth:`objects_ahead`) lies within ``gate`` m of the
+        centerline moved by ``shift`` m (all True without a gate). The moved line's offsets are the
+        centerline's less the shift: exact on straight roads, and a gate needs no more."""
+        if self.gate is None:
+            return torch.ones(scene.batch, dtype=torch.bool, device=scene.state.device)
+        lateral, ahead = self.objects_ahead(scene) if seen is None else seen
+        return (ahead & ((lateral - shift).abs() < self.gate)).any(1)
 
     def plan(self, scene: Scene) -> Tensor:
         """The chosen controls ``(B, T, 2)`` in [-1, 1]."""
-        if self.gate is not None and not bool(self.near(scene).any()):
+        seen = self.objects_ahead(scene)
+        if self.gate is not None and not bool(self.near(scene, 0.0, seen).any()):
             with torch.no_grad():
                 return self._plan(scene)
-        return self.choose(scene)[0]
+        return self.choose(scene, seen=seen)[0]

@@ -44,13 +44,19 @@ from planner.synthetic import SceneInfo, generate
 OBJECT_RADIUS = 1.0
 
 
-def clearance(scene: Scene, states: Tensor, cfg: PlannerConfig) -> Tensor:
-    """The least distance from a valid object point to the ego box over ``states (B, T, 4)`` -> ``(B,)`` [m]
-    (inf without objects)."""
+def clearance_steps(scene: Scene, states: Tensor, cfg: PlannerConfig) -> Tensor:
+    """The least distance from a valid object point to the ego box at each of ``states (B, T, 4)``
+    -> ``(B, T)`` [m] (inf without objects)."""
     veh = cfg.vehicle
     d = geometry.point_box_distance(scene.objects[:, None], box_center(states, veh), states[..., 2],
                                     veh.length, veh.width)
-    return torch.where(scene.object_mask[:, None, :], d, torch.full_like(d, math.inf)).amin((-1, -2))
+    return torch.where(scene.object_mask[:, None, :], d, torch.full_like(d, math.inf)).amin(-1)
+
+
+def clearance(scene: Scene, states: Tensor, cfg: PlannerConfig) -> Tensor:
+    """The least distance from a valid object point to the ego box over ``states (B, T, 4)`` -> ``(B,)`` [m]
+    (inf without objects)."""
+    return clearance_steps(scene, states, cfg).amin(-1)
 
 
 def contact(scene: Scene, states: Tensor, cfg: PlannerConfig) -> Tensor:
@@ -58,14 +64,19 @@ def contact(scene: Scene, states: Tensor, cfg: PlannerConfig) -> Tensor:
     return clearance(scene, states, cfg) < OBJECT_RADIUS
 
 
-def inside(scene: Scene, states: Tensor, cfg: PlannerConfig) -> Tensor:
-    """Whether every box corner stays inside both boundaries at every step. ``-> (B,)`` bool."""
+def inside_steps(scene: Scene, states: Tensor, cfg: PlannerConfig) -> Tensor:
+    """Whether every box corner is inside both boundaries, at each of ``states (B, T, 4)`` -> ``(B, T)`` bool."""
     veh = cfg.vehicle
     corners = geometry.box_corners(box_center(states, veh), states[..., 2], veh.length, veh.width)
     flat = corners.flatten(1, 2)
     ok_left = geometry.signed_offset(flat, scene.left) <= 0
     ok_right = geometry.signed_offset(flat, scene.right) >= 0
-    return (ok_left & ok_right).all(-1)
+    return (ok_left & ok_right).view(*corners.shape[:2], -1).all(-1)
+
+
+def inside(scene: Scene, states: Tensor, cfg: PlannerConfig) -> Tensor:
+    """Whether every box corner stays inside both boundaries at every step. ``-> (B,)`` bool."""
+    return inside_steps(scene, states, cfg).all(-1)
 
 
 def keep_lane_subset(scene: Scene, info: SceneInfo, cfg: PlannerConfig) -> Tensor:

@@ -107,11 +107,12 @@ class LaneNetPlanner(NetPlanner):
 
     def plan(self, scene):
         lp = self.lanes
-        if lp.gate is not None and not bool(lp.near(scene).any()):
+        seen = lp.objects_ahead(scene)
+        if lp.gate is not None and not bool(lp.near(scene, 0.0, seen).any()):
             self._held = None
             with torch.no_grad():
                 return self._plan(scene)
-        u, _, lane = lp.choose(scene, self._held if self.hold else None)
+        u, _, lane = lp.choose(scene, self._held if self.hold else None, seen)
         self._held = lane
         return u
 
