@@ -179,10 +179,16 @@ class LanePlanner:
         lateral, ahead = self.objects_ahead(scene) if seen is None else seen
         return (ahead & ((lateral - shift).abs() < self.gate)).any(1)
 
-    def plan(self, scene: Scene) -> Tensor:
-        """The chosen controls ``(B, T, 2)`` in [-1, 1]."""
+    def step(self, scene: Scene, held: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """One choice as a loop makes it: ``-> (controls (B, T, 2), lane (B,) long)``; with a gate and
+        nothing near in any scene, the network's plan alone (lane 0) and no other work."""
         seen = self.objects_ahead(scene)
         if self.gate is not None and not bool(self.near(scene, 0.0, seen).any()):
             with torch.no_grad():
-                return self._plan(scene)
-        return self.choose(scene, seen=seen)[0]
+                return self._plan(scene), torch.zeros(scene.batch, dtype=torch.long, device=scene.state.device)
+        u, _, lane = self.choose(scene, held, seen)
+        return u, lane
+
+    def plan(self, scene: Scene) -> Tensor:
+        """The chosen controls ``(B, T, 2)`` in [-1, 1]."""
+        return self.step(scene)[0]

@@ -108,24 +108,22 @@ def look_segments(s: str) -> int:
     return v
 
 
-def positive_distance(s: str) -> float:
+def _number(s: str, ok, expected: str, must: str) -> float:
     try:
         v = float(s)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a distance in m, got {s!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite distance > 0 m, got {s!r}")
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {s!r}") from None
+    if not ok(v):
+        raise argparse.ArgumentTypeError(f"must be {must}, got {s!r}")
     return v
+
+
+def positive_distance(s: str) -> float:
+    return _number(s, lambda v: math.isfinite(v) and v > 0, "a distance in m", "a finite distance > 0 m")
 
 
 def unit_margin(s: str) -> float:
-    try:
-        v = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
-    if not 0.0 <= v < 1.0:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {v}")
-    return v
+    return _number(s, lambda v: 0.0 <= v < 1.0, "a number", "in [0, 1)")
 
 
 # ---- commands ---------------------------------------------------------------------------

@@ -106,14 +106,7 @@ class LaneNetPlanner(NetPlanner):
         self._held = None
 
     def plan(self, scene):
-        lp = self.lanes
-        seen = lp.objects_ahead(scene)
-        if lp.gate is not None and not bool(lp.near(scene, 0.0, seen).any()):
-            self._held = None
-            with torch.no_grad():
-                return self._plan(scene)
-        u, _, lane = lp.choose(scene, self._held if self.hold else None, seen)
-        self._held = lane
+        u, self._held = self.lanes.step(scene, self._held if self.hold else None)
         return u
 
 
