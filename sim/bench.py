@@ -207,6 +207,7 @@ def run_bench(args) -> dict:
     since ``plan_ms_p50`` at top level is the planner part's batch-1 figure."""
     from sim.bench_cosim import bench_cosim
     from sim.bench_scenes import bench_scenes
+    from sim.planners import DEFAULT_PLANNER, make_planner
 
     net = load_planner(args.checkpoint)
     # the loop first: the planner part builds the TorchScript path (for its batch-256 and
@@ -217,6 +218,10 @@ def run_bench(args) -> dict:
     res["cosim"] = {k: cosim[k] for k in ("sumo_step_ms_p50", "observe_ms_p50", "plan_ms_p50")}
     res["cosim_plan_ms_p50"] = cosim.pop("plan_ms_p50")
     res.update(cosim)
+    # the default planner (rnn+look) on the same road: its look-ahead runs only where an object stands
+    # on the lane, which this road's side-lane vehicles never do, so this is its free-lane rate
+    look = bench_cosim(make_planner(DEFAULT_PLANNER, args.checkpoint), quick=args.quick)
+    res["cosim_look_steps_per_s"], res["cosim_look_plan_ms_p50"] = look["cosim_steps_per_s"], look["plan_ms_p50"]
     res.update(bench_scenes(net.cfg, quick=args.quick))
     return res
 
