@@ -51,7 +51,9 @@ CSV_COLUMNS = ("planner", "group", "episode", "passed", "reason", "score", "prog
                "min_clearance", "cte_mean", "plan_ms_p50", "plan_ms_p95", "executed_cost", "error", "cause")
 UNCOUNTED_ERRORS = ("setup_error", "record_error")
 PAPER = "paper"
-GIF_PLANNER = "rnn"
+# whose paper suite the report draws and replays (else the first planner): the default planner,
+# sim.planners.DEFAULT_PLANNER, written out so that building a report never imports torch
+GIF_PLANNER = "rnn+look"
 DASH = "–"
 MAX_LISTED = 100  # pending runs named in summary.json
 

@@ -222,3 +222,11 @@ def test_report_renders_in_headless_chromium(built, tmp_path):
                          timeout=90, capture_output=True, text=True).stdout
     n = page.count("<img ")
     assert n >= 9 and f'data-loaded="{n}/{n}"' in dom
+
+
+def test_the_report_draws_the_default_planner_s_paper_suite():
+    """The report's suite figure and replays follow `rnnplan evaluate`'s default planner."""
+    from sim.planners import DEFAULT_PLANNER
+    from sim.report import GIF_PLANNER
+
+    assert GIF_PLANNER == DEFAULT_PLANNER
