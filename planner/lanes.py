@@ -33,7 +33,8 @@ from torch import Tensor
 
 from planner import geometry
 from planner.config import PlannerConfig
-from planner.model import PlannerNet, plan_cost, repeated, trajectory
+from planner import cost as cost_mod
+from planner.model import PlannerNet, repeated, trajectory
 from planner.openloop import clearance_steps, inside_steps
 from planner.scene import Scene
 from planner.synthetic import World, scene_at
@@ -117,7 +118,8 @@ class LanePlanner:
         ``seen``: :meth:`objects_ahead` of ``scene``, where the caller has it."""
         n = len(self.shifts) + 1
         with torch.no_grad():
-            seen = self.objects_ahead(scene) if seen is None else seen
+            if seen is None and self.gate is not None:
+                seen = self.objects_ahead(scene)
             plans = [self._plan(scene)]
             free = [torch.ones(scene.batch, dtype=torch.bool, device=scene.state.device)]
             for d in self.shifts:
@@ -130,11 +132,11 @@ class LanePlanner:
             u = torch.stack(plans, 1)                                           # (B, n, T, 2)
             every = repeated(scene, n)
             ahead = self._continued(every, u.flatten(0, 1))                     # (B * n, segments * T, 2)
+            path = trajectory(every, ahead, self.cfg)          # one rollout for the cost and the checks
             # one cost call for all n plans (at batch 1 a call costs about as much as three scenes)
-            cost = plan_cost(every, ahead, self.cfg)["total"].view(-1, n)
+            cost = cost_mod.evaluate(every, path, self.cfg.cost, self.cfg.vehicle)["total"].view(-1, n)
             # a lane is entered only where its plan is clean over the whole look-ahead: a bad continuation of
             # the own plan must not buy a swerve off the road, nor one that only a lucky next plan gets out of
-            path = trajectory(every, ahead, self.cfg)
             ok = inside_steps(every, path, self.cfg) & (clearance_steps(every, path, self.cfg) >= self.clearance)
             enter = ok.all(1).view(-1, n) & torch.stack(free, 1)
             keep = ok[:, :u.shape[2]].all(1).view(-1, n)
@@ -182,10 +184,12 @@ class LanePlanner:
     def step(self, scene: Scene, held: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """One choice as a loop makes it: ``-> (controls (B, T, 2), lane (B,) long)``; with a gate and
         nothing near in any scene, the network's plan alone (lane 0) and no other work."""
-        seen = self.objects_ahead(scene)
-        if self.gate is not None and not bool(self.near(scene, 0.0, seen).any()):
-            with torch.no_grad():
-                return self._plan(scene), torch.zeros(scene.batch, dtype=torch.long, device=scene.state.device)
+        seen = None
+        if self.gate is not None:
+            seen = self.objects_ahead(scene)
+            if not bool(self.near(scene, 0.0, seen).any()):
+                with torch.no_grad():
+                    return self._plan(scene), torch.zeros(scene.batch, dtype=torch.long, device=scene.state.device)
         u, _, lane = self.choose(scene, held, seen)
         return u, lane
 
