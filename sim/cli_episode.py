@@ -164,7 +164,8 @@ def register(subparsers) -> None:
                    help="local processes, or Ray tasks (pip install 'rnnplan[ray]')")
     e.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     e.add_argument("--out", default=None, help="output folder (default: runs/evaluate)")
-    e.add_argument("--resume", action="store_true", help="continue the batch in --out where it stopped")
+    e.add_argument("--resume", action="store_true", help="continue the batch in --out where it stopped; it may add --planners "
+                        "(their episodes run, the others' are kept)")
     e.add_argument("--overwrite", action="store_true", help="delete --out's earlier results first")
     e.add_argument("--seed", type=int, default=0, help="suite seed; random episode i uses seed*1000+i")
     _random_args(e)

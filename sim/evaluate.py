@@ -15,7 +15,9 @@ leaves only whole episodes behind:
 
 ``--resume`` re-reads ``batch.json`` (the command line must describe the
 same batch) and runs only the tasks without a folder, so no episode is lost
-or counted twice. A failing task (SUMO cannot set the episode up, a planner
+or counted twice. It may add planners (the same episodes and options): their
+tasks run and the others' episodes are kept, so a comparison grows without
+rerunning what it holds. A failing task (SUMO cannot set the episode up, a planner
 raises) becomes an ``error.json`` with its reason, and the batch goes on. If
 a worker process dies outright (the pool breaks), the unfinished tasks stay
 unrecorded, pending for ``--resume``, rather than counted as failures.
@@ -168,9 +170,7 @@ def _batch_doc(specs: list[EpisodeSpec], planners: list[str], options: BatchOpti
             "options": dataclasses.asdict(options)}
 
 
-def _prepare(out: Path, doc: dict, resume: bool, overwrite: bool) -> None:
-    from sim.record import write_json
-
+def _prepare(out: Path, doc: dict, resume: bool, overwrite: bool, log: Callable[[str], None] = print) -> None:
     batch = out / "batch.json"
     if out.exists() and any(out.iterdir()):
         if overwrite:
@@ -185,16 +185,33 @@ def _prepare(out: Path, doc: dict, resume: bool, overwrite: bool) -> None:
                 old = json.loads(batch.read_text())
             except json.JSONDecodeError as e:
                 raise SimError(f"{batch}: not valid JSON ({e})") from None
-            if old != json.loads(json.dumps(doc)):
+            new = json.loads(json.dumps(doc))
+            if not isinstance(old, dict) or {k: old.get(k) for k in ("episodes", "options")} != \
+                    {k: new[k] for k in ("episodes", "options")} or not isinstance(old.get("planners"), list):
                 raise SimError(f"{out}: --resume needs the same batch as batch.json "
-                               f"(episodes, planners and options differ)")
+                               f"(its episodes or options differ)")
+            dropped = [p for p in old["planners"] if p not in new["planners"]]
+            if dropped:
+                raise SimError(f"{out}: --resume needs the same batch as batch.json; planners may be added, "
+                               f"not left out (missing: {', '.join(map(str, dropped))})")
             for stale in out.glob("episodes/*/*/.*.tmp"):  # a task killed while being written
                 shutil.rmtree(stale, ignore_errors=True)
+            added = [p for p in new["planners"] if p not in old["planners"]]
+            if added or new["planners"] != old["planners"]:
+                # a comparison grows by a planner without rerunning the others' episodes: theirs are kept
+                log(f"adding planners to the batch: {', '.join(added)}" if added else "planners reordered")
+                _write_batch(out, doc)
             return
     out.mkdir(parents=True, exist_ok=True)
+    _write_batch(out, doc)
+
+
+def _write_batch(out: Path, doc: dict) -> None:
+    from sim.record import write_json
+
     tmp = out / ".batch.json.tmp"
     write_json(tmp, doc)
-    tmp.replace(batch)
+    tmp.replace(out / "batch.json")
 
 
 def _write_result(d: Path, result: dict) -> None:
@@ -302,7 +319,7 @@ def evaluate(specs: list[EpisodeSpec], planners: list[str], out: str | Path, opt
     if workers < 1:
         raise SimError(f"--workers must be >= 1, got {workers}")
     out = Path(out)
-    _prepare(out, _batch_doc(specs, planners, options), resume, overwrite)
+    _prepare(out, _batch_doc(specs, planners, options), resume, overwrite, log)
     tasks = [(s, p) for p in planners for s in specs]
     todo = [t for t in tasks if not is_done(episode_dir(out, t[1], t[0]))]
     if len(todo) < len(tasks):

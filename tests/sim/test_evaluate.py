@@ -77,6 +77,19 @@ def test_parallel_batch_resume_and_failures(tmp_path: Path):
     assert not list(keep.parent.glob(".*.tmp"))
     assert s2["planners"]["rnn"]["episodes"] == 2
 
+    # a planner added on resume runs its episodes only; one left out is refused, naming it
+    logs = []
+    s3 = evaluate(specs, ["rnn", "rnn+lanes", "sumo"], out, resume=True, progress=False, log=logs.append)
+    assert "adding planners to the batch: rnn+lanes" in logs[0] and "6 of 9 episodes already done" in logs[1]
+    assert (done / "metrics.json").stat().st_mtime_ns == stamp
+    assert (episode_dir(out, "rnn+lanes", specs[0]) / "metrics.json").is_file()
+    assert json.loads((out / "batch.json").read_text())["planners"] == ["rnn", "rnn+lanes", "sumo"]
+    assert s3["planners"]["rnn+lanes"]["episodes"] == 2
+    with pytest.raises(SimError, match="missing: rnn[+]lanes"):
+        evaluate(specs, ["rnn", "sumo"], out, resume=True, progress=False, log=lambda m: None)
+    with pytest.raises(SimError, match="episodes or options differ"):
+        evaluate(specs[:2], ["rnn", "rnn+lanes", "sumo"], out, resume=True, progress=False, log=lambda m: None)
+
 
 def test_ray_executor_matches_local(tmp_path: Path):
     ray = pytest.importorskip("ray", reason="the [test] extra installs ray; CI always has it")
