@@ -15,6 +15,11 @@ torch version and the machine, so a retrained or edited network never picks up
 a stale library. :meth:`planner.model.PlannerNet.compiled` uses a cached
 library where one exists and TorchScript otherwise. Outputs agree with the
 eager network to float rounding (~1e-5 after 30 steps), like TorchScript's.
+
+The lane choice's judge (:func:`planner.lanes.judge`: one rollout of the look-ahead
+plans, their cost and their clean checks) is compiled the same way for the shipped
+planners' shapes, keyed by the config and shape instead of weights: at batch 1 it is
+some hundred small eager ops, which dispatch costs more than they compute.
 """
 
 from __future__ import annotations
@@ -65,14 +70,19 @@ def compile_plan(net, path: Path | None = None, autotune: bool = True) -> Path:
     against ATen's for each matrix product (measured: about a quarter faster
     per plan, a minute more to compile).
     """
-    import torch._inductor.config as ic
-
     from planner.model import _TensorPlanner, _example_scene
 
     path = Path(path) if path is not None else cache_path(net)
-    path.parent.mkdir(parents=True, exist_ok=True)
     net.eval()
     example = tuple(_example_scene(net.cfg).tensors().values())
+    return _compile_module(_TensorPlanner(net), example, path, autotune)
+
+
+def _compile_module(module: torch.nn.Module, example: tuple[Tensor, ...], path: Path, autotune: bool) -> Path:
+    """``module`` exported at ``example``'s shapes and compiled into the package ``path``."""
+    import torch._inductor.config as ic
+
+    path.parent.mkdir(parents=True, exist_ok=True)
     # measured at 8 steps: memory planning 0.21 -> 0.16 ms a plan, stack buffers 0.15; every
     # concatenation (the 13 features, the pose) as one pointwise loop instead of one aliased
     # buffer per input: 0.178 -> 0.125 ms (A/B in one process)
@@ -85,12 +95,93 @@ def compile_plan(net, path: Path | None = None, autotune: bool = True) -> Path:
         # the autotuner writes its benchmark tables to stderr: kept out of the CLI's output
         with torch.no_grad(), ic.patch(patch), warnings.catch_warnings(), contextlib.redirect_stderr(io.StringIO()):
             warnings.simplefilter("ignore")
-            program = torch.export.export(_TensorPlanner(net), example)
+            program = torch.export.export(module, example)
             torch._inductor.aoti_compile_and_package(program, package_path=str(tmp))
         tmp.replace(path)
     finally:
         tmp.unlink(missing_ok=True)
     return path
+
+
+Judge = Callable[[Scene, Tensor], "tuple[Tensor, Tensor]"]
+
+
+def judge_key(cfg, plans: int, steps: int, clearance: float) -> str:
+    """Hex digest of what a compiled :func:`planner.lanes.judge` depends on: the cost, vehicle and
+    dynamics config, the number of plans and steps it rates, the clearance, torch and the machine."""
+    h = hashlib.sha256()
+    h.update(json.dumps(to_dict(cfg), sort_keys=True).encode())
+    h.update(f"{torch.__version__}|{platform.machine()}|judge|{plans}|{steps}|{clearance!r}".encode())
+    return h.hexdigest()[:24]
+
+
+def judge_path(cfg, plans: int, steps: int, clearance: float) -> Path:
+    return cache_dir() / f"judge_{judge_key(cfg, plans, steps, clearance)}.pt2"
+
+
+def _judge_example(cfg, plans: int, steps: int) -> tuple[Tensor, ...]:
+    from planner.model import _example_scene
+
+    g = torch.Generator().manual_seed(0)
+    ahead = torch.rand(plans, steps, 2, generator=g) * 2 - 1
+    return (*_example_scene(cfg).tensors().values(), ahead)
+
+
+def timed_compile_judge(cfg, plans: int, steps: int, clearance: float, autotune: bool = False,
+                        tolerance: float = 1e-3) -> dict:
+    """Compile the batch-1 :func:`planner.lanes.judge` of ``plans`` look-ahead plans of ``steps`` steps
+    into the cache, checked against the eager one on 16 seeded synthetic scenes with random controls
+    (relative cost difference ``tolerance``, every clean flag equal) before it is cached."""
+    from planner.config import SyntheticConfig
+    from planner.lanes import JudgeModule, judge
+    from planner.synthetic import generate
+
+    path = judge_path(cfg, plans, steps, clearance)
+    checking = path.with_name(f"{path.stem}.{os.getpid()}.check.pt2")
+    try:
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            _compile_module(JudgeModule(cfg, clearance).eval(), _judge_example(cfg, plans, steps), checking, autotune)
+        secs = time.perf_counter() - t0
+        run = _load_judge(checking)
+        if run is None:
+            raise RuntimeError(f"{checking}: compiled, but the library does not load")
+        scenes, _ = generate(16, 778, cfg, SyntheticConfig())
+        g = torch.Generator().manual_seed(1)
+        err, flips = 0.0, 0
+        with torch.inference_mode():
+            for i in range(scenes.batch):
+                ahead = torch.rand(plans, steps, 2, generator=g) * 2 - 1
+                c0, ok0 = judge(scenes[i], ahead, cfg, clearance)
+                c1, ok1 = run(scenes[i], ahead)
+                err = max(err, float(((c1 - c0).abs() / c0.abs().clamp_min(1.0)).max()))
+                flips += int((ok0 != ok1).sum())
+        if not (err <= tolerance and flips == 0):
+            raise RuntimeError(f"the compiled judge differs from the eager one (cost {err:.3g} relative, "
+                               f"{flips} clean flags); not cached")
+        checking.replace(path)
+    finally:
+        checking.unlink(missing_ok=True)
+    return {"path": str(path), "compile_s": round(secs, 1), "max_rel_diff": err}
+
+
+def load_judge(cfg, plans: int, steps: int, clearance: float) -> Judge | None:
+    """The cached compiled batch-1 judge for exactly this config and shape as
+    ``(scene (batch 1), ahead (plans, steps, 2)) -> (cost (plans,), ok (plans, steps))``, or None."""
+    return _load_judge(judge_path(cfg, plans, steps, clearance))
+
+
+def _load_judge(path: Path) -> Judge | None:
+    loader = _loader(path)
+    if loader is None:
+        return None
+
+    @torch.inference_mode()
+    def run(scene: Scene, ahead: Tensor) -> tuple[Tensor, Tensor]:
+        out = loader.run([getattr(scene, name).contiguous() for name in SCENE_FIELDS] + [ahead.contiguous()])
+        return out[0], out[1]
+
+    return run
 
 
 def load_runner(net) -> Runner | None:
@@ -103,14 +194,21 @@ def load_runner(net) -> Runner | None:
     return _load(cache_path(net))
 
 
-def _load(path: Path) -> Runner | None:
+def _loader(path: Path):
+    """The package's loader, or None where there is none or it does not load here."""
     if not path.is_file():
         return None
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            loader = torch._inductor.aoti_load_package(str(path)).loader
+            return torch._inductor.aoti_load_package(str(path)).loader
     except Exception:  # an optimisation only: a broken cache entry must not stop a run
+        return None
+
+
+def _load(path: Path) -> Runner | None:
+    loader = _loader(path)
+    if loader is None:
         return None
 
     @torch.inference_mode()

@@ -72,6 +72,30 @@ def select(cost: Tensor, keep: Tensor, enter: Tensor, held: Tensor | None, margi
     return rank.argmin(1)
 
 
+def judge(scene: Scene, ahead: Tensor, cfg: PlannerConfig, clearance: float) -> tuple[Tensor, Tensor]:
+    """Each scene's ``n`` look-ahead plans rated on it: ``ahead (B * n, S, 2)``, scene i's plans in rows
+    ``i * n .. i * n + n - 1`` -> ``(cost (B * n,), ok (B * n, S) bool)``: the t-weighted cost over all
+    ``S`` steps, and whether each step keeps every box corner inside the road and ``clearance`` m from
+    every object point. One rollout serves both."""
+    every = repeated(scene, ahead.shape[0] // scene.batch)
+    path = trajectory(every, ahead, cfg)
+    cost = cost_mod.evaluate(every, path, cfg.cost, cfg.vehicle)["total"]
+    ok = inside_steps(every, path, cfg) & (clearance_steps(every, path, cfg) >= clearance)
+    return cost, ok
+
+
+class JudgeModule(torch.nn.Module):
+    """:func:`judge` tensor in, tensors out (the Scene's tensors, then ``ahead``), for ahead-of-time
+    compilation (:func:`planner.compiled.compile_judge`)."""
+
+    def __init__(self, cfg: PlannerConfig, clearance: float):
+        super().__init__()
+        self.cfg, self.clearance = cfg, clearance
+
+    def forward(self, *tensors: Tensor) -> tuple[Tensor, Tensor]:
+        return judge(Scene.unchecked(*tensors[:-1]), tensors[-1], self.cfg, self.clearance)
+
+
 class LanePlanner:
     """``net``'s plan, or its plan on the centerline moved by one of ``shifts [m]`` (left positive),
     whichever costs least on the real Scene; a moved plan must cost below ``(1 - margin)`` times the
@@ -86,11 +110,14 @@ class LanePlanner:
     only where a valid object point stands ahead within ``gate`` of the centerline and within reach
     of the look-ahead (:meth:`near`), elsewhere the network's own plan is kept
     (None: everywhere). Why: on a free lane nothing is there to swerve round, and one plan instead
-    of 3 x ``segments`` keeps the loop's rate."""
+    of 3 x ``segments`` keeps the loop's rate. ``compiled``: rate a batch-1 choice with the
+    compiled :func:`judge` where ``rnnplan compile`` cached one for this cost and shape
+    (:func:`planner.compiled.load_judge`; the closed loop's), else eagerly."""
 
     def __init__(self, net: PlannerNet, shifts: tuple[float, ...] = DEFAULT_SHIFTS, margin: float = 0.2,
                  plan: Callable[[Scene], Tensor] | None = None, cfg: PlannerConfig | None = None,
-                 segments: int = 1, gate: float | None = None, clearance: float = CLEARANCE):
+                 segments: int = 1, gate: float | None = None, clearance: float = CLEARANCE,
+                 compiled: bool = False):
         if not 0.0 <= margin < 1.0:
             raise ValueError(f"lane margin {margin} must be in [0, 1)")
         if any(not abs(d) > 0 for d in shifts):
@@ -99,13 +126,26 @@ class LanePlanner:
             raise ValueError(f"look-ahead segments {segments} must be an integer in 1..4")
         if gate is not None and not gate > 0:
             raise ValueError(f"lane gate {gate} must be > 0 m")
-        self.net, self.shifts, self.margin, self.segments = net, tuple(float(d) for d in shifts), margin, segments
         if not clearance >= 0:
             raise ValueError(f"lane clearance {clearance} must be >= 0 m")
+        self.net, self.shifts, self.margin, self.segments = net, tuple(float(d) for d in shifts), margin, segments
         self.gate, self.clearance = gate, clearance
         self.cfg = cfg or net.cfg
         self._plan = plan or net.plan
         self._one_at_a_time = plan is not None   # a given plan may be a batch-1 compiled library
+        self._judge = None
+        if compiled:
+            from planner.compiled import load_judge
+
+            self._judge = load_judge(self.cfg, *self.judge_shape, self.clearance)
+
+    def _judge_eager(self, scene: Scene, ahead: Tensor) -> tuple[Tensor, Tensor]:
+        return judge(scene, ahead, self.cfg, self.clearance)
+
+    @property
+    def judge_shape(self) -> tuple[int, int]:
+        """``(plans, steps)`` each choice rates at batch 1: what a compiled judge is built for."""
+        return len(self.shifts) + 1, self.segments * self.cfg.dynamics.horizon
 
     def choose(self, scene: Scene, held: Tensor | None = None,
                seen: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor, Tensor]:
@@ -130,14 +170,14 @@ class LanePlanner:
                 # a vehicle stands ahead traded one blocked lane for another in dense random traffic
                 free.append(torch.ones_like(free[0]) if self.gate is None else ~self.near(scene, d, seen))
             u = torch.stack(plans, 1)                                           # (B, n, T, 2)
-            every = repeated(scene, n)
-            ahead = self._continued(every, u.flatten(0, 1))                     # (B * n, segments * T, 2)
-            path = trajectory(every, ahead, self.cfg)          # one rollout for the cost and the checks
-            # one cost call for all n plans (at batch 1 a call costs about as much as three scenes)
-            cost = cost_mod.evaluate(every, path, self.cfg.cost, self.cfg.vehicle)["total"].view(-1, n)
+            ahead = self._continued(repeated(scene, n), u.flatten(0, 1))        # (B * n, segments * T, 2)
+            # one cost call for all n plans (at batch 1 a call costs about as much as three scenes), by
+            # the compiled judge where one fits (batch 1), else eagerly
+            cost, ok = (self._judge if self._judge is not None and scene.batch == 1 and ahead.shape[0] == n
+                        else self._judge_eager)(scene, ahead)
+            cost = cost.view(-1, n)
             # a lane is entered only where its plan is clean over the whole look-ahead: a bad continuation of
             # the own plan must not buy a swerve off the road, nor one that only a lucky next plan gets out of
-            ok = inside_steps(every, path, self.cfg) & (clearance_steps(every, path, self.cfg) >= self.clearance)
             enter = ok.all(1).view(-1, n) & torch.stack(free, 1)
             keep = ok[:, :u.shape[2]].all(1).view(-1, n)
             lane = select(cost, keep, enter, held, self.margin) * self.near(scene, 0.0, seen)  # nothing near: own

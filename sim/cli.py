@@ -276,6 +276,30 @@ def cmd_compile(args) -> int:
                   "plans keep running on TorchScript", file=sys.stderr)
             return 1
         print(json.dumps({"plan": what, **res, "cached": False}))
+    return _compile_judges(net.cfg, args)
+
+
+def _compile_judges(cfg, args) -> int:
+    """The lane planners' judges (rnn+lanes, rnn+look) for ``cfg``: compiled into the cache unless there."""
+    from planner.compiled import judge_path, timed_compile_judge
+    from planner.lanes import CLEARANCE, DEFAULT_SHIFTS
+    from sim.planners import LOOK_SEGMENTS
+
+    for name, segments in (("rnn+lanes", 1), ("rnn+look", LOOK_SEGMENTS)):
+        shape = (len(DEFAULT_SHIFTS) + 1, segments * cfg.dynamics.horizon)
+        path = judge_path(cfg, *shape, CLEARANCE)
+        if path.is_file() and not args.force:
+            print(json.dumps({"judge": name, "path": str(path), "cached": True}))
+            continue
+        print(f"compiling {name}'s batch-1 judge (about a minute) ...", file=sys.stderr, flush=True)
+        try:
+            res = timed_compile_judge(cfg, *shape, CLEARANCE)
+        except Exception as e:  # as for the plan: the eager judge still works
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
+            print(f"error: compiling {name}'s judge failed ({type(e).__name__}: {first}); "
+                  "its choices keep running eagerly", file=sys.stderr)
+            return 1
+        print(json.dumps({"judge": name, **res, "cached": False}))
     return 0
 
 
@@ -388,7 +412,8 @@ def build_parser() -> argparse.ArgumentParser:
     k = sub.add_parser("compile", help="compile a network's batch-1 plan ahead of time (AOTInductor, cached)",
                        description="Compile the batch-1 plan into a shared library cached under $RNNPLAN_CACHE "
                                    "(default ~/.cache/rnnplan); episodes, evaluations and bench then use it "
-                                   "for this exact network instead of TorchScript.")
+                                   "for this exact network instead of TorchScript. The lane planners' (rnn+lanes, "
+                                   "rnn+look) cost-and-checks judges are compiled beside it.")
     k.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
     k.add_argument("--force", action="store_true", help="recompile even if cached")
     k.add_argument("--no-autotune", action="store_true", help="skip the GEMM autotuning (faster compile, slower plan)")

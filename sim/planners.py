@@ -98,7 +98,7 @@ class LaneNetPlanner(NetPlanner):
         from planner.lanes import LanePlanner
 
         super().__init__(net, cfg)
-        self.lanes = LanePlanner(net, plan=self._plan, cfg=self.cfg, segments=segments, gate=gate)
+        self.lanes = LanePlanner(net, plan=self._plan, cfg=self.cfg, segments=segments, gate=gate, compiled=True)
         self.hold = hold
         self._held: torch.Tensor | None = None
 

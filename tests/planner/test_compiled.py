@@ -67,3 +67,30 @@ def test_a_broken_cache_entry_falls_back(cache, tmp_path, monkeypatch):
     fresh = PlannerNet(net.cfg).eval()
     fresh.load_state_dict(net.state_dict())
     assert fresh.compiled().runtime == "torchscript"
+
+
+def test_the_compiled_judge_rates_the_lane_choice_as_the_eager_one_does(cache, tmp_path):
+    """The look-ahead's judge (cost and clean checks of its three 2-horizon plans), compiled for the
+    tiny network's cost: loaded by LanePlanner(compiled=True), the same choices as eager at batch 1;
+    another clearance is another library; a broken entry falls back to eager."""
+    from planner.lanes import CLEARANCE, LanePlanner
+
+    net, _ = cache
+    eager = LanePlanner(net, segments=2)
+    shape = eager.judge_shape
+    assert shape == (3, 2 * net.cfg.dynamics.horizon) and eager._judge is None
+    assert compiled.load_judge(net.cfg, *shape, CLEARANCE) is None
+    res = compiled.timed_compile_judge(net.cfg, *shape, CLEARANCE)
+    assert res["max_rel_diff"] < 1e-3 and compiled.judge_path(net.cfg, *shape, CLEARANCE).is_file()
+    fast = LanePlanner(net, segments=2, compiled=True)
+    assert fast._judge is not None
+    scenes, _ = generate(8, 31, net.cfg, SyntheticConfig(p_close=0.5))
+    for i in range(scenes.batch):
+        u0, c0, lane0 = eager.choose(scenes[i])
+        u1, c1, lane1 = fast.choose(scenes[i])
+        assert torch.equal(lane0, lane1) and torch.allclose(c0, c1, rtol=1e-3) and torch.equal(u0, u1)
+    assert compiled.load_judge(net.cfg, *shape, CLEARANCE + 0.5) is None
+    assert LanePlanner(net, segments=1, compiled=True)._judge is None          # no library for that shape
+    path = compiled.judge_path(net.cfg, *shape, CLEARANCE)
+    path.write_bytes(b"not a package")
+    assert LanePlanner(net, segments=2, compiled=True)._judge is None
