@@ -68,6 +68,32 @@ def plan_latency(net: PlannerNet, quick: bool = False) -> dict:
     return res
 
 
+def blocked_lane_scene():
+    """Batch 1: a straight three-lane road (boundaries at +-4.8 m), the ego on the middle lane at 2 m/s
+    (vd 7), a stopped car's axis points 30-33 m ahead on it: around_object's start, where the default
+    planner's look-ahead runs."""
+    from planner.scene import Scene
+
+    car = [[30.0 + dx, 0.0] for dx in (0.0, 1.5, 3.0)]
+    return Scene.from_polylines([2.0, 0.0, 7.0], [[-10, 0], [300, 0]], [[-10, 4.8], [300, 4.8]],
+                                [[-10, -4.8], [300, -4.8]], car, n=20, spacing=5.0, k=20)
+
+
+def look_latency(planner, quick: bool = False) -> dict:
+    """The default planner's batch-1 choice on one thread where a car stands on the lane
+    (:func:`blocked_lane_scene`) [ms]: three plans, their continuations and the judge."""
+    torch.set_num_threads(1)
+    scene = blocked_lane_scene()
+    if not bool(planner.lanes.near(scene).any()):
+        raise RuntimeError("the blocked-lane bench scene does not trigger the look-ahead")
+    for _ in range(20):
+        planner.plan(scene)
+    lat = _timeit(lambda: planner.plan(scene), 50 if quick else 1000)
+    return {"look_blocked_plan_ms_p50": float(np.percentile(lat, 50)),
+            "look_blocked_plan_ms_p99": float(np.percentile(lat, 99)),
+            "look_judge": "aoti" if planner.lanes._judge is not None else "eager"}
+
+
 def _in_fresh_process(part: str, checkpoint: str | None, quick: bool) -> dict:
     """:func:`plan_latency` (``part`` ``latency``) or :func:`bench_training`
     (``training``) in a new interpreter that does nothing else.
@@ -214,14 +240,18 @@ def run_bench(args) -> dict:
     # comparison figures), which slows the compiled batch-1 plan for the rest of the process,
     # and an episode's process never builds it (PlannerNet.compiled)
     cosim = bench_cosim(net, quick=args.quick)
+    # the default planner (rnn+look) on the same road: its look-ahead runs only where an object stands
+    # on the lane, which this road's side-lane vehicles never do, so this is its free-lane rate; and
+    # its choice where a car stands on the lane, timed alone
+    default = make_planner(DEFAULT_PLANNER, args.checkpoint)
+    look = bench_cosim(default, quick=args.quick)
+    blocked = look_latency(default, quick=args.quick)
     res = bench_planner(net, quick=args.quick, checkpoint=args.checkpoint)
     res["cosim"] = {k: cosim[k] for k in ("sumo_step_ms_p50", "observe_ms_p50", "plan_ms_p50")}
     res["cosim_plan_ms_p50"] = cosim.pop("plan_ms_p50")
     res.update(cosim)
-    # the default planner (rnn+look) on the same road: its look-ahead runs only where an object stands
-    # on the lane, which this road's side-lane vehicles never do, so this is its free-lane rate
-    look = bench_cosim(make_planner(DEFAULT_PLANNER, args.checkpoint), quick=args.quick)
     res["cosim_look_steps_per_s"], res["cosim_look_plan_ms_p50"] = look["cosim_steps_per_s"], look["plan_ms_p50"]
+    res.update(blocked)
     res.update(bench_scenes(net.cfg, quick=args.quick))
     return res
 

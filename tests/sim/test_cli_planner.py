@@ -138,11 +138,13 @@ def test_bench_quick_prints_every_issue_figure():
     res = json.loads(p.stdout)
     keys = ("plan_ms_p50", "plan_ms_p99", "plan_batch256_scenes_per_s", "train_rollouts_per_s", "opt_iters_to_2pct",
             "opt_ms_to_2pct", "paper_opt_iters_to_converge", "cosim_steps_per_s", "sumo_step_ms_p50",
-            "observe_ms_p50", "cosim_plan_ms_p50", "scenes_per_s", "cosim_look_steps_per_s", "cosim_look_plan_ms_p50")
+            "observe_ms_p50", "cosim_plan_ms_p50", "scenes_per_s", "cosim_look_steps_per_s", "cosim_look_plan_ms_p50",
+            "look_blocked_plan_ms_p50", "look_blocked_plan_ms_p99")
     for k in keys:
         assert isinstance(res[k], float) and res[k] > 0 and res[k] < float("inf"), (k, res[k])
     assert res["plan_latency_process"] == "fresh" and res["plan_ms_p50"] <= res["plan_ms_p99"]
     assert res["train_process"] == "fresh" and res["train_rollouts_per_s_eager"] > 0
+    assert res["look_judge"] in ("aoti", "eager") and res["look_blocked_plan_ms_p50"] <= res["look_blocked_plan_ms_p99"]
     assert res["opt_method"] in ("newton", "pnewton", "lbfgs", "newton_cont", "pnewton_cont", "newton_cont_lattice",
                                  "pnewton_cont_lattice", "mixed_cont")
 
