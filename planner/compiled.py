@@ -28,6 +28,7 @@ import contextlib
 import hashlib
 import io
 import json
+import math
 import os
 import platform
 import time
@@ -106,16 +107,25 @@ def _compile_module(module: torch.nn.Module, example: tuple[Tensor, ...], path: 
 Judge = Callable[[Scene, Tensor], "tuple[Tensor, Tensor]"]
 
 
+# the modules whose code a compiled judge bakes in: no weights pin it, so their source is in its key
+_JUDGE_SOURCES = ("cost", "dynamics", "geometry", "lanes", "model", "openloop", "scene")
+
+
 def judge_key(cfg, plans: int, steps: int, clearance: float) -> str:
-    """Hex digest of what a compiled :func:`planner.lanes.judge` depends on: the cost, vehicle and
-    dynamics config, the number of plans and steps it rates, the clearance, torch and the machine."""
+    """Hex digest of what a compiled :func:`planner.lanes.judge` depends on: the config, the number
+    of plans and steps it rates, the clearance, the source of the planner modules it runs, torch and
+    the machine (an edited cost never picks up a stale library)."""
     h = hashlib.sha256()
     h.update(json.dumps(to_dict(cfg), sort_keys=True).encode())
     h.update(f"{torch.__version__}|{platform.machine()}|judge|{plans}|{steps}|{clearance!r}".encode())
+    here = Path(__file__).parent
+    for name in _JUDGE_SOURCES:
+        h.update((here / f"{name}.py").read_bytes())
     return h.hexdigest()[:24]
 
 
 def judge_path(cfg, plans: int, steps: int, clearance: float) -> Path:
+    """Where the compiled judge of this config and shape is cached (:func:`judge_key`)."""
     return cache_dir() / f"judge_{judge_key(cfg, plans, steps, clearance)}.pt2"
 
 
@@ -143,7 +153,7 @@ def timed_compile_judge(cfg, plans: int, steps: int, clearance: float, autotune:
         with torch.no_grad():
             _compile_module(JudgeModule(cfg, clearance).eval(), _judge_example(cfg, plans, steps), checking, autotune)
         secs = time.perf_counter() - t0
-        run = _load_judge(checking)
+        run = _load_judge(checking, _judge_example(cfg, plans, steps))
         if run is None:
             raise RuntimeError(f"{checking}: compiled, but the library does not load")
         scenes, _ = generate(16, 778, cfg, SyntheticConfig())
@@ -154,8 +164,11 @@ def timed_compile_judge(cfg, plans: int, steps: int, clearance: float, autotune:
                 ahead = torch.rand(plans, steps, 2, generator=g) * 2 - 1
                 c0, ok0 = judge(scenes[i], ahead, cfg, clearance)
                 c1, ok1 = run(scenes[i], ahead)
-                err = max(err, float(((c1 - c0).abs() / c0.abs().clamp_min(1.0)).max()))
+                rel = ((c1 - c0).abs() / c0.abs().clamp_min(1.0)).nan_to_num(math.inf)   # a NaN fails
+                err = max(err, float(rel.max()))
                 flips += int((ok0 != ok1).sum())
+        # measured 1e-4-6e-4 relative on these random controls (costs up to millions, float32 sums
+        # over 30-60 steps of fused kernels), far below the choice's 0.2 margin
         if not (err <= tolerance and flips == 0):
             raise RuntimeError(f"the compiled judge differs from the eager one (cost {err:.3g} relative, "
                                f"{flips} clean flags); not cached")
@@ -167,21 +180,36 @@ def timed_compile_judge(cfg, plans: int, steps: int, clearance: float, autotune:
 
 def load_judge(cfg, plans: int, steps: int, clearance: float) -> Judge | None:
     """The cached compiled batch-1 judge for exactly this config and shape as
-    ``(scene (batch 1), ahead (plans, steps, 2)) -> (cost (plans,), ok (plans, steps))``, or None."""
-    return _load_judge(judge_path(cfg, plans, steps, clearance))
+    ``(scene (batch 1), ahead (plans, steps, 2)) -> (cost (plans,), ok (plans, steps))``, or None.
+
+    The runner's ``accepts(scene, ahead)`` says whether the inputs have the shapes, dtype and device it
+    was compiled for: the library does not check them, and must not be called otherwise."""
+    return _load_judge(judge_path(cfg, plans, steps, clearance), _judge_example(cfg, plans, steps))
 
 
-def _load_judge(path: Path) -> Judge | None:
+def _load_judge(path: Path, example: tuple[Tensor, ...]) -> Judge | None:
     loader = _loader(path)
     if loader is None:
         return None
+    want = [(t.shape, t.dtype) for t in example]
+
+    def accepts(scene: Scene, ahead: Tensor) -> bool:
+        got = [getattr(scene, name) for name in SCENE_FIELDS] + [ahead]
+        return all(t.shape == shape and t.dtype == dtype and t.device.type == "cpu"
+                   for t, (shape, dtype) in zip(got, want))
 
     @torch.inference_mode()
     def run(scene: Scene, ahead: Tensor) -> tuple[Tensor, Tensor]:
         out = loader.run([getattr(scene, name).contiguous() for name in SCENE_FIELDS] + [ahead.contiguous()])
         return out[0], out[1]
 
+    run.accepts = accepts
     return run
+
+
+def cached(path: Path) -> bool:
+    """Whether ``path`` holds a library that loads here (a broken entry is not cached: recompile it)."""
+    return _loader(path) is not None
 
 
 def load_runner(net) -> Runner | None:

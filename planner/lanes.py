@@ -86,7 +86,7 @@ def judge(scene: Scene, ahead: Tensor, cfg: PlannerConfig, clearance: float) -> 
 
 class JudgeModule(torch.nn.Module):
     """:func:`judge` tensor in, tensors out (the Scene's tensors, then ``ahead``), for ahead-of-time
-    compilation (:func:`planner.compiled.compile_judge`)."""
+    compilation (:func:`planner.compiled.timed_compile_judge`)."""
 
     def __init__(self, cfg: PlannerConfig, clearance: float):
         super().__init__()
@@ -143,6 +143,11 @@ class LanePlanner:
         return judge(scene, ahead, self.cfg, self.clearance)
 
     @property
+    def judge_runtime(self) -> str:
+        """``"aoti"`` where batch-1 choices are rated by the compiled judge, else ``"eager"``."""
+        return "eager" if self._judge is None else "aoti"
+
+    @property
     def judge_shape(self) -> tuple[int, int]:
         """``(plans, steps)`` each choice rates at batch 1: what a compiled judge is built for."""
         return len(self.shifts) + 1, self.segments * self.cfg.dynamics.horizon
@@ -173,8 +178,8 @@ class LanePlanner:
             ahead = self._continued(repeated(scene, n), u.flatten(0, 1))        # (B * n, segments * T, 2)
             # one cost call for all n plans (at batch 1 a call costs about as much as three scenes), by
             # the compiled judge where one fits (batch 1), else eagerly
-            cost, ok = (self._judge if self._judge is not None and scene.batch == 1 and ahead.shape[0] == n
-                        else self._judge_eager)(scene, ahead)
+            fast = self._judge is not None and self._judge.accepts(scene, ahead)
+            cost, ok = (self._judge if fast else self._judge_eager)(scene, ahead)
             cost = cost.view(-1, n)
             # a lane is entered only where its plan is clean over the whole look-ahead: a bad continuation of
             # the own plan must not buy a swerve off the road, nor one that only a lucky next plan gets out of

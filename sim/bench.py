@@ -68,30 +68,38 @@ def plan_latency(net: PlannerNet, quick: bool = False) -> dict:
     return res
 
 
-def blocked_lane_scene():
-    """Batch 1: a straight three-lane road (boundaries at +-4.8 m), the ego on the middle lane at 2 m/s
-    (vd 7), a stopped car's axis points 30-33 m ahead on it: around_object's start, where the default
-    planner's look-ahead runs."""
+def blocked_lane_scene(cfg):
+    """Batch 1 at ``cfg``'s scene sizes: a straight three-lane road (boundaries at +-4.8 m), the ego on
+    the middle lane at 2 m/s (vd 7), a stopped car's axis points 30-33 m ahead on it: around_object's
+    start, where the default planner's look-ahead runs."""
     from planner.scene import Scene
 
+    sc = cfg.scene
     car = [[30.0 + dx, 0.0] for dx in (0.0, 1.5, 3.0)]
     return Scene.from_polylines([2.0, 0.0, 7.0], [[-10, 0], [300, 0]], [[-10, 4.8], [300, 4.8]],
-                                [[-10, -4.8], [300, -4.8]], car, n=20, spacing=5.0, k=20)
+                                [[-10, -4.8], [300, -4.8]], car, n=sc.n_points, spacing=sc.spacing, k=sc.k_objects)
 
 
 def look_latency(planner, quick: bool = False) -> dict:
     """The default planner's batch-1 choice on one thread where a car stands on the lane
-    (:func:`blocked_lane_scene`) [ms]: three plans, their continuations and the judge."""
+    (:func:`blocked_lane_scene`) [ms]: three plans, their continuations and the judge, each choice
+    from the own lane (``reset``). Measured in the bench's process after the loop's episodes, like the
+    ``cosim_*`` figures (not in a fresh process like ``plan_ms_*``)."""
     torch.set_num_threads(1)
-    scene = blocked_lane_scene()
+    scene = blocked_lane_scene(planner.cfg)
     if not bool(planner.lanes.near(scene).any()):
         raise RuntimeError("the blocked-lane bench scene does not trigger the look-ahead")
-    for _ in range(20):
+
+    def choose():
+        planner.reset()
         planner.plan(scene)
-    lat = _timeit(lambda: planner.plan(scene), 50 if quick else 1000)
+
+    for _ in range(20):
+        choose()
+    lat = _timeit(choose, 50 if quick else 1000)
     return {"look_blocked_plan_ms_p50": float(np.percentile(lat, 50)),
             "look_blocked_plan_ms_p99": float(np.percentile(lat, 99)),
-            "look_judge": "aoti" if planner.lanes._judge is not None else "eager"}
+            "look_judge": planner.lanes.judge_runtime}
 
 
 def _in_fresh_process(part: str, checkpoint: str | None, quick: bool) -> dict:

@@ -256,14 +256,15 @@ def cmd_bench(args) -> int:
 
 def cmd_compile(args) -> int:
     from planner.checkpoint import load_planner
-    from planner.compiled import cache_path, timed_compile
+    from planner.compiled import cache_path, cached, timed_compile
     net = load_planner(args.checkpoint)
     # a network whose gear hypotheses repeat forward ones plans at speed as its twin (PlannerNet.forward_twin)
     twin = net.forward_twin()
     nets = [("plan", net)] + ([("forward_twin", twin)] if twin is not None else [])
+    failed = 0
     for what, n in nets:
         path = cache_path(n)
-        if path.is_file() and not args.force:
+        if cached(path) and not args.force:
             print(json.dumps({"plan": what, "path": str(path), "cached": True}))
             continue
         print(f"compiling the batch-1 {what.replace('_', ' ')} of {args.checkpoint or 'the shipped model'} "
@@ -271,36 +272,42 @@ def cmd_compile(args) -> int:
         try:
             res = timed_compile(n, autotune=not args.no_autotune)
         except Exception as e:  # no compiler, unsupported op: the TorchScript path still works
-            first = (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
-            print(f"error: compiling the plan failed ({type(e).__name__}: {first}); "
+            print(f"error: compiling the {what.replace('_', ' ')} failed ({_first_line(e)}); "
                   "plans keep running on TorchScript", file=sys.stderr)
-            return 1
+            failed += 1
+            continue
         print(json.dumps({"plan": what, **res, "cached": False}))
-    return _compile_judges(net.cfg, args)
+    return 1 if failed + _compile_judges(args) else 0
 
 
-def _compile_judges(cfg, args) -> int:
-    """The lane planners' judges (rnn+lanes, rnn+look) for ``cfg``: compiled into the cache unless there."""
-    from planner.compiled import judge_path, timed_compile_judge
-    from planner.lanes import CLEARANCE, DEFAULT_SHIFTS
-    from sim.planners import LOOK_SEGMENTS
+def _first_line(e: Exception) -> str:
+    return f"{type(e).__name__}: {(str(e).strip().splitlines() or [type(e).__name__])[0][:300]}"
 
-    for name, segments in (("rnn+lanes", 1), ("rnn+look", LOOK_SEGMENTS)):
-        shape = (len(DEFAULT_SHIFTS) + 1, segments * cfg.dynamics.horizon)
-        path = judge_path(cfg, *shape, CLEARANCE)
-        if path.is_file() and not args.force:
+
+def _compile_judges(args) -> int:
+    """The lane planners' judges (rnn+lanes, rnn+look) as :func:`sim.planners.make_planner` builds them for
+    ``--checkpoint``, compiled into the cache unless there -> the number that failed."""
+    from planner.compiled import cached, judge_path, timed_compile_judge
+    from sim.planners import make_planner
+
+    failed = 0
+    for name in ("rnn+lanes", "rnn+look"):
+        lanes = make_planner(name, args.checkpoint).lanes
+        spec = (lanes.cfg, *lanes.judge_shape, lanes.clearance)
+        path = judge_path(*spec)
+        if cached(path) and not args.force:
             print(json.dumps({"judge": name, "path": str(path), "cached": True}))
             continue
-        print(f"compiling {name}'s batch-1 judge (about a minute) ...", file=sys.stderr, flush=True)
+        print(f"compiling {name}'s batch-1 judge (under a minute) ...", file=sys.stderr, flush=True)
         try:
-            res = timed_compile_judge(cfg, *shape, CLEARANCE)
+            res = timed_compile_judge(*spec)
         except Exception as e:  # as for the plan: the eager judge still works
-            first = (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
-            print(f"error: compiling {name}'s judge failed ({type(e).__name__}: {first}); "
-                  "its choices keep running eagerly", file=sys.stderr)
-            return 1
+            print(f"error: compiling {name}'s judge failed ({_first_line(e)}); its choices keep running eagerly",
+                  file=sys.stderr)
+            failed += 1
+            continue
         print(json.dumps({"judge": name, **res, "cached": False}))
-    return 0
+    return failed
 
 
 def cmd_grow(args) -> int:

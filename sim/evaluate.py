@@ -183,17 +183,18 @@ def _prepare(out: Path, doc: dict, resume: bool, overwrite: bool, log: Callable[
         else:
             try:
                 old = json.loads(batch.read_text())
-            except json.JSONDecodeError as e:
-                raise SimError(f"{batch}: not valid JSON ({e})") from None
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+                raise SimError(f"{batch}: not a readable batch ({e})") from None
             new = json.loads(json.dumps(doc))
-            if not isinstance(old, dict) or {k: old.get(k) for k in ("episodes", "options")} != \
-                    {k: new[k] for k in ("episodes", "options")} or not isinstance(old.get("planners"), list):
+            if not isinstance(old, dict) or not isinstance(old.get("planners"), list):
+                raise SimError(f"{batch}: not a batch (no planner list)")
+            if {k: old.get(k) for k in ("episodes", "options")} != {k: new[k] for k in ("episodes", "options")}:
                 raise SimError(f"{out}: --resume needs the same batch as batch.json "
-                               f"(its episodes or options differ)")
+                               f"(its episodes or options differ; a new --variant is a new batch)")
             dropped = [p for p in old["planners"] if p not in new["planners"]]
             if dropped:
                 raise SimError(f"{out}: --resume needs the same batch as batch.json; planners may be added, "
-                               f"not left out (missing: {', '.join(map(str, dropped))})")
+                               f"not left out (missing: {', '.join(map(str, dropped))}; --overwrite starts again)")
             for stale in out.glob("episodes/*/*/.*.tmp"):  # a task killed while being written
                 shutil.rmtree(stale, ignore_errors=True)
             added = [p for p in new["planners"] if p not in old["planners"]]

@@ -99,6 +99,9 @@ class LaneNetPlanner(NetPlanner):
 
         super().__init__(net, cfg)
         self.lanes = LanePlanner(net, plan=self._plan, cfg=self.cfg, segments=segments, gate=gate, compiled=True)
+        # recorded with the plan's runtime: the compiled judge's costs differ from the eager one's by float
+        # rounding (~1e-4 relative), enough to flip a near-tie
+        self.runtime = f"{self.runtime}+judge:{self.lanes.judge_runtime}"
         self.hold = hold
         self._held: torch.Tensor | None = None
 

@@ -71,26 +71,57 @@ def test_a_broken_cache_entry_falls_back(cache, tmp_path, monkeypatch):
 
 def test_the_compiled_judge_rates_the_lane_choice_as_the_eager_one_does(cache, tmp_path):
     """The look-ahead's judge (cost and clean checks of its three 2-horizon plans), compiled for the
-    tiny network's cost: loaded by LanePlanner(compiled=True), the same choices as eager at batch 1;
-    another clearance is another library; a broken entry falls back to eager."""
-    from planner.lanes import CLEARANCE, LanePlanner
+    tiny network's cost: it rates random controls as the eager judge does (clean flags of both kinds
+    included); LanePlanner(compiled=True) uses it for batch-1 choices only, with the eager choices;
+    another clearance or cost is another library; a broken entry falls back to eager; a library that
+    fails its check is not cached and leaves nothing behind."""
+    from planner.lanes import CLEARANCE, LanePlanner, judge
 
     net, _ = cache
     eager = LanePlanner(net, segments=2)
     shape = eager.judge_shape
-    assert shape == (3, 2 * net.cfg.dynamics.horizon) and eager._judge is None
+    assert shape == (3, 2 * net.cfg.dynamics.horizon) and eager.judge_runtime == "eager"
     assert compiled.load_judge(net.cfg, *shape, CLEARANCE) is None
     res = compiled.timed_compile_judge(net.cfg, *shape, CLEARANCE)
-    assert res["max_rel_diff"] < 1e-3 and compiled.judge_path(net.cfg, *shape, CLEARANCE).is_file()
-    fast = LanePlanner(net, segments=2, compiled=True)
-    assert fast._judge is not None
+    assert res["max_rel_diff"] < 1e-3 and compiled.cached(compiled.judge_path(net.cfg, *shape, CLEARANCE))
+
+    run = compiled.load_judge(net.cfg, *shape, CLEARANCE)
     scenes, _ = generate(8, 31, net.cfg, SyntheticConfig(p_close=0.5))
+    g = torch.Generator().manual_seed(5)
+    flags = []
+    for i in range(scenes.batch):
+        ahead = torch.rand(*shape, 2, generator=g) * 2 - 1
+        assert run.accepts(scenes[i], ahead) and not run.accepts(scenes[i], ahead[:, :-1])
+        c0, ok0 = judge(scenes[i], ahead, net.cfg, CLEARANCE)
+        c1, ok1 = run(scenes[i], ahead)
+        assert torch.allclose(c0, c1, rtol=1e-3) and torch.equal(ok0, ok1)
+        flags.append(ok0)
+    flags = torch.cat(flags)
+    assert bool(flags.any()) and not bool(flags.all())
+
+    fast = LanePlanner(net, segments=2, compiled=True)
+    calls = []
+    inner = fast._judge
+    fast._judge = lambda *a: calls.append(1) or inner(*a)
+    fast._judge.accepts = inner.accepts
+    assert fast.judge_runtime == "aoti"
     for i in range(scenes.batch):
         u0, c0, lane0 = eager.choose(scenes[i])
         u1, c1, lane1 = fast.choose(scenes[i])
         assert torch.equal(lane0, lane1) and torch.allclose(c0, c1, rtol=1e-3) and torch.equal(u0, u1)
+    assert len(calls) == scenes.batch
+    u0, _, lane0 = eager.choose(scenes)
+    u1, _, lane1 = fast.choose(scenes)                     # batch 8: the eager judge, not the library
+    assert len(calls) == scenes.batch and torch.equal(lane0, lane1) and torch.equal(u0, u1)
+
     assert compiled.load_judge(net.cfg, *shape, CLEARANCE + 0.5) is None
+    other = dataclasses.replace(net.cfg, cost=dataclasses.replace(net.cfg.cost, mu=net.cfg.cost.mu + 1))
+    assert compiled.judge_key(other, *shape, CLEARANCE) != compiled.judge_key(net.cfg, *shape, CLEARANCE)
     assert LanePlanner(net, segments=1, compiled=True)._judge is None          # no library for that shape
+    with pytest.raises(RuntimeError, match="differs from the eager one"):
+        compiled.timed_compile_judge(net.cfg, 3, net.cfg.dynamics.horizon, CLEARANCE, tolerance=-1.0)
+    assert not compiled.judge_path(net.cfg, 3, net.cfg.dynamics.horizon, CLEARANCE).exists()
+    assert not list(compiled.cache_dir().glob("*.check.pt2")) and not list(compiled.cache_dir().glob("*.tmp.pt2"))
     path = compiled.judge_path(net.cfg, *shape, CLEARANCE)
     path.write_bytes(b"not a package")
-    assert LanePlanner(net, segments=2, compiled=True)._judge is None
+    assert not compiled.cached(path) and LanePlanner(net, segments=2, compiled=True)._judge is None

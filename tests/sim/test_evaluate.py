@@ -89,6 +89,21 @@ def test_parallel_batch_resume_and_failures(tmp_path: Path):
         evaluate(specs, ["rnn", "sumo"], out, resume=True, progress=False, log=lambda m: None)
     with pytest.raises(SimError, match="episodes or options differ"):
         evaluate(specs[:2], ["rnn", "rnn+lanes", "sumo"], out, resume=True, progress=False, log=lambda m: None)
+    with pytest.raises(SimError, match="episodes or options differ"):
+        evaluate(specs, ["rnn", "rnn+lanes", "sumo"], out, BatchOptions(time_limit=9.0), resume=True,
+                 progress=False, log=lambda m: None)
+    logs = []
+    evaluate(specs, ["sumo", "rnn", "rnn+lanes"], out, resume=True, progress=False, log=logs.append)
+    assert logs[0] == "planners reordered" and "9 of 9 episodes already done" in logs[1]
+    assert json.loads((out / "batch.json").read_text())["planners"] == ["sumo", "rnn", "rnn+lanes"]
+    batch = (out / "batch.json").read_text()
+    (out / "batch.json").write_text("[1, 2]")
+    with pytest.raises(SimError, match="not a batch"):
+        evaluate(specs, ["sumo", "rnn", "rnn+lanes"], out, resume=True, progress=False, log=lambda m: None)
+    (out / "batch.json").write_bytes(b"\xff\xfe")
+    with pytest.raises(SimError, match="not a readable batch"):
+        evaluate(specs, ["sumo", "rnn", "rnn+lanes"], out, resume=True, progress=False, log=lambda m: None)
+    (out / "batch.json").write_text(batch)
 
 
 def test_ray_executor_matches_local(tmp_path: Path):
