@@ -137,6 +137,26 @@ def _judge_example(cfg, plans: int, steps: int) -> tuple[Tensor, ...]:
     return (*_example_scene(cfg).tensors().values(), ahead)
 
 
+def _checked(path: Path, build: Callable[[Path], object], load: Callable[[Path], object | None],
+             check: Callable[[object], dict]) -> dict:
+    """Compile with ``build(tmp)`` beside ``path``, ``load`` it and ``check`` the runner (which raises
+    to refuse it); only a library that passed is moved to ``path``, so no process can pick up an
+    unchecked one, and nothing is left behind either way -> ``{"path", "compile_s", **check's}``."""
+    checking = path.with_name(f"{path.stem}.{os.getpid()}.check.pt2")
+    try:
+        t0 = time.perf_counter()
+        build(checking)
+        secs = time.perf_counter() - t0
+        runner = load(checking)
+        if runner is None:
+            raise RuntimeError(f"{checking}: compiled, but the library does not load")
+        info = check(runner)
+        checking.replace(path)
+    finally:
+        checking.unlink(missing_ok=True)
+    return {"path": str(path), "compile_s": round(secs, 1), **info}
+
+
 def timed_compile_judge(cfg, plans: int, steps: int, clearance: float, autotune: bool = False,
                         tolerance: float = 1e-3) -> dict:
     """Compile the batch-1 :func:`planner.lanes.judge` of ``plans`` look-ahead plans of ``steps`` steps
@@ -146,16 +166,13 @@ def timed_compile_judge(cfg, plans: int, steps: int, clearance: float, autotune:
     from planner.lanes import JudgeModule, judge
     from planner.synthetic import generate
 
-    path = judge_path(cfg, plans, steps, clearance)
-    checking = path.with_name(f"{path.stem}.{os.getpid()}.check.pt2")
-    try:
-        t0 = time.perf_counter()
+    example = _judge_example(cfg, plans, steps)
+
+    def build(tmp: Path) -> None:
         with torch.no_grad():
-            _compile_module(JudgeModule(cfg, clearance).eval(), _judge_example(cfg, plans, steps), checking, autotune)
-        secs = time.perf_counter() - t0
-        run = _load_judge(checking, _judge_example(cfg, plans, steps))
-        if run is None:
-            raise RuntimeError(f"{checking}: compiled, but the library does not load")
+            _compile_module(JudgeModule(cfg, clearance).eval(), example, tmp, autotune)
+
+    def check(run) -> dict:
         scenes, _ = generate(16, 778, cfg, SyntheticConfig())
         g = torch.Generator().manual_seed(1)
         err, flips = 0.0, 0
@@ -172,10 +189,9 @@ def timed_compile_judge(cfg, plans: int, steps: int, clearance: float, autotune:
         if not (err <= tolerance and flips == 0):
             raise RuntimeError(f"the compiled judge differs from the eager one (cost {err:.3g} relative, "
                                f"{flips} clean flags); not cached")
-        checking.replace(path)
-    finally:
-        checking.unlink(missing_ok=True)
-    return {"path": str(path), "compile_s": round(secs, 1), "max_rel_diff": err}
+        return {"max_rel_diff": err}
+
+    return _checked(judge_path(cfg, plans, steps, clearance), build, lambda tmp: _load_judge(tmp, example), check)
 
 
 def load_judge(cfg, plans: int, steps: int, clearance: float) -> Judge | None:
@@ -261,17 +277,7 @@ def timed_compile(net, autotune: bool = True, tolerance: float = 1e-4) -> dict:
     from planner.config import SyntheticConfig
     from planner.synthetic import generate
 
-    path = cache_path(net)
-    # compiled and checked beside the cache entry, moved into place only once it passed, so no
-    # other process can pick up an unchecked library
-    checking = path.with_name(f"{path.stem}.{os.getpid()}.check.pt2")
-    try:
-        t0 = time.perf_counter()
-        compile_plan(net, checking, autotune=autotune)
-        secs = time.perf_counter() - t0
-        runner = _load(checking)
-        if runner is None:
-            raise RuntimeError(f"{checking}: compiled, but the library does not load")
+    def check(runner) -> dict:
         scenes, _ = generate(16, 777, net.cfg, SyntheticConfig())
         err = 0.0
         with torch.inference_mode():
@@ -280,7 +286,6 @@ def timed_compile(net, autotune: bool = True, tolerance: float = 1e-4) -> dict:
                 err = max(err, float((runner(one) - net(one)).abs().max()))
         if not err <= tolerance:
             raise RuntimeError(f"the compiled plan differs from the network by {err:.3g} (> {tolerance}); not cached")
-        checking.replace(path)
-    finally:
-        checking.unlink(missing_ok=True)
-    return {"path": str(path), "compile_s": round(secs, 1), "max_abs_diff": err}
+        return {"max_abs_diff": err}
+
+    return _checked(cache_path(net), lambda tmp: compile_plan(net, tmp, autotune=autotune), _load, check)
