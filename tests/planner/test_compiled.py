@@ -1,6 +1,7 @@
 """Tier 2: the ahead-of-time compiled batch-1 plan (AOTInductor), compiled for real on a tiny network."""
 
 import dataclasses
+import shutil
 
 import pytest
 import torch
@@ -69,7 +70,7 @@ def test_a_broken_cache_entry_falls_back(cache, tmp_path, monkeypatch):
     assert fresh.compiled().runtime == "torchscript"
 
 
-def test_the_compiled_judge_rates_the_lane_choice_as_the_eager_one_does(cache, tmp_path):
+def test_the_compiled_judge_rates_the_lane_choice_as_the_eager_one_does(cache, tmp_path, monkeypatch):
     """The look-ahead's judge (cost and clean checks of its three 2-horizon plans), compiled for the
     tiny network's cost: it rates random controls as the eager judge does (clean flags of both kinds
     included); LanePlanner(compiled=True) uses it for batch-1 choices only, with the eager choices;
@@ -118,9 +119,16 @@ def test_the_compiled_judge_rates_the_lane_choice_as_the_eager_one_does(cache, t
     other = dataclasses.replace(net.cfg, cost=dataclasses.replace(net.cfg.cost, mu=net.cfg.cost.mu + 1))
     assert compiled.judge_key(other, *shape, CLEARANCE) != compiled.judge_key(net.cfg, *shape, CLEARANCE)
     assert LanePlanner(net, segments=1, compiled=True)._judge is None          # no library for that shape
+    # a library that fails its check (the real one, copied in place of a compile: no second compile)
+    built = compiled.judge_path(net.cfg, *shape, CLEARANCE)
+    saved = shutil.copy(built, tmp_path / "judge.pt2")
+    built.unlink()
+    monkeypatch.setattr(compiled, "_compile_module", lambda module, example, path, autotune: shutil.copy(saved, path))
     with pytest.raises(RuntimeError, match="differs from the eager one"):
-        compiled.timed_compile_judge(net.cfg, 3, net.cfg.dynamics.horizon, CLEARANCE, tolerance=-1.0)
-    assert not compiled.judge_path(net.cfg, 3, net.cfg.dynamics.horizon, CLEARANCE).exists()
+        compiled.timed_compile_judge(net.cfg, *shape, CLEARANCE, tolerance=-1.0)
+    assert not built.exists()
+    res = compiled.timed_compile_judge(net.cfg, *shape, CLEARANCE)    # the copy passes the real check
+    assert built.is_file() and res["max_rel_diff"] < 1e-3
     assert not list(compiled.cache_dir().glob("*.check.pt2")) and not list(compiled.cache_dir().glob("*.tmp.pt2"))
     path = compiled.judge_path(net.cfg, *shape, CLEARANCE)
     path.write_bytes(b"not a package")
