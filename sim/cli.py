@@ -256,58 +256,39 @@ def cmd_bench(args) -> int:
 
 def cmd_compile(args) -> int:
     from planner.checkpoint import load_planner
-    from planner.compiled import cache_path, cached, timed_compile
+    from planner.compiled import cache_path, cached, judge_path, timed_compile, timed_compile_judge
+    from sim.planners import make_planner
+
     net = load_planner(args.checkpoint)
     # a network whose gear hypotheses repeat forward ones plans at speed as its twin (PlannerNet.forward_twin)
     twin = net.forward_twin()
-    nets = [("plan", net)] + ([("forward_twin", twin)] if twin is not None else [])
-    failed = 0
-    for what, n in nets:
-        path = cache_path(n)
-        if cached(path) and not args.force:
-            print(json.dumps({"plan": what, "path": str(path), "cached": True}))
-            continue
-        print(f"compiling the batch-1 {what.replace('_', ' ')} of {args.checkpoint or 'the shipped model'} "
-              "(a few minutes) ...", file=sys.stderr, flush=True)
-        try:
-            res = timed_compile(n, autotune=not args.no_autotune)
-        except Exception as e:  # no compiler, unsupported op: the TorchScript path still works
-            print(f"error: compiling the {what.replace('_', ' ')} failed ({_first_line(e)}); "
-                  "plans keep running on TorchScript", file=sys.stderr)
-            failed += 1
-            continue
-        print(json.dumps({"plan": what, **res, "cached": False}))
-    return 1 if failed + _compile_judges(args) else 0
-
-
-def _first_line(e: Exception) -> str:
-    return f"{type(e).__name__}: {(str(e).strip().splitlines() or [type(e).__name__])[0][:300]}"
-
-
-def _compile_judges(args) -> int:
-    """The lane planners' judges (rnn+lanes, rnn+look) as :func:`sim.planners.make_planner` builds them for
-    ``--checkpoint``, compiled into the cache unless there -> the number that failed."""
-    from planner.compiled import cached, judge_path, timed_compile_judge
-    from sim.planners import make_planner
-
-    failed = 0
+    # (JSON key, name, cache path, compile, what it is, how long it takes, what runs where it fails)
+    items = [("plan", what, cache_path(n), lambda n=n: timed_compile(n, autotune=not args.no_autotune),
+              f"the batch-1 {what.replace('_', ' ')} of {args.checkpoint or 'the shipped model'}", "a few minutes",
+              "plans keep running on TorchScript")
+             for what, n in [("plan", net)] + ([("forward_twin", twin)] if twin is not None else [])]
+    # the lane planners' judges, of the cost and shapes make_planner gives them for this checkpoint
     for name in ("rnn+lanes", "rnn+look"):
         lanes = make_planner(name, args.checkpoint).lanes
         spec = (lanes.cfg, *lanes.judge_shape, lanes.clearance)
-        path = judge_path(*spec)
+        items.append(("judge", name, judge_path(*spec), lambda spec=spec: timed_compile_judge(*spec),
+                      f"{name}'s batch-1 judge", "under a minute", "its choices keep running eagerly"))
+    failed = 0
+    for key, name, path, build, what, eta, fallback in items:
         if cached(path) and not args.force:
-            print(json.dumps({"judge": name, "path": str(path), "cached": True}))
+            print(json.dumps({key: name, "path": str(path), "cached": True}))
             continue
-        print(f"compiling {name}'s batch-1 judge (under a minute) ...", file=sys.stderr, flush=True)
+        print(f"compiling {what} ({eta}) ...", file=sys.stderr, flush=True)
         try:
-            res = timed_compile_judge(*spec)
-        except Exception as e:  # as for the plan: the eager judge still works
-            print(f"error: compiling {name}'s judge failed ({_first_line(e)}); its choices keep running eagerly",
+            res = build()
+        except Exception as e:  # no compiler, unsupported op: TorchScript / the eager judge still work
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
+            print(f"error: compiling {what} failed ({type(e).__name__}: {first}); {fallback}",
                   file=sys.stderr)
             failed += 1
             continue
-        print(json.dumps({"judge": name, **res, "cached": False}))
-    return failed
+        print(json.dumps({key: name, **res, "cached": False}))
+    return 1 if failed else 0
 
 
 def cmd_grow(args) -> int:
