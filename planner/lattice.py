@@ -211,17 +211,20 @@ class LatticePlanner:
         return Candidates(traj.reshape(b, c, t, 4), ctrl.reshape(b, c, t, 2), paths, cost, coll.any(-1),
                           off.any(-1), first, best, self._speed, self._offset, self._brake)
 
-    def _rollout(self, scene: Scene, paths: Tensor, s_stop: Tensor) -> tuple[Tensor, Tensor]:
+    def _rollout(self, scene: Scene, paths: Tensor, s_stop: Tensor, which: Tensor | None = None
+                 ) -> tuple[Tensor, Tensor]:
         """Pure pursuit + speed control, one :func:`planner.dynamics.step` per planning step.
 
-        Per-candidate quantities are ``(B*C, 1)`` columns; path positions are indices
-        into the dense paths (station ``index * path_spacing - _BACK``)."""
+        ``which (C',)`` long: the candidates ``paths (B, C', M, 2)`` and ``s_stop (B, C')`` are
+        (None: all). Per-candidate quantities are ``(B*C', 1)`` columns; path positions are
+        indices into the dense paths (station ``index * path_spacing - _BACK``)."""
         lc, dyn, veh = self.config, self.cfg.dynamics, self.cfg.vehicle
-        b, c, m, ds = scene.batch, self.n_candidates, self._m, lc.path_spacing
+        b, c, m, ds = scene.batch, paths.shape[1], self._m, lc.path_spacing
+        speed, gain = (self._speed, self._gain) if which is None else (self._speed[which], self._gain[which])
         px, py = paths[..., 0].reshape(b * c, m), paths[..., 1].reshape(b * c, m)
         vd = scene.state[:, 2].clamp(0.0, dyn.max_speed)
-        v_target = (self._speed[None] * vd[:, None]).nan_to_num(nan=0.0).clamp(max=dyn.max_speed).reshape(-1, 1)
-        gain = self._gain.repeat(b)[:, None]
+        v_target = (speed[None] * vd[:, None]).nan_to_num(nan=0.0).clamp(max=dyn.max_speed).reshape(-1, 1)
+        gain = gain.repeat(b)[:, None]
         s_stop = s_stop.reshape(-1, 1)
         stop_at = lc.stop_decel > 0 and bool(torch.isfinite(s_stop).any())
         # where the ego's index must stop: the first on-path object's hard-collision zone, minus the buffer
@@ -268,9 +271,13 @@ class LatticePlanner:
         terms = step_terms(scene, states, cc, self.cfg.vehicle)
         return sum(weighted_steps(cc, terms, t, states, self.n_candidates).values())
 
-    def _paths(self, scene: Scene) -> tuple[Tensor, Tensor]:
+    def _paths(self, scene: Scene, blend_in: bool = True) -> tuple[Tensor, Tensor]:
         """Offset paths ``(B, C, M, 2)`` and, per candidate, the station of the first
-        object point on its path ``(B, C) [m]`` (from the ego's foot; inf if none)."""
+        object point on its path ``(B, C) [m]`` (from the ego's foot; inf if none).
+
+        ``blend_in``: the offset blends in from the ego's own (what pure pursuit tracks);
+        False: the path is at its offset from the start (a target for the network, which
+        plans its own way there)."""
         lc, dyn, veh = self.config, self.cfg.dynamics, self.cfg.vehicle
         cl = scene.centerline
         pts = torch.cat((torch.zeros_like(scene.objects[:, :1]), scene.objects), 1)
@@ -300,7 +307,7 @@ class LatticePlanner:
             return w * w * (3.0 - 2.0 * w)
 
         def offset_at(station: Tensor) -> Tensor:                   # (B, P) -> (B, C, P)
-            out = smooth(station / blend_out)[:, None]
+            out = smooth(station / blend_out)[:, None] if blend_in else 1.0
             home = smooth((station[:, None] - s_back) / blend[:, :, None])
             return (d0[:, :, None] + (self._offset[None, :, None] - d0[:, :, None]) * out
                     - self._offset[None, :, None] * home)

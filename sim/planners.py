@@ -43,10 +43,10 @@ from planner.lattice import LatticePlanner
 from planner.optimize import ControlOptimizer, multistart
 from sim.errors import SimError
 
-PLANNERS = ("rnn", "rnn+lanes", "rnn+look", "rnn+opt", "optimizer", "lattice", "sumo")
+PLANNERS = ("default", "rnn", "rnn+lanes", "rnn+look", "rnn+opt", "optimizer", "lattice", "sumo")
 # what `rnnplan episode` and `rnnplan evaluate` run without --planner(s): the shipped network with its
 # look-ahead choice, which passes the paper suite 8/8 (rnn alone 7/8) and as many random episodes (stop 41)
-DEFAULT_PLANNER = "rnn+look"
+DEFAULT_PLANNER = "default"
 RNN_OPT_ITERATIONS = 8
 LOOK_SEGMENTS = 2
 LOOK_GATE = 2.5   # [m] from the centerline: where an object point stands, the look-ahead runs
@@ -111,6 +111,23 @@ class LaneNetPlanner(NetPlanner):
     def plan(self, scene):
         u, self._held = self.lanes.step(scene, self._held if self.hold else None)
         return u
+
+
+class ModeNetPlanner(NetPlanner):
+    """``default``: the network's plan for every explicit mode, judged exactly (:class:`planner.modes.ModePlanner`)."""
+
+    def __init__(self, net: Any, cfg: PlannerConfig | None = None):
+        from planner.modes import ModePlanner
+
+        super().__init__(net, cfg)
+        self.modes = ModePlanner(self._plan, self.cfg)
+        self.runtime = "torchscript" if self.runtime != "eager" else "eager"  # the modes are one batch > 1
+
+    def reset(self) -> None:
+        self.modes.reset()
+
+    def plan(self, scene):
+        return self.modes.plan(scene)
 
 
 class RefinedPlanner:
@@ -197,6 +214,8 @@ def make_planner(name: str, checkpoint: str | None = None) -> Any:
     cfg = net.cfg
     if ablation is not None:
         cfg = ABLATIONS[ablation](cfg)
+    if base == "default":
+        return ModeNetPlanner(net, cfg)
     if base == "rnn":
         return NetPlanner(net, cfg)
     if base == "rnn+lanes":

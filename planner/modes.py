@@ -1,0 +1,118 @@
+"""The ``default`` planner: the network proposes one plan per explicit mode, an exact judge chooses.
+
+Why: the network alone plans in one basin of the cost. Where a car stands in
+its lane inside the stopping distance it brakes into it or off the road, while
+passing left or right is right; 74 % of its excess cost over the optimum and 6
+of its 7 contact plans in 100 open-loop scenes were such wrong manoeuvre
+choices (``docs/history.md``). So the manoeuvre is made explicit and the
+network only drives it:
+
+- **Modes.** A mode is a lateral target and a speed: the target centerline
+  shifted by one of ``offsets`` [m] (blended in from the ego's own offset), or
+  shifted out and back past what blocks the lane (pass-and-return), at a
+  fraction of ``vd``. The paths are the lattice's (:meth:`LatticePlanner._paths`,
+  the same geometry). The mode enters the network as its inputs: the mode's
+  path resampled as the centerline and the mode's speed as ``vd``; the road
+  boundaries and objects stay the real ones. All modes are one batched forward.
+  The network was trained on the cost alone over random centerlines and
+  speeds, which is each mode's own problem: no demonstrations.
+- **Emergency stop.** For every offset a full-braking candidate, analytic (pure
+  pursuit on the mode's path, braking at the acceleration limit).
+- **Judge.** Every candidate rolled out once, exactly: hard contact (the ego
+  box within ``object_radius + margin`` of an object point) and every box
+  corner inside the road at every step; the cheapest clean candidate by the
+  planner's cost on the *real* Scene wins, with the lattice's side hysteresis;
+  where none is clean, the one whose first violation comes latest.
+
+Pure PyTorch on :class:`~planner.scene.Scene` batches; no simulator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+from planner import geometry
+from planner.config import PlannerConfig
+from planner.lattice import _BACK, LatticeConfig, LatticePlanner
+from planner.model import trajectory
+from planner.scene import Scene
+
+# The modes of the shipped default planner: 5 lateral targets x 3 speeds, the 4 off-centre ones also
+# as pass-and-return at 2 speeds, plus 5 emergency stops: 28 candidates, 23 of them network plans.
+MODES = LatticeConfig(speeds=(0.0, 0.5, 1.0), offsets=(0.0, 1.75, -1.75, 3.5, -3.5), return_speeds=(0.75, 1.0))
+
+
+@dataclass(frozen=True)
+class ModeInfo:
+    """What the judge chose at one plan (batch 1): ``offset [m]``, ``speed`` (fraction of vd; NaN: the
+    emergency stop), ``returns`` (a pass-and-return mode), ``clean`` (no violation over the horizon),
+    ``cost`` (on the real Scene)."""
+
+    offset: float
+    speed: float
+    returns: bool
+    clean: bool
+    cost: float
+
+
+class ModePlanner(LatticePlanner):
+    """``plan(scene) -> (B, T, 2)`` controls in [-1, 1]: the judged best of the network's mode plans.
+
+    ``net_plan``: runs the network on a batch of Scenes -> ``(B, T, 2)`` (the closed loop passes the
+    network's TorchScript path); ``cfg``: the vehicle, dynamics and the cost that judges (the
+    network's, or an ablation's); ``modes``: the candidate set (:data:`MODES`)."""
+
+    def __init__(self, net_plan: Callable[[Scene], Tensor], cfg: PlannerConfig, modes: LatticeConfig = MODES):
+        super().__init__(cfg, modes)
+        self.net_plan = net_plan
+        self._net = (~self._brake).nonzero()[:, 0]
+        self._stop = self._brake.nonzero()[:, 0]
+        self.last: ModeInfo | None = None
+
+    def mode_scenes(self, scene: Scene, paths: Tensor) -> Scene:
+        """The network's input for each of the network modes: ``paths (B, C', M, 2)`` (the lattice's dense
+        mode paths, from ``_BACK`` behind the ego's foot) -> a ``(B * C')`` Scene, scene b's modes in rows
+        ``b * C' ..``: the path resampled as the centerline (``scene.n_points`` at ``scene.spacing``, from
+        ``scene.back`` behind the foot), ``vd`` times the mode's speed fraction; all else as in ``scene``."""
+        b, c = paths.shape[:2]
+        sc = self.cfg.scene
+        cl = geometry.resample(paths.flatten(0, 1), sc.n_points, sc.spacing, start=_BACK - sc.back)
+        state = scene.state.repeat_interleave(c, 0).clone()
+        state[:, 2] = state[:, 2] * self._speed[self._net].repeat(b)
+        rep = (t.repeat_interleave(c, 0) for t in (scene.left, scene.right, scene.objects, scene.object_mask))
+        return Scene.unchecked(state, cl, *rep)
+
+    def _paths(self, scene: Scene, blend_in: bool = False) -> tuple[Tensor, Tensor]:
+        """The lattice's mode paths at their offset from the start (``blend_in=False``): the network
+        is trained to reach any centerline from where it stands, and a path that starts at the ego's
+        own offset reads as "stay here" at every re-plan, so the loop never gets over."""
+        return super()._paths(scene, blend_in)
+
+    def _rollout(self, scene: Scene, paths: Tensor, s_stop: Tensor, which: Tensor | None = None
+                 ) -> tuple[Tensor, Tensor]:
+        """The network's plans for its modes and the analytic stops, in candidate order -> ``(B*C, T, 4)``
+        states and ``(B*C, T, 2)`` controls (the lattice's ``_rollout`` contract)."""
+        b, c, t = scene.batch, self.n_candidates, self.cfg.dynamics.horizon
+        inputs = self.mode_scenes(scene, paths[:, self._net])
+        u_net = self.net_plan(inputs)                                           # (B * C', T, 2)
+        x_net = trajectory(inputs, u_net, self.cfg)
+        x_stop, u_stop = super()._rollout(scene, paths[:, self._stop], s_stop[:, self._stop], self._stop)
+        states = torch.empty(b, c, t, 4, dtype=x_net.dtype)
+        controls = torch.empty(b, c, t, 2, dtype=u_net.dtype)
+        states[:, self._net], controls[:, self._net] = x_net.view(b, -1, t, 4), u_net.view(b, -1, t, 2)
+        states[:, self._stop], controls[:, self._stop] = x_stop.view(b, -1, t, 4), u_stop.view(b, -1, t, 2)
+        return states.flatten(0, 1), controls.flatten(0, 1)
+
+    def plan(self, scene: Scene) -> Tensor:
+        """Controls ``(B, T, 2)`` of the judged best candidates; at batch 1 :attr:`last` says which."""
+        r = self.candidates(scene, self._side if self._side is not None and len(self._side) == scene.batch else None)
+        self._side = torch.sign(r.offset[r.best])
+        if scene.batch == 1:
+            i = int(r.best[0])
+            self.last = ModeInfo(float(r.offset[i]), float(r.speed[i]), bool(self._returns[i]),
+                                 not bool(r.collision[0, i] | r.offroad[0, i]), float(r.cost[0, i]))
+        return r.chosen
