@@ -206,10 +206,15 @@ class LatticePlanner:
         coll, off = (v.reshape(b, c, t) for v in self._violations(slim, flat))
         viol = coll | off
         first = torch.where(viol.any(-1), viol.float().argmax(-1), t)
-        latest = first == first.max(1, keepdim=True).values
-        best = torch.where(latest, cost, torch.full_like(cost, math.inf)).argmin(1)
+        best = self._choose(cost, first)
         return Candidates(traj.reshape(b, c, t, 4), ctrl.reshape(b, c, t, 2), paths, cost, coll.any(-1),
                           off.any(-1), first, best, self._speed, self._offset, self._brake)
+
+    def _choose(self, cost: Tensor, first: Tensor) -> Tensor:
+        """The best candidate ``(B,)`` from ``cost (B, C)`` and the step of each one's first violation
+        ``first (B, C)`` (``T``: clean): the cheapest of those whose first violation comes latest."""
+        latest = first == first.max(1, keepdim=True).values
+        return torch.where(latest, cost, torch.full_like(cost, math.inf)).argmin(1)
 
     def _rollout(self, scene: Scene, paths: Tensor, s_stop: Tensor, which: Tensor | None = None
                  ) -> tuple[Tensor, Tensor]:

@@ -16,19 +16,21 @@ network only drives it:
   boundaries and objects stay the real ones. All modes are one batched forward.
   The network was trained on the cost alone over random centerlines and
   speeds, which is each mode's own problem: no demonstrations.
-- **Emergency stop.** For every offset a full-braking candidate, analytic (pure
-  pursuit on the mode's path, braking at the acceleration limit).
+- **Emergency stop.** For every offset a full-braking candidate, analytic:
+  braking at the acceleration limit to standstill, steering as that offset's
+  slowest network mode (:meth:`ModePlanner.emergency_stop`).
 - **Judge.** Every candidate rolled out once, exactly: hard contact (the ego
   box within ``object_radius + margin`` of an object point) and every box
   corner inside the road at every step; the cheapest clean candidate by the
   planner's cost on the *real* Scene wins, with the lattice's side hysteresis;
-  where none is clean, the one whose first violation comes latest.
+  where none is clean, the emergency stop whose first violation comes latest.
 
 Pure PyTorch on :class:`~planner.scene.Scene` batches; no simulator.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -71,6 +73,16 @@ class ModePlanner(LatticePlanner):
         self.net_plan = net_plan
         self._net = (~self._brake).nonzero()[:, 0]
         self._stop = self._brake.nonzero()[:, 0]
+        # each emergency stop steers as the slowest network mode of its offset (not pass-and-return)
+        slowest = []
+        for i in self._stop.tolist():
+            same = [j for j, k in enumerate(self._net.tolist())
+                    if self._offset[k] == self._offset[i] and not self._returns[k]]
+            if not same:
+                raise ValueError(f"modes: the emergency stop at offset {float(self._offset[i])} m needs a "
+                                 f"network mode of that offset")
+            slowest.append(min(same, key=lambda j: float(self._speed[self._net[j]])))
+        self._steer_from = torch.tensor(slowest, dtype=torch.long)
         self.last: ModeInfo | None = None
 
     def mode_scenes(self, scene: Scene, paths: Tensor) -> Scene:
@@ -100,12 +112,37 @@ class ModePlanner(LatticePlanner):
         inputs = self.mode_scenes(scene, paths[:, self._net])
         u_net = self.net_plan(inputs)                                           # (B * C', T, 2)
         x_net = trajectory(inputs, u_net, self.cfg)
-        x_stop, u_stop = super()._rollout(scene, paths[:, self._stop], s_stop[:, self._stop], self._stop)
+        u_stop = self.emergency_stop(scene, u_net.view(b, -1, t, 2)[:, self._steer_from])
+        x_stop = trajectory(Scene.unchecked(*(x.repeat_interleave(u_stop.shape[1], 0)
+                                              for x in scene.tensors().values())), u_stop.flatten(0, 1), self.cfg)
         states = torch.empty(b, c, t, 4, dtype=x_net.dtype)
         controls = torch.empty(b, c, t, 2, dtype=u_net.dtype)
         states[:, self._net], controls[:, self._net] = x_net.view(b, -1, t, 4), u_net.view(b, -1, t, 2)
         states[:, self._stop], controls[:, self._stop] = x_stop.view(b, -1, t, 4), u_stop.view(b, -1, t, 2)
         return states.flatten(0, 1), controls.flatten(0, 1)
+
+    def _choose(self, cost: Tensor, first: Tensor) -> Tensor:
+        """The cheapest clean candidate; where none is clean, the emergency stop whose first violation
+        comes latest (ties: the cheapest): with every manoeuvre unsafe, braking is the one to own."""
+        t = self.cfg.dynamics.horizon
+        clean = first == t
+        inf = torch.full_like(cost, math.inf)
+        best = torch.where(clean, cost, inf).argmin(1)
+        stop_first = torch.where(self._brake[None], first, -1)
+        latest = self._brake[None] & (stop_first == stop_first.max(1, keepdim=True).values)
+        fallback = torch.where(latest, cost, inf).argmin(1)
+        return torch.where(clean.any(1), best, fallback)
+
+    def emergency_stop(self, scene: Scene, steer_like: Tensor) -> Tensor:
+        """Braking at the limit to standstill (never past it, either gear), steering as ``steer_like
+        (B, S, T, 2)`` (a bicycle's path curvature does not depend on its speed, so the braking car
+        keeps to the curve of that plan's start) -> controls ``(B, S, T, 2)``."""
+        dyn = self.cfg.dynamics
+        t = torch.arange(dyn.horizon + 1, dtype=scene.state.dtype)
+        v0 = scene.state[:, 0:1]
+        v = v0.sign() * (v0.abs() - dyn.max_accel * dyn.dt * t).clamp_min(0.0)            # (B, T + 1)
+        accel = ((v[:, 1:] - v[:, :-1]) / (dyn.max_accel * dyn.dt)).clamp(-1.0, 1.0)
+        return torch.stack((accel[:, None].expand_as(steer_like[..., 0]), steer_like[..., 1]), -1)
 
     def plan(self, scene: Scene) -> Tensor:
         """Controls ``(B, T, 2)`` of the judged best candidates; at batch 1 :attr:`last` says which."""

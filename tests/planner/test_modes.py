@@ -1,0 +1,109 @@
+"""The default planner (network mode plans + exact judge) on hand-made scenes, with the shipped network."""
+
+import math
+
+import pytest
+import torch
+
+from planner.checkpoint import load_planner
+from planner.modes import MODES, ModePlanner
+from tests.planner.test_lattice import HIT, ROW, VEHICLE, closed_loop, min_clearance, world
+
+
+@pytest.fixture(scope="module")
+def planner():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    net = load_planner(None)
+    yield ModePlanner(net.plan, net.cfg)
+    torch.set_num_threads(n)
+
+
+def mode(p, offset, speed, returns=False):
+    """Index of the candidate with that offset [m] and speed fraction (NaN: the emergency stop)."""
+    for i in range(p.n_candidates):
+        s = float(p._speed[i])
+        same = (math.isnan(s) and math.isnan(speed)) or s == speed
+        if float(p._offset[i]) == offset and same and bool(p._returns[i]) == returns:
+            return i
+    raise KeyError((offset, speed, returns))
+
+
+def test_each_mode_plan_reaches_its_own_target(planner):
+    r = planner.candidates(world(v0=8.0, vd=8.0))
+    end = r.states[0, :, -1]                                     # (C, 4) after the 6 s horizon
+    for off in MODES.offsets:
+        assert abs(float(end[mode(planner, off, 1.0), 1]) - off) < 0.5, off     # at its lateral target
+    assert abs(float(end[mode(planner, 0.0, 1.0), 3]) - 8.0) < 1.0               # at vd
+    assert abs(float(end[mode(planner, 0.0, 0.5), 3]) - 4.0) < 1.0               # at half vd
+    assert float(end[mode(planner, 0.0, 0.0), 3]) < 0.5                          # stopped
+
+
+def test_free_road_keeps_the_lane_at_vd(planner):
+    r = planner.candidates(world(v0=8.0, vd=8.0))
+    assert int(r.best[0]) == mode(planner, 0.0, 1.0)
+    assert not bool(r.collision[0, r.best[0]] | r.offroad[0, r.best[0]])
+
+
+def fixed(accel, steer):
+    """A stand-in network that plans ``(accel, steer)`` in [-1, 1] at every step of every mode."""
+    def plan(scene):
+        u = torch.tensor([accel, steer], dtype=torch.float32)
+        return u.expand(scene.batch, CFG_T, 2).clone()
+    return plan
+
+
+CFG_T = 30
+
+
+def test_the_judge_refuses_a_plan_through_a_car_and_one_off_the_road(planner):
+    through = ModePlanner(fixed(1.0, 0.0), planner.cfg)              # full throttle, straight on
+    r = through.candidates(world(VEHICLE, v0=8.0, vd=8.0, lanes=1))
+    net = ~r.brake
+    assert bool(r.collision[0, net].all())                           # every mode drives into the car
+    best = int(r.best[0])
+    assert bool(r.brake[best]) and not bool(r.collision[0, best] | r.offroad[0, best])   # 10.7 m to stop
+    off = ModePlanner(fixed(0.3, 1.0), planner.cfg)                  # full left lock
+    r = off.candidates(world(v0=8.0, vd=8.0, lanes=1))
+    assert bool(r.offroad[0, net].all()) and not bool(r.collision.any())
+    assert bool(r.brake[int(r.best[0])])
+
+
+def test_passes_the_parked_car_in_closed_loop(planner):
+    planner.reset()
+    hist = closed_loop(planner, VEHICLE, 60)
+    assert min_clearance(hist, VEHICLE) >= HIT
+    assert float(hist[-1, 0]) > 45.0 and abs(float(hist[-1, 1])) < 1.0   # past it, back towards its lane
+
+
+def test_nothing_clean_keeps_the_emergency_stop(planner):
+    r = planner.candidates(world([[12.0, y] for y in (-1.25, 0.25, 1.75, 3.25, 4.75)], v0=12.0, vd=12.0))
+    assert bool((r.collision | r.offroad).all())
+    best = int(r.best[0])
+    assert bool(r.brake[best])
+    v = r.states[0, best, :, 3]
+    assert abs(float(v[-1])) < 1e-4 and bool((v >= -1e-4).all())   # to standstill, not past it
+    dv = torch.diff(torch.cat((torch.tensor([12.0]), v)))
+    assert bool((dv >= -planner.cfg.dynamics.max_accel * planner.cfg.dynamics.dt - 1e-4).all())
+
+
+def test_deterministic_and_batched_equals_per_scene(planner):
+    scenes = [world(VEHICLE, v0=8.0), world(ROW, v0=4.0, vd=6.0), world(v0=3.0, h0=0.5, y=1.0, target_y=3.5)]
+    one = [planner.candidates(s) for s in scenes]
+    again = planner.candidates(scenes[0])
+    assert torch.equal(one[0].controls, again.controls) and torch.equal(one[0].best, again.best)
+    from planner.scene import Scene
+
+    batch = Scene.unchecked(*(torch.cat(ts) for ts in zip(*(s.tensors().values() for s in scenes))))
+    r = planner.candidates(batch)
+    assert r.best.tolist() == [int(o.best[0]) for o in one]
+    for i, o in enumerate(one):
+        assert torch.allclose(r.controls[i], o.controls[0], atol=1e-4)
+
+
+def test_plan_records_the_chosen_mode(planner):
+    planner.reset()
+    u = planner.plan(world(v0=8.0, vd=8.0))
+    assert u.shape == (1, planner.cfg.dynamics.horizon, 2) and bool((u.abs() <= 1).all())
+    info = planner.last
+    assert info.offset == 0.0 and info.speed == 1.0 and info.clean and not info.returns
