@@ -4,7 +4,8 @@
 (``sim/cli.py``); each sets ``func(args) -> exit code``. Bad input raises
 :class:`sim.errors.SimError` (the CLI prints ``error: <message>``, exit 2);
 outputs are written into a temporary folder that replaces the run folder only
-when everything succeeded.
+when everything succeeded. An existing run folder is refused or replaced by
+the policy of :func:`sim.checks.output_dir`, checked before any work starts.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from sim.checks import EPISODE, output_dir
 from sim.errors import SimError
 from sim.evaluate import SUITES
 from sim.planners import ABLATIONS, DEFAULT_PLANNER, PLANNERS, make_planner
@@ -57,16 +59,21 @@ def cmd_episode(args: argparse.Namespace) -> int:
     if (args.scenario is None) == (args.net is None):
         raise SimError("give exactly one of --scenario NAME and --net PATH")
     if args.net is not None:
-        from sim.random_episode import random_scenario
+        from sim.random_episode import episode_name
 
-        planner = make_planner(args.planner, args.checkpoint)
-        scenario = random_scenario(args.net, args.seed, planner.cfg, random_config(args))
-        name = scenario.name
+        name = episode_name(args.net, args.seed)
     else:
         load_scenario(args.scenario)  # bad scenarios fail before the (slower) planner load
-        planner = make_planner(args.planner, args.checkpoint)
-        scenario, name = args.scenario, Path(args.scenario).stem
+        name = Path(args.scenario).stem
     out = Path(args.out) if args.out else DEFAULT_RUNS / f"{name}-{args.planner}"
+    output_dir(out, EPISODE, overwrite=args.overwrite)  # before any work: a refused --out costs nothing
+    planner = make_planner(args.planner, args.checkpoint)
+    if args.net is not None:
+        from sim.random_episode import random_scenario
+
+        scenario = random_scenario(args.net, args.seed, planner.cfg, random_config(args))
+    else:
+        scenario = args.scenario
     m = run_one(scenario, planner, out, gui=args.gui, seed=args.seed, planner_name=args.planner,
                 checkpoint=args.checkpoint, drop_uninsertable=args.net is not None)
     print(f"{m['scenario']}: {'PASS' if m['passed'] else 'FAIL'} ({m['reason']}, {m['steps']} steps, "
@@ -137,7 +144,10 @@ def register(subparsers) -> None:
                         "rnn+opt / optimizer: L-BFGS on its controls; lattice: sampling "
                         f"baseline; sumo: SUMO's own driver (default {DEFAULT_PLANNER})")
     p.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
-    p.add_argument("--out", default=None, help="run folder (default: runs/<scenario>-<planner>)")
+    p.add_argument("--out", default=None, help="run folder (default: runs/<scenario>-<planner>); an existing "
+                   "non-empty one is refused unless --overwrite")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace --out if it holds an earlier episode record (and nothing else)")
     p.add_argument("--gui", action="store_true", help="watch in sumo-gui (via traci; slower)")
     p.add_argument("--seed", type=int, default=0, help="SUMO and torch seed")
     p.set_defaults(func=cmd_episode)
@@ -166,7 +176,8 @@ def register(subparsers) -> None:
     e.add_argument("--out", default=None, help="output folder (default: runs/evaluate)")
     e.add_argument("--resume", action="store_true", help="continue the batch in --out where it stopped; it may add --planners "
                         "(their episodes run, the others' are kept)")
-    e.add_argument("--overwrite", action="store_true", help="delete --out's earlier results first")
+    e.add_argument("--overwrite", action="store_true", help="delete --out's earlier results first (only an earlier "
+                   "evaluate output: a folder holding other files is refused)")
     e.add_argument("--seed", type=int, default=0, help="suite seed; random episode i uses seed*1000+i")
     _random_args(e)
     e.set_defaults(func=cmd_evaluate)

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
+from sim.checks import BATCH, output_dir
 from sim.errors import SimError
 
 SUITES = ("paper",)
@@ -172,37 +173,33 @@ def _batch_doc(specs: list[EpisodeSpec], planners: list[str], options: BatchOpti
 
 def _prepare(out: Path, doc: dict, resume: bool, overwrite: bool, log: Callable[[str], None] = print) -> None:
     batch = out / "batch.json"
-    if out.exists() and any(out.iterdir()):
-        if overwrite:
-            shutil.rmtree(out)
-        elif not resume:
-            raise SimError(f"{out} already holds results: add --resume to continue that batch, "
-                           f"--overwrite to start again, or choose another --out")
-        elif not batch.is_file():
+    if resume and not overwrite and out.is_dir() and any(out.iterdir()):
+        if not batch.is_file():
             raise SimError(f"{out}: nothing to resume (no batch.json)")
-        else:
-            try:
-                old = json.loads(batch.read_text())
-            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-                raise SimError(f"{batch}: not a readable batch ({e})") from None
-            new = json.loads(json.dumps(doc))
-            if not isinstance(old, dict) or not isinstance(old.get("planners"), list):
-                raise SimError(f"{batch}: not a batch (no planner list)")
-            if {k: old.get(k) for k in ("episodes", "options")} != {k: new[k] for k in ("episodes", "options")}:
-                raise SimError(f"{out}: --resume needs the same batch as batch.json "
-                               f"(its episodes or options differ; a new --variant is a new batch)")
-            dropped = [p for p in old["planners"] if p not in new["planners"]]
-            if dropped:
-                raise SimError(f"{out}: --resume needs the same batch as batch.json; planners may be added, "
-                               f"not left out (missing: {', '.join(map(str, dropped))}; --overwrite starts again)")
-            for stale in out.glob("episodes/*/*/.*.tmp"):  # a task killed while being written
-                shutil.rmtree(stale, ignore_errors=True)
-            added = [p for p in new["planners"] if p not in old["planners"]]
-            if added or new["planners"] != old["planners"]:
-                # a comparison grows by a planner without rerunning the others' episodes: theirs are kept
-                log(f"adding planners to the batch: {', '.join(added)}" if added else "planners reordered")
-                _write_batch(out, doc)
-            return
+        try:
+            old = json.loads(batch.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise SimError(f"{batch}: not a readable batch ({e})") from None
+        new = json.loads(json.dumps(doc))
+        if not isinstance(old, dict) or not isinstance(old.get("planners"), list):
+            raise SimError(f"{batch}: not a batch (no planner list)")
+        if {k: old.get(k) for k in ("episodes", "options")} != {k: new[k] for k in ("episodes", "options")}:
+            raise SimError(f"{out}: --resume needs the same batch as batch.json "
+                           f"(its episodes or options differ; a new --variant is a new batch)")
+        dropped = [p for p in old["planners"] if p not in new["planners"]]
+        if dropped:
+            raise SimError(f"{out}: --resume needs the same batch as batch.json; planners may be added, "
+                           f"not left out (missing: {', '.join(map(str, dropped))}; --overwrite starts again)")
+        for stale in out.glob("episodes/*/*/.*.tmp"):  # a task killed while being written
+            shutil.rmtree(stale, ignore_errors=True)
+        added = [p for p in new["planners"] if p not in old["planners"]]
+        if added or new["planners"] != old["planners"]:
+            # a comparison grows by a planner without rerunning the others' episodes: theirs are kept
+            log(f"adding planners to the batch: {', '.join(added)}" if added else "planners reordered")
+            _write_batch(out, doc)
+        return
+    if output_dir(out, BATCH, overwrite=overwrite, alternatives="add --resume to continue that batch"):
+        shutil.rmtree(out)  # an earlier evaluate output and nothing else (sim.checks)
     out.mkdir(parents=True, exist_ok=True)
     _write_batch(out, doc)
 

@@ -88,12 +88,17 @@ def random_scenario(net_path: str | Path, seed: int, cfg: PlannerConfig,
 
     objects = _warmup_traffic(net, sampler, rng, seed, rc)
     objects = _clear_start(net, objects, route, index, pos, rc.v0_fraction * vd, cfg)
-    data = {"name": f"random-{Path(net_path).name.split('.')[0]}-{seed}",
+    data = {"name": episode_name(net_path, seed),
             "description": f"random episode on {net.path} (seed {seed})", "network": str(net.path),
             "route": list(route), "target_lane": index,
             "ego": {"lane": index, "pos": pos, "lateral": 0.0, "v0": rc.v0_fraction * vd, "h0_deg": 0.0},
             "vd": vd, "objects": objects, "time_limit": rc.time_limit, "criterion": {"kind": "progress"}}
     return from_dict(data, name=data["name"], source=str(net.path))
+
+
+def episode_name(net_path: str | Path, seed: int) -> str:
+    """The name of :func:`random_scenario`'s episode (known before the episode is drawn)."""
+    return f"random-{Path(net_path).name.split('.')[0]}-{seed}"
 
 
 def _starts_on_road(net, geom, edge: str, index: int, pos: float, cfg: PlannerConfig) -> bool:

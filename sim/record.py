@@ -32,6 +32,7 @@ from typing import Iterator
 import numpy as np
 
 from sim import criteria, metrics
+from sim.errors import SimError
 from sim.loop import COLUMNS, EpisodeRecord
 
 STRING_COLUMNS = ("lane",)
@@ -191,9 +192,13 @@ def write_vtypes(path: Path, meta: dict) -> None:
 def atomic_dir(final: str | Path) -> Iterator[Path]:
     """Yield a temporary folder beside ``final``; on success it replaces ``final``, on error it is removed.
 
-    So a failed run never leaves a half-written run folder.
+    So a failed run never leaves a half-written run folder. It replaces a
+    folder only (callers decide which: :func:`sim.checks.output_dir`); a
+    file at ``final`` raises :class:`SimError` before anything is written.
     """
     final = Path(final).resolve()
+    if final.exists() and not final.is_dir():
+        raise SimError(f"{final}: is a file, not a folder; not replaced")
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
     try:

@@ -1,0 +1,76 @@
+"""Checks of what a user gives the CLI, made before any work starts.
+
+**Output folders**, one policy for every verb that writes one (``episode``,
+``evaluate``): a missing or empty folder is used; a non-empty one is refused
+unless ``--overwrite`` is given, and even then it is replaced only when
+everything in it is what that verb writes (an :class:`Output`), so the tool
+never deletes a file it did not write. A file is never replaced by a folder.
+
+Light on purpose (no torch, no SUMO): the CLI calls it before loading either.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from sim.errors import SimError
+
+
+@dataclass(frozen=True)
+class Output:
+    """What one verb writes into its output folder (top-level entries only)."""
+
+    what: str                # "an episode record", for messages
+    names: frozenset[str]    # every entry the verb writes
+    marks: frozenset[str]    # the entries every finished one holds
+
+    def foreign(self, d: Path) -> list[str]:
+        """Entries of folder ``d`` this verb did not write; its own leftovers ``.NAME.*`` (a killed
+        atomic write's temporary or replaced copy) count as its own."""
+        return sorted(p.name for p in d.iterdir()
+                      if p.name not in self.names and not any(p.name.startswith(f".{n}.") for n in self.names))
+
+    def holds(self, d: Path) -> bool:
+        """Whether folder ``d`` is one of these outputs and nothing else."""
+        return not self.foreign(d) and all((d / n).exists() for n in self.marks)
+
+
+# sim.record.save_episode's files, and the FCD output the loop writes beside them
+EPISODE = Output("an episode record",
+                 frozenset({"trajectory.csv", "config.json", "plans.json", "metrics.json", "vtypes.add.xml",
+                            "fcd.xml", "plot.png"}),
+                 frozenset({"trajectory.csv", "config.json", "metrics.json"}))
+# sim.evaluate's batch.json and episodes/, and sim.report.build_report's files
+BATCH = Output("an evaluate output",
+               frozenset({"batch.json", "episodes", "summary.json", "episodes.csv", "report.md", "report.html",
+                          "figures"}),
+               frozenset({"batch.json"}))
+
+
+def output_dir(path: str | Path, kind: Output, *, overwrite: bool, flag: str = "--out",
+               alternatives: str = "") -> bool:
+    """Check that folder ``path`` may receive a ``kind`` output; True when it holds an earlier one to replace.
+
+    Raises :class:`SimError` (one line) for a file, for a non-empty folder
+    without ``overwrite``, and, with it, for a folder holding anything
+    ``kind`` does not write. ``alternatives``: other ways out the message
+    offers (evaluate's ``--resume``).
+    """
+    p = Path(path)
+    if not p.exists():
+        return False
+    if not p.is_dir():
+        raise SimError(f"{flag} {p}: is a file, not a folder; choose another {flag}")
+    if not any(p.iterdir()):
+        return False
+    if not overwrite:
+        raise SimError(f"{p} already holds results: {alternatives + ', ' if alternatives else 'add '}"
+                       f"--overwrite to replace them, or choose another {flag}")
+    if not kind.holds(p):
+        foreign = kind.foreign(p)
+        held = f"it holds {', '.join(foreign[:3])}{' ...' if len(foreign) > 3 else ''}" if foreign else \
+            f"it lacks {', '.join(sorted(n for n in kind.marks if not (p / n).exists()))}"
+        raise SimError(f"{flag} {p}: not {kind.what} ({held}); --overwrite replaces only {kind.what}, "
+                       f"so remove those files yourself or choose another {flag}")
+    return True

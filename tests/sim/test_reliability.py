@@ -1,0 +1,113 @@
+"""Issue 44's bad inputs through the real CLI (a subprocess each): exit 2, one ``error:`` line, no traceback,
+and the user's files as they were. Each case is refused by a check made before any episode runs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sim.checks import BATCH, EPISODE, output_dir
+from sim.errors import SimError
+from sim.scenario import SCENARIO_DIR
+
+SHORT = 0.3  # [s] simulated time of the one episode that runs here (3 steps)
+
+
+def cli(*args, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "sim.cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=300)
+
+
+def refused(proc: subprocess.CompletedProcess) -> str:
+    """The one error line of a refused command (exit 2, no traceback); argparse's usage lines may precede it."""
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert len(lines) == 1, proc.stderr
+    return lines[0]
+
+
+def files(d: Path) -> dict[str, bytes]:
+    """Every file under ``d`` with its bytes: what a refused command must leave as it was."""
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def short_scenario(d: Path, **over) -> Path:
+    data = json.loads((SCENARIO_DIR / "follow_lane.json").read_text())
+    data.update(time_limit=SHORT, **over)
+    p = d / "short.json"
+    p.write_text(json.dumps(data))
+    return p
+
+
+def fake_record(d: Path) -> Path:
+    """A folder that looks like an earlier episode record (its marks, nothing else)."""
+    d.mkdir()
+    for name in EPISODE.marks:
+        (d / name).write_text("earlier\n")
+    return d
+
+
+# ---- 1. an existing --out is refused, and --overwrite replaces only an earlier record --------------------
+def test_episode_refuses_a_folder_with_user_files(tmp_path: Path):
+    (tmp_path / "v").mkdir()
+    (tmp_path / "v" / "notes.txt").write_text("x")
+    sc = short_scenario(tmp_path)
+    before = files(tmp_path)
+    line = refused(cli("episode", "--scenario", sc, "--planner", "rnn", "--out", "v", cwd=tmp_path))
+    assert "already holds results" in line and "--overwrite" in line
+    line = refused(cli("episode", "--scenario", sc, "--planner", "rnn", "--out", "v", "--overwrite", cwd=tmp_path))
+    assert "not an episode record" in line and "notes.txt" in line
+    assert files(tmp_path) == before
+
+
+def test_episode_refuses_an_existing_file(tmp_path: Path):
+    (tmp_path / "existing_file").write_text("x")
+    sc = short_scenario(tmp_path)
+    before = files(tmp_path)
+    for extra in ((), ("--overwrite",)):
+        line = refused(cli("episode", "--scenario", sc, "--planner", "rnn", "--out", "existing_file", *extra,
+                           cwd=tmp_path))
+        assert "is a file" in line
+    assert files(tmp_path) == before and sorted(p.name for p in tmp_path.iterdir()) == ["existing_file", "short.json"]
+
+
+def test_episode_overwrite_replaces_an_earlier_record(tmp_path: Path):
+    fake_record(tmp_path / "run")
+    sc = short_scenario(tmp_path)
+    proc = cli("episode", "--scenario", sc, "--planner", "rnn", "--out", "run", "--overwrite", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["steps"] == 4  # t = 0 .. 0.3 s
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "short.json"]  # no .run.old.* left behind
+
+
+def test_evaluate_overwrite_refuses_a_folder_it_did_not_write(tmp_path: Path):
+    (tmp_path / "e").mkdir()
+    (tmp_path / "e" / "notes.txt").write_text("x")
+    before = files(tmp_path)
+    line = refused(cli("evaluate", "--planners", "rnn", "--out", "e", "--overwrite", cwd=tmp_path))
+    assert "not an evaluate output" in line and "notes.txt" in line
+    assert files(tmp_path) == before
+
+
+def test_output_dir_policy(tmp_path: Path):
+    assert output_dir(tmp_path / "new", EPISODE, overwrite=False) is False
+    assert output_dir(tmp_path, EPISODE, overwrite=False) is False  # empty
+    rec = fake_record(tmp_path / "rec")
+    (rec / ".plot.png.abc.tmp").write_bytes(b"")  # a killed atomic write's leftover is the tool's own
+    assert output_dir(rec, EPISODE, overwrite=True) is True
+    with pytest.raises(SimError, match="already holds results"):
+        output_dir(rec, EPISODE, overwrite=False)
+    (rec / "metrics.json").unlink()
+    with pytest.raises(SimError, match="it lacks metrics.json"):
+        output_dir(rec, EPISODE, overwrite=True)
+    batch = tmp_path / "batch"
+    batch.mkdir()
+    for name in BATCH.names:
+        (batch / name).mkdir() if name in ("episodes", "figures") else (batch / name).write_text("{}")
+    (batch / ".figures.old.123").mkdir()
+    assert output_dir(batch, BATCH, overwrite=True) is True
