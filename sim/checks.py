@@ -6,11 +6,18 @@ unless ``--overwrite`` is given, and even then it is replaced only when
 everything in it is what that verb writes (an :class:`Output`), so the tool
 never deletes a file it did not write. A file is never replaced by a folder.
 
+An output **file** (``scenes --out``, ``grow --out``) that exists is
+refused unless ``--overwrite``. Every output path is checked writable
+(:func:`writable`) before any work starts, so a bad ``--out`` costs nothing
+and its message names the path given, not a temporary one.
+
 Light on purpose (no torch, no SUMO): the CLI calls it before loading either.
 """
 
 from __future__ import annotations
 
+import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -58,6 +65,7 @@ def output_dir(path: str | Path, kind: Output, *, overwrite: bool, flag: str = "
     offers (evaluate's ``--resume``).
     """
     p = Path(path)
+    writable(p, flag)
     if not p.exists():
         return False
     if not p.is_dir():
@@ -74,3 +82,37 @@ def output_dir(path: str | Path, kind: Output, *, overwrite: bool, flag: str = "
         raise SimError(f"{flag} {p}: not {kind.what} ({held}); --overwrite replaces only {kind.what}, "
                        f"so remove those files yourself or choose another {flag}")
     return True
+
+
+def output_file(path: str | Path, *, overwrite: bool, flag: str = "--out") -> None:
+    """Check that file ``path`` may be written: its folder exists and takes files, and it is not a folder,
+    nor an existing file unless ``overwrite``. Raises :class:`SimError` (one line)."""
+    p = Path(path)
+    if p.is_dir():
+        raise SimError(f"{flag} {p}: is a folder, not a file; choose another {flag}")
+    writable(p, flag, parents=False)
+    if p.exists() and not overwrite:
+        raise SimError(f"{flag} {p}: exists (pass --overwrite to replace it)")
+
+
+def writable(path: str | Path, flag: str = "--out", *, parents: bool = True) -> None:
+    """Check that ``path`` can be created (or, an existing folder, written into) by trying it.
+
+    ``parents``: missing folders above it will be made, so the nearest existing
+    one must take a new entry; otherwise its own folder must exist. A real
+    probe (a temporary folder made and removed at once), because
+    :func:`os.access` says yes to root for ``/proc`` and read-only mounts.
+    """
+    p = Path(path).absolute()
+    above = p.parent
+    while parents and not above.exists():
+        above = above.parent  # "/" always exists
+    if not above.exists():
+        raise SimError(f"{flag} {path}: its folder {above} does not exist")
+    if not above.is_dir():
+        raise SimError(f"{flag} {path}: {above} is a file, not a folder")
+    for d in (above, p) if p.is_dir() else (above,):
+        try:
+            os.rmdir(tempfile.mkdtemp(prefix=".rnnplan-probe-", dir=d))
+        except OSError as e:
+            raise SimError(f"{flag} {path}: cannot write in {d} ({e.strerror or type(e).__name__})") from None

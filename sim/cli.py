@@ -146,6 +146,9 @@ def cmd_openloop(args) -> int:
     from planner.checkpoint import load_planner
     from planner.openloop import evaluate
     torch.set_num_threads(args.threads)
+    if args.out:
+        from sim.checks import writable
+        writable(args.out)  # before the minutes of evaluation, not after
     changed = {k[len("cfg:synthetic."):]: v for k, v in vars(args).items()
                if k.startswith("cfg:synthetic.") and v is not None}
     syn = dataclasses.replace(SyntheticConfig(), **changed)
@@ -226,17 +229,12 @@ def cmd_curve(args) -> int:
 
 def cmd_scenes(args) -> int:
     """``rnnplan scenes``: training scenes from real networks into one Scene file (see :mod:`sim.scenes`)."""
-    import os
-
     from planner.config import PRESETS
-    from sim.errors import SimError
+    from sim.checks import output_file
     from sim.scenes import GenConfig, generate
 
     out = Path(args.out)
-    parent = out.resolve().parent
-    if out.is_dir() or not parent.is_dir() or not os.access(parent, os.W_OK):
-        raise SimError(f"cannot write the scene file {out}: "
-                       f"{'it is a folder' if out.is_dir() else 'its folder is missing or not writable'}")
+    output_file(out, overwrite=args.overwrite)
     cfg = PRESETS[args.preset].planner if args.preset in PRESETS else None
     if cfg is None:
         raise UsageError(f"unknown preset {args.preset!r}; known: {', '.join(sorted(PRESETS))}")
@@ -294,9 +292,9 @@ def cmd_compile(args) -> int:
 def cmd_grow(args) -> int:
     from planner.checkpoint import load_planner, save_planner
     from planner.widen import grown
+    from sim.checks import output_file
     out = Path(args.out)
-    if out.exists() and not args.overwrite:
-        raise UsageError(f"--out {out}: exists (pass --overwrite to replace it)")
+    output_file(out, overwrite=args.overwrite)
     src = load_planner(args.checkpoint)
     changes = {k: v for k in GROWN if (v := getattr(args, f"cfg:planner.model.{k}")) is not None}
     try:
@@ -388,6 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--count", type=int, required=True, help="scenes in all, spread evenly over the networks")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--out", required=True, help="Scene file to write")
+    g.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     g.add_argument("--preset", default="default", help="planner preset whose scene size (n, spacing, k) to use")
     g.add_argument("--turnarounds", action="store_true", help="routes may take U-turn connections")
     g.set_defaults(func=cmd_scenes)

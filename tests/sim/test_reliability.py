@@ -111,3 +111,34 @@ def test_output_dir_policy(tmp_path: Path):
         (batch / name).mkdir() if name in ("episodes", "figures") else (batch / name).write_text("{}")
     (batch / ".figures.old.123").mkdir()
     assert output_dir(batch, BATCH, overwrite=True) is True
+
+
+# ---- 2. an output path that cannot be written is refused before any work ---------------------------------
+@pytest.mark.parametrize("out", ["/proc/x", "afile/sub"])
+def test_episode_unwritable_out_fails_first(tmp_path: Path, out: str):
+    (tmp_path / "afile").write_text("x")
+    sc = short_scenario(tmp_path)
+    before = files(tmp_path)
+    line = refused(cli("episode", "--scenario", sc, "--planner", "rnn", "--out", out, cwd=tmp_path))
+    assert out in line and ".tmp" not in line  # the path given, not a temporary one
+    assert files(tmp_path) == before and not any(p.name.startswith(".") for p in tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("verb", ["scenes", "evaluate", "openloop"])
+def test_other_verbs_unwritable_out(tmp_path: Path, verb: str):
+    (tmp_path / "afile").write_text("x")
+    net = Path(__file__).resolve().parents[2] / "networks" / "straight.net.xml"
+    args = {"scenes": ["--net", net, "--count", "2", "--out", "/proc/x.pt"],
+            "evaluate": ["--planners", "rnn", "--out", "afile/sub"],
+            "openloop": ["--count", "1", "--out", "/proc/x"]}[verb]
+    line = refused(cli(verb, *args, cwd=tmp_path))
+    assert "/proc/x" in line or "afile/sub" in line
+    assert files(tmp_path) == {"afile": b"x"}
+
+
+def test_scenes_keeps_an_existing_file(tmp_path: Path):
+    (tmp_path / "s.pt").write_text("mine")
+    net = Path(__file__).resolve().parents[2] / "networks" / "straight.net.xml"
+    line = refused(cli("scenes", "--net", net, "--count", "2", "--out", "s.pt", cwd=tmp_path))
+    assert "exists" in line and "--overwrite" in line
+    assert files(tmp_path) == {"s.pt": b"mine"}
