@@ -81,6 +81,18 @@ def cmd_episode(args: argparse.Namespace) -> int:
     return 0
 
 
+def _loadable(path: str, flag: str) -> str:
+    """``path`` once it loads as a planner checkpoint: a bad one would otherwise become every episode's
+    setup error in a batch that exits 0."""
+    from planner.checkpoint import CheckpointError, load_planner
+
+    try:
+        load_planner(path)
+    except CheckpointError as e:
+        raise SimError(f"{flag}: {e}") from None
+    return path
+
+
 def _names(items: list[str]) -> list[str]:
     return [p for item in items for p in item.split(",") if p.strip()]
 
@@ -101,11 +113,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         label, sep, path = v.partition("=")
         if not sep or not label or not path:
             raise SimError(f"--variant {v!r}: expected LABEL=CHECKPOINT")
-        if not Path(path).is_file():
-            raise SimError(f"--variant {label}: checkpoint not found: {path}")
-        variants[label] = path
+        variants[label] = _loadable(path, f"--variant {label}")
         if f"rnn@{label}" not in planners:
             planners.append(f"rnn@{label}")
+    if args.checkpoint is not None:
+        _loadable(args.checkpoint, "--checkpoint")
     random_config(args)  # range checks
     specs = []
     if args.suite or not args.net:
@@ -140,7 +152,7 @@ def register(subparsers) -> None:
                    help="instead of --scenario: a random episode on this .net.xml (start, route, traffic from --seed)")
     _random_args(p)
     p.add_argument("--planner", choices=PLANNERS, default=DEFAULT_PLANNER,
-                   help="rnn: the network; rnn+lanes: it also plans one lane left and right, the cheapest kept; rnn+look: chosen over two horizons (each plan followed by the network's next); "
+                   help="default: the network plans every explicit mode, exact checks choose; rnn: the network alone; "
                         "rnn+opt / optimizer: L-BFGS on its controls; lattice: sampling "
                         f"baseline; sumo: SUMO's own driver (default {DEFAULT_PLANNER})")
     p.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")

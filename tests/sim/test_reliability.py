@@ -142,3 +142,18 @@ def test_scenes_keeps_an_existing_file(tmp_path: Path):
     line = refused(cli("scenes", "--net", net, "--count", "2", "--out", "s.pt", cwd=tmp_path))
     assert "exists" in line and "--overwrite" in line
     assert files(tmp_path) == {"s.pt": b"mine"}
+
+
+# ---- 3. a checkpoint that does not load is refused before the batch starts -------------------------------
+@pytest.mark.parametrize("flag", ["--checkpoint", "--variant"])
+@pytest.mark.parametrize("content", [None, "random"])
+def test_evaluate_refuses_a_bad_checkpoint(tmp_path: Path, flag: str, content: str | None):
+    ckpt = tmp_path / "nope.pt"
+    if content == "random":
+        ckpt.write_bytes(bytes(range(256)) * 16)
+    before = files(tmp_path)
+    arg = str(ckpt) if flag == "--checkpoint" else f"x={ckpt}"
+    line = refused(cli("evaluate", "--planners", "rnn", flag, arg, "--out", "e", cwd=tmp_path))
+    assert flag in line and str(ckpt) in line
+    assert ("no such checkpoint" if content is None else "not a readable checkpoint") in line
+    assert files(tmp_path) == before and not (tmp_path / "e").exists()
