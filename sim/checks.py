@@ -1,5 +1,9 @@
 """Checks of what a user gives the CLI, made before any work starts.
 
+**Numbers** from the command line and from scenario files go through one
+check, :func:`number`: finite, within the field's range, and named in the
+message when not (NaN slips past a plain ``v <= 0`` test).
+
 **Output folders**, one policy for every verb that writes one (``episode``,
 ``evaluate``): a missing or empty folder is used; a non-empty one is refused
 unless ``--overwrite`` is given, and even then it is replaced only when
@@ -16,12 +20,33 @@ Light on purpose (no torch, no SUMO): the CLI calls it before loading either.
 
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from sim.errors import SimError
+
+
+def number(value, name: str, *, above: float | None = None, at_least: float | None = None,
+           unit: str = "") -> float:
+    """``value`` (a number, or its text) as a float that is finite, ``> above`` and ``>= at_least`` [``unit``].
+
+    Else :class:`SimError`, one line naming ``name`` (the option or the
+    file and field) and the value given. A JSON ``true`` is not a number.
+    """
+    bounds = ([f"> {above:g}"] if above is not None else []) + ([f">= {at_least:g}"] if at_least is not None else [])
+    want = "a finite number" + "".join(f" {w}" for w in (" and ".join(bounds), unit) if w)
+    try:
+        if isinstance(value, bool):
+            raise TypeError(value)
+        v = float(value)
+    except (TypeError, ValueError):
+        v = math.nan
+    if not (math.isfinite(v) and (above is None or v > above) and (at_least is None or v >= at_least)):
+        raise SimError(f"{name} must be {want}, got {value!r}")
+    return v
 
 
 @dataclass(frozen=True)

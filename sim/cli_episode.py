@@ -14,7 +14,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from sim.checks import EPISODE, output_dir
+from sim.checks import EPISODE, number, output_dir
 from sim.errors import SimError
 from sim.evaluate import SUITES
 from sim.planners import ABLATIONS, DEFAULT_PLANNER, PLANNERS, make_planner
@@ -44,9 +44,9 @@ def random_config(args: argparse.Namespace):
     """The :class:`sim.random_episode.RandomEpisodeConfig` of the command-line options."""
     from sim.random_episode import RandomEpisodeConfig
 
-    if args.time_limit <= 0 or args.vd_cap <= 0 or args.warmup < 0:
-        raise SimError("--time-limit and --vd-cap must be > 0, --warmup >= 0")
-    return RandomEpisodeConfig(time_limit=args.time_limit, vd_cap=args.vd_cap, warmup=args.warmup,
+    return RandomEpisodeConfig(time_limit=number(args.time_limit, "--time-limit", above=0, unit="s"),
+                               vd_cap=number(args.vd_cap, "--vd-cap", above=0, unit="m/s"),
+                               warmup=number(args.warmup, "--warmup", at_least=0, unit="s"),
                                turnarounds=args.turnarounds)
 
 
@@ -58,6 +58,7 @@ def cmd_episode(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)  # one thread is fastest for a batch-1 plan
     if (args.scenario is None) == (args.net is None):
         raise SimError("give exactly one of --scenario NAME and --net PATH")
+    rc = random_config(args)  # range checks before any work
     if args.net is not None:
         from sim.random_episode import episode_name
 
@@ -71,7 +72,7 @@ def cmd_episode(args: argparse.Namespace) -> int:
     if args.net is not None:
         from sim.random_episode import random_scenario
 
-        scenario = random_scenario(args.net, args.seed, planner.cfg, random_config(args))
+        scenario = random_scenario(args.net, args.seed, planner.cfg, rc)
     else:
         scenario = args.scenario
     m = run_one(scenario, planner, out, gui=args.gui, seed=args.seed, planner_name=args.planner,
@@ -93,16 +94,21 @@ def _loadable(path: str, flag: str) -> str:
     return path
 
 
-def _names(items: list[str]) -> list[str]:
-    return [p for item in items for p in item.split(",") if p.strip()]
+def _names(items: list[str], flag: str) -> list[str]:
+    """The names of a repeatable comma-separated option; an empty one (``rnn,``) is a typo, refused."""
+    for item in items:
+        if not all(p.strip() for p in item.split(",")):
+            raise SimError(f"{flag} {item!r}: an empty name (a stray comma?)")
+    return [p.strip() for item in items for p in item.split(",")]
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from sim.evaluate import BatchOptions, evaluate, random_specs, suite_specs
     from sim.planners import ABLATIONS, parse_name
 
-    planners = _names(args.planners) or [DEFAULT_PLANNER]
-    for abl in _names(args.ablations):
+    random_config(args)  # range checks
+    planners = _names(args.planners, "--planners") or [DEFAULT_PLANNER]
+    for abl in _names(args.ablations, "--ablations"):
         if abl not in ABLATIONS:
             raise SimError(f"unknown ablation {abl!r}; known: {', '.join(ABLATIONS)}")
         # an ablation changes the cost a planner plans with: not SUMO's driver
@@ -118,7 +124,6 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             planners.append(f"rnn@{label}")
     if args.checkpoint is not None:
         _loadable(args.checkpoint, "--checkpoint")
-    random_config(args)  # range checks
     specs = []
     if args.suite or not args.net:
         specs += suite_specs(args.suite or "paper", args.seed)

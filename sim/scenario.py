@@ -12,17 +12,20 @@ Format (all lengths metres, speeds m/s, angles degrees, times seconds)::
       "ego": {"lane": 1,                           # lane index on route[0]
               "pos": 20.0,                         # rear-axle arc length along that lane's shape
               "lateral": 0.0,                      # rear-axle offset from the lane centre (+left)
-              "v0": 5.0, "h0_deg": 0.0},           # initial speed; heading relative to the lane
-      "vd": 5.0,                                   # desired speed (0 is forced while a light is red)
+              "v0": 5.0, "h0_deg": 0.0},           # initial speed (required, >= 0); heading relative to the lane
+      "vd": 5.0,                                   # desired speed, >= 0 (0 is forced while a light is red)
       "objects": [{"edge": "S0", "lane": 1, "pos": 60.0,   # box centre, arc length along the lane
                    "length": 5.0, "width": 1.8}],          # optional, these are the defaults
       "signals": [{"tls": "J", "state": "red"}],  # held for the whole episode: red, yellow, green,
                                                    #   or a full SUMO state string ("rrGG...")
-      "time_limit": 12.0,
-      "step_length": 0.1,                          # SUMO step (optional)
+      "time_limit": 12.0,                          # > 0
+      "step_length": 0.1,                          # SUMO step (optional, > 0)
       "criterion": {"kind": "follow_lane", ...}    # see sim/criteria.py for kinds and thresholds;
                                                    #   a list of such objects: all must pass
     }
+
+Every number must be finite (a JSON ``NaN`` or ``Infinity`` is refused with
+the field's name, :func:`sim.checks.number`).
 
 Network paths: an absolute path; or a path relative to the scenario file's
 folder; or a name in the repository's ``networks/`` folder (``.net.xml`` may
@@ -39,6 +42,7 @@ import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from sim.checks import number
 from sim.criteria import check_criterion_spec
 from sim.errors import SimError
 from sim.network import load_network
@@ -157,27 +161,37 @@ def from_dict(data: dict, base: Path = Path("."), name: str = "scenario", source
     ego = data["ego"]
     if not isinstance(ego, dict):
         raise SimError(f"{where}: 'ego' must be an object")
+    if "v0" not in ego:  # no silent default: a start at rest and one at speed are different scenarios
+        raise SimError(f"{where}: missing key 'ego.v0' (the initial speed, m/s)")
+
+    def num(value, field: str, **bounds) -> float:
+        return number(value, f"{where}: {field}", **bounds)
+
     try:
         route = tuple(str(e) for e in data["route"])
-        objects = tuple(ObjectSpec(str(o["edge"]), int(o["lane"]), float(o["pos"]), float(o.get("length", 5.0)),
-                                   float(o.get("width", 1.8))) for o in data.get("objects", []))
+        objects = tuple(ObjectSpec(str(o["edge"]), int(o["lane"]), num(o["pos"], f"objects[{i}].pos", unit="m"),
+                                   num(o.get("length", 5.0), f"objects[{i}].length", above=0, unit="m"),
+                                   num(o.get("width", 1.8), f"objects[{i}].width", above=0, unit="m"))
+                        for i, o in enumerate(data.get("objects", [])))
         signals = tuple(SignalSpec(str(s["tls"]), str(s["state"])) for s in data.get("signals", []))
         sc = Scenario(
             name=str(data.get("name", name)), network=str(resolve_network(str(data["network"]), base)),
             route=route, target_lane=int(data.get("target_lane", ego.get("lane", 0))),
-            ego_lane=int(ego.get("lane", 0)), ego_pos=float(ego.get("pos", 0.0)),
-            ego_lateral=float(ego.get("lateral", 0.0)), v0=float(ego.get("v0", 0.0)),
-            h0_deg=float(ego.get("h0_deg", 0.0)), vd=float(data["vd"]), time_limit=float(data["time_limit"]),
+            ego_lane=int(ego.get("lane", 0)), ego_pos=num(ego.get("pos", 0.0), "ego.pos", unit="m"),
+            ego_lateral=num(ego.get("lateral", 0.0), "ego.lateral", unit="m"),
+            # SUMO inserts a vehicle moving forward only (a negative departSpeed is an error there)
+            v0=num(ego["v0"], "ego.v0", at_least=0, unit="m/s"),
+            h0_deg=num(ego.get("h0_deg", 0.0), "ego.h0_deg", unit="deg"),
+            vd=num(data["vd"], "vd", at_least=0, unit="m/s"),
+            time_limit=num(data["time_limit"], "time_limit", above=0, unit="s"),
             criterion=tuple(dict(c) for c in (data["criterion"] if isinstance(data["criterion"], list)
                                                else [data["criterion"]])), objects=objects, signals=signals,
-            step_length=float(data.get("step_length", 0.1)), description=str(data.get("description", "")),
-            source=source)
+            step_length=num(data.get("step_length", 0.1), "step_length", above=0, unit="s"),
+            description=str(data.get("description", "")), source=source)
     except (KeyError, TypeError, ValueError) as e:
         raise SimError(f"{where}: malformed scenario ({type(e).__name__}: {e})") from None
     if not route:
         raise SimError(f"{where}: empty route")
-    if sc.time_limit <= 0 or sc.step_length <= 0:
-        raise SimError(f"{where}: time_limit and step_length must be > 0")
     if not sc.criterion:
         raise SimError(f"{where}: empty criterion list")
     for spec in sc.criterion:

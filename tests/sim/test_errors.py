@@ -65,13 +65,13 @@ def test_network_without_drivable_lanes(tmp_path: Path):
 def test_route_that_does_not_connect():
     with pytest.raises(SimError, match="route does not connect") as e:
         make_scenario(network=str(NETWORK_DIR / "junction.net.xml"), route=["W2J", "J2W"], target_lane=0,
-                      ego={"lane": 0, "pos": 10.0})
+                      ego={"lane": 0, "pos": 10.0, "v0": 0.0})
     _one_line(e)
 
 
 def test_bad_positions_and_keys():
     with pytest.raises(SimError, match="outside lane"):
-        make_scenario(ego={"lane": 1, "pos": 500.0})
+        make_scenario(ego={"lane": 1, "pos": 500.0, "v0": 0.0})
     with pytest.raises(SimError, match="has no lane 7"):
         make_scenario(objects=[{"edge": "S0", "lane": 7, "pos": 10.0}])
     with pytest.raises(SimError, match="unknown key"):

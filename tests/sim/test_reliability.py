@@ -4,6 +4,7 @@ and the user's files as they were. Each case is refused by a check made before a
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -157,3 +158,53 @@ def test_evaluate_refuses_a_bad_checkpoint(tmp_path: Path, flag: str, content: s
     assert flag in line and str(ckpt) in line
     assert ("no such checkpoint" if content is None else "not a readable checkpoint") in line
     assert files(tmp_path) == before and not (tmp_path / "e").exists()
+
+
+# ---- 4. non-finite and out-of-range numbers, named by their option or field ------------------------------
+NET = Path(__file__).resolve().parents[2] / "networks" / "straight.net.xml"
+
+
+@pytest.mark.parametrize("verb,args,named", [
+    ("episode", ["--net", NET, "--time-limit", "nan"], "--time-limit"),
+    ("evaluate", ["--net", NET, "--episodes", "1", "--time-limit", "nan"], "--time-limit"),
+    ("episode", ["--net", NET, "--vd-cap", "nan"], "--vd-cap"),
+    ("episode", ["--net", NET, "--warmup", "-1"], "--warmup"),
+    ("evaluate", ["--planners", "rnn,"], "--planners"),
+])
+def test_cli_numbers_and_names(tmp_path: Path, verb: str, args: list, named: str):
+    line = refused(cli(verb, *args, "--out", "o", cwd=tmp_path))
+    assert named in line and ("nan" in line or "-1" in line or "empty name" in line)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("field", ["time_limit", "ego.v0"])
+def test_cli_scenario_nan(tmp_path: Path, field: str):
+    data = json.loads((SCENARIO_DIR / "follow_lane.json").read_text())
+    data["network"] = str(NET)
+    if field == "time_limit":
+        data["time_limit"] = math.nan
+    else:
+        data["ego"]["v0"] = math.nan
+    (tmp_path / "s.json").write_text(json.dumps(data))  # json writes NaN, as a hand-edited file may hold
+    line = refused(cli("episode", "--scenario", "s.json", "--planner", "rnn", "--out", "o", cwd=tmp_path))
+    assert f"s.json: {field} must be a finite number" in line and "got nan" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.json"]
+
+
+@pytest.mark.parametrize("over,message", [
+    ({"vd": math.nan}, "vd must be a finite number >= 0 m/s, got nan"),
+    ({"vd": -1.0}, "vd must be a finite number >= 0 m/s, got -1.0"),
+    ({"ego": {"lane": 1, "pos": 20.0, "v0": -1.0}}, "ego.v0 must be a finite number >= 0 m/s, got -1.0"),
+    ({"ego": {"lane": 1, "pos": 20.0}}, "missing key 'ego.v0'"),
+    ({"ego": {"lane": 1, "pos": math.inf, "v0": 1.0}}, "ego.pos must be a finite number m, got inf"),
+    ({"ego": {"lane": 1, "pos": 20.0, "v0": True}}, "ego.v0 must be a finite number >= 0 m/s, got True"),
+    ({"time_limit": math.nan}, "time_limit must be a finite number > 0 s, got nan"),
+    ({"step_length": 0}, "step_length must be a finite number > 0 s, got 0"),
+    ({"objects": [{"edge": "S0", "lane": 1, "pos": 60.0, "width": math.nan}]}, "objects[0].width must be"),
+])
+def test_scenario_numbers(over: dict, message: str):
+    from tests.sim.conftest import make_scenario
+
+    with pytest.raises(SimError) as e:
+        make_scenario(**over)
+    assert message in str(e.value) and "\n" not in str(e.value)
