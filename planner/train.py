@@ -281,12 +281,7 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
         # compare as configs, so a run saved before a field was added (with its default) still resumes
         if _as_config(saved) != cfg:
             raise TrainError(f"{run}: config differs from the run being resumed; rerun with the saved config.json")
-        state = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-        if state.get("format") != STATE_FORMAT:
-            raise TrainError(f"{ckpt_path}: not a training state")
-        net.load_state_dict(state["net"])
-        opt.load_state_dict(state["opt"])
-        start_epoch = int(state["epoch"])
+        start_epoch = _resume_state(ckpt_path, net, opt)
         saved_files = run / "scene_files.json"
         if real_info and (not saved_files.is_file() or json.loads(saved_files.read_text()) != real_info):
             raise TrainError(f"{run}: the scene files differ from those the run started with (scene_files.json)")
@@ -352,6 +347,28 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
     bar.close()
     save_planner(net, run / "model.pt", meta={"train_config": to_dict(cfg)})
     return net
+
+
+def _resume_state(path: Path, net: PlannerNet, opt: torch.optim.Optimizer) -> int:
+    """Load the training state at ``path`` into ``net`` and ``opt``; returns the epochs it holds.
+
+    A damaged, foreign or mismatched file is a :class:`TrainError` (one line),
+    never a traceback: the run's other files are left as they are.
+    """
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # truncated, random bytes, a pickle of other objects: torch raises many kinds
+        raise TrainError(f"{path}: not a readable training state ({type(e).__name__}); the run cannot resume "
+                         f"from it") from None
+    if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+        raise TrainError(f"{path}: not a training state")
+    try:
+        net.load_state_dict(state["net"])
+        opt.load_state_dict(state["opt"])
+        return int(state["epoch"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise TrainError(f"{path}: a training state this run's config does not fit ({first})") from None
 
 
 def _start_net(cfg: TrainRunConfig) -> PlannerNet:

@@ -208,3 +208,25 @@ def test_scenario_numbers(over: dict, message: str):
     with pytest.raises(SimError) as e:
         make_scenario(**over)
     assert message in str(e.value) and "\n" not in str(e.value)
+
+
+# ---- 5. train --resume from a damaged last.pt ------------------------------------------------------------
+@pytest.mark.parametrize("content", ["truncated", "random"])
+def test_train_resume_from_a_damaged_state(tmp_path: Path, content: str):
+    import io
+
+    import torch
+
+    from planner.config import dumps, preset
+
+    run = tmp_path / "r"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.json").write_text(dumps(preset("default")))
+    buf = io.BytesIO()
+    torch.save({"format": "rnnplan.trainstate/1", "epoch": 1}, buf)
+    data = buf.getvalue()[:40] if content == "truncated" else bytes(range(256)) * 16
+    (run / "checkpoints" / "last.pt").write_bytes(data)
+    before = files(tmp_path)
+    line = refused(cli("train", "--resume", "--out", "r", "--quiet", cwd=tmp_path))
+    assert "last.pt: not a readable training state" in line
+    assert files(tmp_path) == before
