@@ -37,15 +37,32 @@ from typing import Callable
 import torch
 from torch import Tensor
 
+from planner import cost as cost_mod
 from planner import geometry
 from planner.config import PlannerConfig
-from planner.lattice import _BACK, LatticeConfig, LatticePlanner
-from planner.model import trajectory
+from planner.lattice import _BACK, Candidates, LatticeConfig, LatticePlanner
+from planner.model import repeated, trajectory
 from planner.scene import Scene
 
 # The modes of the shipped default planner: 5 lateral targets x 3 speeds, the 4 off-centre ones also
 # as pass-and-return at 2 speeds, plus 5 emergency stops: 28 candidates, 23 of them network plans.
 MODES = LatticeConfig(speeds=(0.0, 0.5, 1.0), offsets=(0.0, 1.75, -1.75, 3.5, -3.5), return_speeds=(0.75, 1.0))
+
+
+def judge(scene: Scene, traj: Tensor, planner: "ModePlanner") -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Every candidate of every scene rated exactly: ``traj (B * C, T, 4)`` (scene b's candidates in rows
+    ``b * C ..``) -> ``cost (B, C)`` (the planner's cost on the real Scene), ``collision``/``offroad (B, C)``
+    bool (the lattice's hard checks at any step: box within ``object_radius + margin`` of an object
+    point; a corner outside a boundary and further out than at the start) and ``first (B, C)``, the step
+    of each candidate's first violation (``T``: clean). One rollout, batched; no data-dependent shapes."""
+    b, t = scene.batch, traj.shape[1]
+    c = traj.shape[0] // b
+    cfg = planner.cfg
+    cost = cost_mod.evaluate(repeated(scene, c), traj, cfg.cost, cfg.vehicle)["total"].view(b, c)
+    coll, off = (v.view(b, c, t) for v in planner._violations(scene, traj.reshape(b, c * t, 4)))
+    viol = coll | off
+    first = torch.where(viol.any(-1), viol.float().argmax(-1), t)
+    return cost, coll.any(-1), off.any(-1), first
 
 
 @dataclass(frozen=True)
@@ -66,11 +83,15 @@ class ModePlanner(LatticePlanner):
 
     ``net_plan``: runs the network on a batch of Scenes -> ``(B, T, 2)`` (the closed loop passes the
     network's TorchScript path); ``cfg``: the vehicle, dynamics and the cost that judges (the
-    network's, or an ablation's); ``modes``: the candidate set (:data:`MODES`)."""
+    network's, or an ablation's); ``modes``: the candidate set (:data:`MODES`); ``step``: this
+    planner's batch-1 plan compiled as one call, ``(scene, side (1,)) -> (controls (1, T, 2), best (1,),
+    cost (1, C), first (1, C))`` (:class:`ModeStep`, :func:`planner.compiled.load_step`), or None."""
 
-    def __init__(self, net_plan: Callable[[Scene], Tensor], cfg: PlannerConfig, modes: LatticeConfig = MODES):
+    def __init__(self, net_plan: Callable[[Scene], Tensor], cfg: PlannerConfig, modes: LatticeConfig = MODES,
+                 step: Callable[[Scene, Tensor], tuple[Tensor, Tensor, Tensor, Tensor]] | None = None):
         super().__init__(cfg, modes)
         self.net_plan = net_plan
+        self.step = step
         self._net = (~self._brake).nonzero()[:, 0]
         self._stop = self._brake.nonzero()[:, 0]
         # each emergency stop steers as the slowest network mode of its offset (not pass-and-return)
@@ -144,12 +165,53 @@ class ModePlanner(LatticePlanner):
         accel = ((v[:, 1:] - v[:, :-1]) / (dyn.max_accel * dyn.dt)).clamp(-1.0, 1.0)
         return torch.stack((accel[:, None].expand_as(steer_like[..., 0]), steer_like[..., 1]), -1)
 
+    @torch.inference_mode()
+    def candidates(self, scene: Scene, side: Tensor | None = None) -> Candidates:
+        """Every candidate, judged; ``side (B,)``: the side chosen before (0: none; see :meth:`plan`)."""
+        return self._candidates(scene, side)
+
+    def _candidates(self, scene: Scene, side: Tensor | None = None) -> Candidates:
+        b, c, t = scene.batch, self.n_candidates, self.cfg.dynamics.horizon
+        paths, s_stop = self._paths(scene)                                      # (B, C, M, 2), (B, C)
+        traj, ctrl = self._rollout(scene, paths, s_stop)                        # (B*C, T, 4), (B*C, T, 2)
+        cost, coll, off, first = judge(scene, traj, self)
+        if side is not None:
+            flip = (torch.sign(self._offset)[None] * side[:, None]) < 0
+            cost = torch.where(flip, cost * (1.0 + self.config.side_hysteresis), cost)
+        best = self._choose(cost, first)
+        return Candidates(traj.view(b, c, t, 4), ctrl.view(b, c, t, 2), paths, cost, coll, off, first, best,
+                          self._speed, self._offset, self._brake)
+
     def plan(self, scene: Scene) -> Tensor:
-        """Controls ``(B, T, 2)`` of the judged best candidates; at batch 1 :attr:`last` says which."""
-        r = self.candidates(scene, self._side if self._side is not None and len(self._side) == scene.batch else None)
-        self._side = torch.sign(r.offset[r.best])
+        """Controls ``(B, T, 2)`` of the judged best candidates; at batch 1 :attr:`last` says which.
+
+        Consecutive calls with the same batch size are one closed loop: the side chosen last is
+        kept unless the other is ``side_hysteresis`` cheaper (the lattice's rule); :meth:`reset`
+        forgets it. Batch 1 runs :attr:`step` (the whole plan compiled as one call) where given."""
+        side = self._side if self._side is not None and len(self._side) == scene.batch else None
+        if self.step is not None and scene.batch == 1:
+            u, best, cost, first = self.step(scene, torch.zeros(1) if side is None else side)
+        else:
+            r = self.candidates(scene, side)
+            u, best, cost, first = r.chosen, r.best, r.cost, r.first_violation
+        self._side = torch.sign(self._offset[best])
         if scene.batch == 1:
-            i = int(r.best[0])
-            self.last = ModeInfo(float(r.offset[i]), float(r.speed[i]), bool(self._returns[i]),
-                                 not bool(r.collision[0, i] | r.offroad[0, i]), float(r.cost[0, i]))
-        return r.chosen
+            i = int(best[0])
+            self.last = ModeInfo(float(self._offset[i]), float(self._speed[i]), bool(self._returns[i]),
+                                 int(first[0, i]) == self.cfg.dynamics.horizon, float(cost[0, i]))
+        return u
+
+class ModeStep(torch.nn.Module):
+    """One batch-1 plan of :class:`ModePlanner` with the network run eagerly inside, tensors in and out,
+    for ahead-of-time compilation as one call: the Scene's tensors and ``side (1,)`` (the side chosen
+    before, 0: none) -> ``(controls (1, T, 2) of the best, best (1,) long, cost (1, C), first (1, C))``."""
+
+    def __init__(self, net: torch.nn.Module, cfg: PlannerConfig, modes: LatticeConfig = MODES):
+        super().__init__()
+        self.net = net
+        self.planner = ModePlanner(net, cfg, modes)
+
+    def forward(self, state: Tensor, centerline: Tensor, left: Tensor, right: Tensor, objects: Tensor,
+                object_mask: Tensor, side: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        r = self.planner._candidates(Scene.unchecked(state, centerline, left, right, objects, object_mask), side)
+        return r.controls[0, r.best], r.best, r.cost, r.first_violation
