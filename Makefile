@@ -21,10 +21,10 @@ $(STAMP): pyproject.toml
 # ~/.cache/rnnplan, keyed by the weights): the closed loop's planner then runs as one C++
 # call. Without it, plans run on TorchScript (same results to float rounding, slower).
 compile: setup
-	$(RNNPLAN) compile || echo "compile failed: what did not compile runs on TorchScript or eagerly (see above)"
+	$(RNNPLAN) compile || echo "compile failed: plans keep running on TorchScript (see above)"
 
 demo: compile
-	$(RNNPLAN) evaluate --suite paper --planners rnn,rnn+look --out runs/demo --overwrite
+	$(RNNPLAN) evaluate --suite paper --planners default,rnn --out runs/demo --overwrite
 
 test: setup
 	$(PY) -m pytest -q tests

@@ -15,11 +15,6 @@ torch version and the machine, so a retrained or edited network never picks up
 a stale library. :meth:`planner.model.PlannerNet.compiled` uses a cached
 library where one exists and TorchScript otherwise. Outputs agree with the
 eager network to float rounding (~1e-5 after 30 steps), like TorchScript's.
-
-The lane choice's judge (:func:`planner.lanes.judge`: one rollout of the look-ahead
-plans, their cost and their clean checks) is compiled the same way for the shipped
-planners' shapes, keyed by the config and shape instead of weights: at batch 1 it is
-some hundred small eager ops, which dispatch costs more than they compute.
 """
 
 from __future__ import annotations
@@ -28,7 +23,6 @@ import contextlib
 import hashlib
 import io
 import json
-import math
 import os
 import platform
 import time
@@ -104,39 +98,6 @@ def _compile_module(module: torch.nn.Module, example: tuple[Tensor, ...], path: 
     return path
 
 
-Judge = Callable[[Scene, Tensor], "tuple[Tensor, Tensor]"]
-
-
-# the modules whose code a compiled judge bakes in: no weights pin it, so their source is in its key
-_JUDGE_SOURCES = ("cost", "dynamics", "geometry", "lanes", "model", "openloop", "scene")
-
-
-def judge_key(cfg, plans: int, steps: int, clearance: float) -> str:
-    """Hex digest of what a compiled :func:`planner.lanes.judge` depends on: the config, the number
-    of plans and steps it rates, the clearance, the source of the planner modules it runs, torch and
-    the machine (an edited cost never picks up a stale library)."""
-    h = hashlib.sha256()
-    h.update(json.dumps(to_dict(cfg), sort_keys=True).encode())
-    h.update(f"{torch.__version__}|{platform.machine()}|judge|{plans}|{steps}|{clearance!r}".encode())
-    here = Path(__file__).parent
-    for name in _JUDGE_SOURCES:
-        h.update((here / f"{name}.py").read_bytes())
-    return h.hexdigest()[:24]
-
-
-def judge_path(cfg, plans: int, steps: int, clearance: float) -> Path:
-    """Where the compiled judge of this config and shape is cached (:func:`judge_key`)."""
-    return cache_dir() / f"judge_{judge_key(cfg, plans, steps, clearance)}.pt2"
-
-
-def _judge_example(cfg, plans: int, steps: int) -> tuple[Tensor, ...]:
-    from planner.model import _example_scene
-
-    g = torch.Generator().manual_seed(0)
-    ahead = torch.rand(plans, steps, 2, generator=g) * 2 - 1
-    return (*_example_scene(cfg).tensors().values(), ahead)
-
-
 def _checked(path: Path, build: Callable[[Path], object], load: Callable[[Path], object | None],
              check: Callable[[object], dict]) -> dict:
     """Compile with ``build(tmp)`` beside ``path``, ``load`` it and ``check`` the runner (which raises
@@ -155,72 +116,6 @@ def _checked(path: Path, build: Callable[[Path], object], load: Callable[[Path],
     finally:
         checking.unlink(missing_ok=True)
     return {"path": str(path), "compile_s": round(secs, 1), **info}
-
-
-def timed_compile_judge(cfg, plans: int, steps: int, clearance: float, autotune: bool = False,
-                        tolerance: float = 1e-3) -> dict:
-    """Compile the batch-1 :func:`planner.lanes.judge` of ``plans`` look-ahead plans of ``steps`` steps
-    into the cache, checked against the eager one on 16 seeded synthetic scenes with random controls
-    (relative cost difference ``tolerance``, every clean flag equal) before it is cached."""
-    from planner.config import SyntheticConfig
-    from planner.lanes import JudgeModule, judge
-    from planner.synthetic import generate
-
-    example = _judge_example(cfg, plans, steps)
-
-    def build(tmp: Path) -> None:
-        with torch.no_grad():
-            _compile_module(JudgeModule(cfg, clearance).eval(), example, tmp, autotune)
-
-    def check(run) -> dict:
-        scenes, _ = generate(16, 778, cfg, SyntheticConfig())
-        g = torch.Generator().manual_seed(1)
-        err, flips = 0.0, 0
-        with torch.inference_mode():
-            for i in range(scenes.batch):
-                ahead = torch.rand(plans, steps, 2, generator=g) * 2 - 1
-                c0, ok0 = judge(scenes[i], ahead, cfg, clearance)
-                c1, ok1 = run(scenes[i], ahead)
-                rel = ((c1 - c0).abs() / c0.abs().clamp_min(1.0)).nan_to_num(math.inf)   # a NaN fails
-                err = max(err, float(rel.max()))
-                flips += int((ok0 != ok1).sum())
-        # measured 1e-4-6e-4 relative on these random controls (costs up to millions, float32 sums
-        # over 30-60 steps of fused kernels), far below the choice's 0.2 margin
-        if not (err <= tolerance and flips == 0):
-            raise RuntimeError(f"the compiled judge differs from the eager one (cost {err:.3g} relative, "
-                               f"{flips} clean flags); not cached")
-        return {"max_rel_diff": err}
-
-    return _checked(judge_path(cfg, plans, steps, clearance), build, lambda tmp: _load_judge(tmp, example), check)
-
-
-def load_judge(cfg, plans: int, steps: int, clearance: float) -> Judge | None:
-    """The cached compiled batch-1 judge for exactly this config and shape as
-    ``(scene (batch 1), ahead (plans, steps, 2)) -> (cost (plans,), ok (plans, steps))``, or None.
-
-    The runner's ``accepts(scene, ahead)`` says whether the inputs have the shapes, dtype and device it
-    was compiled for: the library does not check them, and must not be called otherwise."""
-    return _load_judge(judge_path(cfg, plans, steps, clearance), _judge_example(cfg, plans, steps))
-
-
-def _load_judge(path: Path, example: tuple[Tensor, ...]) -> Judge | None:
-    loader = _loader(path)
-    if loader is None:
-        return None
-    want = [(t.shape, t.dtype) for t in example]
-
-    def accepts(scene: Scene, ahead: Tensor) -> bool:
-        got = [getattr(scene, name) for name in SCENE_FIELDS] + [ahead]
-        return all(t.shape == shape and t.dtype == dtype and t.device.type == "cpu"
-                   for t, (shape, dtype) in zip(got, want))
-
-    @torch.inference_mode()
-    def run(scene: Scene, ahead: Tensor) -> tuple[Tensor, Tensor]:
-        out = loader.run([getattr(scene, name).contiguous() for name in SCENE_FIELDS] + [ahead.contiguous()])
-        return out[0], out[1]
-
-    run.accepts = accepts
-    return run
 
 
 def cached(path: Path) -> bool:

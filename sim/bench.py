@@ -80,28 +80,6 @@ def blocked_lane_scene(cfg):
                                 [[-10, -4.8], [300, -4.8]], car, n=sc.n_points, spacing=sc.spacing, k=sc.k_objects)
 
 
-def look_latency(planner, quick: bool = False) -> dict:
-    """The default planner's batch-1 choice on one thread where a car stands on the lane
-    (:func:`blocked_lane_scene`) [ms]: three plans, their continuations and the judge, each choice
-    from the own lane (``reset``). Measured in the bench's process after the loop's episodes, like the
-    ``cosim_*`` figures (not in a fresh process like ``plan_ms_*``)."""
-    torch.set_num_threads(1)
-    scene = blocked_lane_scene(planner.cfg)
-    if not bool(planner.lanes.near(scene).any()):
-        raise RuntimeError("the blocked-lane bench scene does not trigger the look-ahead")
-
-    def choose():
-        planner.reset()
-        planner.plan(scene)
-
-    for _ in range(20):
-        choose()
-    lat = _timeit(choose, 50 if quick else 1000)
-    return {"look_blocked_plan_ms_p50": float(np.percentile(lat, 50)),
-            "look_blocked_plan_ms_p99": float(np.percentile(lat, 99)),
-            "look_judge": planner.lanes.judge_runtime}
-
-
 def _in_fresh_process(part: str, checkpoint: str | None, quick: bool) -> dict:
     """:func:`plan_latency` (``part`` ``latency``) or :func:`bench_training`
     (``training``) in a new interpreter that does nothing else.
@@ -241,25 +219,16 @@ def run_bench(args) -> dict:
     since ``plan_ms_p50`` at top level is the planner part's batch-1 figure."""
     from sim.bench_cosim import bench_cosim
     from sim.bench_scenes import bench_scenes
-    from sim.planners import DEFAULT_PLANNER, make_planner
 
     net = load_planner(args.checkpoint)
     # the loop first: the planner part builds the TorchScript path (for its batch-256 and
     # comparison figures), which slows the compiled batch-1 plan for the rest of the process,
     # and an episode's process never builds it (PlannerNet.compiled)
     cosim = bench_cosim(net, quick=args.quick)
-    # the default planner (rnn+look) on the same road: its look-ahead runs only where an object stands
-    # on the lane, which this road's side-lane vehicles never do, so this is its free-lane rate; and
-    # its choice where a car stands on the lane, timed alone
-    default = make_planner(DEFAULT_PLANNER, args.checkpoint)
-    look = bench_cosim(default, quick=args.quick)
-    blocked = look_latency(default, quick=args.quick)
     res = bench_planner(net, quick=args.quick, checkpoint=args.checkpoint)
     res["cosim"] = {k: cosim[k] for k in ("sumo_step_ms_p50", "observe_ms_p50", "plan_ms_p50")}
     res["cosim_plan_ms_p50"] = cosim.pop("plan_ms_p50")
     res.update(cosim)
-    res["cosim_look_steps_per_s"], res["cosim_look_plan_ms_p50"] = look["cosim_steps_per_s"], look["plan_ms_p50"]
-    res.update(blocked)
     res.update(bench_scenes(net.cfg, quick=args.quick))
     return res
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import sys
 import typing
 from pathlib import Path
@@ -90,42 +89,6 @@ def positive_int(s: str) -> int:
     return v
 
 
-def lane_shifts(s: str) -> tuple[float, ...]:
-    """``3.2,-3.2`` -> (3.2, -3.2): non-zero finite distances [m]."""
-    try:
-        v = tuple(float(x) for x in s.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated distances in m, got {s!r}") from None
-    if not all(math.isfinite(d) and d != 0 for d in v):
-        raise argparse.ArgumentTypeError(f"every shift must be finite and non-zero, got {s!r}")
-    return v
-
-
-def look_segments(s: str) -> int:
-    v = positive_int(s)
-    if v > 4:
-        raise argparse.ArgumentTypeError(f"must be in 1..4, got {v}")
-    return v
-
-
-def _number(s: str, ok, expected: str, must: str) -> float:
-    try:
-        v = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected {expected}, got {s!r}") from None
-    if not ok(v):
-        raise argparse.ArgumentTypeError(f"must be {must}, got {s!r}")
-    return v
-
-
-def positive_distance(s: str) -> float:
-    return _number(s, lambda v: math.isfinite(v) and v > 0, "a distance in m", "a finite distance > 0 m")
-
-
-def unit_margin(s: str) -> float:
-    return _number(s, lambda v: 0.0 <= v < 1.0, "a number", "in [0, 1)")
-
-
 # ---- commands ---------------------------------------------------------------------------
 def cmd_train(args) -> int:
     from planner.train import load_run_config, train
@@ -154,15 +117,9 @@ def cmd_openloop(args) -> int:
     syn = dataclasses.replace(SyntheticConfig(), **changed)
     syn.validate()
     net = load_planner(args.checkpoint)
-    if args.lane_shifts:
-        from planner.lanes import LanePlanner
-        net = LanePlanner(net, args.lane_shifts, args.lane_margin, segments=args.lane_segments, gate=args.lane_gate)
     result = evaluate(net, args.count, args.seed, syn, ref_iterations=args.ref_iters, ref_method=args.ref_method)
     if changed:  # the scene distribution, where it is not the default one
         result["synthetic"] = changed
-    if args.lane_shifts:
-        result.update(lane_shifts=list(args.lane_shifts), lane_margin=args.lane_margin,
-                      lane_segments=args.lane_segments, lane_gate=args.lane_gate)
     text = json.dumps(result, indent=2)
     if args.out:
         out = Path(args.out)
@@ -254,38 +211,29 @@ def cmd_bench(args) -> int:
 
 def cmd_compile(args) -> int:
     from planner.checkpoint import load_planner
-    from planner.compiled import cache_path, cached, judge_path, timed_compile, timed_compile_judge
-    from sim.planners import make_planner
+    from planner.compiled import cache_path, cached, timed_compile
 
     net = load_planner(args.checkpoint)
     # a network whose gear hypotheses repeat forward ones plans at speed as its twin (PlannerNet.forward_twin)
     twin = net.forward_twin()
-    # (JSON key, name, cache path, compile, what it is, how long it takes, what runs where it fails)
-    items = [("plan", what, cache_path(n), lambda n=n: timed_compile(n, autotune=not args.no_autotune),
-              f"the batch-1 {what.replace('_', ' ')} of {args.checkpoint or 'the shipped model'}", "a few minutes",
-              "plans keep running on TorchScript")
-             for what, n in [("plan", net)] + ([("forward_twin", twin)] if twin is not None else [])]
-    # the lane planners' judges, of the cost and shapes make_planner gives them for this checkpoint
-    for name in ("rnn+lanes", "rnn+look"):
-        lanes = make_planner(name, args.checkpoint).lanes
-        spec = (lanes.cfg, *lanes.judge_shape, lanes.clearance)
-        items.append(("judge", name, judge_path(*spec), lambda spec=spec: timed_compile_judge(*spec),
-                      f"{name}'s batch-1 judge", "under a minute", "its choices keep running eagerly"))
+    nets = [("plan", net)] + ([("forward_twin", twin)] if twin is not None else [])
     failed = 0
-    for key, name, path, build, what, eta, fallback in items:
+    for what, n in nets:
+        path = cache_path(n)
         if cached(path) and not args.force:
-            print(json.dumps({key: name, "path": str(path), "cached": True}))
+            print(json.dumps({"plan": what, "path": str(path), "cached": True}))
             continue
-        print(f"compiling {what} ({eta}) ...", file=sys.stderr, flush=True)
+        name = f"the batch-1 {what.replace('_', ' ')} of {args.checkpoint or 'the shipped model'}"
+        print(f"compiling {name} (a few minutes) ...", file=sys.stderr, flush=True)
         try:
-            res = build()
-        except Exception as e:  # no compiler, unsupported op: TorchScript / the eager judge still work
+            res = timed_compile(n, autotune=not args.no_autotune)
+        except Exception as e:  # no compiler, unsupported op: TorchScript still works
             first = (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
-            print(f"error: compiling {what} failed ({type(e).__name__}: {first}); {fallback}",
+            print(f"error: compiling {name} failed ({type(e).__name__}: {first}); plans keep running on TorchScript",
                   file=sys.stderr)
             failed += 1
             continue
-        print(json.dumps({key: name, **res, "cached": False}))
+        print(json.dumps({"plan": what, **res, "cached": False}))
     return 1 if failed else 0
 
 
@@ -340,18 +288,6 @@ def build_parser() -> argparse.ArgumentParser:
                         "lower costs) or the better of both per scene")
     o.add_argument("--threads", type=positive_int, default=2)
     o.add_argument("--out", default=None, help="also write openloop.json and plans.png here")
-    o.add_argument("--lane-shifts", type=lane_shifts, default=None, metavar="D,...",
-                   help="lane hypotheses (planner/lanes.py): the network also plans on its centerline moved by "
-                        "each distance [m, left positive], e.g. 3.2,-3.2, and the cheapest plan on the real "
-                        "scene is kept (default: the network's plan alone)")
-    o.add_argument("--lane-margin", type=unit_margin, default=0.2,
-                   help="a moved plan must cost below (1 - this) times the network's own")
-    o.add_argument("--lane-segments", type=look_segments, default=1,
-                   help="with --lane-shifts: each plan is followed by the network's own plan from where it ends "
-                        "(this - 1 times) and the choice costs all of it (rnn+look: 2)")
-    o.add_argument("--lane-gate", type=positive_distance, default=None, metavar="M",
-                   help="with --lane-shifts: moved plans only where an object point stands ahead within M m of "
-                        "the centerline (rnn+look: 2.5; default: everywhere)")
     add_config_args(o, SyntheticConfig, "synthetic.")  # the scenes' distribution (default: SyntheticConfig's)
     o.set_defaults(func=cmd_openloop)
 
@@ -399,8 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
     k = sub.add_parser("compile", help="compile a network's batch-1 plan ahead of time (AOTInductor, cached)",
                        description="Compile the batch-1 plan into a shared library cached under $RNNPLAN_CACHE "
                                    "(default ~/.cache/rnnplan); episodes, evaluations and bench then use it "
-                                   "for this exact network instead of TorchScript. The lane planners' (rnn+lanes, "
-                                   "rnn+look) cost-and-checks judges are compiled beside it.")
+                                   "for this exact network instead of TorchScript.")
     k.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
     k.add_argument("--force", action="store_true", help="recompile even if cached")
     k.add_argument("--no-autotune", action="store_true", help="skip the GEMM autotuning (faster compile, slower plan)")

@@ -6,13 +6,11 @@ controls in [-1, 1]; the loop executes the first. The ``sumo`` baseline has
 no ``plan``: ``drives_itself`` tells :func:`sim.loop.run_episode` to let
 SUMO's own driver move the ego.
 
+- ``default``: the network plans one trajectory per explicit mode (lateral
+  target, pass-and-return, speed fraction) in one batch, the lattice's exact
+  contact and drivable-area checks judge, analytic emergency stops
+  (:class:`planner.modes.ModePlanner`);
 - ``rnn``: the network (TorchScript-frozen);
-- ``rnn+lanes``: the network's plan, or its plan on the centerline moved one
-  lane (3.2 m) left or right, whichever costs least on the real Scene
-  (:class:`planner.lanes.LanePlanner`, margin 0.2);
-- ``rnn+look``: ``rnn+lanes`` choosing with a look-ahead: each of the three
-  plans is followed by the network's own plan from where it ends, and costed
-  over both horizons (:data:`LOOK_SEGMENTS`);
 - ``rnn+opt``: the network's plan refined by a few L-BFGS iterations on the
   controls (:data:`RNN_OPT_ITERATIONS`);
 - ``optimizer``: the quality reference: L-BFGS on the controls run to
@@ -43,13 +41,11 @@ from planner.lattice import LatticePlanner
 from planner.optimize import ControlOptimizer, multistart
 from sim.errors import SimError
 
-PLANNERS = ("default", "rnn", "rnn+lanes", "rnn+look", "rnn+opt", "optimizer", "lattice", "sumo")
-# what `rnnplan episode` and `rnnplan evaluate` run without --planner(s): the shipped network with its
-# look-ahead choice, which passes the paper suite 8/8 (rnn alone 7/8) and as many random episodes (stop 41)
+PLANNERS = ("default", "rnn", "rnn+opt", "optimizer", "lattice", "sumo")
+# what `rnnplan episode` and `rnnplan evaluate` run without --planner(s): the shipped network's mode plans,
+# judged exactly (ModeNetPlanner); it superseded rnn+lanes and rnn+look (docs/history.md)
 DEFAULT_PLANNER = "default"
 RNN_OPT_ITERATIONS = 8
-LOOK_SEGMENTS = 2
-LOOK_GATE = 2.5   # [m] from the centerline: where an object point stands, the look-ahead runs
 OPTIMIZER_ITERATIONS = 40
 
 
@@ -85,32 +81,6 @@ class NetPlanner:
 
     def plan(self, scene):
         return self._plan(scene)
-
-
-class LaneNetPlanner(NetPlanner):
-    """``rnn+lanes`` / ``rnn+look``: :class:`planner.lanes.LanePlanner` on the network's fastest batch-1 plan.
-
-    ``hold``: the lane chosen last is held until another beats it by the margin (``LanePlanner.choose``'s
-    ``held``; :meth:`reset` starts from the own plan)."""
-
-    def __init__(self, net: Any, cfg: PlannerConfig | None = None, segments: int = 1, gate: float | None = None,
-                 hold: bool = False):
-        from planner.lanes import LanePlanner
-
-        super().__init__(net, cfg)
-        self.lanes = LanePlanner(net, plan=self._plan, cfg=self.cfg, segments=segments, gate=gate, compiled=True)
-        # recorded with the plan's runtime: the compiled judge's costs differ from the eager one's by float
-        # rounding (~1e-4 relative), enough to flip a near-tie
-        self.runtime = f"{self.runtime}+judge:{self.lanes.judge_runtime}"
-        self.hold = hold
-        self._held: torch.Tensor | None = None
-
-    def reset(self) -> None:
-        self._held = None
-
-    def plan(self, scene):
-        u, self._held = self.lanes.step(scene, self._held if self.hold else None)
-        return u
 
 
 class ModeNetPlanner(NetPlanner):
@@ -218,10 +188,6 @@ def make_planner(name: str, checkpoint: str | None = None) -> Any:
         return ModeNetPlanner(net, cfg)
     if base == "rnn":
         return NetPlanner(net, cfg)
-    if base == "rnn+lanes":
-        return LaneNetPlanner(net, cfg)
-    if base == "rnn+look":
-        return LaneNetPlanner(net, cfg, segments=LOOK_SEGMENTS, gate=LOOK_GATE, hold=True)
     if base == "rnn+opt":
         return RefinedPlanner(net, cfg, RNN_OPT_ITERATIONS, ("net",))
     if base == "optimizer":

@@ -53,7 +53,7 @@ UNCOUNTED_ERRORS = ("setup_error", "record_error")
 PAPER = "paper"
 # whose paper suite the report draws and replays (else the first planner): the default planner,
 # sim.planners.DEFAULT_PLANNER, written out so that building a report never imports torch
-GIF_PLANNER = "rnn+look"
+GIF_PLANNER = "default"
 DASH = "–"
 MAX_LISTED = 100  # pending runs named in summary.json
 

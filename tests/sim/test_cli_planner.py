@@ -59,19 +59,6 @@ def test_openloop_takes_the_scene_distribution_from_synthetic_options():
     assert "synthetic.p_close=1.5 must be in [0, 1]" in one_error_line(run("openloop", "--synthetic.p_close", "1.5"))
 
 
-def test_openloop_of_the_look_ahead_records_its_options_and_refuses_bad_ones():
-    p = run("openloop", "--count", "4", "--ref-iters", "3", "--lane-shifts", "3.2,-3.2", "--lane-segments", "2",
-            "--lane-gate", "2.5")
-    assert p.returncode == 0, p.stderr
-    r = json.loads(p.stdout)
-    assert (r["lane_shifts"], r["lane_segments"], r["lane_gate"], r["count"]) == ([3.2, -3.2], 2, 2.5, 4)
-    for option, value, message in (("--lane-segments", "5", "must be in 1..4"), ("--lane-gate", "-1", "> 0 m"),
-                                   ("--lane-gate", "nan", "> 0 m"), ("--lane-shifts", "3.2,0", "non-zero")):
-        q = run("openloop", "--count", "4", "--lane-shifts", "3.2", option, value) if option != "--lane-shifts" \
-            else run("openloop", "--count", "4", option, value)
-        assert q.returncode == 2 and message in q.stderr and "Traceback" not in q.stderr, (option, q.stderr)
-
-
 def test_train_resume_cli_and_optimize(tmp_path):
     out = tmp_path / "run"
     # eager: the compiled step has its own test (test_model.py), and compiling costs ~30 s per process
@@ -138,13 +125,11 @@ def test_bench_quick_prints_every_issue_figure():
     res = json.loads(p.stdout)
     keys = ("plan_ms_p50", "plan_ms_p99", "plan_batch256_scenes_per_s", "train_rollouts_per_s", "opt_iters_to_2pct",
             "opt_ms_to_2pct", "paper_opt_iters_to_converge", "cosim_steps_per_s", "sumo_step_ms_p50",
-            "observe_ms_p50", "cosim_plan_ms_p50", "scenes_per_s", "cosim_look_steps_per_s", "cosim_look_plan_ms_p50",
-            "look_blocked_plan_ms_p50", "look_blocked_plan_ms_p99")
+            "observe_ms_p50", "cosim_plan_ms_p50", "scenes_per_s")
     for k in keys:
         assert isinstance(res[k], float) and res[k] > 0 and res[k] < float("inf"), (k, res[k])
     assert res["plan_latency_process"] == "fresh" and res["plan_ms_p50"] <= res["plan_ms_p99"]
     assert res["train_process"] == "fresh" and res["train_rollouts_per_s_eager"] > 0
-    assert res["look_judge"] in ("aoti", "eager") and res["look_blocked_plan_ms_p50"] <= res["look_blocked_plan_ms_p99"]
     assert res["opt_method"] in ("newton", "pnewton", "lbfgs", "newton_cont", "pnewton_cont", "newton_cont_lattice",
                                  "pnewton_cont_lattice", "mixed_cont")
 

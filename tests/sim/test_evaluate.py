@@ -79,30 +79,30 @@ def test_parallel_batch_resume_and_failures(tmp_path: Path):
 
     # a planner added on resume runs its episodes only; one left out is refused, naming it
     logs = []
-    s3 = evaluate(specs, ["rnn", "rnn+lanes", "sumo"], out, resume=True, progress=False, log=logs.append)
-    assert "adding planners to the batch: rnn+lanes" in logs[0] and "6 of 9 episodes already done" in logs[1]
+    s3 = evaluate(specs, ["rnn", "lattice", "sumo"], out, resume=True, progress=False, log=logs.append)
+    assert "adding planners to the batch: lattice" in logs[0] and "6 of 9 episodes already done" in logs[1]
     assert (done / "metrics.json").stat().st_mtime_ns == stamp
-    assert (episode_dir(out, "rnn+lanes", specs[0]) / "metrics.json").is_file()
-    assert json.loads((out / "batch.json").read_text())["planners"] == ["rnn", "rnn+lanes", "sumo"]
-    assert s3["planners"]["rnn+lanes"]["episodes"] == 2
-    with pytest.raises(SimError, match="missing: rnn[+]lanes"):
+    assert (episode_dir(out, "lattice", specs[0]) / "metrics.json").is_file()
+    assert json.loads((out / "batch.json").read_text())["planners"] == ["rnn", "lattice", "sumo"]
+    assert s3["planners"]["lattice"]["episodes"] == 2
+    with pytest.raises(SimError, match="missing: lattice"):
         evaluate(specs, ["rnn", "sumo"], out, resume=True, progress=False, log=lambda m: None)
     with pytest.raises(SimError, match="episodes or options differ"):
-        evaluate(specs[:2], ["rnn", "rnn+lanes", "sumo"], out, resume=True, progress=False, log=lambda m: None)
+        evaluate(specs[:2], ["rnn", "lattice", "sumo"], out, resume=True, progress=False, log=lambda m: None)
     with pytest.raises(SimError, match="episodes or options differ"):
-        evaluate(specs, ["rnn", "rnn+lanes", "sumo"], out, BatchOptions(time_limit=9.0), resume=True,
+        evaluate(specs, ["rnn", "lattice", "sumo"], out, BatchOptions(time_limit=9.0), resume=True,
                  progress=False, log=lambda m: None)
     logs = []
-    evaluate(specs, ["sumo", "rnn", "rnn+lanes"], out, resume=True, progress=False, log=logs.append)
+    evaluate(specs, ["sumo", "rnn", "lattice"], out, resume=True, progress=False, log=logs.append)
     assert logs[0] == "planners reordered" and "9 of 9 episodes already done" in logs[1]
-    assert json.loads((out / "batch.json").read_text())["planners"] == ["sumo", "rnn", "rnn+lanes"]
+    assert json.loads((out / "batch.json").read_text())["planners"] == ["sumo", "rnn", "lattice"]
     batch = (out / "batch.json").read_text()
     (out / "batch.json").write_text("[1, 2]")
     with pytest.raises(SimError, match="not a batch"):
-        evaluate(specs, ["sumo", "rnn", "rnn+lanes"], out, resume=True, progress=False, log=lambda m: None)
+        evaluate(specs, ["sumo", "rnn", "lattice"], out, resume=True, progress=False, log=lambda m: None)
     (out / "batch.json").write_bytes(b"\xff\xfe")
     with pytest.raises(SimError, match="not a readable batch"):
-        evaluate(specs, ["sumo", "rnn", "rnn+lanes"], out, resume=True, progress=False, log=lambda m: None)
+        evaluate(specs, ["sumo", "rnn", "lattice"], out, resume=True, progress=False, log=lambda m: None)
     (out / "batch.json").write_text(batch)
 
 
@@ -185,4 +185,4 @@ def test_ablations_change_the_planners_config():
     lat = make_planner("lattice[midpoint_cte]").cfg
     assert lat.cost.cte == "midpoint" and lat.scene.blocked_decel == 2.0
     assert make_planner("optimizer[no_t_weight]").cfg.cost.time_weighting is False
-    assert make_planner("rnn+lanes[no_t_weight]").lanes.cfg.cost.time_weighting is False  # the ablation chooses
+    assert make_planner("default[no_t_weight]").modes.cfg.cost.time_weighting is False  # the ablation judges
