@@ -44,10 +44,33 @@ def load_planner(path: str | Path | None = None) -> PlannerNet:
         net = PlannerNet(cfg)
     except (ConfigError, KeyError, TypeError) as e:
         raise CheckpointError(f"{path}: bad planner config in checkpoint: {e}") from None
-    try:
-        net.load_state_dict(payload["state_dict"])
-    except (RuntimeError, KeyError) as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise CheckpointError(f"{path}: weights do not match the model in its config: {first}") from None
+    weights = payload.get("state_dict")
+    bad = mismatch(net, weights)
+    if bad:
+        raise CheckpointError(f"{path}: weights do not match the model in its config ({bad})")
+    net.load_state_dict(weights)
     net.eval()
     return net
+
+
+def mismatch(net: torch.nn.Module, weights) -> str | None:
+    """How ``weights`` (a state dict) do not fit ``net``, in one line; None when they do.
+
+    Names the first few tensors of another shape, missing and unexpected,
+    as torch's own message takes a line per tensor after a header line.
+    """
+    if not isinstance(weights, dict) or not all(isinstance(v, torch.Tensor) for v in weights.values()):
+        return "no tensor weights in it"
+    want = net.state_dict()
+    groups = {
+        "of another shape (file vs config)": [f"{k} {_dims(weights[k])} vs {_dims(v)}" for k, v in want.items()
+                                              if k in weights and weights[k].shape != v.shape],
+        "missing": [k for k in want if k not in weights],
+        "unexpected": [k for k in weights if k not in want],
+    }
+    return "; ".join(f"{len(ks)} tensor{'s' * (len(ks) > 1)} {what}: {', '.join(ks[:3])}{', ...' * (len(ks) > 3)}"
+                     for what, ks in groups.items() if ks) or None
+
+
+def _dims(t: torch.Tensor) -> str:
+    return "x".join(map(str, t.shape)) or "scalar"

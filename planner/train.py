@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 import torch
 
-from planner.checkpoint import CheckpointError, load_planner, save_planner
+from planner.checkpoint import CheckpointError, load_planner, mismatch, save_planner
 from planner.config import IMITATION_SHARES, ConfigError, TrainRunConfig, dumps, from_dict, to_dict
 from planner.cost import TERMS
 from planner.model import PlannerNet, plan_cost, repeated, saturation_penalty
@@ -362,6 +362,9 @@ def _resume_state(path: Path, net: PlannerNet, opt: torch.optim.Optimizer) -> in
                          f"from it") from None
     if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
         raise TrainError(f"{path}: not a training state")
+    bad = mismatch(net, state.get("net"))
+    if bad:
+        raise TrainError(f"{path}: its weights do not fit this run's config ({bad})")
     try:
         net.load_state_dict(state["net"])
         opt.load_state_dict(state["opt"])

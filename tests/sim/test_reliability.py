@@ -230,3 +230,28 @@ def test_train_resume_from_a_damaged_state(tmp_path: Path, content: str):
     line = refused(cli("train", "--resume", "--out", "r", "--quiet", cwd=tmp_path))
     assert "last.pt: not a readable training state" in line
     assert files(tmp_path) == before
+
+
+# ---- 6. weights that do not fit their config: what differs, in one line ----------------------------------
+def test_weights_that_do_not_fit_their_config(tmp_path: Path):
+    import torch
+
+    from planner.checkpoint import DEFAULT_CHECKPOINT, mismatch
+    from planner.config import PlannerConfig
+    from planner.model import PlannerNet
+
+    payload = torch.load(DEFAULT_CHECKPOINT, weights_only=True)
+    payload["planner_config"]["model"]["hidden"] *= 2
+    torch.save(payload, tmp_path / "bad.pt")
+    sc = short_scenario(tmp_path)
+    line = refused(cli("episode", "--scenario", sc, "--planner", "rnn", "--checkpoint", "bad.pt", "--out", "o",
+                       cwd=tmp_path))
+    assert "weights do not match the model in its config (" in line and "of another shape" in line
+    assert " vs " in line and not (tmp_path / "o").exists()
+
+    net = PlannerNet(PlannerConfig())
+    weights = dict(net.state_dict())
+    first = next(iter(weights))
+    weights["extra.weight"] = weights.pop(first)
+    assert mismatch(net, weights) == f"1 tensor missing: {first}; 1 tensor unexpected: extra.weight"
+    assert mismatch(net, net.state_dict()) is None and mismatch(net, None) == "no tensor weights in it"
