@@ -276,6 +276,10 @@ def summarize(eps: Sequence[Episode], batch: dict | None = None) -> dict:
                if (p, i.get("id")) not in have]
     summary["pending"] = len(pending)
     summary["pending_runs"] = pending[:MAX_LISTED]
+    from sim.planners import DEFAULT_PLANNER
+
+    # what `--planners default` and a plain `rnnplan episode` run, so a reader knows which row is the product's
+    summary["default_planner"] = DEFAULT_PLANNER
     summary["generated"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     return summary
 
