@@ -184,3 +184,90 @@ def timed_compile(net, autotune: bool = True, tolerance: float = 1e-4) -> dict:
         return {"max_abs_diff": err}
 
     return _checked(cache_path(net), lambda tmp: compile_plan(net, tmp, autotune=autotune), _load, check)
+
+
+# ---- the default planner's whole batch-1 plan (planner.modes.ModeStep) as one call ------------------------
+# the sources its library bakes in: an edit to any of them is another library
+_STEP_SOURCES = ("modes", "lattice", "model", "cost", "geometry", "dynamics", "scene")
+
+
+def step_key(net, modes) -> str:
+    """Hex digest of what the compiled mode step depends on: the network (:func:`network_key`), the mode
+    set, the cost that judges (``net.cfg``'s) and the planner sources it bakes in."""
+    h = hashlib.sha256(network_key(net).encode())
+    h.update(json.dumps(to_dict(modes), sort_keys=True).encode())
+    here = Path(__file__).parent
+    for name in _STEP_SOURCES:
+        h.update((here / f"{name}.py").read_bytes())
+    return h.hexdigest()[:24]
+
+
+def step_path(net, modes=None) -> Path:
+    from planner.modes import MODES
+
+    return cache_dir() / f"step_{step_key(net, modes or MODES)}.pt2"
+
+
+def _step_example(cfg) -> tuple[Tensor, ...]:
+    from planner.model import _example_scene
+
+    return tuple(_example_scene(cfg).tensors().values()) + (torch.zeros(1),)
+
+
+def load_step(net, modes=None):
+    """The cached compiled mode step of ``net`` as ``(scene (batch 1), side (1,)) -> (controls (1, T, 2),
+    best (1,), cost (1, C), first (1, C))`` (see :class:`planner.modes.ModeStep`), or None (nothing cached
+    for exactly this network, mode set and source, or the library does not load here)."""
+    return _load_step(step_path(net, modes))
+
+
+def _load_step(path: Path):
+    loader = _loader(path)
+    if loader is None:
+        return None
+
+    @torch.inference_mode()
+    def run(scene: Scene, side: Tensor) -> tuple[Tensor, ...]:
+        return tuple(loader.run([getattr(scene, name).contiguous() for name in SCENE_FIELDS] + [side.contiguous()]))
+
+    return run
+
+
+def timed_compile_step(net, modes=None, autotune: bool = False, tolerance: float = 1e-3) -> dict:
+    """Compile ``net``'s :class:`~planner.modes.ModeStep` into the cache and check it against the eager step
+    on 16 seeded synthetic scenes with vehicles, both sides: every candidate's first violation equal, its
+    cost within ``tolerance`` relative, and where the eager choice is clear (runner-up ``tolerance``
+    dearer) the same choice with controls within ``tolerance``; anything else is not cached."""
+    from planner.config import SyntheticConfig
+    from planner.modes import MODES, ModeStep
+    from planner.synthetic import generate
+
+    modes = modes or MODES
+    net.eval()
+    module = ModeStep(net, net.cfg, modes)
+
+    def check(run) -> dict:
+        scenes, _ = generate(16, 778, net.cfg, SyntheticConfig(p_objects=1.0))
+        err = 0.0
+        with torch.inference_mode():
+            for i in range(scenes.batch):
+                for side in (0.0, 1.0, -1.0):
+                    args = tuple(scenes[i].tensors().values()) + (torch.tensor([side]),)
+                    u, best, cost, first = run(scenes[i], args[-1])
+                    u0, best0, cost0, first0 = module(*args)
+                    rel = float(((cost - cost0).abs() / cost0.abs().clamp_min(1.0)).max())
+                    if not torch.equal(first, first0) or not rel <= tolerance:
+                        raise RuntimeError(f"the compiled mode step rates scene {i} otherwise than the eager one "
+                                           f"(cost {rel:.3g} relative; violations equal: "
+                                           f"{torch.equal(first, first0)}); not cached")
+                    ranked = torch.where(first0 == first0.max(), cost0, torch.inf).sort(1).values[0]
+                    if ranked.numel() < 2 or ranked[1] > (1 + tolerance) * ranked[0]:
+                        if int(best) != int(best0) or not float((u - u0).abs().max()) <= tolerance:
+                            raise RuntimeError(f"the compiled mode step chooses otherwise in scene {i}; not cached")
+                        err = max(err, float((u - u0).abs().max()))
+        return {"max_abs_diff": err}
+
+    def build(tmp: Path) -> None:
+        _compile_module(module, _step_example(net.cfg), tmp, autotune)
+
+    return _checked(step_path(net, modes), build, _load_step, check)

@@ -211,22 +211,25 @@ def cmd_bench(args) -> int:
 
 def cmd_compile(args) -> int:
     from planner.checkpoint import load_planner
-    from planner.compiled import cache_path, cached, timed_compile
+    from planner.compiled import cache_path, cached, step_path, timed_compile, timed_compile_step
 
     net = load_planner(args.checkpoint)
     # a network whose gear hypotheses repeat forward ones plans at speed as its twin (PlannerNet.forward_twin)
     twin = net.forward_twin()
-    nets = [("plan", net)] + ([("forward_twin", twin)] if twin is not None else [])
+    auto = not args.no_autotune
+    items = [("default_step", step_path(net), lambda: timed_compile_step(net))]   # the default planner, whole
+    items += [("plan", cache_path(net), lambda: timed_compile(net, autotune=auto))]
+    if twin is not None:
+        items += [("forward_twin", cache_path(twin), lambda: timed_compile(twin, autotune=auto))]
     failed = 0
-    for what, n in nets:
-        path = cache_path(n)
+    for what, path, build in items:
         if cached(path) and not args.force:
             print(json.dumps({"plan": what, "path": str(path), "cached": True}))
             continue
         name = f"the batch-1 {what.replace('_', ' ')} of {args.checkpoint or 'the shipped model'}"
         print(f"compiling {name} (a few minutes) ...", file=sys.stderr, flush=True)
         try:
-            res = timed_compile(n, autotune=not args.no_autotune)
+            res = build()
         except Exception as e:  # no compiler, unsupported op: TorchScript still works
             first = (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
             print(f"error: compiling {name} failed ({type(e).__name__}: {first}); plans keep running on TorchScript",

@@ -87,11 +87,15 @@ class ModeNetPlanner(NetPlanner):
     """``default``: the network's plan for every explicit mode, judged exactly (:class:`planner.modes.ModePlanner`)."""
 
     def __init__(self, net: Any, cfg: PlannerConfig | None = None):
+        from planner.compiled import load_step
         from planner.modes import ModePlanner
 
         super().__init__(net, cfg)
-        self.modes = ModePlanner(self._plan, self.cfg)
-        self.runtime = "torchscript" if self.runtime != "eager" else "eager"  # the modes are one batch > 1
+        # the whole step compiled by `rnnplan compile` judges with the network's own cost: an ablation's
+        # cost runs eagerly, the modes as one TorchScript batch
+        step = load_step(net) if self.cfg == net.cfg else None
+        self.modes = ModePlanner(self._plan, self.cfg, step=step)
+        self.runtime = "aoti" if step is not None else "torchscript" if self.runtime != "eager" else "eager"
 
     def reset(self) -> None:
         self.modes.reset()
