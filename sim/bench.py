@@ -4,7 +4,9 @@ Planner part: plan latency at batch 1 on one thread (in a fresh process of
 its own, see :func:`plan_latency`), batched planning,
 training throughput (T = 30), warm-started control optimisation to within
 2% of the reference cost, and the paper's per-scene fine-tuning. The
-co-simulation part is added by :mod:`sim.bench_cosim`.
+co-simulation part is added by :mod:`sim.bench_cosim`. The default planner's
+whole batch-1 plan is timed beside a bare eager GRU planner of the paper's
+shape (:func:`default_latency`): machines differ, so its targets are ratios.
 """
 
 from __future__ import annotations
@@ -68,16 +70,72 @@ def plan_latency(net: PlannerNet, quick: bool = False) -> dict:
     return res
 
 
-def blocked_lane_scene(cfg):
+BARE_GRU = {"hidden": 128, "steps": 30, "inputs": 256}   # the paper's planner shape (issue 40, "Speed")
+
+
+def bare_gru_planner(hidden: int = BARE_GRU["hidden"], steps: int = BARE_GRU["steps"],
+                     inputs: int = BARE_GRU["inputs"]):
+    """A bare eager ``torch.nn.GRU`` planner of the paper's shape, the bench's machine yardstick:
+    ``x (B, inputs)`` -> a linear encoding (tanh) as the initial hidden state and every step's input,
+    one GRU over ``steps`` steps, a linear head to 2 controls, tanh -> ``(B, steps, 2)``."""
+    enc, gru, head = torch.nn.Linear(inputs, hidden), torch.nn.GRU(hidden, hidden, batch_first=True), \
+        torch.nn.Linear(hidden, 2)
+
+    @torch.inference_mode()
+    def plan(x):
+        h = torch.tanh(enc(x))
+        out, _ = gru(h[:, None].expand(-1, steps, -1), h[None])
+        return torch.tanh(head(out))
+
+    return plan
+
+
+def bench_road_scene(cfg, blocked: bool = False):
     """Batch 1 at ``cfg``'s scene sizes: a straight three-lane road (boundaries at +-4.8 m), the ego on
-    the middle lane at 2 m/s (vd 7), a stopped car's axis points 30-33 m ahead on it: around_object's
-    start, where the default planner's look-ahead runs."""
+    the middle lane at 2 m/s (vd 7), parked cars' axis points on the side lanes (+-3.2 m) every 15.6 m
+    from 8 m ahead, as on the co-simulation bench road; ``blocked``: also a stopped car's axis points
+    30-33 m ahead on the ego's lane (around_object's start)."""
     from planner.scene import Scene
 
     sc = cfg.scene
-    car = [[30.0 + dx, 0.0] for dx in (0.0, 1.5, 3.0)]
+    car = [[x + dx, y] for i, x in enumerate(np.arange(8.0, 200.0, 15.6)) for y in [(3.2, -3.2)[i % 2]]
+           for dx in (0.0, 1.5, 3.0)]
+    if blocked:
+        car += [[30.0 + dx, 0.0] for dx in (0.0, 1.5, 3.0)]
     return Scene.from_polylines([2.0, 0.0, 7.0], [[-10, 0], [300, 0]], [[-10, 4.8], [300, 4.8]],
                                 [[-10, -4.8], [300, -4.8]], car, n=sc.n_points, spacing=sc.spacing, k=sc.k_objects)
+
+
+def _percentiles(key: str, fn, quick: bool, warm: int = 20) -> dict:
+    """``fn()`` timed at one call each [ms] -> ``{key_p50, key_p99}``."""
+    for _ in range(warm):
+        fn()
+    lat = _timeit(fn, 50 if quick else 1000)
+    return {f"{key}_p50": float(np.percentile(lat, 50)), f"{key}_p99": float(np.percentile(lat, 99))}
+
+
+def default_latency(planner, quick: bool = False) -> dict:
+    """The default planner's whole batch-1 ``plan(scene)`` on one thread [ms] on the bench road, free
+    and blocked (:func:`bench_road_scene`), each plan from a fresh loop (``reset``), and the bare GRU
+    planner (:func:`bare_gru_planner`) timed beside it; the ratios are p50 / the bare planner's p50.
+    Measured in the bench's process after the loop's episodes, like the ``cosim_*`` figures (not in a
+    fresh process like ``plan_ms_*``)."""
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    bare, x = bare_gru_planner(), torch.randn(1, BARE_GRU["inputs"])
+    res = _percentiles("bare_gru_plan_ms", lambda: bare(x), quick)
+    for key, blocked in (("default_plan_ms", False), ("default_blocked_plan_ms", True)):
+        scene = bench_road_scene(planner.cfg, blocked)
+
+        def plan():
+            planner.reset()
+            planner.plan(scene)
+
+        res.update(_percentiles(key, plan, quick))
+    res["default_plan_ratio"] = res["default_plan_ms_p50"] / res["bare_gru_plan_ms_p50"]
+    res["default_blocked_plan_ratio"] = res["default_blocked_plan_ms_p50"] / res["bare_gru_plan_ms_p50"]
+    res["default_plan_runtime"] = planner.runtime
+    return res
 
 
 def _in_fresh_process(part: str, checkpoint: str | None, quick: bool) -> dict:
@@ -219,16 +277,24 @@ def run_bench(args) -> dict:
     since ``plan_ms_p50`` at top level is the planner part's batch-1 figure."""
     from sim.bench_cosim import bench_cosim
     from sim.bench_scenes import bench_scenes
+    from sim.planners import DEFAULT_PLANNER, make_planner
 
     net = load_planner(args.checkpoint)
     # the loop first: the planner part builds the TorchScript path (for its batch-256 and
     # comparison figures), which slows the compiled batch-1 plan for the rest of the process,
     # and an episode's process never builds it (PlannerNet.compiled)
     cosim = bench_cosim(net, quick=args.quick)
+    # the default planner on the same road, and its whole batch-1 plan timed alone beside the bare GRU
+    default = make_planner(DEFAULT_PLANNER, args.checkpoint)
+    cosim_default = bench_cosim(default, quick=args.quick)
+    latency = default_latency(default, quick=args.quick)
     res = bench_planner(net, quick=args.quick, checkpoint=args.checkpoint)
     res["cosim"] = {k: cosim[k] for k in ("sumo_step_ms_p50", "observe_ms_p50", "plan_ms_p50")}
     res["cosim_plan_ms_p50"] = cosim.pop("plan_ms_p50")
     res.update(cosim)
+    res["cosim_default_steps_per_s"] = cosim_default["cosim_steps_per_s"]
+    res["cosim_default_plan_ms_p50"] = cosim_default["plan_ms_p50"]
+    res.update(latency)
     res.update(bench_scenes(net.cfg, quick=args.quick))
     return res
 

@@ -125,11 +125,16 @@ def test_bench_quick_prints_every_issue_figure():
     res = json.loads(p.stdout)
     keys = ("plan_ms_p50", "plan_ms_p99", "plan_batch256_scenes_per_s", "train_rollouts_per_s", "opt_iters_to_2pct",
             "opt_ms_to_2pct", "paper_opt_iters_to_converge", "cosim_steps_per_s", "sumo_step_ms_p50",
-            "observe_ms_p50", "cosim_plan_ms_p50", "scenes_per_s")
+            "observe_ms_p50", "cosim_plan_ms_p50", "scenes_per_s", "bare_gru_plan_ms_p50", "default_plan_ms_p50",
+            "default_plan_ms_p99", "default_blocked_plan_ms_p50", "default_blocked_plan_ms_p99", "default_plan_ratio",
+            "default_blocked_plan_ratio", "cosim_default_steps_per_s", "cosim_default_plan_ms_p50")
     for k in keys:
         assert isinstance(res[k], float) and res[k] > 0 and res[k] < float("inf"), (k, res[k])
     assert res["plan_latency_process"] == "fresh" and res["plan_ms_p50"] <= res["plan_ms_p99"]
     assert res["train_process"] == "fresh" and res["train_rollouts_per_s_eager"] > 0
+    for k in ("default_plan_ms", "default_blocked_plan_ms"):
+        assert res[f"{k}_p50"] <= res[f"{k}_p99"], k
+    assert res["default_plan_ratio"] == pytest.approx(res["default_plan_ms_p50"] / res["bare_gru_plan_ms_p50"])
     assert res["opt_method"] in ("newton", "pnewton", "lbfgs", "newton_cont", "pnewton_cont", "newton_cont_lattice",
                                  "pnewton_cont_lattice", "mixed_cont")
 
