@@ -62,6 +62,7 @@ from planner import geometry
 from planner.config import ConfigError, PlannerConfig, _positive, fld
 from planner.cost import boundary_term, step_terms, stop_cost, weighted_steps
 from planner.dynamics import box_center, initial_state, step
+from planner.protocol import BasePlanner
 from planner.scene import Scene
 
 _BACK = 1.0  # the dense path starts this far behind the ego's foot on the centerline [m]
@@ -135,7 +136,7 @@ class Candidates:
         return self.controls[torch.arange(self.best.shape[0]), self.best]
 
 
-class LatticePlanner:
+class LatticePlanner(BasePlanner):
     """``plan(scene) -> (B, T, 2)`` controls in [-1, 1]; ``candidates(scene)`` for diagnostics."""
 
     def __init__(self, cfg: PlannerConfig, config: LatticeConfig = LatticeConfig()):

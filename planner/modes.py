@@ -170,6 +170,14 @@ class ModePlanner(LatticePlanner):
         """Every candidate, judged; ``side (B,)``: the side chosen before (0: none; see :meth:`plan`)."""
         return self._candidates(scene, side)
 
+    def info(self) -> dict:
+        """The last batch-1 choice (:class:`ModeInfo`) as the loop records it."""
+        if self.last is None:
+            return {}
+        i = self.last
+        return {"mode_offset": i.offset, "mode_speed": i.speed, "mode_return": int(i.returns),
+                "mode_clean": int(i.clean)}
+
     def _candidates(self, scene: Scene, side: Tensor | None = None) -> Candidates:
         b, c, t = scene.batch, self.n_candidates, self.cfg.dynamics.horizon
         paths, s_stop = self._paths(scene)                                      # (B, C, M, 2), (B, C)

@@ -33,6 +33,7 @@ from planner import geometry
 from planner.config import PlannerConfig
 from planner.cost import TERMS, evaluate as cost_evaluate
 from planner.dynamics import initial_state, rollout, step_floats
+from planner.protocol import Planner
 from sim import sumo
 from sim.boxes import axes as box_axes, axes_one, corners as box_corners, corners_one, sat_gap_into
 from sim.errors import SimError
@@ -158,8 +159,15 @@ class EpisodeRecord:
     meta: dict = field(default_factory=dict)
     plans: list[dict] = field(default_factory=list)
 
+    def info_columns(self) -> list[str]:
+        """The planner's per-step ``info_*`` columns (:meth:`planner.protocol.Planner.info`), in order."""
+        return sorted({k for r in self.rows for k in r if k.startswith("info_")})
+
     def columns(self) -> dict[str, np.ndarray]:
-        return {c: np.array([r[c] for r in self.rows]) for c in COLUMNS}
+        cols = {c: np.array([r[c] for r in self.rows]) for c in COLUMNS}
+        for c in self.info_columns():
+            cols[c] = np.array([r.get(c, math.nan) for r in self.rows])
+        return cols
 
 
 def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net, drop_uninsertable: bool = False,
@@ -262,11 +270,13 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
     how often a planned horizon is kept for the plot. SUMO is closed on
     return (also on errors), which flushes ``fcd_file``. ``drop_uninsertable``: see :func:`_setup_sumo`.
     """
-    cfg = cfg if cfg is not None else getattr(planner, "cfg", None) or PlannerConfig()
+    if planner is not None and not isinstance(planner, Planner):
+        raise TypeError(f"{type(planner).__name__} is not a planner.protocol.Planner")
+    cfg = cfg if cfg is not None else planner.cfg if planner is not None else PlannerConfig()
     veh, dyn = cfg.vehicle, cfg.dynamics
     # the sumo baseline: SUMO's driver moves the ego, we only observe, check and record
-    sumo_driver = bool(getattr(planner, "drives_itself", False))
-    if hasattr(planner, "reset"):  # a planner with memory (warm starts, a chosen side) starts afresh
+    sumo_driver = planner is not None and planner.drives_itself
+    if planner is not None:  # a planner with memory (warm starts, a chosen side) starts afresh
         planner.reset()
     net = load_network(sc.network)
     route = net.route(sc.route, sc.target_lane)
@@ -298,7 +308,7 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
                                  "s": s_o if on_route else None, "lateral": lat_o})
         rec.meta = {
             "scenario": sc.to_dict(), "planner_config": asdict(cfg), "seed": seed, "step_length": dt,
-            "vd": sc.vd, "plan_runtime": getattr(planner, "runtime", None), "vehicle": {"length": veh.length, "width": veh.width, "rear_overhang": veh.rear_overhang,
+            "vd": sc.vd, "plan_runtime": planner.runtime if planner is not None else None, "vehicle": {"length": veh.length, "width": veh.width, "rear_overhang": veh.rear_overhang,
                                      "wheelbase": veh.wheelbase},
             "objects": objects_meta, "stop_lines": [s.s for s in route.stop_lines],
             "route": {"center": route.center.tolist(), "left": route.left.tolist(), "right": route.right.tolist(),
@@ -383,6 +393,8 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
             tic = time.perf_counter()
             controls = planner.plan(obs.scene) if planner is not None else None
             plan_ms = (time.perf_counter() - tic) * 1e3
+            if planner is not None:
+                row.update({f"info_{key}": val for key, val in planner.info().items()})
             if controller is not None:
                 a0, s0 = torch.as_tensor(controller(obs, k), dtype=torch.float32).reshape(2).tolist()
             else:

@@ -39,6 +39,7 @@ import torch
 from planner.config import PlannerConfig, preset
 from planner.lattice import LatticePlanner
 from planner.optimize import ControlOptimizer, multistart
+from planner.protocol import BasePlanner
 from sim.errors import SimError
 
 PLANNERS = ("default", "rnn", "rnn+opt", "optimizer", "lattice", "sumo")
@@ -69,7 +70,7 @@ ABLATIONS = {  # name -> PlannerConfig -> PlannerConfig
 _NAME = re.compile(r"^(?P<base>[a-z+]+)(\[(?P<abl>[a-z_]+)\])?$")
 
 
-class NetPlanner:
+class NetPlanner(BasePlanner):
     """``rnn``: the network's fastest ``plan`` (:meth:`planner.model.PlannerNet.compiled`)."""
 
     def __init__(self, net: Any, cfg: PlannerConfig | None = None):
@@ -103,8 +104,11 @@ class ModeNetPlanner(NetPlanner):
     def plan(self, scene):
         return self.modes.plan(scene)
 
+    def info(self) -> dict:
+        return self.modes.info()
 
-class RefinedPlanner:
+
+class RefinedPlanner(BasePlanner):
     """``rnn+opt`` and ``optimizer``: L-BFGS on the control sequence from one or several starts.
 
     ``starts``: ``net`` (the network's plan), ``previous`` (the last solution
@@ -156,13 +160,16 @@ class RefinedPlanner:
             self._lattice.reset()
 
 
-class SumoDriver:
+class SumoDriver(BasePlanner):
     """``sumo``: SUMO's own driver moves the ego (see :data:`sim.loop.SUMO_DRIVER_OPTIONS`)."""
 
     drives_itself = True
 
     def __init__(self, cfg: PlannerConfig):
         self.cfg = cfg
+
+    def plan(self, scene):
+        raise RuntimeError("the sumo planner drives itself: the loop never asks it for a plan")
 
 
 def parse_name(name: str) -> tuple[str, str | None]:

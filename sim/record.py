@@ -116,13 +116,14 @@ def compute_metrics(rows: dict[str, np.ndarray], meta: dict) -> dict:
 
 
 def write_csv(path: Path, rec: EpisodeRecord) -> None:
+    info = rec.info_columns()
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(COLUMNS)
+        w.writerow(COLUMNS + tuple(info))
         for r in rec.rows:
             out = []
-            for c in COLUMNS:
-                val = r[c]
+            for c in COLUMNS + tuple(info):
+                val = r.get(c, math.nan)
                 if c in BOOL_COLUMNS:
                     out.append(int(bool(val)))
                 elif isinstance(val, str):
@@ -139,7 +140,8 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     out = {}
-    for c in COLUMNS:
+    info = [c for c in (rows[0] if rows else {}) if c.startswith("info_")]
+    for c in COLUMNS + tuple(info):
         vals = [r[c] for r in rows]
         if c in STRING_COLUMNS:
             out[c] = np.array(vals, dtype=object)
