@@ -1,5 +1,10 @@
-"""Issue 44's bad inputs through the real CLI (a subprocess each): exit 2, one ``error:`` line, no traceback,
-and the user's files as they were. Each case is refused by a check made before any episode runs."""
+"""Issue 44's bad inputs through the real CLI: exit 2, one ``error:`` line, no traceback, and the user's
+files as they were. Each case is refused by a check made before any episode runs.
+
+Every kind of case runs once as a subprocess (``cli``); its variants run the
+same ``sim.cli.main`` in this process (``main_cli``), without a subprocess's
+~3 s start, to keep the suite's time.
+"""
 
 from __future__ import annotations
 
@@ -23,12 +28,30 @@ def cli(*args, cwd: Path) -> subprocess.CompletedProcess:
                           cwd=cwd, timeout=300)
 
 
+@pytest.fixture
+def main_cli(capsys, monkeypatch):
+    """``cli`` in this process: ``sim.cli.main`` run in ``cwd``, its exit code and output as a CompletedProcess
+    (an exception that escapes main fails the test, as a traceback would)."""
+    from sim.cli import main
+
+    def run(*args, cwd: Path) -> subprocess.CompletedProcess:
+        monkeypatch.chdir(cwd)
+        capsys.readouterr()
+        try:
+            rc = main(list(map(str, args)))
+        except SystemExit as e:  # argparse
+            rc = e.code
+        out = capsys.readouterr()
+        return subprocess.CompletedProcess(args, rc, out.out, out.err)
+    return run
+
+
 def refused(proc: subprocess.CompletedProcess) -> str:
-    """The one error line of a refused command (exit 2, no traceback); argparse's usage lines may precede it."""
+    """The one line a refused command prints (exit 2, ``error: ...``, nothing else on stderr)."""
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr, proc.stderr
-    lines = [line for line in proc.stderr.splitlines() if "error:" in line]
-    assert len(lines) == 1, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
     return lines[0]
 
 
@@ -54,24 +77,25 @@ def fake_record(d: Path) -> Path:
 
 
 # ---- 1. an existing --out is refused, and --overwrite replaces only an earlier record --------------------
-def test_episode_refuses_a_folder_with_user_files(tmp_path: Path):
+def test_episode_refuses_a_folder_with_user_files(tmp_path: Path, main_cli):
     (tmp_path / "v").mkdir()
     (tmp_path / "v" / "notes.txt").write_text("x")
     sc = short_scenario(tmp_path)
     before = files(tmp_path)
     line = refused(cli("episode", "--scenario", sc, "--planner", "rnn", "--out", "v", cwd=tmp_path))
     assert "already holds results" in line and "--overwrite" in line
-    line = refused(cli("episode", "--scenario", sc, "--planner", "rnn", "--out", "v", "--overwrite", cwd=tmp_path))
+    line = refused(main_cli("episode", "--scenario", sc, "--planner", "rnn", "--out", "v", "--overwrite",
+                            cwd=tmp_path))
     assert "not an episode record" in line and "notes.txt" in line
     assert files(tmp_path) == before
 
 
-def test_episode_refuses_an_existing_file(tmp_path: Path):
+def test_episode_refuses_an_existing_file(tmp_path: Path, main_cli):
     (tmp_path / "existing_file").write_text("x")
     sc = short_scenario(tmp_path)
     before = files(tmp_path)
     for extra in ((), ("--overwrite",)):
-        line = refused(cli("episode", "--scenario", sc, "--planner", "rnn", "--out", "existing_file", *extra,
+        line = refused(main_cli("episode", "--scenario", sc, "--planner", "rnn", "--out", "existing_file", *extra,
                            cwd=tmp_path))
         assert "is a file" in line
     assert files(tmp_path) == before and sorted(p.name for p in tmp_path.iterdir()) == ["existing_file", "short.json"]
@@ -86,11 +110,11 @@ def test_episode_overwrite_replaces_an_earlier_record(tmp_path: Path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "short.json"]  # no .run.old.* left behind
 
 
-def test_evaluate_overwrite_refuses_a_folder_it_did_not_write(tmp_path: Path):
+def test_evaluate_overwrite_refuses_a_folder_it_did_not_write(tmp_path: Path, main_cli):
     (tmp_path / "e").mkdir()
     (tmp_path / "e" / "notes.txt").write_text("x")
     before = files(tmp_path)
-    line = refused(cli("evaluate", "--planners", "rnn", "--out", "e", "--overwrite", cwd=tmp_path))
+    line = refused(main_cli("evaluate", "--planners", "rnn", "--out", "e", "--overwrite", cwd=tmp_path))
     assert "not an evaluate output" in line and "notes.txt" in line
     assert files(tmp_path) == before
 
@@ -116,31 +140,31 @@ def test_output_dir_policy(tmp_path: Path):
 
 # ---- 2. an output path that cannot be written is refused before any work ---------------------------------
 @pytest.mark.parametrize("out", ["/proc/x", "afile/sub"])
-def test_episode_unwritable_out_fails_first(tmp_path: Path, out: str):
+def test_episode_unwritable_out_fails_first(tmp_path: Path, out: str, main_cli):
     (tmp_path / "afile").write_text("x")
     sc = short_scenario(tmp_path)
     before = files(tmp_path)
-    line = refused(cli("episode", "--scenario", sc, "--planner", "rnn", "--out", out, cwd=tmp_path))
+    line = refused((cli if out == "/proc/x" else main_cli)("episode", "--scenario", sc, "--planner", "rnn", "--out", out, cwd=tmp_path))
     assert out in line and ".tmp" not in line  # the path given, not a temporary one
     assert files(tmp_path) == before and not any(p.name.startswith(".") for p in tmp_path.iterdir())
 
 
 @pytest.mark.parametrize("verb", ["scenes", "evaluate", "openloop"])
-def test_other_verbs_unwritable_out(tmp_path: Path, verb: str):
+def test_other_verbs_unwritable_out(tmp_path: Path, verb: str, main_cli):
     (tmp_path / "afile").write_text("x")
     net = Path(__file__).resolve().parents[2] / "networks" / "straight.net.xml"
     args = {"scenes": ["--net", net, "--count", "2", "--out", "/proc/x.pt"],
             "evaluate": ["--planners", "rnn", "--out", "afile/sub"],
             "openloop": ["--count", "1", "--out", "/proc/x"]}[verb]
-    line = refused(cli(verb, *args, cwd=tmp_path))
+    line = refused((cli if verb == "scenes" else main_cli)(verb, *args, cwd=tmp_path))
     assert "/proc/x" in line or "afile/sub" in line
     assert files(tmp_path) == {"afile": b"x"}
 
 
-def test_scenes_keeps_an_existing_file(tmp_path: Path):
+def test_scenes_keeps_an_existing_file(tmp_path: Path, main_cli):
     (tmp_path / "s.pt").write_text("mine")
     net = Path(__file__).resolve().parents[2] / "networks" / "straight.net.xml"
-    line = refused(cli("scenes", "--net", net, "--count", "2", "--out", "s.pt", cwd=tmp_path))
+    line = refused(main_cli("scenes", "--net", net, "--count", "2", "--out", "s.pt", cwd=tmp_path))
     assert "exists" in line and "--overwrite" in line
     assert files(tmp_path) == {"s.pt": b"mine"}
 
@@ -148,13 +172,14 @@ def test_scenes_keeps_an_existing_file(tmp_path: Path):
 # ---- 3. a checkpoint that does not load is refused before the batch starts -------------------------------
 @pytest.mark.parametrize("flag", ["--checkpoint", "--variant"])
 @pytest.mark.parametrize("content", [None, "random"])
-def test_evaluate_refuses_a_bad_checkpoint(tmp_path: Path, flag: str, content: str | None):
+def test_evaluate_refuses_a_bad_checkpoint(tmp_path: Path, flag: str, content: str | None, main_cli):
     ckpt = tmp_path / "nope.pt"
     if content == "random":
         ckpt.write_bytes(bytes(range(256)) * 16)
     before = files(tmp_path)
     arg = str(ckpt) if flag == "--checkpoint" else f"x={ckpt}"
-    line = refused(cli("evaluate", "--planners", "rnn", flag, arg, "--out", "e", cwd=tmp_path))
+    run = cli if (flag, content) == ("--checkpoint", "random") else main_cli
+    line = refused(run("evaluate", "--planners", "rnn", flag, arg, "--out", "e", cwd=tmp_path))
     assert flag in line and str(ckpt) in line
     assert ("no such checkpoint" if content is None else "not a readable checkpoint") in line
     assert files(tmp_path) == before and not (tmp_path / "e").exists()
@@ -171,14 +196,15 @@ NET = Path(__file__).resolve().parents[2] / "networks" / "straight.net.xml"
     ("episode", ["--net", NET, "--warmup", "-1"], "--warmup"),
     ("evaluate", ["--planners", "rnn,"], "--planners"),
 ])
-def test_cli_numbers_and_names(tmp_path: Path, verb: str, args: list, named: str):
-    line = refused(cli(verb, *args, "--out", "o", cwd=tmp_path))
+def test_cli_numbers_and_names(tmp_path: Path, verb: str, args: list, named: str, main_cli):
+    run = cli if (verb, named) == ("episode", "--time-limit") else main_cli
+    line = refused(run(verb, *args, "--out", "o", cwd=tmp_path))
     assert named in line and ("nan" in line or "-1" in line or "empty name" in line)
     assert list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.parametrize("field", ["time_limit", "ego.v0"])
-def test_cli_scenario_nan(tmp_path: Path, field: str):
+def test_cli_scenario_nan(tmp_path: Path, field: str, main_cli):
     data = json.loads((SCENARIO_DIR / "follow_lane.json").read_text())
     data["network"] = str(NET)
     if field == "time_limit":
@@ -186,7 +212,8 @@ def test_cli_scenario_nan(tmp_path: Path, field: str):
     else:
         data["ego"]["v0"] = math.nan
     (tmp_path / "s.json").write_text(json.dumps(data))  # json writes NaN, as a hand-edited file may hold
-    line = refused(cli("episode", "--scenario", "s.json", "--planner", "rnn", "--out", "o", cwd=tmp_path))
+    run = cli if field == "time_limit" else main_cli
+    line = refused(run("episode", "--scenario", "s.json", "--planner", "rnn", "--out", "o", cwd=tmp_path))
     assert f"s.json: {field} must be a finite number" in line and "got nan" in line
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.json"]
 
@@ -212,7 +239,7 @@ def test_scenario_numbers(over: dict, message: str):
 
 # ---- 5. train --resume from a damaged last.pt ------------------------------------------------------------
 @pytest.mark.parametrize("content", ["truncated", "random"])
-def test_train_resume_from_a_damaged_state(tmp_path: Path, content: str):
+def test_train_resume_from_a_damaged_state(tmp_path: Path, content: str, main_cli):
     import io
 
     import torch
@@ -227,7 +254,8 @@ def test_train_resume_from_a_damaged_state(tmp_path: Path, content: str):
     data = buf.getvalue()[:40] if content == "truncated" else bytes(range(256)) * 16
     (run / "checkpoints" / "last.pt").write_bytes(data)
     before = files(tmp_path)
-    line = refused(cli("train", "--resume", "--out", "r", "--quiet", cwd=tmp_path))
+    line = refused((cli if content == "random" else main_cli)("train", "--resume", "--out", "r", "--quiet",
+                                                                cwd=tmp_path))
     assert "last.pt: not a readable training state" in line
     assert files(tmp_path) == before
 
