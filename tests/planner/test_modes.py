@@ -107,3 +107,15 @@ def test_plan_records_the_chosen_mode(planner):
     assert u.shape == (1, planner.cfg.dynamics.horizon, 2) and bool((u.abs() <= 1).all())
     info = planner.last
     assert info.offset == 0.0 and info.speed == 1.0 and info.clean and not info.returns
+
+
+def test_the_one_call_step_equals_the_planner(planner):
+    from planner.modes import ModeStep
+
+    step = ModeStep(load_planner(None), planner.cfg)
+    for sc, side in ((world(VEHICLE, v0=8.0), 0.0), (world(ROW, v0=4.0, vd=6.0), 1.0), (world(v0=3.0, y=1.0), -1.0)):
+        r = planner.candidates(sc, torch.tensor([side]))
+        with torch.inference_mode():
+            u, best, cost, first = step(*sc.tensors().values(), torch.tensor([side]))
+        assert torch.equal(best, r.best) and torch.equal(first, r.first_violation)
+        assert torch.allclose(cost, r.cost, rtol=1e-5) and torch.allclose(u, r.chosen, atol=1e-5)
