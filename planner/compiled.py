@@ -73,15 +73,18 @@ def compile_plan(net, path: Path | None = None, autotune: bool = True) -> Path:
     return _compile_module(_TensorPlanner(net), example, path, autotune)
 
 
-def _compile_module(module: torch.nn.Module, example: tuple[Tensor, ...], path: Path, autotune: bool) -> Path:
-    """``module`` exported at ``example``'s shapes and compiled into the package ``path``."""
+def _compile_module(module: torch.nn.Module, example: tuple[Tensor, ...], path: Path, autotune: bool,
+                    freezing: bool = True) -> Path:
+    """``module`` exported at ``example``'s shapes and compiled into the package ``path``; ``freezing``
+    folds the weights into the graph (off for the mode step: its constant folding trips over the
+    planner's index tensors, torch 2.13)."""
     import torch._inductor.config as ic
 
     path.parent.mkdir(parents=True, exist_ok=True)
     # measured at 8 steps: memory planning 0.21 -> 0.16 ms a plan, stack buffers 0.15; every
     # concatenation (the 13 features, the pose) as one pointwise loop instead of one aliased
     # buffer per input: 0.178 -> 0.125 ms (A/B in one process)
-    patch = {"freezing": True, "memory_planning": True, "aot_inductor.allow_stack_allocation": True,
+    patch = {"freezing": freezing, "memory_planning": True, "aot_inductor.allow_stack_allocation": True,
              "force_pointwise_cat": True, "max_pointwise_cat_inputs": 32, "max_complex_pointwise_cat_inputs": 32}
     if autotune:
         patch.update(max_autotune=True, max_autotune_gemm_backends="CPP,ATEN")
@@ -268,6 +271,6 @@ def timed_compile_step(net, modes=None, autotune: bool = False, tolerance: float
         return {"max_abs_diff": err}
 
     def build(tmp: Path) -> None:
-        _compile_module(module, _step_example(net.cfg), tmp, autotune)
+        _compile_module(module, _step_example(net.cfg), tmp, autotune, freezing=False)
 
     return _checked(step_path(net, modes), build, _load_step, check)
