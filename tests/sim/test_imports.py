@@ -13,3 +13,12 @@ def test_no_sumo_or_matplotlib_at_import_time():
             "assert not bad, bad\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
+
+
+def test_planner_pulls_in_no_simulator_and_no_plotting():
+    code = ("import sys, planner, planner.model, planner.modes, planner.lattice, planner.protocol, planner.train, "
+            "planner.optimize, planner.openloop, planner.compiled, planner.synthetic\n"
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('sim', 'libsumo', 'traci', 'sumolib', 'matplotlib')]\n"
+            "assert not bad, bad\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
