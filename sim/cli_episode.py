@@ -11,6 +11,7 @@ the policy of :func:`sim.checks.output_dir`, checked before any work starts.
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,17 @@ from sim.evaluate import SUITES
 from sim.planners import ABLATIONS, DEFAULT_PLANNER, PLANNERS, make_planner
 
 DEFAULT_RUNS = Path("runs")
+DEFAULT_WORKERS = max(1, min(8, os.cpu_count() or 1))
+
+
+def _workers(s: str) -> int:
+    try:
+        n = int(s)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {s!r}")
+    return n
 
 
 def run_one(scenario: Any, planner: Any, out: Path, *, gui: bool = False, seed: int = 0,
@@ -186,7 +198,9 @@ def register(subparsers) -> None:
     e.add_argument("--variant", action="append", default=[], metavar="LABEL=CHECKPOINT",
                    help="also run the rnn planner with this checkpoint, as planner rnn@LABEL (repeatable)")
     e.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
-    e.add_argument("--workers", type=int, default=1, help="parallel SUMO processes (local executor)")
+    e.add_argument("--workers", type=_workers, default=DEFAULT_WORKERS,
+                   help=f"parallel SUMO processes, one episode each (local executor; default: the core count, "
+                        f"at most 8, here {DEFAULT_WORKERS})")
     e.add_argument("--executor", default="local", choices=("local", "ray"),
                    help="local processes, or Ray tasks (pip install 'rnnplan[ray]')")
     e.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
