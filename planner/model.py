@@ -19,7 +19,7 @@ from planner import geometry
 from planner.config import DynamicsConfig, PlannerConfig, VehicleConfig
 from planner.dynamics import initial_state, rollout, step
 from planner.jit import compile_or_eager
-from planner.scene import Scene
+from planner.scene import Scene, SceneError
 
 
 class PlannerNet(nn.Module):
@@ -259,8 +259,30 @@ class PlannerNet(nn.Module):
         object.__setattr__(self, "_compiled_step", compile_or_eager(feedback_steps, "the training recurrence"))
         return True
 
+    def check_scene(self, scene: Scene) -> None:
+        """Raise :class:`SceneError` naming the mismatch where ``scene``'s sizes are not this network's config's.
+
+        ``n`` (points per polyline) must be ``cfg.scene.n_points`` and ``k``
+        (object slots) ``cfg.scene.k_objects``: the eager network fails on
+        another ``n`` with a raw shape error, and a compiled library, built
+        for exactly these sizes, would read out of bounds (another ``n``: the
+        first points or NaN controls; another ``k``: another plan). Shape
+        comparisons only (a batch-1 plan takes ~0.4 ms; this, ~1 us).
+        """
+        sc = self.cfg.scene
+        if not isinstance(scene, Scene):
+            raise SceneError(f"the network plans a Scene, got {type(scene).__name__}")
+        n, k = scene.centerline.shape[1], scene.objects.shape[1]
+        if n != sc.n_points or k != sc.k_objects:
+            what = [f"n={n} points per polyline, the config has scene.n_points={sc.n_points}"] * (n != sc.n_points)
+            what += [f"k={k} object slots, the config has scene.k_objects={sc.k_objects}"] * (k != sc.k_objects)
+            raise SceneError("the Scene does not fit the network: " + "; ".join(what)
+                             + " (build it with Scene.from_polylines(..., n=, k=) of the config)")
+
     def plan(self, scene: Scene) -> Tensor:
-        """Controls ``(B, T, 2)`` in [-1, 1] (no gradient)."""
+        """Controls ``(B, T, 2)`` in [-1, 1] (no gradient); a Scene of other sizes than the config's raises
+        :class:`SceneError` (:meth:`check_scene`)."""
+        self.check_scene(scene)
         with torch.inference_mode():
             return self(scene)
 
@@ -275,7 +297,8 @@ class PlannerNet(nn.Module):
         Returns a callable ``scene -> controls (B, T, 2)`` with a ``runtime``
         attribute (``aoti`` or ``torchscript``; ``eager`` where tracing is
         unavailable) naming what batch 1 runs, and ``general``, the
-        TorchScript path alone.
+        TorchScript path alone. Both check the Scene's sizes against the
+        config first (:meth:`check_scene`), before any runtime sees it.
         """
         if getattr(self, "_compiled", None) is not None:
             return self._compiled
@@ -309,6 +332,7 @@ class PlannerNet(nn.Module):
             return traced[0]
 
         def general(scene: Scene) -> Tensor:
+            self.check_scene(scene)
             with torch.inference_mode():
                 ts = script()
                 if ts is None:
@@ -316,6 +340,7 @@ class PlannerNet(nn.Module):
                 return ts(*scene.tensors().values())
 
         def fast(scene: Scene) -> Tensor:
+            self.check_scene(scene)  # a library built for these sizes reads out of bounds on others
             if twin_fast is not None and bool((scene.state[:, 0] > slow).all()):
                 return twin_fast(scene)
             if aoti is not None and scene.state.shape[0] == 1:

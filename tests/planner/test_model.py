@@ -323,3 +323,42 @@ def test_forward_twin_plans_what_a_gear_that_repeats_a_forward_hypothesis_plans_
     with torch.no_grad():
         moved.hyp_h0.add_(0.1)
     assert moved.forward_twin() is None
+
+
+def _sized_scene(n: int, k: int) -> Scene:
+    line = torch.stack((torch.linspace(-5.0, 90.0, n), torch.zeros(n)), -1)[None]
+    objects = torch.zeros(1, k, 2)
+    objects[0, 0] = torch.tensor([20.0, 0.5])
+    mask = torch.zeros(1, k, dtype=torch.bool)
+    mask[0, 0] = True
+    return Scene(torch.tensor([[5.0, 0.0, 8.0]]), line, line + 2.0, line - 2.0, objects, mask)
+
+
+def test_the_network_refuses_a_scene_of_other_sizes_than_its_config_before_any_runtime():
+    """n != scene.n_points, k != scene.k_objects: a SceneError naming it from plan() and from both compiled
+    paths (a cached library would read out of bounds: n=40 used the first 20 points, n=10 gave NaN)."""
+    from planner.scene import SceneError
+
+    torch.manual_seed(0)
+    cfg = PlannerConfig()
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16),
+                              dynamics=dataclasses.replace(cfg.dynamics, horizon=8))
+    net = PlannerNet(cfg).eval()
+    fast = net.compiled()
+    assert fast.runtime in ("torchscript", "eager")  # no library is cached for this network
+    n, k = cfg.scene.n_points, cfg.scene.k_objects
+    good = _sized_scene(n, k)
+    want = net.plan(good)
+    assert torch.isfinite(want).all() and torch.equal(fast(good), want) and torch.equal(fast.general(good), want)
+    cases = {(2 * n, k): f"n={2 * n} points per polyline, the config has scene.n_points={n}",
+             (n // 2, k): f"n={n // 2} points per polyline",
+             (n, 3): f"k=3 object slots, the config has scene.k_objects={k}",
+             (n + 1, k + 1): f"n={n + 1} points per polyline.*k={k + 1} object slots"}
+    for (n2, k2), message in cases.items():
+        bad = _sized_scene(n2, k2)
+        for f in (net.plan, fast, fast.general):
+            with pytest.raises(SceneError, match=message):
+                f(bad)
+        with pytest.raises(SceneError, match=message):  # batch 2: the other branch of the fast path
+            fast(Scene.cat([bad, bad]))
+    assert torch.equal(net.plan(good), want)  # nothing was left half-built by the refusals
