@@ -147,3 +147,33 @@ def test_continuation_narrows_to_the_costs_own_smoothing_and_returns_the_best_it
         ControlOptimizer(CFG, method="lbfgs", continuation=(1.0, 0.85))
     with pytest.raises(Exception, match="abs_smoothing"):
         CostConfig(abs_smoothing=0.0).validate()
+
+
+def test_freeze_drops_stuck_rows_and_changes_no_cost():
+    """``freeze``: a row whose step failed at the largest damping takes no more steps (its later
+    steps would be the same failed one), so the Hessians shrink; the result is the same. Row 0:
+    on the centerline of an empty straight lane at vd, where holding speed straight is optimal
+    (every step fails); rows 1-2: random scenes that keep improving."""
+    from planner.scene import Scene
+
+    xs = torch.arange(-5.0, 195.0, 10.0)
+    line = torch.stack((xs, torch.zeros_like(xs)), -1)[None]
+    still = Scene(torch.tensor([[10.0, 0.0, 10.0]]), line, line + torch.tensor([0.0, 1.75]),
+                  line - torch.tensor([0.0, 1.75]), torch.zeros(1, CFG.scene.k_objects, 2),
+                  torch.zeros(1, CFG.scene.k_objects, dtype=torch.bool))
+    scenes = Scene.cat([still, generate(2, 7, CFG, SyntheticConfig())[0]])
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        full = ControlOptimizer(CFG, iterations=20, tol=0.0, method="pnewton").optimize(scenes)
+        opt = ControlOptimizer(CFG, iterations=20, tol=0.0, method="pnewton", freeze=True)
+        rows = []
+        hess = opt._hess
+        opt._hess = lambda z, *rest: (rows.append(z.shape[0]), hess(z, *rest))[1]
+        frozen = opt.optimize(scenes)
+    finally:
+        torch.set_num_threads(before)
+    assert rows[0] == 3 and rows[-1] < 3 and rows == sorted(rows, reverse=True)
+    assert torch.allclose(frozen.cost, full.cost, rtol=1e-5) and torch.allclose(frozen.history, full.history, rtol=1e-5)
+    with pytest.raises(ValueError, match="freeze needs"):
+        ControlOptimizer(CFG, method="lbfgs", freeze=True)
