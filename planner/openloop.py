@@ -1,10 +1,19 @@
-"""Open-loop evaluation of a planner network on fresh synthetic scenes.
+"""Open-loop evaluation of a planner on fresh synthetic scenes.
 
-Figures (all printed by ``rnnplan openloop``):
+The planner under test is a batched ``plan(scene) -> controls (B, T, 2)``: the
+network alone (``rnn``), or any other (``rnnplan openloop --planner`` builds
+``default`` and ``lattice``). Its figures, all printed by ``rnnplan openloop``
+("the planner" below):
 
-- ``cost_ratio_mean`` / ``cost_ratio_median``: network plan cost / reference
-  cost, where the reference is the better of a cold-started and a
-  network-warm-started control optimisation (:func:`planner.optimize.reference_cost`).
+- ``cost_ratio_mean`` / ``cost_ratio_median`` / ``cost_ratio_p90``: the
+  planner's plan cost / the reference cost, per scene. The reference
+  (:func:`reference`) is the best of a 400-iteration projected Newton from
+  three starts, zeros, the network's plan and the lattice's chosen plan, for
+  every planner under test the same; it is not warm-started from the planner
+  under test only (issue 40: a reference warm-started from the network
+  rose with a better optimiser, and so did the network's ratio).
+- ``plan_cost_mean``, ``net_cost_mean``, ``ref_cost_mean``: the mean costs of
+  the planner's, the network's (always) and the reference's plans.
 - ``keep_lane_final_cte_m`` / ``keep_lane_final_speed_err``: means over the
   lane-keeping subset (target lane = current lane, |h0| <= 15 deg, no object
   point in the target lane within 30 m ahead, |vd - v0| reachable at half the
@@ -16,19 +25,20 @@ Figures (all printed by ``rnnplan openloop``):
   covers: the cost's own optimum brakes for them there.
 - ``clear_lane_*``: the lane-keeping subset restricted to scenes whose target
   lane is free of objects for the whole horizon's reach
-  (``max(v0, vd) * T * dt + 10 m``), network and reference.
+  (``max(v0, vd) * T * dt + 10 m``), the planner and the reference.
 - ``contact_free_rate``: over scenes where the reference plan has no contact,
-  the share where the network's plan has none either. Contact: an object
+  the share where the planner's plan has none either. Contact: an object
   point within 1 m of the ego box (objects are points with a 1 m radius; the
   ego box is 4.5 x 1.8 m) at any planned step.
 - ``inside_rate``: over scenes where the reference plan keeps all four box
   corners inside both boundaries at every step, the share where the
-  network's plan does too (exact corner-to-polyline test).
+  planner's plan does too (exact corner-to-polyline test).
 """
 
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import torch
 from torch import Tensor
@@ -37,7 +47,8 @@ from planner import geometry
 from planner.config import PlannerConfig, SyntheticConfig
 from planner.dynamics import box_center
 from planner.model import PlannerNet, plan_cost, trajectory
-from planner.optimize import ControlOptimizer, best_of
+from planner.lattice import LatticePlanner
+from planner.optimize import ControlOptimizer, multistart
 from planner.scene import Scene
 from planner.synthetic import SceneInfo, generate
 
@@ -94,61 +105,73 @@ def clear_lane_subset(scene: Scene, info: SceneInfo, cfg: PlannerConfig) -> Tens
     return keep_lane_subset(scene, info, cfg) & (info.free_ahead > reach)
 
 
-REF_METHODS = ("lbfgs", "pnewton", "best")
+REF_STARTS = ("cold", "network", "lattice")
+
+
+def reference(scene: Scene, net: PlannerNet, iterations: int = 400) -> tuple[Tensor, Tensor, dict[str, Tensor]]:
+    """The open-loop reference of every scene: the best of an ``iterations``-step projected Newton
+    (:class:`ControlOptimizer`, ``pnewton``, rows frozen once stuck) from each of :data:`REF_STARTS`:
+    zeros, the network's plan and the lattice planner's chosen plan (:class:`LatticePlanner`, default
+    config, no side kept), run as one batch. The same for every planner under test.
+    ``-> (controls (B, T, 2), cost (B,), starts)``, ``starts`` the start plans by name."""
+    cfg = net.cfg
+    starts = {"cold": torch.zeros(scene.batch, cfg.dynamics.horizon, 2), "network": net.plan(scene),
+              "lattice": LatticePlanner(cfg).plan(scene)}
+    opt = ControlOptimizer(cfg, iterations=iterations, tol=0.0, method="pnewton", freeze=True)
+    r = multistart(opt, scene, [starts[k] for k in REF_STARTS])
+    return r.controls, r.cost, starts
 
 
 def evaluate(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig | None = None,
-             ref_iterations: int = 400, batch: int = 250, ref_method: str = "lbfgs") -> dict:
-    """All open-loop figures on ``count`` scenes from ``seed``; returns a JSON-ready dict.
+             ref_iterations: int = 400, batch: int = 50, plan: Callable[[Scene], Tensor] | None = None,
+             planner: str = "rnn") -> dict:
+    """All open-loop figures of the planner under test on ``count`` scenes from ``seed``; a JSON-ready dict.
 
-    ``ref_method``: the reference optimiser, ``lbfgs`` (batched L-BFGS, ~0.25 ms
-    per scene and iteration here), ``pnewton`` (projected Newton, ~11 ms; lower
-    costs: 7 % lower median on 30 scenes, README) or ``best`` (both, the
-    lower per scene).
+    ``plan``: the planner under test, ``scene (B) -> controls (B, T, 2)``, called once per ``batch``
+    scenes (None: ``net.plan``, the network alone); ``planner``: its name for the record. The
+    reference (:func:`reference`) does not depend on it. ``net_cost_mean`` is always the network's.
     """
-    if ref_method not in REF_METHODS:
-        raise ValueError(f"unknown reference method {ref_method!r}: expected one of {', '.join(REF_METHODS)}")
     cfg = net.cfg
     syn = syn or SyntheticConfig()
+    plan = plan or net.plan
     scene_all, info_all = generate(count, seed, cfg, syn)
-    methods = ("lbfgs", "pnewton") if ref_method == "best" else (ref_method,)
-    opts = [ControlOptimizer(cfg, iterations=ref_iterations, tol=0.0, method=m) for m in methods]
-    cols: dict[str, list[Tensor]] = {k: [] for k in ("net", "ref", "cte", "verr", "cte_ref", "verr_ref", "keep",
-                                                     "clear", "c_net", "c_ref", "i_net", "i_ref")}
+    cols: dict[str, list[Tensor]] = {k: [] for k in ("plan", "net", "ref", "cte", "verr", "cte_ref", "verr_ref",
+                                                     "keep", "clear", "c_plan", "c_ref", "i_plan", "i_ref")}
     for lo in range(0, count, batch):
         sl = slice(lo, min(count, lo + batch))
         scene = scene_all[sl]
         info = SceneInfo(*[getattr(info_all, f)[sl] for f in info_all.__dataclass_fields__])
-        u_net = net.plan(scene)
-        c_net = plan_cost(scene, u_net, cfg)["total"]
-        # warm before cold: on ties the warm start's plan is kept, as before
-        u_ref, c_ref = best_of([r for opt in opts for r in (opt.optimize(scene, u_net), opt.optimize(scene, None))])
-        s_net = trajectory(scene, u_net, cfg)
+        u_ref, c_ref, starts = reference(scene, net, ref_iterations)
+        u = plan(scene)
+        c_plan = plan_cost(scene, u, cfg)["total"]
+        s_net = trajectory(scene, u, cfg)
         s_ref = trajectory(scene, u_ref, cfg)
         for key, states in (("", s_net), ("_ref", s_ref)):
             cte, _ = geometry.cross_track_exact(states[:, -1:, :2], scene.centerline)
             cols["cte" + key].append(cte[:, 0])
             cols["verr" + key].append((states[:, -1, 3] - scene.state[:, 2]).abs())
-        cols["net"].append(c_net)
+        cols["plan"].append(c_plan)
+        cols["net"].append(plan_cost(scene, starts["network"], cfg)["total"])
         cols["ref"].append(c_ref)
         cols["keep"].append(keep_lane_subset(scene, info, cfg))
         cols["clear"].append(clear_lane_subset(scene, info, cfg))
-        cols["c_net"].append(~contact(scene, s_net, cfg))
+        cols["c_plan"].append(~contact(scene, s_net, cfg))
         cols["c_ref"].append(~contact(scene, s_ref, cfg))
-        cols["i_net"].append(inside(scene, s_net, cfg))
+        cols["i_plan"].append(inside(scene, s_net, cfg))
         cols["i_ref"].append(inside(scene, s_ref, cfg))
     c = {k: torch.cat(v) for k, v in cols.items()}
-    ratio = c["net"] / c["ref"].clamp_min(1e-6)
+    ratio = c["plan"] / c["ref"].clamp_min(1e-6)
     keep, clear = c["keep"], c["clear"]
-    names = {"lbfgs": "batched L-BFGS", "pnewton": "projected Newton", "best": "batched L-BFGS and projected Newton"}
     return {
         "count": count,
         "seed": seed,
-        "reference": f"best of cold and network-warm-started {names[ref_method]}, {ref_iterations} iterations",
-        "ref_method": ref_method,
+        "planner": planner,
+        "reference": f"best of projected Newton from {', '.join(REF_STARTS)} starts, {ref_iterations} iterations",
+        "ref_iterations": ref_iterations,
         "cost_ratio_mean": float(ratio.mean()),
         "cost_ratio_median": float(ratio.median()),
         "cost_ratio_p90": float(ratio.quantile(0.9)),
+        "plan_cost_mean": float(c["plan"].mean()),
         "net_cost_mean": float(c["net"].mean()),
         "ref_cost_mean": float(c["ref"].mean()),
         "keep_lane_count": int(keep.sum()),
@@ -160,9 +183,9 @@ def evaluate(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig | None
         "clear_lane_final_cte_m": _mean(c["cte"], clear),
         "clear_lane_final_speed_err": _mean(c["verr"], clear),
         "clear_lane_ref_final_speed_err": _mean(c["verr_ref"], clear),
-        "contact_free_rate": _rate(c["c_net"], c["c_ref"]),
+        "contact_free_rate": _rate(c["c_plan"], c["c_ref"]),
         "contact_free_count": int(c["c_ref"].sum()),
-        "inside_rate": _rate(c["i_net"], c["i_ref"]),
+        "inside_rate": _rate(c["i_plan"], c["i_ref"]),
         "inside_count": int(c["i_ref"].sum()),
         "objects_as": "points with 1 m radius vs the 4.5 x 1.8 m ego box",
     }

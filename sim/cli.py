@@ -15,7 +15,6 @@ import typing
 from pathlib import Path
 
 from planner.config import ConfigError, ModelConfig, SyntheticConfig, TrainRunConfig, preset, replace_path, PRESETS
-from planner.openloop import REF_METHODS
 from planner.optimize import CONTINUATION, METHODS
 from planner.widen import GROWN
 
@@ -117,7 +116,8 @@ def cmd_openloop(args) -> int:
     syn = dataclasses.replace(SyntheticConfig(), **changed)
     syn.validate()
     net = load_planner(args.checkpoint)
-    result = evaluate(net, args.count, args.seed, syn, ref_iterations=args.ref_iters, ref_method=args.ref_method)
+    result = evaluate(net, args.count, args.seed, syn, ref_iterations=args.ref_iters,
+                      plan=openloop_plan(args.planner, net), planner=args.planner)
     if changed:  # the scene distribution, where it is not the default one
         result["synthetic"] = changed
     text = json.dumps(result, indent=2)
@@ -129,6 +129,37 @@ def cmd_openloop(args) -> int:
         plot_plans(net, args.seed, out / "plans.png")
     print(text)
     return 0
+
+
+OPENLOOP_PLANNERS = ("default", "rnn", "lattice")
+OPENLOOP_CHUNK = 64  # scenes per call of a judging planner (its candidates: ~28 plans per scene)
+
+
+def openloop_plan(name: str, net):
+    """The batched plan of ``rnnplan openloop --planner NAME``, ``scene (B) -> controls (B, T, 2)``:
+    ``rnn`` the network alone, ``default`` its modes judged (:class:`planner.modes.ModePlanner`, eager),
+    ``lattice`` the lattice baseline; the last two on at most :data:`OPENLOOP_CHUNK` scenes a call, each
+    chunk without the side kept from the one before (open-loop scenes are independent)."""
+    import torch
+    if name == "rnn":
+        return net.plan
+    if name == "default":
+        from planner.modes import ModePlanner
+        planner = ModePlanner(net.plan, net.cfg)
+    elif name == "lattice":
+        from planner.lattice import LatticePlanner
+        planner = LatticePlanner(net.cfg)
+    else:
+        raise UsageError(f"unknown open-loop planner {name!r}; expected one of {', '.join(OPENLOOP_PLANNERS)}")
+
+    def plan(scene):
+        out = []
+        for lo in range(0, scene.batch, OPENLOOP_CHUNK):
+            planner.reset()
+            out.append(planner.plan(scene[lo:lo + OPENLOOP_CHUNK]))
+        planner.reset()
+        return torch.cat(out)
+    return plan
 
 
 def cmd_optimize(args) -> int:
@@ -285,10 +316,12 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--count", type=positive_int, default=1000)
     o.add_argument("--seed", type=int, default=20261213)
     o.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
-    o.add_argument("--ref-iters", type=positive_int, default=400, help="reference optimiser iterations")
-    o.add_argument("--ref-method", choices=REF_METHODS, default="lbfgs",
-                   help="reference optimiser: batched L-BFGS, projected Newton (~45x slower per iteration, "
-                        "lower costs) or the better of both per scene")
+    o.add_argument("--planner", choices=OPENLOOP_PLANNERS, default="default",
+                   help="the planner under test: default (the network's modes, judged), rnn (the network "
+                        "alone), lattice")
+    o.add_argument("--ref-iters", type=positive_int, default=400,
+                   help="iterations of the reference's projected Newton (from zeros, the network's and the "
+                        "lattice's plans; the same for every --planner)")
     o.add_argument("--threads", type=positive_int, default=2)
     o.add_argument("--out", default=None, help="also write openloop.json and plans.png here")
     add_config_args(o, SyntheticConfig, "synthetic.")  # the scenes' distribution (default: SyntheticConfig's)

@@ -7,8 +7,10 @@ import torch
 
 from planner.checkpoint import DEFAULT_CHECKPOINT, CheckpointError, load_planner, save_planner
 from planner.config import PlannerConfig, SyntheticConfig
-from planner.model import PlannerNet
-from planner.openloop import evaluate
+from planner.model import PlannerNet, plan_cost
+from planner.modes import ModePlanner
+from planner.openloop import REF_STARTS, evaluate, reference
+from planner.optimize import ControlOptimizer
 from planner.synthetic import generate
 
 
@@ -54,21 +56,57 @@ def test_corrupt_and_mismatched(tmp_path):
     assert payload is None or "state_dict" in payload
 
 
-def test_shipped_model_meets_relaxed_figures():
+@pytest.fixture
+def one_thread():
+    """The reference's batched Newton steps are small ops: on a shared 2-core machine two threads ran
+    them ~6x slower than one."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_shipped_model_meets_relaxed_figures(one_thread):
     """The committed model on a small fresh sample (full figures: ``rnnplan openloop --count 1000``)."""
     net = load_planner()
-    r = evaluate(net, count=60, seed=31337, ref_iterations=80)
+    r = evaluate(net, count=60, seed=31337, ref_iterations=8, planner="rnn")
     assert r["cost_ratio_median"] < 3.0
     assert r["keep_lane_count"] > 0 and r["keep_lane_final_cte_m"] < 1.0 and r["keep_lane_final_speed_err"] < 1.5
     assert r["contact_free_rate"] >= 0.8 and r["inside_rate"] >= 0.8
     # the clear-lane subset is part of the lane-keeping one, and there the network holds vd closely
     assert 0 < r["clear_lane_count"] <= r["keep_lane_count"] and r["clear_lane_final_speed_err"] < 0.5
-    assert r["keep_lane_ref_final_speed_err"] is not None and r["ref_method"] == "lbfgs"
+    assert r["keep_lane_ref_final_speed_err"] is not None and r["planner"] == "rnn"
+    assert r["plan_cost_mean"] == r["net_cost_mean"]  # the network alone is the planner under test
 
 
-def test_open_loop_best_reference_is_no_worse_than_either():
+def test_open_loop_reference_is_the_best_of_its_starts_and_the_same_for_every_planner(one_thread):
     net = load_planner()
-    runs = {m: evaluate(net, count=6, seed=77, ref_iterations=15, ref_method=m) for m in ("lbfgs", "pnewton", "best")}
-    assert runs["best"]["ref_cost_mean"] <= min(runs["lbfgs"]["ref_cost_mean"], runs["pnewton"]["ref_cost_mean"]) + 1e-3
-    with pytest.raises(ValueError, match="unknown reference method"):
-        evaluate(net, count=2, seed=1, ref_method="adam")
+    cfg, iters = net.cfg, 6
+    scene, _ = generate(6, 77, cfg, SyntheticConfig())
+    u, c, starts = reference(scene, net, iters)
+    assert set(starts) == set(REF_STARTS) == {"cold", "network", "lattice"}
+    assert torch.allclose(plan_cost(scene, u, cfg)["total"], c, rtol=1e-5)
+    for name, start in starts.items():  # never worse than a start, nor than that start optimised alone
+        assert bool((c <= plan_cost(scene, start, cfg)["total"]).all()), name
+        alone = ControlOptimizer(cfg, iterations=iters, tol=0.0, method="pnewton", freeze=True).optimize(scene, start)
+        assert bool((c <= alone.cost * (1 + 1e-5)).all()), name
+    # the reference as the planner under test: ratio 1, and its own contact/inside rates are 1
+    same = evaluate(net, count=6, seed=77, ref_iterations=iters, plan=lambda s: reference(s, net, iters)[0],
+                    planner="reference")
+    for k in ("cost_ratio_mean", "cost_ratio_median", "cost_ratio_p90"):
+        assert same[k] == pytest.approx(1.0, abs=1e-5), k
+    assert same["contact_free_rate"] in (None, 1.0) and same["inside_rate"] in (None, 1.0)
+    modes = ModePlanner(net.plan, cfg)
+
+    def default(s):
+        modes.reset()
+        return modes.plan(s)
+    rec = evaluate(net, count=6, seed=77, ref_iterations=iters, plan=default, planner="default")
+    for k in ("cost_ratio_mean", "cost_ratio_median", "cost_ratio_p90", "contact_free_rate", "inside_rate",
+              "contact_free_count", "inside_count", "plan_cost_mean", "net_cost_mean", "ref_cost_mean"):
+        assert k in rec, k
+    assert rec["planner"] == "default" and rec["ref_iterations"] == iters
+    assert rec["cost_ratio_p90"] >= rec["cost_ratio_median"]
+    # the same reference as for the reference itself (and as for any planner), the same scenes
+    for k in ("ref_cost_mean", "net_cost_mean", "contact_free_count", "inside_count", "keep_lane_count"):
+        assert rec[k] == same[k], k
