@@ -155,6 +155,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         for name, r in per.items():
             rate = r.get("success_rate")
             print(f"  {group:20s} {name:24s} {'-' if rate is None else f'{100 * rate:.0f}%'} of {r['episodes']}")
+    if args.resume or s.get("repaired"):
+        print(f"repaired {s.get('repaired', 0)} episodes (records that did not load, setup errors: run again)")
     print(f"-> {out / 'summary.json'}, {out / 'report.html'}")
     return 0
 

@@ -14,8 +14,10 @@ leaves only whole episodes behind:
     DIR/summary.json, episodes.csv, report.md, report.html, figures/   (sim.report.build_report)
 
 ``--resume`` re-reads ``batch.json`` (the command line must describe the
-same batch) and runs only the tasks without a folder, so no episode is lost
-or counted twice. It may add planners (the same episodes and options): their
+same batch) and runs only the tasks without a verified record
+(:func:`recorded`), so no episode is lost or counted twice: a record that
+does not load and a setup error are run again and counted as *repaired*
+(``summary.json``: ``repaired``, ``repaired_runs``). It may add planners (the same episodes and options): their
 tasks run and the others' episodes are kept, so a comparison grows without
 rerunning what it holds. A failing task (SUMO cannot set the episode up, a planner
 raises) becomes an ``error.json`` with its reason, and the batch goes on. If
@@ -162,8 +164,48 @@ def episode_dir(out: Path, planner_name: str, spec: EpisodeSpec) -> Path:
     return Path(out) / "episodes" / planner_name / spec.group / spec.name
 
 
-def is_done(d: Path) -> bool:
-    return (d / "metrics.json").is_file() or (d / "error.json").is_file()
+def recorded(d: Path) -> str | None:
+    """None where ``d`` holds a finished task to keep; else why it runs (again): ``""`` when nothing is there.
+
+    Kept: a record that loads (``config.json`` and ``metrics.json`` are JSON
+    objects, :func:`sim.record.load_record` reads it, ``trajectory.csv`` has
+    the ``steps`` rows ``metrics.json`` counts, so a truncation at a row
+    boundary is caught too) or an ``error.json`` of a failure that would
+    happen again (a crash, a planner error). Run again (*repaired*): a record
+    that does not load, a folder without a record, an unreadable
+    ``error.json``, and a ``setup_error`` (SUMO could not set the episode up:
+    a missing SUMO or network, since restored, is no verdict on the episode).
+    Metrics are not recomputed here (a metrics bug is a ``record_error`` in
+    the report, not a reason to rerun a batch).
+    """
+    from sim.record import load_record
+
+    if not d.is_dir():
+        return ""
+    err = d / "error.json"
+    if err.is_file():
+        try:
+            e = json.loads(err.read_text())
+        except (OSError, UnicodeDecodeError, ValueError) as x:
+            return f"unreadable error.json ({type(x).__name__}: {x})"
+        if not isinstance(e, dict):
+            return "error.json is not an error record"
+        if e.get("kind") == "setup_error":
+            return f"a setup error ({e.get('reason')})"
+        return None
+    if not any(d.iterdir()):
+        return "an empty folder"
+    try:
+        for name in ("config.json", "metrics.json"):
+            if not isinstance(json.loads((d / name).read_text()), dict):
+                return f"{name} is not a JSON object"
+        steps = json.loads((d / "metrics.json").read_text()).get("steps")
+        rows, _, _ = load_record(d)
+    except Exception as x:  # whatever a damaged record raises: it is run again
+        return f"{type(x).__name__}: {x}"
+    if steps != len(rows["t"]):
+        return f"trajectory.csv has {len(rows['t'])} rows, metrics.json counts {steps} steps"
+    return None
 
 
 def _batch_doc(specs: list[EpisodeSpec], planners: list[str], options: BatchOptions) -> dict:
@@ -319,9 +361,16 @@ def evaluate(specs: list[EpisodeSpec], planners: list[str], out: str | Path, opt
     out = Path(out)
     _prepare(out, _batch_doc(specs, planners, options), resume, overwrite, log)
     tasks = [(s, p) for p in planners for s in specs]
-    todo = [t for t in tasks if not is_done(episode_dir(out, t[1], t[0]))]
+    why = {t: recorded(episode_dir(out, t[1], t[0])) for t in tasks}
+    todo = [t for t in tasks if why[t] is not None]
+    broken = {t: why[t] for t in todo if why[t]}  # recorded but not kept: run again, counted as repaired
     if len(todo) < len(tasks):
         log(f"resuming: {len(tasks) - len(todo)} of {len(tasks)} episodes already done")
+    if broken:
+        shown = [f"{p}/{s.id} ({r})" for (s, p), r in list(broken.items())[:5]]
+        log(f"running {len(broken)} recorded episodes again (a record that does not load, a setup error): "
+            + "; ".join(shown)
+            + (f"; and {len(broken) - 5} more" if len(broken) > 5 else ""))
     results = (_ray_results(todo, options, address) if executor == "ray"
                else _local_results(todo, options, workers))
     bar = None
@@ -329,13 +378,19 @@ def evaluate(specs: list[EpisodeSpec], planners: list[str], out: str | Path, opt
         from tqdm import tqdm
 
         bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="ep", dynamic_ncols=True)
-    errors = lost = 0
+    errors = lost = again = 0
+    repaired: list[str] = []  # rerun records that now load (a finished episode or a failure that is no setup error)
     try:
         for (spec, pname), result in results:
             if result is None:
                 lost += 1
                 continue
             _write_result(episode_dir(out, pname, spec), result)
+            if (spec, pname) in broken:
+                if (result["error"] or {}).get("kind") == "setup_error":
+                    again += 1  # still cannot be set up: not repaired
+                else:
+                    repaired.append(f"{pname}/{spec.id}: {broken[spec, pname]}")
             errors += result["error"] is not None
             if bar is not None:
                 bar.set_postfix_str(f"{pname} {spec.id}" + (f", {errors} errors" if errors else ""))
@@ -343,7 +398,9 @@ def evaluate(specs: list[EpisodeSpec], planners: list[str], out: str | Path, opt
     finally:
         if bar is not None:
             bar.close()
+    if again:
+        log(f"{again} of the episodes run again failed to set up again (setup_error): not repaired")
     if lost:
         log(f"a worker process died: {lost} episodes did not finish and are not recorded; "
             f"run the same command with --resume to run them")
-    return build_report(out)
+    return build_report(out, repaired=repaired)

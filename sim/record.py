@@ -136,11 +136,24 @@ def write_csv(path: Path, rec: EpisodeRecord) -> None:
 
 
 def read_csv(path: Path) -> dict[str, np.ndarray]:
-    """``trajectory.csv`` -> ``{column: (S,) array}`` (floats, bools, strings for ``lane``)."""
+    """``trajectory.csv`` -> ``{column: (S,) array}`` (floats, bools, strings for ``lane``).
+
+    Raises :class:`SimError` naming the file and row for a damaged file (a
+    row cut short or too long, a missing column, a number that is not one).
+    """
     with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+        reader = csv.DictReader(f)
+        rows = list(reader)
+        header = list(reader.fieldnames or [])
+    missing = [c for c in COLUMNS if c not in header]
+    if missing:
+        raise SimError(f"{path}: no column {', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''}")
+    for i, r in enumerate(rows):
+        if None in r or None in r.values():
+            raise SimError(f"{path}: row {i + 2} has {len(r) - (None in r) - sum(v is None for v in r.values())}"
+                           f" fields for {len(header)} columns (a truncated or damaged file)")
     out = {}
-    info = [c for c in (rows[0] if rows else {}) if c.startswith("info_")]
+    info = [c for c in header if c.startswith("info_")]
     for c in COLUMNS + tuple(info):
         vals = [r[c] for r in rows]
         if c in STRING_COLUMNS:
@@ -148,8 +161,20 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
         elif c in BOOL_COLUMNS:
             out[c] = np.array([v not in ("0", "", "False") for v in vals], dtype=bool)
         else:
-            out[c] = np.array([float(v) for v in vals], dtype=float)
+            try:
+                out[c] = np.array([float(v) for v in vals], dtype=float)
+            except ValueError:
+                i = next(i for i, v in enumerate(vals) if not _is_float(v))
+                raise SimError(f"{path}: row {i + 2}, column {c}: {vals[i]!r} is not a number") from None
     return out
+
+
+def _is_float(v: str) -> bool:
+    try:
+        float(v)
+    except ValueError:
+        return False
+    return True
 
 
 def load_record(run_dir: str | Path) -> tuple[dict[str, np.ndarray], dict, list]:

@@ -622,12 +622,25 @@ def document(d: Path, eps: Sequence[Episode], summary: dict, batch: dict, fig_di
     return blocks
 
 
+def _earlier_repairs(d: Path) -> list:
+    """``repaired_runs`` of the summary.json already in ``d`` ([] if none or unreadable)."""
+    try:
+        old = json.loads((d / "summary.json").read_text())
+        runs = old.get("repaired_runs") if isinstance(old, dict) else None
+    except (OSError, ValueError):
+        return []
+    return [str(r) for r in runs] if isinstance(runs, list) else []
+
+
 def build_report(d: str | Path, *, worst: int = 3, gifs: bool = True,
-                 log: Callable[[str], None] | None = None) -> dict:
+                 log: Callable[[str], None] | None = None, repaired: Sequence[str] | None = None) -> dict:
     """Rebuild ``summary.json``, ``episodes.csv``, ``report.md``, ``report.html`` and ``figures/`` in ``d``.
 
-    Returns the summary as written. Raises :class:`SimError` when ``d`` is
-    missing or holds no episode.
+    ``repaired``: the runs ``evaluate --resume`` ran again because their
+    record did not load or was a setup error (``summary.json``'s
+    ``repaired`` count and ``repaired_runs``); None (``rnnplan report``)
+    keeps those of the summary.json already there. Returns the summary as
+    written. Raises :class:`SimError` when ``d`` is missing or holds no episode.
     """
     from sim.record import atomic_dir, write_json
 
@@ -637,6 +650,9 @@ def build_report(d: str | Path, *, worst: int = 3, gifs: bool = True,
     batch = read_batch(d) if d.is_dir() else {}
     eps = load_episodes(d, batch)
     summary = summarize(eps, batch)
+    runs = _earlier_repairs(d) if repaired is None else list(repaired)
+    summary["repaired"] = len(runs)
+    summary["repaired_runs"] = runs[:MAX_LISTED]
     with atomic_dir(d / "figures") as fig_dir:
         blocks = document(d, eps, summary, batch, fig_dir, worst=worst, gifs=gifs, log=log)
         page = render_html(blocks, f"rnnplan report: {d.name}")

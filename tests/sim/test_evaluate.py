@@ -71,7 +71,9 @@ def test_parallel_batch_resume_and_failures(tmp_path: Path):
     (keep.parent / ".b.x.tmp").mkdir()
     logs = []
     s2 = evaluate(specs, ["rnn", "sumo"], out, resume=True, progress=False, log=logs.append)
-    assert "5 of 6 episodes already done" in logs[0]
+    assert "3 of 6 episodes already done" in logs[0]  # the two setup errors run again, and fail again:
+    assert "2 of the episodes run again failed to set up again" in logs[-1]
+    assert s2["repaired"] == 0
     assert (done / "metrics.json").stat().st_mtime_ns == stamp  # not run twice
     assert _trajectory(keep) == before  # the same numbers again
     assert not list(keep.parent.glob(".*.tmp"))
@@ -80,7 +82,7 @@ def test_parallel_batch_resume_and_failures(tmp_path: Path):
     # a planner added on resume runs its episodes only; one left out is refused, naming it
     logs = []
     s3 = evaluate(specs, ["rnn", "lattice", "sumo"], out, resume=True, progress=False, log=logs.append)
-    assert "adding planners to the batch: lattice" in logs[0] and "6 of 9 episodes already done" in logs[1]
+    assert "adding planners to the batch: lattice" in logs[0] and "4 of 9 episodes already done" in logs[1]
     assert (done / "metrics.json").stat().st_mtime_ns == stamp
     assert (episode_dir(out, "lattice", specs[0]) / "metrics.json").is_file()
     assert json.loads((out / "batch.json").read_text())["planners"] == ["rnn", "lattice", "sumo"]
@@ -94,7 +96,7 @@ def test_parallel_batch_resume_and_failures(tmp_path: Path):
                  progress=False, log=lambda m: None)
     logs = []
     evaluate(specs, ["sumo", "rnn", "lattice"], out, resume=True, progress=False, log=logs.append)
-    assert logs[0] == "planners reordered" and "9 of 9 episodes already done" in logs[1]
+    assert logs[0] == "planners reordered" and "6 of 9 episodes already done" in logs[1]  # 3 setup errors again
     assert json.loads((out / "batch.json").read_text())["planners"] == ["sumo", "rnn", "lattice"]
     batch = (out / "batch.json").read_text()
     (out / "batch.json").write_text("[1, 2]")
@@ -104,6 +106,57 @@ def test_parallel_batch_resume_and_failures(tmp_path: Path):
     with pytest.raises(SimError, match="not a readable batch"):
         evaluate(specs, ["sumo", "rnn", "lattice"], out, resume=True, progress=False, log=lambda m: None)
     (out / "batch.json").write_text(batch)
+
+
+def test_resume_repairs_damaged_records_and_setup_errors(tmp_path: Path):
+    from sim.evaluate import recorded
+
+    specs = _specs(tmp_path)
+    out = tmp_path / "eval"
+    evaluate(specs, ["lattice"], out, progress=False, log=lambda m: None)
+    a, b = (episode_dir(out, "lattice", s) for s in specs)
+    before = _trajectory(a)
+    assert recorded(a) is None and recorded(b) is None
+
+    # what resume must not keep: a row cut short, whole rows missing, a missing or damaged metrics.json,
+    # an unreadable config.json, an empty folder, an unreadable error.json, a setup error
+    ref = {f.name: f.read_bytes() for f in a.iterdir()}
+    text = ref["trajectory.csv"].decode()
+    damage = {"trajectory.csv": [text[: len(text) // 2], "".join(text.splitlines(True)[:-2])],
+              "metrics.json": [None, "{"], "config.json": [b"\xff"]}
+    for name, versions in damage.items():
+        for v in versions:
+            if v is None:
+                (a / name).unlink()
+            else:
+                (a / name).write_bytes(v if isinstance(v, bytes) else v.encode())
+            assert recorded(a), (name, v)
+            (a / name).write_bytes(ref[name])
+    assert recorded(a) is None
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert recorded(empty) == "an empty folder" and recorded(tmp_path / "none") == ""
+
+    # a truncated trajectory.csv and a setup error (SUMO was missing then) are run again, counted as repaired
+    (a / "trajectory.csv").write_text(text[: len(text) // 2])
+    for f in b.iterdir():
+        f.unlink()
+    (b / "error.json").write_text(json.dumps({"kind": "setup_error", "reason": "SUMO not found"}))
+    logs = []
+    s = evaluate(specs, ["lattice"], out, resume=True, progress=False, log=logs.append)
+    assert any(m.startswith("running 2 recorded episodes again") and "trajectory.csv" in m for m in logs), logs
+    assert s["repaired"] == 2 and len(s["repaired_runs"]) == 2
+    assert s["planners"]["lattice"]["episodes"] == 2 and s["planners"]["lattice"]["errors"] == 0
+    assert _trajectory(a) == before and (b / "metrics.json").is_file() and not (b / "error.json").exists()
+    assert json.loads((out / "summary.json").read_text())["repaired"] == 2
+
+    # a failure that would happen again (a crash) is kept; nothing to repair then
+    for f in b.iterdir():
+        f.unlink()
+    (b / "error.json").write_text(json.dumps({"kind": "crash", "reason": "a planner bug"}))
+    s = evaluate(specs, ["lattice"], out, resume=True, progress=False, log=lambda m: None)
+    assert s["repaired"] == 0 and s["planners"]["lattice"]["errors"] == 1
+    assert json.loads((b / "error.json").read_text())["reason"] == "a planner bug"
 
 
 def test_ray_executor_matches_local(tmp_path: Path):
