@@ -180,7 +180,14 @@ class Scene:
         ``state: [v0 m/s, h0 rad, vd m/s]``; polylines ``(N_i, 2) [m]``;
         ``objects: (M, 2) [m]``. Returns a Scene with batch 1.
         """
-        st = torch.as_tensor(np.asarray(state, dtype=np.float32)).reshape(1, 3)
+        try:
+            raw_state = np.asarray(state, dtype=np.float32)
+        except (TypeError, ValueError) as e:
+            raise SceneError(f"state must be 3 numbers [v0 m/s, h0 rad, vd m/s], got {state!r} ({e})") from None
+        if raw_state.size != 3:
+            raise SceneError(f"state must be 3 numbers [v0 m/s, h0 rad, vd m/s], got {raw_state.size} "
+                             f"(shape {raw_state.shape})")
+        st = torch.as_tensor(raw_state).reshape(1, 3)
         polys = []
         for name, raw in (("centerline", centerline), ("left", left), ("right", right)):
             p = torch.as_tensor(np.asarray(raw, dtype=np.float32))

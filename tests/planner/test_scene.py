@@ -51,6 +51,18 @@ def test_validation_rejects_wrong_shapes(bad):
         Scene(**base)
 
 
+@pytest.mark.parametrize("state, message", [
+    ([5.0, 0.0, 5.0, 1.0], r"state must be 3 numbers \[v0 m/s, h0 rad, vd m/s\], got 4"),
+    ([5.0, 0.0], "got 2"),
+    ([], "got 0"),
+    ("fast", "got 'fast'"),
+    ([5.0, 0.0, float("nan")], "state has non-finite"),
+])
+def test_from_polylines_names_a_bad_state(state, message):
+    with pytest.raises(SceneError, match=message):  # was: a raw RuntimeError from reshape(1, 3)
+        simple(state=state)
+
+
 def test_validation_rejects_non_finite():
     s = simple()
     t = s.tensors()
