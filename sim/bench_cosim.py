@@ -65,7 +65,7 @@ def bench_cosim(planner: Any, steps: int = 500, n_vehicles: int = 50, record_cos
             for key in cols:
                 cols[key].append(c[key])
             n += len(rec.rows)
-            wall += rec.meta["loop_wall_s"]
+            wall += rec.timing["loop_wall_s"]
             ends.append(rec.meta["reason"])
             if n >= steps:
                 break

@@ -134,8 +134,11 @@ def offroad_excess(route: RouteGeometry, s: float, cx: float, cy: float, yaw: fl
 # ---- the episode -------------------------------------------------------------------
 COLUMNS = ("step", "t", "x", "y", "yaw", "v", "a", "u", "accel", "steer", "vd", "s", "s_front", "lateral",
            "heading_err", "clearance", "nearest", "collision", "offroad", "offroad_excess", "sumo_collision",
-           "red", "stop_s", "lane", "reversed", "plan_ms", "observe_ms", "sumo_ms",
+           "red", "stop_s", "lane", "reversed",
            "cost_total", "cost_cte", "cost_he", "cost_ve", "cost_col", "cost_bnd")
+# wall-clock timings of a step [ms]: they differ between two runs of the same episode, so sim.record writes
+# them to timing.csv (with the step), never to trajectory.csv, which is byte-identical run to run
+TIMING_COLUMNS = ("plan_ms", "observe_ms", "sumo_ms")
 
 
 COST_TERMS = ("total",) + TERMS
@@ -150,21 +153,24 @@ PLAN_COLUMNS = ("a", "u", "accel", "steer", "plan_ms", "cost_total", "cost_cte",
 class EpisodeRecord:
     """Everything an episode produced; :mod:`sim.record` writes it to files.
 
-    ``rows``: one dict per step (keys :data:`COLUMNS`); ``meta``: the resolved
-    scenario, planner config, route geometry (world polylines), frozen boxes,
-    end reason; ``plans``: a few planned horizons in the world frame.
+    ``rows``: one dict per step (keys :data:`COLUMNS`, :data:`TIMING_COLUMNS`
+    and the planner's ``info_*``); ``meta``: the resolved scenario, planner
+    config, route geometry (world polylines), frozen boxes, end reason (all
+    of it the same run to run); ``plans``: a few planned horizons in the world
+    frame; ``timing``: wall-clock figures of the whole episode (``loop_wall_s``).
     """
 
     rows: list[dict] = field(default_factory=list)
     meta: dict = field(default_factory=dict)
     plans: list[dict] = field(default_factory=list)
+    timing: dict = field(default_factory=dict)
 
     def info_columns(self) -> list[str]:
         """The planner's per-step ``info_*`` columns (:meth:`planner.protocol.Planner.info`), in order."""
         return sorted({k for r in self.rows for k in r if k.startswith("info_")})
 
     def columns(self) -> dict[str, np.ndarray]:
-        cols = {c: np.array([r[c] for r in self.rows]) for c in COLUMNS}
+        cols = {c: np.array([r[c] for r in self.rows]) for c in COLUMNS + TIMING_COLUMNS}
         for c in self.info_columns():
             cols[c] = np.array([r.get(c, math.nan) for r in self.rows])
         return cols
@@ -418,7 +424,8 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
             state = step_floats(state, (a0, s0), dyn, veh, dt)
             k += 1
         rec.meta.update({"reason": reason, "steps": len(rec.rows), "sumo_collisions": sumo_collisions,
-                         "sumo_start_time": t0, "loop_wall_s": time.perf_counter() - loop_start})
+                         "sumo_start_time": t0})
+        rec.timing["loop_wall_s"] = time.perf_counter() - loop_start
         return rec
     finally:
         sumo.close(api)

@@ -3,11 +3,18 @@
 A run folder holds:
 
 - ``trajectory.csv``: one row per SUMO step, columns :data:`sim.loop.COLUMNS`
-  (SI units, radians; booleans 0/1; ``lane`` is SUMO's lane id);
+  (SI units, radians; booleans 0/1; ``lane`` is SUMO's lane id) and the
+  planner's ``info_*``;
+- ``timing.csv``: per step ``step`` and the wall-clock
+  :data:`sim.loop.TIMING_COLUMNS` [ms] (``plan_ms``, ``observe_ms``,
+  ``sumo_ms``), kept apart so that ``trajectory.csv``, ``config.json`` and
+  ``metrics.json`` are byte-identical when the same command runs twice;
 - ``config.json``: the resolved scenario, planner config, seed, vehicle,
   frozen boxes, route geometry (world polylines), end reason;
 - ``plans.json``: a few planned horizons (world frame) for the plot;
-- ``metrics.json``: :func:`compute_metrics` of the two above;
+- ``metrics.json``: :func:`compute_metrics` of the two above (no timings);
+- ``timing.json``: :func:`timing_metrics` (plan/observe/SUMO step
+  percentiles [ms]) and ``loop_wall_s``;
 - ``fcd.xml``: SUMO's FCD output, and ``vtypes.add.xml`` with the vehicle
   types it refers to; replay in the GUI with
   ``sumo-gui -n NET -a vtypes.add.xml --device.fcd-replay.file fcd.xml --step-length 0.1``;
@@ -33,7 +40,7 @@ import numpy as np
 
 from sim import criteria, metrics
 from sim.errors import SimError
-from sim.loop import COLUMNS, EpisodeRecord
+from sim.loop import COLUMNS, TIMING_COLUMNS, EpisodeRecord
 
 STRING_COLUMNS = ("lane",)
 BOOL_COLUMNS = ("collision", "offroad", "sumo_collision", "red", "reversed")
@@ -70,15 +77,15 @@ def compute_metrics(rows: dict[str, np.ndarray], meta: dict) -> dict:
     """Episode metrics from the record columns and metadata (pure).
 
     Keys: passed (and its alias success), collision, offroad, reason, steps,
-    duration_s, distance_m, plan_ms_p50/p95/max, observe_ms_p50,
-    sumo_step_ms_p50, cte_mean/p95 [m], heading_err_mean/p95 [deg],
+    duration_s, distance_m, cte_mean/p95 [m], heading_err_mean/p95 [deg],
     speed_err_mean [m/s], min_clearance [m], reversed, sumo_collision_steps,
     cost_mean (median of the plans' costs), criteria (per-criterion checks),
     and :func:`sim.metrics.episode_metrics`: score (0..100, nuPlan-style),
     score_multipliers, score_terms, progress_m, progress_ref_m [m],
     progress_ratio, min_ttc_s [s], backward_1s_max_m [m], comfort, jerk_p95
     [m/s^3], speed_over_limit_mean [m/s], collisions_per_km, executed_cost,
-    executed_cost_terms.
+    executed_cost_terms. No wall-clock figure (:func:`timing_metrics`): the
+    same record gives the same metrics, byte for byte.
     """
     t = np.asarray(rows["t"], dtype=float)
     cte = np.abs(np.asarray(rows["lateral"], dtype=float))
@@ -96,9 +103,6 @@ def compute_metrics(rows: dict[str, np.ndarray], meta: dict) -> dict:
         "steps": int(len(t)),
         "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
         "distance_m": metrics.path_length(rows),
-        "plan_ms_p50": _pct(rows["plan_ms"], 50), "plan_ms_p95": _pct(rows["plan_ms"], 95),
-        "plan_ms_max": _pct(rows["plan_ms"], 100),
-        "observe_ms_p50": _pct(rows["observe_ms"], 50), "sumo_step_ms_p50": _pct(rows["sumo_ms"], 50),
         "cte_mean": float(cte.mean()) if len(t) else None, "cte_p95": _pct(cte, 95),
         "heading_err_mean_deg": float(he.mean()) if len(t) else None, "heading_err_p95_deg": _pct(he, 95),
         "speed_err_mean": float(np.abs(v - vd).mean()) if len(t) else None,
@@ -115,14 +119,26 @@ def compute_metrics(rows: dict[str, np.ndarray], meta: dict) -> dict:
     return out
 
 
-def write_csv(path: Path, rec: EpisodeRecord) -> None:
-    info = rec.info_columns()
+def timing_metrics(rows: dict[str, np.ndarray]) -> dict:
+    """Wall-clock figures of a record's steps [ms]: plan_ms_p50/p95/max, observe_ms_p50, sumo_step_ms_p50
+    (None where a record has none: an old one, or a planner that never planned)."""
+    def col(c):
+        return rows[c] if c in rows else np.zeros(0)
+
+    return {"plan_ms_p50": _pct(col("plan_ms"), 50), "plan_ms_p95": _pct(col("plan_ms"), 95),
+            "plan_ms_max": _pct(col("plan_ms"), 100),
+            "observe_ms_p50": _pct(col("observe_ms"), 50), "sumo_step_ms_p50": _pct(col("sumo_ms"), 50)}
+
+
+def write_csv(path: Path, rec: EpisodeRecord, columns: tuple | None = None) -> None:
+    """``trajectory.csv`` (:data:`COLUMNS` and the ``info_*``), or the given ``columns`` (``timing.csv``)."""
+    cols = COLUMNS + tuple(rec.info_columns()) if columns is None else tuple(columns)
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(COLUMNS + tuple(info))
+        w.writerow(cols)
         for r in rec.rows:
             out = []
-            for c in COLUMNS + tuple(info):
+            for c in cols:
                 val = r.get(c, math.nan)
                 if c in BOOL_COLUMNS:
                     out.append(int(bool(val)))
@@ -135,17 +151,19 @@ def write_csv(path: Path, rec: EpisodeRecord) -> None:
             w.writerow(out)
 
 
-def read_csv(path: Path) -> dict[str, np.ndarray]:
+def read_csv(path: Path, columns: tuple = COLUMNS) -> dict[str, np.ndarray]:
     """``trajectory.csv`` -> ``{column: (S,) array}`` (floats, bools, strings for ``lane``).
 
-    Raises :class:`SimError` naming the file and row for a damaged file (a
-    row cut short or too long, a missing column, a number that is not one).
+    ``columns`` must be there; ``info_*`` and timing columns (records
+    written before ``timing.csv``) are read too. Raises :class:`SimError`
+    naming the file and row for a damaged file (a row cut short or too
+    long, a missing column, a number that is not one).
     """
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
         rows = list(reader)
         header = list(reader.fieldnames or [])
-    missing = [c for c in COLUMNS if c not in header]
+    missing = [c for c in columns if c not in header]
     if missing:
         raise SimError(f"{path}: no column {', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''}")
     for i, r in enumerate(rows):
@@ -153,8 +171,8 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
             raise SimError(f"{path}: row {i + 2} has {len(r) - (None in r) - sum(v is None for v in r.values())}"
                            f" fields for {len(header)} columns (a truncated or damaged file)")
     out = {}
-    info = [c for c in header if c.startswith("info_")]
-    for c in COLUMNS + tuple(info):
+    extra = [c for c in header if c.startswith("info_") or (c in TIMING_COLUMNS and c not in columns)]
+    for c in tuple(columns) + tuple(extra):
         vals = [r[c] for r in rows]
         if c in STRING_COLUMNS:
             out[c] = np.array(vals, dtype=object)
@@ -178,29 +196,48 @@ def _is_float(v: str) -> bool:
 
 
 def load_record(run_dir: str | Path) -> tuple[dict[str, np.ndarray], dict, list]:
-    """``(columns, meta, plans)`` of a run folder, for recomputing metrics and plots."""
+    """``(columns, meta, plans)`` of a run folder, for recomputing metrics and plots.
+
+    The columns hold ``timing.csv``'s (:data:`TIMING_COLUMNS`) merged by
+    step (a ``timing.csv`` of other steps raises :class:`SimError`); a
+    record without timings has them NaN.
+    """
     d = Path(run_dir)
     meta = json.loads((d / "config.json").read_text())
     plans = json.loads((d / "plans.json").read_text()) if (d / "plans.json").is_file() else []
-    return read_csv(d / "trajectory.csv"), meta, plans
+    rows = read_csv(d / "trajectory.csv")
+    if (d / "timing.csv").is_file():
+        timing = read_csv(d / "timing.csv", ("step",) + TIMING_COLUMNS)
+        if not np.array_equal(timing["step"], rows["step"]):
+            raise SimError(f"{d / 'timing.csv'}: its {len(timing['step'])} steps are not trajectory.csv's "
+                           f"{len(rows['step'])}")
+        rows.update({c: timing[c] for c in TIMING_COLUMNS})
+    for c in TIMING_COLUMNS:
+        rows.setdefault(c, np.full(len(rows["step"]), math.nan))
+    return rows, meta, plans
 
 
 def save_episode(rec: EpisodeRecord, run_dir: str | Path, extra_config: dict | None = None,
                  plot: bool = True) -> dict:
-    """Write trajectory.csv, config.json, plans.json, metrics.json (and plot.png) into ``run_dir``; returns metrics."""
+    """Write trajectory.csv, timing.csv, config.json, plans.json, metrics.json, timing.json (and plot.png) into
+    ``run_dir``; returns the metrics with the timing figures (:func:`timing_metrics`) added."""
     d = Path(run_dir)
     d.mkdir(parents=True, exist_ok=True)
     write_csv(d / "trajectory.csv", rec)
+    write_csv(d / "timing.csv", rec, ("step",) + TIMING_COLUMNS)
     meta = {**rec.meta, **(extra_config or {})}
     write_json(d / "config.json", meta)
     write_json(d / "plans.json", rec.plans)
     write_vtypes(d / "vtypes.add.xml", meta)
-    metrics = compute_metrics(rec.columns(), meta)
+    cols = rec.columns()
+    metrics = compute_metrics(cols, meta)
     write_json(d / "metrics.json", metrics)
+    timing = {**timing_metrics(cols), **rec.timing}
+    write_json(d / "timing.json", timing)
     if plot:
         from sim.plot import plot_episode
-        plot_episode(rec.columns(), meta, rec.plans, d / "plot.png", metrics=metrics)
-    return metrics
+        plot_episode(cols, meta, rec.plans, d / "plot.png", metrics=metrics)
+    return {**metrics, **timing}
 
 
 def write_vtypes(path: Path, meta: dict) -> None:

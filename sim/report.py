@@ -9,7 +9,9 @@ one holds ``error.json`` (``{"reason", "kind"}``). It writes, each file
 atomically:
 
 - ``summary.json``: per planner (``planners``), per paper scenario
-  (``suite.paper``) and per group (``groups``), see :func:`summarize`;
+  (``suite.paper``) and per group (``groups``), see :func:`summarize`; its
+  wall-clock figures (when it was built, plan latency per planner) in
+  ``timing``, so that the rest is the same when the same batch runs twice;
 - ``episodes.csv``: one row per episode x planner (:data:`CSV_COLUMNS`);
 - ``report.md`` and ``report.html`` (self-contained: images as base64 data
   URIs, no external CSS or JS), with the figures under ``DIR/figures/``.
@@ -50,6 +52,7 @@ from sim.errors import SimError
 CSV_COLUMNS = ("planner", "group", "episode", "passed", "reason", "score", "progress_m", "collision", "offroad",
                "min_clearance", "cte_mean", "plan_ms_p50", "plan_ms_p95", "executed_cost", "error", "cause")
 UNCOUNTED_ERRORS = ("setup_error", "record_error")
+TIMING_STATS = ("plan_ms_p50", "plan_ms_p95", "plan_ms_max")  # summary.json's timing.planners.<planner>
 PAPER = "paper"
 # whose paper suite the report draws and replays (else the first planner): the default planner,
 # sim.planners.DEFAULT_PLANNER, written out so that building a report never imports torch
@@ -124,7 +127,7 @@ def _subdirs(d: Path) -> list[Path]:
 
 
 def _read_episode(planner: str, group: str, d: Path) -> Episode | None:
-    from sim.record import compute_metrics, load_record
+    from sim.record import compute_metrics, load_record, timing_metrics
 
     ep = Episode(planner, group, d.name, d)
     if (d / "error.json").is_file():
@@ -137,7 +140,7 @@ def _read_episode(planner: str, group: str, d: Path) -> Episode | None:
         return None  # not an episode folder (or one being written)
     try:
         rows, meta, plans = load_record(d)
-        ep.metrics = compute_metrics(rows, meta)
+        ep.metrics = {**compute_metrics(rows, meta), **timing_metrics(rows)}  # timings: episodes.csv's plan_ms_*
     except Exception as e:  # a broken record is reported, not fatal for the report
         ep.error = {"kind": "record_error", "reason": f"{type(e).__name__}: {e}"}
         return ep
@@ -280,7 +283,10 @@ def summarize(eps: Sequence[Episode], batch: dict | None = None) -> dict:
 
     # what `--planners default` and a plain `rnnplan episode` run, so a reader knows which row is the product's
     summary["default_planner"] = DEFAULT_PLANNER
-    summary["generated"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    # wall-clock figures apart: the rest of the summary is the same when the same batch runs twice
+    summary["timing"] = {"generated": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                         "planners": {p: {k: st.pop(k) for k in TIMING_STATS}
+                                      for p, st in summary["planners"].items()}}
     return summary
 
 
@@ -508,11 +514,11 @@ def document(d: Path, eps: Sequence[Episode], summary: dict, batch: dict, fig_di
     from sim.plot import plot_episode
 
     figs = Figures(fig_dir)
-    stats = summary["planners"]
+    stats = {p: {**st, **summary["timing"]["planners"][p]} for p, st in summary["planners"].items()}
     planners = list(stats)
     blocks: list[tuple] = [("h", 1, f"Evaluation report: {d.name}"),
                            ("p", f"{summary['runs']} runs ({summary['episodes']} episodes x {len(planners)} planners), "
-                                 f"rebuilt from the records in {d} at {summary['generated']}. "
+                                 f"rebuilt from the records in {d} at {summary['timing']['generated']}. "
                                  "95% intervals: Wilson for rates, of the mean for score and progress. "
                                  "Errors other than setup/record errors count as failed episodes (score 0); "
                                  "collision, off-road, progress and latency are over finished episodes.")]

@@ -283,3 +283,54 @@ def test_weights_that_do_not_fit_their_config(tmp_path: Path):
     weights["extra.weight"] = weights.pop(first)
     assert mismatch(net, weights) == f"1 tensor missing: {first}; 1 tensor unexpected: extra.weight"
     assert mismatch(net, net.state_dict()) is None and mismatch(net, None) == "no tensor weights in it"
+
+
+# ---- determinism: the same command twice, byte-identical records; timings apart --------------------------
+def test_the_same_episode_twice_gives_byte_identical_records(tmp_path: Path):
+    """The shortest paper scenario, twice as the same command: trajectory.csv, metrics.json (and config.json,
+    plans.json) are equal byte for byte; wall-clock figures live in timing.csv / timing.json, which
+    load_record merges back by step, so every reader of plan_ms, observe_ms and sumo_ms still finds them."""
+    import csv
+
+    import numpy as np
+
+    from sim.loop import TIMING_COLUMNS
+    from sim.record import compute_metrics, load_record, write_json
+
+    for out in ("A", "B"):
+        proc = cli("episode", "--scenario", "red_light_stop", "--planner", "rnn", "--out", out, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+    a, b = tmp_path / "A", tmp_path / "B"
+    for name in ("trajectory.csv", "metrics.json", "config.json", "plans.json"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    with open(a / "trajectory.csv") as f:
+        header = next(csv.reader(f))
+    assert not set(TIMING_COLUMNS) & set(header) and "loop_wall_s" not in (a / "config.json").read_text()
+    timing = json.loads((a / "timing.json").read_text())
+    assert timing["plan_ms_p50"] > 0 and timing["loop_wall_s"] > 0
+    assert "plan_ms_p50" not in json.loads((a / "metrics.json").read_text())
+
+    rows, meta, _ = load_record(a)
+    with open(a / "timing.csv") as f:
+        t = list(csv.DictReader(f))
+    assert [r["step"] for r in t] == [str(int(s)) for s in rows["step"]]
+    assert np.array_equal(rows["plan_ms"], [float(r["plan_ms"]) for r in t], equal_nan=True)
+    write_json(tmp_path / "again.json", compute_metrics(rows, meta))  # metrics.json is the record's, exactly
+    assert (tmp_path / "again.json").read_bytes() == (a / "metrics.json").read_bytes()
+
+    # a record from before timing.csv (timings in trajectory.csv) loads alike; one without timings has NaN
+    with open(a / "trajectory.csv") as f:
+        traj = list(csv.DictReader(f))
+    with open(a / "trajectory.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=header + list(TIMING_COLUMNS))
+        w.writeheader()
+        w.writerows({**r, **{c: s[c] for c in TIMING_COLUMNS}} for r, s in zip(traj, t))
+    (a / "timing.csv").rename(tmp_path / "timing.csv")
+    old, _, _ = load_record(a)
+    assert all(np.array_equal(old[c], rows[c], equal_nan=True) for c in TIMING_COLUMNS)
+    assert np.isnan(load_record(b.parent / "B")[0]["plan_ms"]).sum() == np.isnan(rows["plan_ms"]).sum()
+    (b / "timing.csv").write_text((tmp_path / "timing.csv").read_text().rsplit("\n", 2)[0] + "\n")
+    with pytest.raises(SimError, match="timing.csv: its 100 steps are not trajectory.csv's 101"):
+        load_record(b)
+    (b / "timing.csv").unlink()
+    assert np.isnan(load_record(b)[0]["plan_ms"]).all()

@@ -63,7 +63,10 @@ def built(records) -> tuple[Path, dict, dict]:
 
 
 def _same(a: dict, b: dict) -> bool:
-    return {k: v for k, v in a.items() if k != "generated"} == {k: v for k, v in b.items() if k != "generated"}
+    """Equal summaries but for when they were built (the same records give the same plan latencies)."""
+    def strip(s: dict) -> dict:
+        return {**s, "timing": {k: v for k, v in s["timing"].items() if k != "generated"}}
+    return strip(a) == strip(b)
 
 
 def test_report_writes_every_file_atomically(built):
@@ -91,7 +94,9 @@ def test_summary_counts_rates_and_errors(built):
     assert rnn["collision_rate"] == 0.0 and rnn["offroad_rate"] == 0.0
     assert rnn["score"] == pytest.approx((m["steady"]["score"] + m["faster"]["score"]) / 2)
     assert rnn["progress_m_mean"] == pytest.approx((m["steady"]["progress_m"] + m["faster"]["progress_m"]) / 2)
-    assert 0 < rnn["plan_ms_p50"] <= rnn["plan_ms_p95"]
+    assert "plan_ms_p50" not in rnn  # wall-clock figures live in the timing section only
+    assert 0 < s["timing"]["planners"]["rnn"]["plan_ms_p50"] <= s["timing"]["planners"]["rnn"]["plan_ms_p95"]
+    assert set(s["timing"]) == {"generated", "planners"} and "generated" not in s
     # lattice: the crash counts as a failed episode scoring 0
     assert (lat["episodes"], lat["finished"], lat["successes"], lat["errors"]) == (2, 1, 1, 1)
     assert lat["success_rate"] == 0.5 and lat["failure_causes"] == {"error:crash": 1}
