@@ -89,8 +89,8 @@ def cmd_episode(args: argparse.Namespace) -> int:
         scenario = args.scenario
     m = run_one(scenario, planner, out, gui=args.gui, seed=args.seed, planner_name=args.planner,
                 checkpoint=args.checkpoint, drop_uninsertable=args.net is not None)
-    print(f"{m['scenario']}: {'PASS' if m['passed'] else 'FAIL'} ({m['reason']}, {m['steps']} steps, "
-          f"plan p50 {m['plan_ms_p50'] or float('nan'):.2f} ms) -> {out}")
+    plan = "no plans" if m.get("plan_ms_p50") is None else f"plan p50 {m['plan_ms_p50']:.2f} ms"
+    print(f"{m['scenario']}: {'PASS' if m['passed'] else 'FAIL'} ({m['reason']}, {m['steps']} steps, {plan}) -> {out}")
     return 0
 
 

@@ -37,6 +37,7 @@ from planner.protocol import Planner
 from sim import sumo
 from sim.boxes import axes as box_axes, axes_one, corners as box_corners, corners_one, sat_gap_into
 from sim.errors import SimError
+from sim.metrics import ROUTE_END_MARGIN
 from sim.network import RouteGeometry, load_network
 from sim.observe import OFFROAD_TOL, VEHICLE_HALF_WIDTH, Observation, Observer, stop_in_view, vehicle_points
 from sim.scenario import Scenario, signal_string
@@ -381,10 +382,16 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
                 end = "collision"
             elif off:
                 end = "offroad"
-            elif s_front >= route.length - 1.0:
+            elif s_front >= route.length - ROUTE_END_MARGIN:
                 end = "route_end"
             elif k >= limit_steps or (max_steps is not None and k >= max_steps):
                 end = "time_limit"
+            if end == "route_end" and k == 0:
+                # nothing to drive: refused rather than a one-step record that scores 100 at distance 0
+                raise SimError(f"scenario {sc.name!r}: the ego's front starts at {s_front:.1f} m of its "
+                               f"{route.length:.1f} m route ({' '.join(sc.route)}), within {ROUTE_END_MARGIN:g} m "
+                               f"of its end, where an episode ends: nothing to drive; start earlier (ego.pos) "
+                               f"or give a longer route")
             if end is not None:
                 row.update(dict.fromkeys(PLAN_COLUMNS, math.nan))
                 rec.rows.append(row)
@@ -429,6 +436,24 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
         return rec
     finally:
         sumo.close(api)
+        if fcd_file is not None:
+            _name_fcd_output(Path(fcd_file))
+
+
+def _name_fcd_output(path: Path) -> None:
+    """SUMO's header comment in ``fcd.xml`` names the file by the path it was written to, a temporary
+    folder deleted once the record is in place: name it by its file name (where it lies beside the record)."""
+    if not path.is_file():
+        return
+    data = path.read_bytes()
+    key = b'<fcd-output value="'
+    i = data.find(key, 0, 1 << 16)  # in the header comment, before the first timestep
+    if i < 0:
+        return
+    j = data.find(b'"', i + len(key))
+    if j < 0:
+        return
+    path.write_bytes(data[:i + len(key)] + path.name.encode() + data[j:])
 
 
 def _sumo_state(api: Any, veh) -> tuple[float, float, float, float]:

@@ -15,7 +15,9 @@ A run folder holds:
 - ``metrics.json``: :func:`compute_metrics` of the two above (no timings);
 - ``timing.json``: :func:`timing_metrics` (plan/observe/SUMO step
   percentiles [ms]) and ``loop_wall_s``;
-- ``fcd.xml``: SUMO's FCD output, and ``vtypes.add.xml`` with the vehicle
+- ``fcd.xml``: SUMO's FCD output (its header comment names the file
+  ``fcd.xml``, not the temporary folder it was written in, and holds
+  SUMO's time of writing), and ``vtypes.add.xml`` with the vehicle
   types it refers to; replay in the GUI with
   ``sumo-gui -n NET -a vtypes.add.xml --device.fcd-replay.file fcd.xml --step-length 0.1``;
 - ``plot.png``: :func:`sim.plot.plot_episode`.
@@ -252,9 +254,17 @@ def write_vtypes(path: Path, meta: dict) -> None:
     Path(path).write_text("<additional>\n" + "\n".join(lines) + "\n</additional>\n")
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def atomic_dir(final: str | Path) -> Iterator[Path]:
     """Yield a temporary folder beside ``final``; on success it replaces ``final``, on error it is removed.
+
+    The folder gets the mode a ``mkdir`` would give it (0777 less the umask).
 
     So a failed run never leaves a half-written run folder. It replaces a
     folder only (callers decide which: :func:`sim.checks.output_dir`); a
@@ -265,6 +275,7 @@ def atomic_dir(final: str | Path) -> Iterator[Path]:
         raise SimError(f"{final}: is a file, not a folder; not replaced")
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
+    tmp.chmod(0o777 & ~_umask())  # mkdtemp makes it private (0700); a record is a folder like any other
     try:
         yield tmp
     except BaseException:

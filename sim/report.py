@@ -662,7 +662,6 @@ def build_report(d: str | Path, *, worst: int = 3, gifs: bool = True,
     with atomic_dir(d / "figures") as fig_dir:
         blocks = document(d, eps, summary, batch, fig_dir, worst=worst, gifs=gifs, log=log)
         page = render_html(blocks, f"rnnplan report: {d.name}")
-        fig_dir.chmod(0o755)  # a temporary folder is private
     _atomic(d / "summary.json", lambda p: write_json(p, summary))
     _write_text(d / "episodes.csv", episodes_csv(eps))
     _write_text(d / "report.md", render_md(blocks))

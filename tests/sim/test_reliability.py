@@ -303,6 +303,13 @@ def test_the_same_episode_twice_gives_byte_identical_records(tmp_path: Path):
     a, b = tmp_path / "A", tmp_path / "B"
     for name in ("trajectory.csv", "metrics.json", "config.json", "plans.json"):
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    # item 9: the record folder has a mkdir's mode (was 0700), fcd.xml names itself, not a deleted temp folder
+    import os
+
+    mask = os.umask(0o022)
+    os.umask(mask)
+    assert a.stat().st_mode & 0o777 == 0o777 & ~mask
+    assert '<fcd-output value="fcd.xml"/>' in (a / "fcd.xml").read_text()[:4000]
     with open(a / "trajectory.csv") as f:
         header = next(csv.reader(f))
     assert not set(TIMING_COLUMNS) & set(header) and "loop_wall_s" not in (a / "config.json").read_text()
@@ -334,3 +341,35 @@ def test_the_same_episode_twice_gives_byte_identical_records(tmp_path: Path):
         load_record(b)
     (b / "timing.csv").unlink()
     assert np.isnan(load_record(b)[0]["plan_ms"]).all()
+
+
+# ---- 9. the smaller ones ---------------------------------------------------------------------------------
+def test_an_episode_that_starts_at_its_routes_end_is_refused(tmp_path: Path, main_cli):
+    """Was: one step, 'plan p50 nan ms', success false yet score 100 at distance 0."""
+    data = json.loads((SCENARIO_DIR / "follow_lane.json").read_text())
+    from sim.network import load_network
+    from sim.scenario import load_scenario
+
+    sc = load_scenario(SCENARIO_DIR / "follow_lane.json")
+    last = sc.route[-1]
+    lane = load_network(sc.network).route([last], sc.target_lane)
+    data.update(route=[last], ego={**data["ego"], "pos": lane.length - 1.0}, objects=[], time_limit=SHORT)
+    (tmp_path / "end.json").write_text(json.dumps(data))
+    line = refused(main_cli("episode", "--scenario", "end.json", "--planner", "rnn", "--out", "o", cwd=tmp_path))
+    assert "the ego's front starts at" in line and f"route ({last})" in line and "nothing to drive" in line
+    assert not (tmp_path / "o").exists() and not list(tmp_path.glob(".o.*"))
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o027, 0o077])
+def test_record_folders_get_a_mkdirs_mode(tmp_path: Path, mask: int):
+    import os
+
+    from sim.record import atomic_dir
+
+    old = os.umask(mask)
+    try:
+        with atomic_dir(tmp_path / "run") as tmp:
+            (tmp / "x").write_text("x")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "run").stat().st_mode & 0o777 == 0o777 & ~mask
