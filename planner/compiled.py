@@ -190,18 +190,13 @@ def timed_compile(net, autotune: bool = True, tolerance: float = 1e-4) -> dict:
 
 
 # ---- the default planner's whole batch-1 plan (planner.modes.ModeStep) as one call ------------------------
-# the sources its library bakes in: an edit to any of them is another library
-_STEP_SOURCES = ("modes", "lattice", "model", "cost", "geometry", "dynamics", "scene")
-
-
 def step_key(net, modes) -> str:
-    """Hex digest of what the compiled mode step depends on: the network (:func:`network_key`), the mode
-    set, the cost that judges (``net.cfg``'s) and the planner sources it bakes in."""
+    """Hex digest of what the compiled mode step depends on: the network (:func:`network_key`: weights and
+    config, so the judging cost too) and the mode set. The planner's source is not in the key (an
+    unrelated edit would throw a 15-minute build away): :func:`load_step` checks the library against
+    the eager step instead, every time it loads it."""
     h = hashlib.sha256(network_key(net).encode())
     h.update(json.dumps(to_dict(modes), sort_keys=True).encode())
-    here = Path(__file__).parent
-    for name in _STEP_SOURCES:
-        h.update((here / f"{name}.py").read_bytes())
     return h.hexdigest()[:24]
 
 
@@ -219,9 +214,17 @@ def _step_example(cfg) -> tuple[Tensor, ...]:
 
 def load_step(net, modes=None):
     """The cached compiled mode step of ``net`` as ``(scene (batch 1), side (1,)) -> (controls (1, T, 2),
-    best (1,), cost (1, C), first (1, C))`` (see :class:`planner.modes.ModeStep`), or None (nothing cached
-    for exactly this network, mode set and source, or the library does not load here)."""
-    return _load_step(step_path(net, modes))
+    best (1,), cost (1, C), first (1, C))`` (see :class:`planner.modes.ModeStep`), or None: nothing cached
+    for exactly this network and mode set, the library does not load here, or it no longer does what
+    the eager step does on the probe scenes (the planner's code changed since it was built)."""
+    run = _load_step(step_path(net, modes))
+    if run is None:
+        return None
+    try:
+        _check_step(run, net, modes, scenes=4, sides=(0.0, 1.0))
+    except RuntimeError:
+        return None
+    return run
 
 
 def _load_step(path: Path):
@@ -241,36 +244,42 @@ def timed_compile_step(net, modes=None, autotune: bool = False, tolerance: float
     on 16 seeded synthetic scenes with vehicles, both sides: every candidate's first violation equal, its
     cost within ``tolerance`` relative, and where the eager choice is clear (runner-up ``tolerance``
     dearer) the same choice with controls within ``tolerance``; anything else is not cached."""
+    from planner.modes import MODES, ModeStep
+
+    modes = modes or MODES
+    net.eval()
+
+    def build(tmp: Path) -> None:
+        _compile_module(ModeStep(net, net.cfg, modes), _step_example(net.cfg), tmp, autotune, freezing=False)
+
+    return _checked(step_path(net, modes), build, _load_step,
+                    lambda run: _check_step(run, net, modes, 16, (0.0, 1.0, -1.0), tolerance))
+
+
+def _check_step(run, net, modes, scenes: int, sides: tuple[float, ...], tolerance: float = 1e-3) -> dict:
+    """Raise RuntimeError unless the compiled step ``run`` rates ``scenes`` seeded synthetic scenes with
+    vehicles as the eager :class:`~planner.modes.ModeStep` does (see :func:`timed_compile_step`)."""
     from planner.config import SyntheticConfig
     from planner.modes import MODES, ModeStep
     from planner.synthetic import generate
 
-    modes = modes or MODES
-    net.eval()
-    module = ModeStep(net, net.cfg, modes)
-
-    def check(run) -> dict:
-        scenes, _ = generate(16, 778, net.cfg, SyntheticConfig(p_objects=1.0))
-        err = 0.0
-        with torch.inference_mode():
-            for i in range(scenes.batch):
-                for side in (0.0, 1.0, -1.0):
-                    args = tuple(scenes[i].tensors().values()) + (torch.tensor([side]),)
-                    u, best, cost, first = run(scenes[i], args[-1])
-                    u0, best0, cost0, first0 = module(*args)
-                    rel = float(((cost - cost0).abs() / cost0.abs().clamp_min(1.0)).max())
-                    if not torch.equal(first, first0) or not rel <= tolerance:
-                        raise RuntimeError(f"the compiled mode step rates scene {i} otherwise than the eager one "
-                                           f"(cost {rel:.3g} relative; violations equal: "
-                                           f"{torch.equal(first, first0)}); not cached")
-                    ranked = torch.where(first0 == first0.max(), cost0, torch.inf).sort(1).values[0]
-                    if ranked.numel() < 2 or ranked[1] > (1 + tolerance) * ranked[0]:
-                        if int(best) != int(best0) or not float((u - u0).abs().max()) <= tolerance:
-                            raise RuntimeError(f"the compiled mode step chooses otherwise in scene {i}; not cached")
-                        err = max(err, float((u - u0).abs().max()))
-        return {"max_abs_diff": err}
-
-    def build(tmp: Path) -> None:
-        _compile_module(module, _step_example(net.cfg), tmp, autotune, freezing=False)
-
-    return _checked(step_path(net, modes), build, _load_step, check)
+    module = ModeStep(net, net.cfg, modes or MODES)
+    batch, _ = generate(scenes, 778, net.cfg, SyntheticConfig(p_objects=1.0))
+    err = 0.0
+    with torch.inference_mode():
+        for i in range(batch.batch):
+            for side in sides:
+                args = tuple(batch[i].tensors().values()) + (torch.tensor([side]),)
+                u, best, cost, first = run(batch[i], args[-1])
+                u0, best0, cost0, first0 = module(*args)
+                rel = float(((cost - cost0).abs() / cost0.abs().clamp_min(1.0)).max())
+                if not torch.equal(first, first0) or not rel <= tolerance:
+                    raise RuntimeError(f"the compiled mode step rates scene {i} otherwise than the eager one "
+                                       f"(cost {rel:.3g} relative; violations equal: "
+                                       f"{torch.equal(first, first0)}); not cached")
+                ranked = torch.where(first0 == first0.max(), cost0, torch.inf).sort(1).values[0]
+                if ranked.numel() < 2 or ranked[1] > (1 + tolerance) * ranked[0]:
+                    if int(best) != int(best0) or not float((u - u0).abs().max()) <= tolerance:
+                        raise RuntimeError(f"the compiled mode step chooses otherwise in scene {i}; not cached")
+                    err = max(err, float((u - u0).abs().max()))
+    return {"max_abs_diff": err}
