@@ -209,20 +209,20 @@ def step_path(net, modes=None) -> Path:
 def _step_example(cfg) -> tuple[Tensor, ...]:
     from planner.model import _example_scene
 
-    return tuple(_example_scene(cfg).tensors().values()) + (torch.zeros(1),)
+    return tuple(_example_scene(cfg).tensors().values())
 
 
 def load_step(net, modes=None):
-    """The cached compiled mode step of ``net`` as ``(scene (batch 1), side (1,)) -> (controls (1, T, 2),
-    best (1,), cost (1, C), first (1, C))`` (see :class:`planner.modes.ModeStep`), or None: nothing cached
+    """The cached compiled mode step of ``net`` as ``scene (batch 1) -> (controls (1, C, T, 2), cost (1, C),
+    first (1, C))`` of every candidate (see :class:`planner.modes.ModeStep`), or None: nothing cached
     for exactly this network and mode set, the library does not load here, or it no longer does what
     the eager step does on the probe scenes (the planner's code changed since it was built)."""
     run = _load_step(step_path(net, modes))
     if run is None:
         return None
     try:
-        _check_step(run, net, modes, scenes=4, sides=(0.0, 1.0))
-    except RuntimeError:
+        _check_step(run, net, modes, scenes=4)
+    except Exception:  # another signature (an older build), or it no longer does what the code does
         return None
     return run
 
@@ -233,17 +233,16 @@ def _load_step(path: Path):
         return None
 
     @torch.inference_mode()
-    def run(scene: Scene, side: Tensor) -> tuple[Tensor, ...]:
-        return tuple(loader.run([getattr(scene, name).contiguous() for name in SCENE_FIELDS] + [side.contiguous()]))
+    def run(scene: Scene) -> tuple[Tensor, ...]:
+        return tuple(loader.run([getattr(scene, name).contiguous() for name in SCENE_FIELDS]))
 
     return run
 
 
 def timed_compile_step(net, modes=None, autotune: bool = False, tolerance: float = 1e-3) -> dict:
     """Compile ``net``'s :class:`~planner.modes.ModeStep` into the cache and check it against the eager step
-    on 16 seeded synthetic scenes with vehicles, both sides: every candidate's first violation equal, its
-    cost within ``tolerance`` relative, and where the eager choice is clear (runner-up ``tolerance``
-    dearer) the same choice with controls within ``tolerance``; anything else is not cached."""
+    on 16 seeded synthetic scenes with vehicles: every candidate's first violation equal, its cost within
+    ``tolerance`` relative and its controls within ``tolerance``; anything else is not cached."""
     from planner.modes import MODES, ModeStep
 
     modes = modes or MODES
@@ -253,10 +252,10 @@ def timed_compile_step(net, modes=None, autotune: bool = False, tolerance: float
         _compile_module(ModeStep(net, net.cfg, modes), _step_example(net.cfg), tmp, autotune, freezing=False)
 
     return _checked(step_path(net, modes), build, _load_step,
-                    lambda run: _check_step(run, net, modes, 16, (0.0, 1.0, -1.0), tolerance))
+                    lambda run: _check_step(run, net, modes, 16, tolerance))
 
 
-def _check_step(run, net, modes, scenes: int, sides: tuple[float, ...], tolerance: float = 1e-3) -> dict:
+def _check_step(run, net, modes, scenes: int, tolerance: float = 1e-3) -> dict:
     """Raise RuntimeError unless the compiled step ``run`` rates ``scenes`` seeded synthetic scenes with
     vehicles as the eager :class:`~planner.modes.ModeStep` does (see :func:`timed_compile_step`)."""
     from planner.config import SyntheticConfig
@@ -268,18 +267,12 @@ def _check_step(run, net, modes, scenes: int, sides: tuple[float, ...], toleranc
     err = 0.0
     with torch.inference_mode():
         for i in range(batch.batch):
-            for side in sides:
-                args = tuple(batch[i].tensors().values()) + (torch.tensor([side]),)
-                u, best, cost, first = run(batch[i], args[-1])
-                u0, best0, cost0, first0 = module(*args)
-                rel = float(((cost - cost0).abs() / cost0.abs().clamp_min(1.0)).max())
-                if not torch.equal(first, first0) or not rel <= tolerance:
-                    raise RuntimeError(f"the compiled mode step rates scene {i} otherwise than the eager one "
-                                       f"(cost {rel:.3g} relative; violations equal: "
-                                       f"{torch.equal(first, first0)}); not cached")
-                ranked = torch.where(first0 == first0.max(), cost0, torch.inf).sort(1).values[0]
-                if ranked.numel() < 2 or ranked[1] > (1 + tolerance) * ranked[0]:
-                    if int(best) != int(best0) or not float((u - u0).abs().max()) <= tolerance:
-                        raise RuntimeError(f"the compiled mode step chooses otherwise in scene {i}; not cached")
-                    err = max(err, float((u - u0).abs().max()))
+            u, cost, first = run(batch[i])
+            u0, cost0, first0 = module(*batch[i].tensors().values())
+            rel = float(((cost - cost0).abs() / cost0.abs().clamp_min(1.0)).max())
+            err = max(err, float((u - u0).abs().max()))
+            if not torch.equal(first, first0) or not rel <= tolerance or not err <= tolerance:
+                raise RuntimeError(f"the compiled mode step rates scene {i} otherwise than the eager one (cost "
+                                   f"{rel:.3g} relative, controls {err:.3g}, violations equal: "
+                                   f"{torch.equal(first, first0)}); not cached")
     return {"max_abs_diff": err}

@@ -22,8 +22,12 @@ network only drives it:
 - **Judge.** Every candidate rolled out once, exactly: hard contact (the ego
   box within ``object_radius + margin`` of an object point) and every box
   corner inside the road at every step; the cheapest clean candidate by the
-  planner's cost on the *real* Scene wins, with the lattice's side hysteresis;
-  where none is clean, the emergency stop whose first violation comes latest.
+  planner's cost on the *real* Scene plus a cost-to-go (the speed term of the
+  plan's end speed over 2 s more) wins; the mode chosen at the last plan is
+  kept unless another clean one costs ``side_hysteresis`` (20 %) less (without
+  it the loop alternated between two near-equal modes and their steering
+  until it left the road); where none is clean, the emergency stop whose
+  first violation comes latest.
 
 Pure PyTorch on :class:`~planner.scene.Scene` batches; no simulator.
 """
@@ -46,6 +50,8 @@ from planner.scene import Scene
 
 # The modes of the shipped default planner: 5 lateral targets x 3 speeds, the 4 off-centre ones also
 # as pass-and-return at 2 speeds, plus 5 emergency stops: 28 candidates, 23 of them network plans.
+# steps (of dynamics.dt) beyond the horizon whose speed error a candidate's end speed is charged for (2 s)
+TO_GO_STEPS = 10
 MODES = LatticeConfig(speeds=(0.0, 0.5, 1.0), offsets=(0.0, 1.75, -1.75, 3.5, -3.5), return_speeds=(0.75, 1.0))
 
 
@@ -84,14 +90,17 @@ class ModePlanner(LatticePlanner):
     ``net_plan``: runs the network on a batch of Scenes -> ``(B, T, 2)`` (the closed loop passes the
     network's TorchScript path); ``cfg``: the vehicle, dynamics and the cost that judges (the
     network's, or an ablation's); ``modes``: the candidate set (:data:`MODES`); ``step``: this
-    planner's batch-1 plan compiled as one call, ``(scene, side (1,)) -> (controls (1, T, 2), best (1,),
-    cost (1, C), first (1, C))`` (:class:`ModeStep`, :func:`planner.compiled.load_step`), or None."""
+    planner's batch-1 rollout and judge compiled as one call, ``scene -> (controls (1, C, T, 2), cost (1, C),
+    first (1, C))`` (:class:`ModeStep`, :func:`planner.compiled.load_step`), or None; ``to_go``: planned
+    steps of :meth:`cost_to_go` (0: none)."""
 
     def __init__(self, net_plan: Callable[[Scene], Tensor], cfg: PlannerConfig, modes: LatticeConfig = MODES,
-                 step: Callable[[Scene, Tensor], tuple[Tensor, Tensor, Tensor, Tensor]] | None = None):
+                 step: Callable[[Scene], tuple[Tensor, Tensor, Tensor]] | None = None, to_go: int = TO_GO_STEPS):
         super().__init__(cfg, modes)
+        self.to_go = to_go
         self.net_plan = net_plan
         self.step = step
+        self._held: Tensor | None = None   # (B,) the candidate chosen at the last plan
         self._net = (~self._brake).nonzero()[:, 0]
         self._stop = self._brake.nonzero()[:, 0]
         # each emergency stop steers as the slowest network mode of its offset (not pass-and-return)
@@ -166,9 +175,37 @@ class ModePlanner(LatticePlanner):
         return torch.stack((accel[:, None].expand_as(steer_like[..., 0]), steer_like[..., 1]), -1)
 
     @torch.inference_mode()
-    def candidates(self, scene: Scene, side: Tensor | None = None) -> Candidates:
-        """Every candidate, judged; ``side (B,)``: the side chosen before (0: none; see :meth:`plan`)."""
-        return self._candidates(scene, side)
+    def candidates(self, scene: Scene, held: Tensor | None = None) -> Candidates:
+        """Every candidate, judged; ``held (B,)`` long: the candidate chosen at the last plan (-1: none)."""
+        r = self._candidates(scene)
+        r.cost = r.cost + self.cost_to_go(scene, r.controls)
+        r.best = self._choose(self.held_cost(r.cost, held), r.first_violation)
+        return r
+
+    def cost_to_go(self, scene: Scene, controls: Tensor) -> Tensor:
+        """What each candidate's end speed costs beyond the horizon -> ``(B, C)``: the cost's own speed term
+        ``gamma * |v_T - vd|`` over :attr:`to_go` more steps, weighted as the cost would weigh them.
+
+        ``controls (B, C, T, 2)``. Why: within one 6 s horizon, crawling behind a parked car costs less
+        than the pass that ends beside it, so the loop crawled until passing was cheaper by the held
+        mode's margin; a plan that ends slow has that speed to make up after the horizon."""
+        cfg, dyn = self.cfg, self.cfg.dynamics
+        if self.to_go <= 0:
+            return torch.zeros(controls.shape[:2], dtype=controls.dtype)
+        # the rollout's speed at the last step (planner.dynamics.rollout: a clamped cumulative sum)
+        v_end = (scene.state[:, None, 0] + dyn.dt * dyn.max_accel * controls[..., 0].sum(-1)
+                 ).clamp(-dyn.max_speed, dyn.max_speed)
+        t = controls.shape[2]
+        w = cost_mod.weights(cfg.cost, t + self.to_go, controls, "ve")[t:].sum()
+        return cfg.cost.gamma * w * (v_end - scene.state[:, None, 2]).abs()
+
+    def held_cost(self, cost: Tensor, held: Tensor | None) -> Tensor:
+        """``cost (B, C)`` as the choice sees it: every candidate but the ``held (B,)`` one (-1: none)
+        ``side_hysteresis`` dearer, so another mode must be that much cheaper to take over."""
+        if held is None:
+            return cost
+        other = (torch.arange(cost.shape[1])[None] != held[:, None]) & (held[:, None] >= 0)
+        return torch.where(other, cost * (1.0 + self.config.side_hysteresis), cost)
 
     def info(self) -> dict:
         """The last batch-1 choice (:class:`ModeInfo`) as the loop records it."""
@@ -178,41 +215,47 @@ class ModePlanner(LatticePlanner):
         return {"mode_offset": i.offset, "mode_speed": i.speed, "mode_return": int(i.returns),
                 "mode_clean": int(i.clean)}
 
-    def _candidates(self, scene: Scene, side: Tensor | None = None) -> Candidates:
+    def _candidates(self, scene: Scene) -> Candidates:
+        """Every candidate rolled out and judged; ``best`` without a held mode."""
         b, c, t = scene.batch, self.n_candidates, self.cfg.dynamics.horizon
         paths, s_stop = self._paths(scene)                                      # (B, C, M, 2), (B, C)
         traj, ctrl = self._rollout(scene, paths, s_stop)                        # (B*C, T, 4), (B*C, T, 2)
         cost, coll, off, first = judge(scene, traj, self)
-        if side is not None:
-            flip = (torch.sign(self._offset)[None] * side[:, None]) < 0
-            cost = torch.where(flip, cost * (1.0 + self.config.side_hysteresis), cost)
         best = self._choose(cost, first)
         return Candidates(traj.view(b, c, t, 4), ctrl.view(b, c, t, 2), paths, cost, coll, off, first, best,
                           self._speed, self._offset, self._brake)
 
+    def reset(self) -> None:
+        self._held = None
+        self.last = None
+
     def plan(self, scene: Scene) -> Tensor:
         """Controls ``(B, T, 2)`` of the judged best candidates; at batch 1 :attr:`last` says which.
 
-        Consecutive calls with the same batch size are one closed loop: the side chosen last is
-        kept unless the other is ``side_hysteresis`` cheaper (the lattice's rule); :meth:`reset`
-        forgets it. Batch 1 runs :attr:`step` (the whole plan compiled as one call) where given."""
-        side = self._side if self._side is not None and len(self._side) == scene.batch else None
+        Consecutive calls with the same batch size are one closed loop: the mode chosen last is held
+        (:meth:`held_cost`); :meth:`reset` forgets it. Batch 1 runs :attr:`step` (the rollout and the
+        judge compiled as one call) where given."""
+        held = self._held if self._held is not None and len(self._held) == scene.batch else None
         if self.step is not None and scene.batch == 1:
-            u, best, cost, first = self.step(scene, torch.zeros(1) if side is None else side)
+            controls, cost, first = self.step(scene)
         else:
-            r = self.candidates(scene, side)
-            u, best, cost, first = r.chosen, r.best, r.cost, r.first_violation
-        self._side = torch.sign(self._offset[best])
+            with torch.inference_mode():
+                r = self._candidates(scene)
+            controls, cost, first = r.controls, r.cost, r.first_violation
+        cost = cost + self.cost_to_go(scene, controls)
+        best = self._choose(self.held_cost(cost, held), first)
+        self._held = best
         if scene.batch == 1:
             i = int(best[0])
             self.last = ModeInfo(float(self._offset[i]), float(self._speed[i]), bool(self._returns[i]),
                                  int(first[0, i]) == self.cfg.dynamics.horizon, float(cost[0, i]))
-        return u
+        return controls[torch.arange(scene.batch), best]
 
 class ModeStep(torch.nn.Module):
-    """One batch-1 plan of :class:`ModePlanner` with the network run eagerly inside, tensors in and out,
-    for ahead-of-time compilation as one call: the Scene's tensors and ``side (1,)`` (the side chosen
-    before, 0: none) -> ``(controls (1, T, 2) of the best, best (1,) long, cost (1, C), first (1, C))``."""
+    """The batch-1 rollout and judge of :class:`ModePlanner` with the network run eagerly inside, tensors
+    in and out, for ahead-of-time compilation as one call: the Scene's tensors -> ``(controls (1, C, T, 2),
+    cost (1, C), first (1, C))`` of every candidate; the choice (a few ops on ``C`` numbers, with the
+    held mode) stays in Python, so a change to it needs no new library."""
 
     def __init__(self, net: torch.nn.Module, cfg: PlannerConfig, modes: LatticeConfig = MODES):
         super().__init__()
@@ -220,6 +263,6 @@ class ModeStep(torch.nn.Module):
         self.planner = ModePlanner(net, cfg, modes)
 
     def forward(self, state: Tensor, centerline: Tensor, left: Tensor, right: Tensor, objects: Tensor,
-                object_mask: Tensor, side: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        r = self.planner._candidates(Scene.unchecked(state, centerline, left, right, objects, object_mask), side)
-        return r.controls[0, r.best], r.best, r.cost, r.first_violation
+                object_mask: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        r = self.planner._candidates(Scene.unchecked(state, centerline, left, right, objects, object_mask))
+        return r.controls, r.cost, r.first_violation

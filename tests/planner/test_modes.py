@@ -113,9 +113,36 @@ def test_the_one_call_step_equals_the_planner(planner):
     from planner.modes import ModeStep
 
     step = ModeStep(load_planner(None), planner.cfg)
-    for sc, side in ((world(VEHICLE, v0=8.0), 0.0), (world(ROW, v0=4.0, vd=6.0), 1.0), (world(v0=3.0, y=1.0), -1.0)):
-        r = planner.candidates(sc, torch.tensor([side]))
+    for sc in (world(VEHICLE, v0=8.0), world(ROW, v0=4.0, vd=6.0), world(v0=3.0, y=1.0)):
         with torch.inference_mode():
-            u, best, cost, first = step(*sc.tensors().values(), torch.tensor([side]))
-        assert torch.equal(best, r.best) and torch.equal(first, r.first_violation)
-        assert torch.allclose(cost, r.cost, rtol=1e-5) and torch.allclose(u, r.chosen, atol=1e-5)
+            r = planner._candidates(sc)                 # before the cost-to-go and the held mode
+            u, cost, first = step(*sc.tensors().values())
+        assert torch.equal(first, r.first_violation)
+        assert torch.allclose(cost, r.cost, rtol=1e-5) and torch.allclose(u, r.controls, atol=1e-5)
+
+
+def test_the_mode_chosen_last_is_held_unless_another_is_clearly_cheaper(planner):
+    c, t = planner.n_candidates, planner.cfg.dynamics.horizon
+    cost = torch.full((1, c), 1000.0)
+    cost[0, 0], cost[0, 1], cost[0, 2] = 100.0, 110.0, 150.0     # 1 within the 20 % margin of 0, 2 beyond it
+    first = torch.full((1, c), t)                                 # all clean
+
+    def best(held):
+        return int(planner._choose(planner.held_cost(cost, torch.tensor([held])), first)[0])
+
+    assert best(1) == 1 and best(2) == 0 and best(-1) == 0
+    first[0, 1] = 3                                               # the held mode is no longer clean: given up
+    assert best(1) == 0
+
+
+def test_the_cost_to_go_charges_the_end_speed_error(planner):
+    sc = world(v0=8.0, vd=8.0)
+    r = planner.candidates(sc)
+    with torch.inference_mode():
+        bare = planner._candidates(sc)
+    extra = r.cost - bare.cost
+    v_end = r.states[0, :, -1, 3]
+    w = sum(range(31, 31 + planner.to_go))                    # the t-weights of the 2 s after the horizon
+    expect = planner.cfg.cost.gamma * w * (v_end - 8.0).abs()
+    assert torch.allclose(extra[0], expect, rtol=1e-3, atol=1.0)
+    assert float(extra[0, mode(planner, 0.0, 0.0)]) > float(extra[0, mode(planner, 0.0, 1.0)])   # stopping pays
