@@ -4,29 +4,37 @@ PY := $(VENV)/bin/python
 RNNPLAN := $(VENV)/bin/rnnplan
 STAMP := $(VENV)/.installed
 
+TEST_STAMP := $(VENV)/.installed-test
+
 .PHONY: setup compile demo test bench networks model clean
 
 setup: $(STAMP)
 
 # torch first and pinned: the CPU wheel of 2.13.0; an unpinned torch would pull a CUDA build.
+# The demo needs the runtime only; the test extras (pytest, hypothesis, Ray) come with make test.
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -e .
 	touch $(STAMP)
 
-# The shipped model's batch-1 plan compiled ahead of time (~12 min once here: the two-plan network with
-# the reverse gear, 8.6 min, and the one-plan twin it runs at speed, 3.8 min; cached in
-# ~/.cache/rnnplan, keyed by the weights): the closed loop's planner then runs as one C++
-# call. Without it, plans run on TorchScript (same results to float rounding, slower).
+$(TEST_STAMP): $(STAMP)
+	$(PY) -m pip install -q -e '.[test]'
+	touch $(TEST_STAMP)
+
+# Optional: the default planner's whole batch-1 step and the network's batch-1 plan compiled ahead of
+# time (AOTInductor; tens of minutes once on 2 cores, cached in ~/.cache/rnnplan, keyed by the weights).
+# Without it everything runs on TorchScript: the same choices to float rounding, slower.
 compile: setup
 	$(RNNPLAN) compile || echo "compile failed: plans keep running on TorchScript (see above)"
 
-demo: compile
+# The paper's eight scenarios in closed loop with the default planner and the network alone
+# (~2 min here after the install; uses the compiled libraries where make compile built them).
+demo: setup
 	$(RNNPLAN) evaluate --suite paper --planners default,rnn --out runs/demo --overwrite
 
-test: setup
+test: $(TEST_STAMP)
 	$(PY) -m pytest -q tests
 
 bench: compile
