@@ -390,9 +390,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_args(w, ModelConfig, "planner.model.", only=GROWN)  # unset ones keep the checkpoint's
     w.set_defaults(func=cmd_grow)
 
-    from sim import cli_episode, report  # episode / evaluate / report (import no SUMO until a run starts)
+    from sim import cli_episode, report, wheel_nets  # episode / evaluate / report / wheel-nets (import no SUMO until a run starts)
     cli_episode.register(sub)
     report.register(sub)
+    wheel_nets.register(sub)
     return p
 
 
