@@ -39,13 +39,14 @@ Positions are arc lengths along the lane *shape*, not SUMO lane positions
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from sim.checks import number
 from sim.criteria import check_criterion_spec
 from sim.errors import SimError
-from sim.network import load_network
+from sim.network import VCLASS, load_network
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 NETWORK_DIR = Path(__file__).resolve().parents[1] / "networks"
@@ -167,17 +168,24 @@ def from_dict(data: dict, base: Path = Path("."), name: str = "scenario", source
     def num(value, field: str, **bounds) -> float:
         return number(value, f"{where}: {field}", **bounds)
 
+    def index(value, field: str) -> int:
+        """A lane index: a whole number >= 0 (a JSON 1.0 is 1; 1.5, NaN, Infinity, true or "1" are refused)."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                not (isinstance(value, int) or (math.isfinite(value) and value.is_integer())) or value < 0:
+            raise SimError(f"{where}: {field} must be a lane index (a whole number >= 0), got {value!r}")
+        return int(value)
+
     try:
         route = tuple(str(e) for e in data["route"])
-        objects = tuple(ObjectSpec(str(o["edge"]), int(o["lane"]), num(o["pos"], f"objects[{i}].pos", unit="m"),
+        objects = tuple(ObjectSpec(str(o["edge"]), index(o["lane"], f"objects[{i}].lane"), num(o["pos"], f"objects[{i}].pos", unit="m"),
                                    num(o.get("length", 5.0), f"objects[{i}].length", above=0, unit="m"),
                                    num(o.get("width", 1.8), f"objects[{i}].width", above=0, unit="m"))
                         for i, o in enumerate(data.get("objects", [])))
         signals = tuple(SignalSpec(str(s["tls"]), str(s["state"])) for s in data.get("signals", []))
         sc = Scenario(
             name=str(data.get("name", name)), network=str(resolve_network(str(data["network"]), base)),
-            route=route, target_lane=int(data.get("target_lane", ego.get("lane", 0))),
-            ego_lane=int(ego.get("lane", 0)), ego_pos=num(ego.get("pos", 0.0), "ego.pos", unit="m"),
+            route=route, target_lane=index(data.get("target_lane", ego.get("lane", 0)), "target_lane"),
+            ego_lane=index(ego.get("lane", 0), "ego.lane"), ego_pos=num(ego.get("pos", 0.0), "ego.pos", unit="m"),
             ego_lateral=num(ego.get("lateral", 0.0), "ego.lateral", unit="m"),
             # SUMO inserts a vehicle moving forward only (a negative departSpeed is an error there)
             v0=num(ego["v0"], "ego.v0", at_least=0, unit="m/s"),
@@ -203,6 +211,10 @@ def from_dict(data: dict, base: Path = Path("."), name: str = "scenario", source
     net = load_network(sc.network)  # SimError for missing / non-XML / no drivable lanes
     for e in route:
         net.edge(e)
+    top = max(lane.getIndex() for e in route for lane in net.car_lanes(e))
+    if sc.target_lane > top:  # clamped at a lane drop, but a lane that no route edge has is a typo
+        raise SimError(f"{where}: target_lane {sc.target_lane} is on no edge of the route (its {VCLASS} "
+                       f"lanes' indices are at most {top})")
     net.route(route, sc.target_lane)  # SimError if the route does not connect
     net.lane_point(route[0], sc.ego_lane, sc.ego_pos, sc.ego_lateral)
     for o in objects:
