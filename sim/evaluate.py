@@ -22,7 +22,10 @@ tasks run and the others' episodes are kept, so a comparison grows without
 rerunning what it holds. A failing task (SUMO cannot set the episode up, a planner
 raises) becomes an ``error.json`` with its reason, and the batch goes on. If
 a worker process dies outright (the pool breaks), the unfinished tasks stay
-unrecorded, pending for ``--resume``, rather than counted as failures.
+unrecorded, pending for ``--resume``, rather than counted as failures. Ctrl-C
+is the driver's alone (the workers start with SIGINT ignored): it stops the
+workers, removes their temporary folders, and exits 130 with one line; the
+episodes recorded so far are kept for ``--resume``.
 
 Every random episode of a network uses the seed ``seed * 1000 + i`` for its
 start, route, warm-up traffic and SUMO, the same for every planner; a task's
@@ -127,7 +130,7 @@ def run_task(spec: EpisodeSpec, planner_name: str, options: BatchOptions) -> dic
     from sim.record import save_episode
 
     torch.set_num_threads(1)
-    with tempfile.TemporaryDirectory(prefix="rnnplan-task-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="rnnplan-task-", dir=_TASK_ROOT) as tmp:
         d = Path(tmp)
         try:
             planner = _planner(planner_name, options)
@@ -262,9 +265,19 @@ def _write_result(d: Path, result: dict) -> None:
             (tmp / name).write_bytes(data)
 
 
-def _init_worker() -> None:
+_TASK_ROOT: str | None = None  # a worker's folder for its tasks' temporary folders (None: the system's)
+
+
+def _init_worker(task_root: str | None = None) -> None:
+    """A worker process's set-up: one torch thread, Ctrl-C left to the driver (the worker was started with
+    SIGINT ignored, see :func:`_local_results`; it stays so), task folders under ``task_root``."""
+    import signal
+
     import torch
 
+    global _TASK_ROOT
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _TASK_ROOT = task_root
     torch.set_num_threads(1)
 
 
@@ -279,13 +292,27 @@ def _local_results(tasks: list[tuple[EpisodeSpec, str]], options: BatchOptions, 
             yield t, fn(t[0], t[1], options)
         return
     import multiprocessing as mp
+    import signal
+    import threading
     from concurrent.futures import ProcessPoolExecutor, as_completed
-
     from concurrent.futures.process import BrokenProcessPool
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                             initializer=_init_worker) as pool:
-        futures = {pool.submit(fn, s, p, options): (s, p) for s, p in tasks}
+    # Ctrl-C is the driver's alone: the workers are spawned with SIGINT ignored (kept through exec, and a
+    # Python started so leaves it so), so none is interrupted while it imports torch and prints a
+    # KeyboardInterrupt traceback; the driver stops them (_stop_pool). Their task folders live in one folder
+    # of the driver's, removed however the workers end.
+    pool, task_root, finished = None, None, False
+    try:
+        task_root = tempfile.mkdtemp(prefix="rnnplan-batch-")
+        main = threading.current_thread() is threading.main_thread()  # signal.signal works there only
+        handler = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
+            pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                       initializer=_init_worker, initargs=(task_root,))
+            futures = {pool.submit(fn, s, p, options): (s, p) for s, p in tasks}  # spawns the workers
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, handler)
         for fut in as_completed(futures):
             task = futures[fut]
             try:
@@ -299,6 +326,26 @@ def _local_results(tasks: list[tuple[EpisodeSpec, str]], options: BatchOptions, 
             except Exception as e:
                 result = _crash_result(task, f"worker failed: {type(e).__name__}: {e}")
             yield task, result
+        finished = True
+    finally:
+        if pool is not None:
+            _stop_pool(pool, abort=not finished)
+        if task_root is not None:
+            shutil.rmtree(task_root, ignore_errors=True)
+
+
+def _stop_pool(pool, abort: bool) -> None:
+    """Shut ``pool`` down; ``abort`` (Ctrl-C, an error in the driver): drop the tasks not started and end
+    the running ones now (their episodes stay unrecorded, pending for ``--resume``)."""
+    if abort:
+        procs = list((getattr(pool, "_processes", None) or {}).values())  # shutdown forgets them
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            if proc.is_alive():
+                proc.kill()  # at once, SUMO and all: its task is dropped, its folder removed by the driver
+        for proc in procs:
+            proc.join(30)
+    pool.shutdown(wait=True)
 
 
 def _crash_result(task: tuple[EpisodeSpec, str], reason: str) -> dict:
@@ -398,6 +445,9 @@ def evaluate(specs: list[EpisodeSpec], planners: list[str], out: str | Path, opt
     finally:
         if bar is not None:
             bar.close()
+        close = getattr(results, "close", None)
+        if close is not None:
+            close()  # stops the workers now, not when the interrupted frame is freed
     if again:
         log(f"{again} of the episodes run again failed to set up again (setup_error): not repaired")
     if lost:

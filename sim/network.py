@@ -429,7 +429,9 @@ class Network:
         self.path = Path(path)
         if not self.path.is_file():
             raise SimError(f"network file not found: {self.path}")
-        import sumolib  # lazy: SUMO is optional at import time
+        from sim.sumo import module
+
+        sumolib = module("sumolib")  # lazy: SUMO is optional at import time; missing: one SimError line
 
         try:
             self.net = sumolib.net.readNet(str(self.path), withInternal=True)

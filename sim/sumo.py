@@ -35,6 +35,22 @@ BASE_OPTIONS = (
 )
 
 
+PIP_NAMES = {"sumolib": "sumolib", "libsumo": "libsumo", "traci": "traci"}  # module -> its pip package
+
+
+def module(name: str) -> Any:
+    """Import one of SUMO's Python packages (``sumolib``, ``libsumo``, ``traci``), or raise :class:`SimError`
+    in one line saying which is missing and how to install it (was: a raw ImportError traceback)."""
+    import importlib
+
+    try:
+        return importlib.import_module(name)
+    except ImportError as e:
+        pip = PIP_NAMES.get(name, name)
+        raise SimError(f"SUMO's Python package {name} is missing or broken ({type(e).__name__}: {e}): "
+                       f"pip install {pip} eclipse-sumo (or reinstall rnnplan: pip install -e .)") from None
+
+
 def sumo_home() -> str:
     """``SUMO_HOME`` from the environment or the eclipse-sumo wheel; sets the variable if it was unset."""
     home = os.environ.get("SUMO_HOME")
@@ -118,10 +134,10 @@ def start(net_file: str | Path, *, gui: bool = False, step_length: float = 0.1,
     preflight(net_file)
     cmd = sumo_command(net_file, gui=gui, step_length=step_length, fcd_file=fcd_file, seed=seed, extra=extra)
     if gui:
-        import traci as api
+        api = module("traci")
     else:
         sumo_home()
-        import libsumo as api
+        api = module("libsumo")
     try:
         if gui:
             api.start(cmd, stdout=open(os.devnull, "w"))

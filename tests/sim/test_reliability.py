@@ -373,3 +373,78 @@ def test_record_folders_get_a_mkdirs_mode(tmp_path: Path, mask: int):
     finally:
         os.umask(old)
     assert (tmp_path / "run").stat().st_mode & 0o777 == 0o777 & ~mask
+
+
+# ---- 5. sumolib missing, Ctrl-C while the workers start ---------------------------------------------------
+def test_sumolib_missing_is_one_error_line(tmp_path: Path):
+    """Was: a ModuleNotFoundError traceback, rc 1. ``sys.modules['sumolib'] = None`` makes its import fail
+    as a missing package's would."""
+    code = ("import sys; sys.modules['sumolib'] = None; from sim.cli import main; "
+            "sys.exit(main(['episode', '--scenario', 'follow_lane', '--planner', 'lattice', '--out', 'o']))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=300,
+                          env={**__import__("os").environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
+    line = refused(proc)
+    assert "sumolib is missing" in line and "pip install sumolib" in line
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("name", ["sumolib", "libsumo", "traci"])
+def test_a_missing_sumo_package_is_a_sim_error(monkeypatch, name: str):
+    from sim.sumo import module
+
+    monkeypatch.setitem(sys.modules, name, None)
+    with pytest.raises(SimError, match=f"{name} is missing.*pip install {name}") as e:
+        module(name)
+    assert "\n" not in str(e.value)
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def _workers(pid: int) -> list[int]:
+    return [c for c in _children(pid) if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()]
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="reads /proc for the worker processes")
+@pytest.mark.parametrize("when", ["workers_start", "tasks_run"])
+def test_ctrl_c_while_workers_start(tmp_path: Path, when: str):
+    """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) once the 2 workers exist and are
+    still importing torch, or once their tasks run: exit 130, one 'error: interrupted' line, no worker's
+    KeyboardInterrupt traceback, no rnnplan-task-* (nor any) folder left in the temp dir, no worker left.
+    Was: a worker's traceback and an empty rnnplan-task-* folder."""
+    import os
+    import signal
+    import time
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    proc = subprocess.Popen([sys.executable, "-m", "sim.cli", "evaluate", "--suite", "paper", "--planners",
+                             "lattice", "--workers", "2", "--out", str(tmp_path / "ev")],
+                            cwd=Path(__file__).resolve().parents[2], env={**os.environ, "TMPDIR": str(tmp)},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and proc.poll() is None:
+            workers = _workers(proc.pid)
+            if len(workers) == 2 and (when == "workers_start" or list(tmp.glob("rnnplan-batch-*/rnnplan-task-*"))):
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None and len(workers) == 2, "the workers did not start"
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    lines = [ln for ln in err.replace("\r", "\n").splitlines() if ln.strip() and "ep/s" not in ln and "%|" not in ln]
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert lines == ["error: interrupted"], err
+    time.sleep(0.2)
+    assert not [w for w in workers if Path(f"/proc/{w}").exists()], "a worker outlived the batch"
+    assert list(tmp.iterdir()) == [], list(tmp.iterdir())
+    done = list((tmp_path / "ev").glob("episodes/*/*/*/metrics.json"))
+    assert when == "tasks_run" or not done  # nothing finished, so nothing recorded; --resume runs them all
