@@ -95,7 +95,12 @@ def test_cli_bad_scenario_writes_nothing(tmp_path: Path):
 
 
 def test_failure_mid_episode_leaves_no_run_folder(tmp_path: Path):
-    class Broken:
+    from planner.config import PlannerConfig
+    from planner.protocol import BasePlanner
+
+    class Broken(BasePlanner):
+        cfg = PlannerConfig()
+
         def plan(self, scene):
             raise RuntimeError("planner exploded")
 
