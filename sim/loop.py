@@ -1,21 +1,21 @@
 """The closed loop (SPEC section 5): SUMO <-> planner, one SUMO step at a time.
 
-Per step (``step_length``, 0.1 s by default):
+Per step (``step_length``, 0.1 s by default), :func:`rollout`:
 
-1. observe: Scene from our own ego state and the cached route geometry;
-   a red/yellow signal ahead (``vehicle.getNextTLS``) adds the stop-line row;
-2. check the current state: our oriented-box collision test against every
+1. advance: the ego moves and SUMO steps (:meth:`sim.backend.SumoBackend.advance`:
+   placed where our state says, or moved by SUMO's own driver for the ``sumo`` baseline);
+2. observe: Scene from the ego state and the cached route geometry;
+   a red/yellow signal ahead adds the stop-line row (:func:`red_stop`);
+3. check the current state: our oriented-box collision test against every
    frozen vehicle, the off-road test (an ego footprint corner more than
    ``OFFROAD_TOL`` outside a boundary), route end, time limit;
-3. plan ``T`` controls and apply the **first** to our kinematic state with
-   ``planner.dynamics.step`` and ``dt = step_length``;
-4. ``moveToXY(keepRoute=2)`` (front-bumper position, SUMO angle), step SUMO,
-   ``setPreviousSpeed`` so SUMO reports the true speed.
+4. plan ``T`` controls and apply the **first** to our kinematic state with
+   ``planner.dynamics.step`` and ``dt = step_length`` (:class:`Act`), record the step.
 
 The ego state is ours (rear-axle ``[x, y, yaw, v]`` in the network's frame);
-SUMO only mirrors it, for other tools (FCD, GUI, its collision cross-check).
-All other vehicles are inserted at the start and frozen with ``setSpeed(0)``
-(``--time-to-teleport -1`` keeps SUMO from teleporting them).
+SUMO only mirrors it, for other tools (FCD, GUI, its collision cross-check),
+except where SUMO's driver moves it. Everything that speaks to SUMO is
+:mod:`sim.backend`.
 """
 
 from __future__ import annotations
@@ -32,38 +32,15 @@ import torch
 from planner import geometry
 from planner.config import PlannerConfig
 from planner.cost import TERMS, evaluate as cost_evaluate
-from planner.dynamics import initial_state, rollout, step_floats
+from planner.dynamics import initial_state, rollout as plan_rollout, step_floats
 from planner.protocol import Planner
-from sim import sumo
+from sim.backend import State, SumoBackend
 from sim.boxes import axes as box_axes, axes_one, corners as box_corners, corners_one, sat_gap_into
 from sim.errors import SimError
 from sim.metrics import ROUTE_END_MARGIN
-from sim.network import RouteGeometry, load_network
+from sim.network import RouteGeometry, StopLine, load_network
 from sim.observe import OFFROAD_TOL, VEHICLE_HALF_WIDTH, Observation, Observer, stop_in_view, vehicle_points
-from sim.scenario import Scenario, signal_string
-
-EGO = "ego"
-STOP_STATES = set("ryu")  # SUMO link states that mean stop: red, yellow, red-yellow
-EGO_TYPE, FROZEN_TYPE = "rnnplan_ego", "rnnplan_frozen"
-# SUMO drives the ego itself (the ``sumo`` baseline): IDM car following; LC2013 is SUMO's default lane changer
-SUMO_DRIVER_OPTIONS = ("--default.carfollowmodel", "IDM")
-
-
-# ---- SUMO pose conversions ---------------------------------------------------------
-def to_sumo_pose(x: float, y: float, yaw: float, front_offset: float) -> tuple[float, float, float]:
-    """Rear-axle pose ``(x, y) [m], yaw [rad]`` -> SUMO ``(x_front, y_front) [m], angle [deg]``.
-
-    SUMO positions vehicles by the front-bumper centre; its angle is degrees
-    clockwise from north.
-    """
-    return (x + front_offset * math.cos(yaw), y + front_offset * math.sin(yaw),
-            (90.0 - math.degrees(yaw)) % 360.0)
-
-
-def from_sumo_pose(xf: float, yf: float, angle_deg: float, front_offset: float) -> tuple[float, float, float]:
-    """Inverse of :func:`to_sumo_pose`: SUMO front-bumper pose -> rear-axle ``(x, y, yaw)``, yaw in [-pi, pi)."""
-    yaw = (math.radians(90.0 - angle_deg) + math.pi) % (2 * math.pi) - math.pi
-    return xf - front_offset * math.cos(yaw), yf - front_offset * math.sin(yaw), yaw
+from sim.scenario import Scenario
 
 
 # ---- collision / clearance -------------------------------------------------------
@@ -177,93 +154,6 @@ class EpisodeRecord:
         return cols
 
 
-def _setup_sumo(api: Any, sc: Scenario, cfg: PlannerConfig, net, drop_uninsertable: bool = False,
-                sumo_driver: bool = False) -> np.ndarray:
-    """Add the ego and the frozen vehicles, set the signals; returns frozen boxes ``(N, 5)``.
-
-    ``sumo_driver``: the ego departs at ``v0`` on its lane and SUMO drives it
-    (see :data:`SUMO_DRIVER_OPTIONS`); otherwise SUMO never moves it itself.
-
-    ``drop_uninsertable``: frozen vehicles SUMO refuses to insert (e.g. warm-up
-    traffic standing closer than SUMO's insertion gap) are left out instead of
-    failing the episode.
-    """
-    veh = cfg.vehicle
-    api.vehicletype.copy("DEFAULT_VEHTYPE", EGO_TYPE)
-    api.vehicletype.setLength(EGO_TYPE, veh.length)
-    api.vehicletype.setWidth(EGO_TYPE, veh.width)
-    api.vehicletype.setMinGap(EGO_TYPE, 0.0)
-    if sumo_driver:  # the same limits as our dynamics, speed exactly vd
-        api.vehicletype.setAccel(EGO_TYPE, cfg.dynamics.max_accel)
-        api.vehicletype.setDecel(EGO_TYPE, cfg.dynamics.max_accel)
-        api.vehicletype.setSpeedFactor(EGO_TYPE, 1.0)
-        api.vehicletype.setSpeedDeviation(EGO_TYPE, 0.0)
-    # one vehicle type per distinct frozen-vehicle size (not vehicle.setLength, which makes
-    # per-vehicle types that an FCD replay cannot resolve)
-    sizes = sorted({(o.length, o.width) for o in sc.objects})
-    type_of = {}
-    for j, (length, width) in enumerate(sizes):
-        tid = f"{FROZEN_TYPE}{j}"
-        api.vehicletype.copy("DEFAULT_VEHTYPE", tid)
-        api.vehicletype.setMinGap(tid, 0.0)
-        api.vehicletype.setLength(tid, length)
-        api.vehicletype.setWidth(tid, width)
-        type_of[(length, width)] = tid
-    api.route.add("ego_route", list(sc.route))
-    # insert the ego on its lane; moveToXY puts it at the exact start pose below
-    front = sc.ego_pos + veh.front_offset
-    lane_len = float(np.linalg.norm(np.diff(net.lane_shape(f"{sc.route[0]}_{sc.ego_lane}"), axis=0), axis=1).sum())
-    depart = min(net.sumo_lane_pos(sc.route[0], sc.ego_lane, min(front, lane_len)),
-                 net.edge(sc.route[0]).getLanes()[sc.ego_lane].getLength())
-    api.vehicle.add(EGO, "ego_route", typeID=EGO_TYPE, depart="now", departLane=str(sc.ego_lane),
-                    departPos=f"{depart:.3f}", departSpeed="0")
-    for i, o in enumerate(sc.objects):
-        vid = f"obj{i}"
-        api.route.add(f"route_{vid}", [o.edge])
-        # SUMO's departPos is the front bumper, in (scaled) lane coordinates
-        pos = net.sumo_lane_pos(o.edge, o.lane, o.pos + o.length / 2)
-        api.vehicle.add(vid, f"route_{vid}", typeID=type_of[(o.length, o.width)], depart="now",
-                        departLane=str(o.lane), departPos=f"{pos:.3f}", departSpeed="0")
-    for s in sc.signals:
-        n_links = len(api.trafficlight.getRedYellowGreenState(s.tls))
-        api.trafficlight.setRedYellowGreenState(s.tls, signal_string(s.state, n_links))
-    api.simulationStep()
-    present = set(api.vehicle.getIDList())
-    missing = [f"obj{i}" for i in range(len(sc.objects)) if f"obj{i}" not in present]
-    if drop_uninsertable:
-        for vid in missing:
-            api.vehicle.remove(vid)  # still waiting for insertion: withdraw it
-        missing = []
-    if EGO not in present:
-        missing.insert(0, EGO)
-    if missing:
-        raise SimError(f"scenario {sc.name}: SUMO could not insert {', '.join(missing)} "
-                       f"(overlapping vehicles or a position past the lane end?)")
-    if sumo_driver:
-        # SUMO's own driver: IDM (the --default.carfollowmodel option) with LC2013, aiming at vd.
-        # Inserted at rest with no gap (SUMO refuses a fast insertion close behind a frozen car),
-        # then given v0 and IDM's usual 2 m standstill gap: from there it is SUMO's to handle.
-        api.vehicletype.setMaxSpeed(EGO_TYPE, max(sc.vd, 0.1))
-        api.vehicle.setSpeed(EGO, -1)
-        api.vehicletype.setMinGap(EGO_TYPE, 2.0)  # the type (only the ego has it), so FCD replays still resolve
-        api.vehicle.setPreviousSpeed(EGO, max(sc.v0, 0.0))
-    else:
-        api.vehicle.setSpeedMode(EGO, 0)
-        api.vehicle.setLaneChangeMode(EGO, 0)
-    boxes = []
-    for i, o in enumerate(sc.objects):
-        vid = f"obj{i}"
-        if vid not in present:
-            continue
-        api.vehicle.setSpeed(vid, 0.0)
-        api.vehicle.setLaneChangeMode(vid, 0)
-        xf, yf = api.vehicle.getPosition(vid)
-        # box centre: half a length behind the front bumper
-        cx, cy, yaw = from_sumo_pose(xf, yf, api.vehicle.getAngle(vid), o.length / 2)
-        boxes.append((cx, cy, yaw, o.length, o.width))
-    return np.array(boxes, dtype=np.float64).reshape(-1, 5)
-
-
 def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *, gui: bool = False,
                 seed: int = 0, fcd_file: str | Path | None = None, record_cost: bool = True,
                 plans_every: float = 1.0, controller: Callable[[Observation, int], Any] | None = None,
@@ -275,196 +165,204 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
     when given, replaces the planner's first control (scripted tests); the
     plan is still computed unless ``planner`` is None. ``plans_every`` [s]:
     how often a planned horizon is kept for the plot. SUMO is closed on
-    return (also on errors), which flushes ``fcd_file``. ``drop_uninsertable``: see :func:`_setup_sumo`.
+    return (also on errors), which flushes ``fcd_file``. ``drop_uninsertable``:
+    see :class:`sim.backend.SumoBackend`.
     """
     if planner is not None and not isinstance(planner, Planner):
         raise TypeError(f"{type(planner).__name__} is not a planner.protocol.Planner")
     cfg = cfg if cfg is not None else planner.cfg if planner is not None else PlannerConfig()
-    veh, dyn = cfg.vehicle, cfg.dynamics
-    # the sumo baseline: SUMO's driver moves the ego, we only observe, check and record
-    sumo_driver = planner is not None and planner.drives_itself
     if planner is not None:  # a planner with memory (warm starts, a chosen side) starts afresh
         planner.reset()
     net = load_network(sc.network)
     route = net.route(sc.route, sc.target_lane)
-    dt = sc.step_length
-    api = sumo.start(sc.network, gui=gui, step_length=dt, fcd_file=fcd_file, seed=seed,
-                     extra=SUMO_DRIVER_OPTIONS if sumo_driver else ())
-    try:
-        boxes = _setup_sumo(api, sc, cfg, net, drop_uninsertable, sumo_driver)
-        if gui:
-            try:  # follow the ego in sumo-gui's main view
-                api.gui.trackVehicle("View #0", EGO)
-            except Exception:  # the view name differs in some setups; watching still works
-                pass
-        pts = vehicle_points(boxes[:, :2], boxes[:, 2], boxes[:, 3]) if len(boxes) else None
-        observer = Observer(route, cfg.scene, pts, np.repeat(boxes[:, 4] / 2, len(pts) // len(boxes))
-                            if len(boxes) else VEHICLE_HALF_WIDTH, vehicle=veh)
-        checker = BoxChecker(boxes, veh.length, veh.width)
+    # the sumo baseline: SUMO's driver moves the ego, we only observe, check and record
+    sumo_drives = planner is not None and planner.drives_itself
+    act = no_plan if sumo_drives else Act(planner, controller, cfg, sc.step_length, record_cost, plans_every)
+    with SumoBackend(sc, cfg, net, route, ego_driver="sumo" if sumo_drives else "external", gui=gui, seed=seed,
+                     fcd_file=fcd_file, drop_uninsertable=drop_uninsertable) as sim:
+        rec = EpisodeRecord(meta=episode_meta(sc, cfg, seed, planner, route, sim.boxes))
+        limit = int(round(sc.time_limit / sc.step_length))
+        return rollout(sim, sc, cfg, route, act, rec, limit if max_steps is None else min(limit, max_steps))
 
-        p0, lane_yaw = net.lane_point(sc.route[0], sc.ego_lane, sc.ego_pos, sc.ego_lateral)
-        state = (float(p0[0]), float(p0[1]), float(lane_yaw + math.radians(sc.h0_deg)), float(sc.v0))
-        if sumo_driver:  # SUMO inserts on the lane: no lateral or heading offset, no reversing start
-            state = _sumo_state(api, veh)
-        rec = EpisodeRecord()
-        objects_meta = []
-        for (cx, cy, yaw, length, width) in boxes:
-            s_o, lat_o, _ = route.project(np.array((cx, cy)))
-            on_route = -2.0 < s_o < route.length + 2.0 and abs(lat_o) < 15.0
-            objects_meta.append({"x": cx, "y": cy, "yaw": yaw, "length": length, "width": width,
-                                 "s": s_o if on_route else None, "lateral": lat_o})
-        rec.meta = {
-            "scenario": sc.to_dict(), "planner_config": asdict(cfg), "seed": seed, "step_length": dt,
-            "vd": sc.vd, "plan_runtime": planner.runtime if planner is not None else None, "vehicle": {"length": veh.length, "width": veh.width, "rear_overhang": veh.rear_overhang,
-                                     "wheelbase": veh.wheelbase},
-            "objects": objects_meta, "stop_lines": [s.s for s in route.stop_lines],
-            "route": {"center": route.center.tolist(), "left": route.left.tolist(), "right": route.right.tolist(),
-                      "length": route.length},
-        }
-        sumo_collisions = 0
-        reason = "time_limit"
-        next_plan_keep = 0.0
-        t0 = api.simulation.getTime()
-        k = 0
-        s_prev = route.project(p0)[0]
-        limit_steps = int(round(sc.time_limit / dt))
-        stop = None  # the red light's stop line shown to the planner (kept from step to step)
-        loop_start = time.perf_counter()
-        while True:
-            x, y, yaw, v = state
-            # place the ego where our state says (every step: skip one and SUMO drives it)
-            xf, yf, ang = to_sumo_pose(x, y, yaw, veh.front_offset)
-            piece = route.piece_at(s_prev)
-            tic = time.perf_counter()
-            try:
-                if sumo_driver:
-                    if k > 0:
-                        api.simulationStep()
-                    if EGO not in api.vehicle.getIDList():  # SUMO's driver arrived at its route's end
-                        reason = "route_end"
-                        break
-                    state = _sumo_state(api, veh)
-                    x, y, yaw, v = state
-                else:
-                    api.vehicle.moveToXY(EGO, piece.edge_id, piece.index, xf, yf, ang, keepRoute=2)
-                    api.simulationStep()
-                    api.vehicle.setPreviousSpeed(EGO, abs(v))
-            except Exception as e:  # the ego left SUMO (e.g. reached its route's end)
-                reason = f"sumo_error: {' '.join(str(e).split())}"
-                break
-            sumo_ms = (time.perf_counter() - tic) * 1e3
-            coll_ids = api.simulation.getCollidingVehiclesIDList()
-            sumo_hit = EGO in coll_ids
-            sumo_collisions += int(sumo_hit)
 
-            tic = time.perf_counter()
-            stop = _red_stop(api, route, s_prev, veh.front_offset, v, cfg.model.object_range, stop)
-            obs = observer.observe(x, y, yaw, v, sc.vd, stop)
-            s_prev = obs.s
-            observe_ms = (time.perf_counter() - tic) * 1e3
+def rollout(sim: SumoBackend, sc: Scenario, cfg: PlannerConfig, route: RouteGeometry, act: Callable,
+            rec: EpisodeRecord, limit_steps: int) -> EpisodeRecord:
+    """The closed loop of the module docstring until a check, the step limit or SUMO ends it.
 
-            h0 = obs.h0
-            cx, cy = x + veh.center_offset * math.cos(yaw), y + veh.center_offset * math.sin(yaw)
-            ego = corners_one(cx, cy, yaw, veh.length, veh.width)
-            hit, clearance, nearest = checker.check(cx, cy, yaw, ego)
-            excess = offroad_excess(route, obs.s, cx, cy, yaw, veh.length, veh.width, ego)
-            off = excess > OFFROAD_TOL
-            s_front = obs.s + veh.front_offset * math.cos(h0)
-            t = k * dt
-            row = {"step": k, "t": t, "x": x, "y": y, "yaw": yaw, "v": v, "vd": obs.vd,
-                   "s": obs.s, "s_front": s_front, "lateral": obs.lateral, "heading_err": h0,
-                   "clearance": clearance, "nearest": nearest, "collision": hit, "offroad": off,
-                   "offroad_excess": excess, "sumo_collision": sumo_hit, "red": stop is not None,
-                   "stop_s": stop.s if stop is not None else math.nan, "lane": api.vehicle.getLaneID(EGO),
-                   "reversed": v < -1e-3, "observe_ms": observe_ms, "sumo_ms": sumo_ms}
-            end = None
-            if hit:
-                end = "collision"
-            elif off:
-                end = "offroad"
-            elif s_front >= route.length - ROUTE_END_MARGIN:
-                end = "route_end"
-            elif k >= limit_steps or (max_steps is not None and k >= max_steps):
-                end = "time_limit"
-            if end == "route_end" and k == 0:
-                # nothing to drive: refused rather than a one-step record that scores 100 at distance 0
-                raise SimError(f"scenario {sc.name!r}: the ego's front starts at {s_front:.1f} m of its "
-                               f"{route.length:.1f} m route ({' '.join(sc.route)}), within {ROUTE_END_MARGIN:g} m "
-                               f"of its end, where an episode ends: nothing to drive; start earlier (ego.pos) "
-                               f"or give a longer route")
-            if end is not None:
-                row.update(dict.fromkeys(PLAN_COLUMNS, math.nan))
-                rec.rows.append(row)
-                reason = end
-                break
+    ``act(obs, state, k, t, plans) -> (plan columns, next state)`` (:class:`Act`
+    or :func:`no_plan`); ``rec`` gains the rows, the kept plans, the end and
+    the loop's wall time, and is returned.
+    """
+    veh, dt = cfg.vehicle, sc.step_length
+    observer = make_observer(route, cfg, sim.boxes)
+    checker = BoxChecker(sim.boxes, veh.length, veh.width)
+    state = sim.ego_state()
+    s = route.project(np.array(state[:2]))[0]
+    stop = None  # the red light's stop line shown to the planner (kept from step to step)
+    reason, sumo_collisions, k = "time_limit", 0, 0
+    loop_start = time.perf_counter()
+    while True:
+        tic = time.perf_counter()
+        ended = sim.advance(state, s)
+        sumo_ms = (time.perf_counter() - tic) * 1e3
+        if ended is not None:
+            reason = ended
+            break
+        state = sim.ego_state()
+        sumo_hit = sim.ego_collided()
+        sumo_collisions += int(sumo_hit)
 
-            if sumo_driver:
-                row.update(dict.fromkeys(PLAN_COLUMNS, math.nan))
-                rec.rows.append(row)
-                k += 1
-                continue
-            tic = time.perf_counter()
-            controls = planner.plan(obs.scene) if planner is not None else None
-            plan_ms = (time.perf_counter() - tic) * 1e3
-            if planner is not None:
-                row.update({f"info_{key}": val for key, val in planner.info().items()})
-            if controller is not None:
-                a0, s0 = torch.as_tensor(controller(obs, k), dtype=torch.float32).reshape(2).tolist()
-            else:
-                a0, s0 = controls[0, 0].tolist()
-            row.update(NAN_COSTS)
-            row.update({"a": a0, "u": s0, "accel": a0 * dyn.max_accel, "steer": s0 * dyn.max_steer, "plan_ms": plan_ms if planner is not None else math.nan})
-            if controls is not None and (record_cost or t >= next_plan_keep):
-                traj = rollout(initial_state(obs.scene.state[:, 0], obs.scene.state[:, 1]), controls, dyn, veh)
-                if record_cost:
-                    with torch.no_grad():
-                        terms = cost_evaluate(obs.scene, traj, cfg.cost, veh)
-                    row.update({f"cost_{n}": float(terms[n][0]) for n in COST_TERMS})
-                if t >= next_plan_keep:
-                    c, s_ = math.cos(obs.frame_yaw), math.sin(obs.frame_yaw)
-                    local = traj[0, :, :2].numpy().astype(np.float64)
-                    world = local @ np.array(((c, s_), (-s_, c))) + obs.origin
-                    rec.plans.append({"t": t, "xy": world.tolist()})
-                    next_plan_keep = t + plans_every
+        tic = time.perf_counter()
+        stop = red_stop(sim, route, s, veh.front_offset, state[3], cfg.model.object_range, stop)
+        obs = observer.observe(*state, sc.vd, stop)
+        s = obs.s
+        observe_ms = (time.perf_counter() - tic) * 1e3
+
+        row = step_row(k, k * dt, state, obs, stop, checker, route, veh)
+        row.update(sumo_collision=sumo_hit, lane=sim.ego_lane(), observe_ms=observe_ms, sumo_ms=sumo_ms)
+        end = end_reason(row, route.length, k, limit_steps)
+        if end == "route_end" and k == 0:
+            raise SimError(nothing_to_drive(sc, row["s_front"], route.length))
+        if end is not None:
+            row.update(dict.fromkeys(PLAN_COLUMNS, math.nan))
             rec.rows.append(row)
-
-            state = step_floats(state, (a0, s0), dyn, veh, dt)
-            k += 1
-        rec.meta.update({"reason": reason, "steps": len(rec.rows), "sumo_collisions": sumo_collisions,
-                         "sumo_start_time": t0})
-        rec.timing["loop_wall_s"] = time.perf_counter() - loop_start
-        return rec
-    finally:
-        sumo.close(api)
-        if fcd_file is not None:
-            _name_fcd_output(Path(fcd_file))
-
-
-def _name_fcd_output(path: Path) -> None:
-    """SUMO's header comment in ``fcd.xml`` names the file by the path it was written to, a temporary
-    folder deleted once the record is in place: name it by its file name (where it lies beside the record)."""
-    if not path.is_file():
-        return
-    data = path.read_bytes()
-    key = b'<fcd-output value="'
-    i = data.find(key, 0, 1 << 16)  # in the header comment, before the first timestep
-    if i < 0:
-        return
-    j = data.find(b'"', i + len(key))
-    if j < 0:
-        return
-    path.write_bytes(data[:i + len(key)] + path.name.encode() + data[j:])
+            reason = end
+            break
+        cols, state = act(obs, state, k, k * dt, rec.plans)
+        row.update(cols)
+        rec.rows.append(row)
+        k += 1
+    rec.meta.update({"reason": reason, "steps": len(rec.rows), "sumo_collisions": sumo_collisions,
+                     "sumo_start_time": sim.start_time})
+    rec.timing["loop_wall_s"] = time.perf_counter() - loop_start
+    return rec
 
 
-def _sumo_state(api: Any, veh) -> tuple[float, float, float, float]:
-    """The ego's rear-axle state ``(x, y, yaw, v)`` as SUMO's driver left it."""
-    xf, yf = api.vehicle.getPosition(EGO)
-    x, y, yaw = from_sumo_pose(xf, yf, api.vehicle.getAngle(EGO), veh.front_offset)
-    return float(x), float(y), float(yaw), float(api.vehicle.getSpeed(EGO))
+# ---- the parts of a step -----------------------------------------------------------------
+def make_observer(route: RouteGeometry, cfg: PlannerConfig, boxes: np.ndarray) -> Observer:
+    """The episode's :class:`sim.observe.Observer`: the frozen ``boxes`` ``(N, 5)`` as object points."""
+    if not len(boxes):
+        return Observer(route, cfg.scene, None, VEHICLE_HALF_WIDTH, vehicle=cfg.vehicle)
+    pts = vehicle_points(boxes[:, :2], boxes[:, 2], boxes[:, 3])
+    return Observer(route, cfg.scene, pts, np.repeat(boxes[:, 4] / 2, len(pts) // len(boxes)), vehicle=cfg.vehicle)
 
 
-def _red_stop(api: Any, route: RouteGeometry, s: float, front_offset: float, v: float = 0.0,
-              reach: float = math.inf, shown: Any = None):
+def step_row(k: int, t: float, state: State, obs: Observation, stop: StopLine | None, checker: BoxChecker,
+             route: RouteGeometry, veh) -> dict:
+    """Step ``k`` at ``t`` [s]: the ego's state, its observation and our checks of it (collision with a
+    frozen box, off-road); the row of :data:`COLUMNS` less the plan's and SUMO's columns."""
+    x, y, yaw, v = state
+    cx, cy = x + veh.center_offset * math.cos(yaw), y + veh.center_offset * math.sin(yaw)
+    ego = corners_one(cx, cy, yaw, veh.length, veh.width)
+    hit, clearance, nearest = checker.check(cx, cy, yaw, ego)
+    excess = offroad_excess(route, obs.s, cx, cy, yaw, veh.length, veh.width, ego)
+    return {"step": k, "t": t, "x": x, "y": y, "yaw": yaw, "v": v, "vd": obs.vd,
+            "s": obs.s, "s_front": obs.s + veh.front_offset * math.cos(obs.h0), "lateral": obs.lateral,
+            "heading_err": obs.h0, "clearance": clearance, "nearest": nearest, "collision": hit,
+            "offroad": excess > OFFROAD_TOL, "offroad_excess": excess, "red": stop is not None,
+            "stop_s": stop.s if stop is not None else math.nan, "reversed": v < -1e-3}
+
+
+def end_reason(row: dict, route_length: float, k: int, limit_steps: int) -> str | None:
+    """Why the episode ends at this step's ``row`` (collision, offroad, route_end, time_limit), or None."""
+    if row["collision"]:
+        return "collision"
+    if row["offroad"]:
+        return "offroad"
+    if row["s_front"] >= route_length - ROUTE_END_MARGIN:
+        return "route_end"
+    return "time_limit" if k >= limit_steps else None
+
+
+def nothing_to_drive(sc: Scenario, s_front: float, route_length: float) -> str:
+    """A start at the route's end is refused rather than a one-step record that scores 100 at distance 0."""
+    return (f"scenario {sc.name!r}: the ego's front starts at {s_front:.1f} m of its "
+            f"{route_length:.1f} m route ({' '.join(sc.route)}), within {ROUTE_END_MARGIN:g} m "
+            f"of its end, where an episode ends: nothing to drive; start earlier (ego.pos) "
+            f"or give a longer route")
+
+
+class Act:
+    """After the checks: plan, take the first control (or the scripted ``controller``'s), step our state.
+
+    Returns the step's plan columns (controls, ``plan_ms``, the plan's cost
+    terms unless ``record_cost`` is off, the planner's ``info_*``) and the
+    next state after ``dt`` [s]; every ``plans_every`` [s] a planned horizon
+    goes to ``plans`` in the world frame.
+    """
+
+    def __init__(self, planner: Planner | None, controller: Callable[[Observation, int], Any] | None,
+                 cfg: PlannerConfig, dt: float, record_cost: bool, plans_every: float):
+        self.planner, self.controller, self.cfg, self.dt = planner, controller, cfg, dt
+        self.record_cost, self.plans_every = record_cost, plans_every
+        self.next_keep = 0.0  # [s] when the next plan is kept
+
+    def __call__(self, obs: Observation, state: State, k: int, t: float, plans: list) -> tuple[dict, State]:
+        dyn, veh = self.cfg.dynamics, self.cfg.vehicle
+        tic = time.perf_counter()
+        controls = self.planner.plan(obs.scene) if self.planner is not None else None
+        plan_ms = (time.perf_counter() - tic) * 1e3 if self.planner is not None else math.nan
+        cols = dict(NAN_COSTS)
+        if self.planner is not None:
+            cols.update({f"info_{key}": val for key, val in self.planner.info().items()})
+        if self.controller is not None:
+            a0, s0 = torch.as_tensor(self.controller(obs, k), dtype=torch.float32).reshape(2).tolist()
+        else:
+            a0, s0 = controls[0, 0].tolist()
+        cols.update({"a": a0, "u": s0, "accel": a0 * dyn.max_accel, "steer": s0 * dyn.max_steer, "plan_ms": plan_ms})
+        if controls is not None and (self.record_cost or t >= self.next_keep):
+            traj = plan_rollout(initial_state(obs.scene.state[:, 0], obs.scene.state[:, 1]), controls, dyn, veh)
+            if self.record_cost:
+                cols.update(plan_cost(obs, traj, self.cfg))
+            if t >= self.next_keep:
+                plans.append({"t": t, "xy": world_plan(obs, traj).tolist()})
+                self.next_keep = t + self.plans_every
+        return cols, step_floats(state, (a0, s0), dyn, veh, self.dt)
+
+
+def no_plan(obs: Observation, state: State, k: int, t: float, plans: list) -> tuple[dict, State]:
+    """SUMO's driver moves the ego: no plan, the plan's columns NaN, the state SUMO's (left to the backend)."""
+    return dict.fromkeys(PLAN_COLUMNS, math.nan), state
+
+
+def plan_cost(obs: Observation, traj: torch.Tensor, cfg: PlannerConfig) -> dict[str, float]:
+    """The planner cost's terms of the planned trajectory ``traj`` in ``obs``'s scene, as ``cost_*`` columns."""
+    with torch.no_grad():
+        terms = cost_evaluate(obs.scene, traj, cfg.cost, cfg.vehicle)
+    return {f"cost_{n}": float(terms[n][0]) for n in COST_TERMS}
+
+
+def world_plan(obs: Observation, traj: torch.Tensor) -> np.ndarray:
+    """The planned rear-axle positions ``(T, 2) [m]`` of ``traj`` (ego frame) in the network's frame."""
+    c, s = math.cos(obs.frame_yaw), math.sin(obs.frame_yaw)
+    local = traj[0, :, :2].numpy().astype(np.float64)
+    return local @ np.array(((c, s), (-s, c))) + obs.origin
+
+
+def episode_meta(sc: Scenario, cfg: PlannerConfig, seed: int, planner: Planner | None, route: RouteGeometry,
+                 boxes: np.ndarray) -> dict:
+    """The record's ``meta`` before the loop runs: scenario, config, vehicle, frozen boxes (with their
+    route arc length ``s`` [m] where they stand on the route), stop lines and route geometry."""
+    veh = cfg.vehicle
+    objects = []
+    for (cx, cy, yaw, length, width) in boxes:
+        s_o, lat_o, _ = route.project(np.array((cx, cy)))
+        on_route = -2.0 < s_o < route.length + 2.0 and abs(lat_o) < 15.0
+        objects.append({"x": cx, "y": cy, "yaw": yaw, "length": length, "width": width,
+                        "s": s_o if on_route else None, "lateral": lat_o})
+    return {
+        "scenario": sc.to_dict(), "planner_config": asdict(cfg), "seed": seed, "step_length": sc.step_length,
+        "vd": sc.vd, "plan_runtime": planner.runtime if planner is not None else None,
+        "vehicle": {"length": veh.length, "width": veh.width, "rear_overhang": veh.rear_overhang,
+                    "wheelbase": veh.wheelbase},
+        "objects": objects, "stop_lines": [s.s for s in route.stop_lines],
+        "route": {"center": route.center.tolist(), "left": route.left.tolist(), "right": route.right.tolist(),
+                  "length": route.length},
+    }
+
+
+def red_stop(sim: SumoBackend, route: RouteGeometry, s: float, front_offset: float, v: float = 0.0,
+             reach: float = math.inf, shown: StopLine | None = None) -> StopLine | None:
     """The route's stop line ahead if SUMO reports a red/yellow signal for the ego's link and the
     line is in view, else None.
 
@@ -474,16 +372,13 @@ def _red_stop(api: Any, route: RouteGeometry, s: float, front_offset: float, v: 
     view faster than the distance and would otherwise hide the light again mid-stop."""
     if not route.stop_lines:
         return None
-    tls = api.vehicle.getNextTLS(EGO)
-    if not tls:
+    signal = sim.stop_signal_ahead()
+    if signal is None:
         return None
-    tls_id, _link, dist, state = tls[0]
-    if state.lower() not in STOP_STATES:
-        return None
-    # pick the route's stop line that SUMO means: nearest to (front bumper + reported distance)
-    s_front = s + front_offset
+    tls_id, dist = signal
     cands = [sl for sl in route.stop_lines if sl.tls_id == tls_id]
     if not cands:
         return None
-    line = min(cands, key=lambda sl: abs(sl.s - (s_front + dist)))
+    # the route's stop line that SUMO means: nearest to (front bumper + reported distance)
+    line = min(cands, key=lambda sl: abs(sl.s - (s + front_offset + dist)))
     return line if line is shown or stop_in_view(line.s - s, v, reach) else None

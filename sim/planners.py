@@ -161,7 +161,7 @@ class RefinedPlanner(BasePlanner):
 
 
 class SumoDriver(BasePlanner):
-    """``sumo``: SUMO's own driver moves the ego (see :data:`sim.loop.SUMO_DRIVER_OPTIONS`)."""
+    """``sumo``: SUMO's own driver moves the ego (see :data:`sim.backend.SUMO_DRIVER_OPTIONS`)."""
 
     drives_itself = True
 

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.config import PlannerConfig
-from sim import sumo
+from sim.backend import run_traffic
 from sim.errors import SimError
 from sim.loop import offroad_excess
 from sim.network import VCLASS, arclength
@@ -122,36 +122,27 @@ def _warmup_traffic(net, sampler: NetworkSampler, rng: np.random.Generator, seed
     """Run random traffic for ``rc.warmup`` s; the cars on normal lanes at its end as object specs."""
     lane_km = sum(s[3] for s in sampler.starts) / 1000.0
     n = int(min(rc.max_vehicles, max(3, round(rc.vehicles_per_km * lane_km))))
-    api = sumo.start(net.path, step_length=WARMUP_STEP, seed=seed)
-    try:
-        w = np.array([s[3] for s in sampler.starts])
-        for i in range(n):
-            edge_id = sampler.starts[int(rng.choice(len(sampler.starts), p=w / w.sum()))][0]
-            edges = sampler.random_route(edge_id, rng, 2000.0)
-            api.route.add(f"w{i}", list(edges))
-            api.vehicle.add(f"t{i}", f"w{i}", depart=f"{rng.uniform(0.0, 0.7 * rc.warmup):.1f}",
-                            departLane="best", departPos="random", departSpeed="max")
-        while api.simulation.getTime() < rc.warmup:
-            api.simulationStep()
-        out = []
-        for vid in api.vehicle.getIDList():
-            lane = api.vehicle.getLaneID(vid)
-            if not lane or lane.startswith(":"):
-                continue
-            e, idx = lane.rsplit("_", 1)
-            shape_len = float(arclength(net.lane_shape(lane))[-1])
-            sumo_len = net.edge(e).getLanes()[int(idx)].getLength()
-            length = api.vehicle.getLength(vid)
-            # SUMO's lane position is the front bumper in (scaled) lane coordinates; objects are box centres
-            front = api.vehicle.getLanePosition(vid) * (shape_len / sumo_len if sumo_len > 0 else 1.0)
-            centre = min(max(front - length / 2, length / 2), shape_len - length / 2)
-            if centre < length / 2:  # lane shorter than the car
-                continue
-            out.append({"edge": e, "lane": int(idx), "pos": float(centre), "length": float(length),
-                        "width": float(api.vehicle.getWidth(vid))})
-        return out
-    finally:
-        sumo.close(api)
+    w = np.array([s[3] for s in sampler.starts])
+    trips = []
+    for _ in range(n):
+        edge_id = sampler.starts[int(rng.choice(len(sampler.starts), p=w / w.sum()))][0]
+        edges = sampler.random_route(edge_id, rng, 2000.0)
+        trips.append((edges, float(rng.uniform(0.0, 0.7 * rc.warmup))))
+    out = []
+    for car in run_traffic(net.path, seed, WARMUP_STEP, trips, rc.warmup):
+        if not car.lane or car.lane.startswith(":"):
+            continue
+        e, idx = car.lane.rsplit("_", 1)
+        shape_len = float(arclength(net.lane_shape(car.lane))[-1])
+        sumo_len = net.edge(e).getLanes()[int(idx)].getLength()
+        # SUMO's lane position is the front bumper in (scaled) lane coordinates; objects are box centres
+        front = car.pos * (shape_len / sumo_len if sumo_len > 0 else 1.0)
+        centre = min(max(front - car.length / 2, car.length / 2), shape_len - car.length / 2)
+        if centre < car.length / 2:  # lane shorter than the car
+            continue
+        out.append({"edge": e, "lane": int(idx), "pos": float(centre), "length": float(car.length),
+                    "width": float(car.width)})
+    return out
 
 
 def _clear_start(net, objects: list[dict], route: tuple[str, ...], index: int, pos: float, v0: float,

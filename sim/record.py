@@ -244,10 +244,10 @@ def save_episode(rec: EpisodeRecord, run_dir: str | Path, extra_config: dict | N
 
 def write_vtypes(path: Path, meta: dict) -> None:
     """The vehicle types ``fcd.xml`` refers to, so ``--device.fcd-replay.file`` can replay it."""
-    from sim.loop import EGO_TYPE, FROZEN_TYPE
+    from sim.backend import EGO_TYPE, FROZEN_TYPE
 
     veh = meta["vehicle"]
-    sizes = sorted({(o["length"], o["width"]) for o in meta.get("objects", [])})  # as in sim.loop._setup_sumo
+    sizes = sorted({(o["length"], o["width"]) for o in meta.get("objects", [])})  # as in sim.backend.SumoBackend._vehicle_types
     lines = [f'    <vType id="{EGO_TYPE}" length="{veh["length"]}" width="{veh["width"]}" minGap="0" color="red"/>']
     lines += [f'    <vType id="{FROZEN_TYPE}{j}" length="{length}" width="{width}" minGap="0" color="grey"/>'
               for j, (length, width) in enumerate(sizes)]

@@ -8,7 +8,7 @@ import pytest
 
 from sim import sumo
 from sim.errors import SimError
-from sim.loop import from_sumo_pose, to_sumo_pose
+from sim.backend import from_sumo_pose, to_sumo_pose
 from sim.scenario import NETWORK_DIR
 
 FRONT = 3.6  # rear axle to front bumper of the default ego [m]
