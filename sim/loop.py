@@ -191,51 +191,89 @@ def rollout(sim: SumoBackend, sc: Scenario, cfg: PlannerConfig, route: RouteGeom
 
     ``act(obs, state, k, t, plans) -> (plan columns, next state)`` (:class:`Act`
     or :func:`no_plan`); ``rec`` gains the rows, the kept plans, the end and
-    the loop's wall time, and is returned.
+    the loop's wall time, and is returned. The steps are :class:`ClosedLoop`'s,
+    which :mod:`sim.gym_env` drives one action at a time.
     """
-    veh, dt = cfg.vehicle, sc.step_length
-    observer = make_observer(route, cfg, sim.boxes)
-    checker = BoxChecker(sim.boxes, veh.length, veh.width)
-    state = sim.ego_state()
-    s = route.project(np.array(state[:2]))[0]
-    stop = None  # the red light's stop line shown to the planner (kept from step to step)
-    reason, sumo_collisions, k = "time_limit", 0, 0
-    loop_start = time.perf_counter()
-    while True:
+    loop = ClosedLoop(sim, sc, cfg, route, rec, limit_steps)
+    while (step := loop.sense()) is not None:
+        obs, row = step
+        cols, state = act(obs, loop.state, loop.k, loop.k * sc.step_length, rec.plans)
+        loop.record(row, cols, state)
+    return loop.finish()
+
+
+class ClosedLoop:
+    """One episode's closed loop, a step at a time: :meth:`sense` (SUMO advances with the ego where
+    :attr:`state` says, then observe and check), the caller's control, :meth:`record`; :meth:`finish`.
+
+    :func:`rollout` runs it with a planner's :class:`Act`; :class:`sim.gym_env.RnnplanEnv` with the
+    agent's action. ``k``: the step about to be sensed; ``reason``: why the episode ended (None while
+    it runs); ``rec`` gains a row per step.
+    """
+
+    def __init__(self, sim: SumoBackend, sc: Scenario, cfg: PlannerConfig, route: RouteGeometry,
+                 rec: EpisodeRecord, limit_steps: int):
+        self.sim, self.sc, self.cfg, self.route, self.rec, self.limit_steps = sim, sc, cfg, route, rec, limit_steps
+        veh = cfg.vehicle
+        self.observer = make_observer(route, cfg, sim.boxes)
+        self.checker = BoxChecker(sim.boxes, veh.length, veh.width)
+        self.state = sim.ego_state()
+        self.s = route.project(np.array(self.state[:2]))[0]
+        self.stop = None  # the red light's stop line shown to the planner (kept from step to step)
+        self.reason: str | None = None
+        self.sumo_collisions, self.k = 0, 0
+        self._start = time.perf_counter()
+
+    def sense(self) -> tuple[Observation, dict] | None:
+        """Step ``k``: SUMO advances with the ego at :attr:`state`, the ego is observed and checked.
+
+        Returns ``(observation, row)`` to act on, or None where the episode
+        ends at this step (:attr:`reason` says why; the step's row, if there
+        is one, is recorded with NaN plan columns)."""
+        sim, sc, veh, k = self.sim, self.sc, self.cfg.vehicle, self.k
         tic = time.perf_counter()
-        ended = sim.advance(state, s)
+        ended = sim.advance(self.state, self.s)
         sumo_ms = (time.perf_counter() - tic) * 1e3
         if ended is not None:
-            reason = ended
-            break
-        state = sim.ego_state()
+            self.reason = ended
+            return None
+        self.state = state = sim.ego_state()
         sumo_hit = sim.ego_collided()
-        sumo_collisions += int(sumo_hit)
+        self.sumo_collisions += int(sumo_hit)
 
         tic = time.perf_counter()
-        stop = red_stop(sim, route, s, veh.front_offset, state[3], cfg.model.object_range, stop)
-        obs = observer.observe(*state, sc.vd, stop)
-        s = obs.s
+        self.stop = red_stop(sim, self.route, self.s, veh.front_offset, state[3], self.cfg.model.object_range,
+                             self.stop)
+        obs = self.observer.observe(*state, sc.vd, self.stop)
+        self.s = obs.s
         observe_ms = (time.perf_counter() - tic) * 1e3
 
-        row = step_row(k, k * dt, state, obs, stop, checker, route, veh)
+        row = step_row(k, k * sc.step_length, state, obs, self.stop, self.checker, self.route, veh)
         row.update(sumo_collision=sumo_hit, lane=sim.ego_lane(), observe_ms=observe_ms, sumo_ms=sumo_ms)
-        end = end_reason(row, route.length, k, limit_steps)
+        end = end_reason(row, self.route.length, k, self.limit_steps)
         if end == "route_end" and k == 0:
-            raise SimError(nothing_to_drive(sc, row["s_front"], route.length))
+            raise SimError(nothing_to_drive(sc, row["s_front"], self.route.length))
         if end is not None:
             row.update(dict.fromkeys(PLAN_COLUMNS, math.nan))
-            rec.rows.append(row)
-            reason = end
-            break
-        cols, state = act(obs, state, k, k * dt, rec.plans)
+            self.rec.rows.append(row)
+            self.reason = end
+            return None
+        return obs, row
+
+    def record(self, row: dict, cols: dict, state: State) -> None:
+        """The sensed step's ``row`` with its control's columns ``cols``; ``state``: where the ego goes next."""
         row.update(cols)
-        rec.rows.append(row)
-        k += 1
-    rec.meta.update({"reason": reason, "steps": len(rec.rows), "sumo_collisions": sumo_collisions,
-                     "sumo_start_time": sim.start_time})
-    rec.timing["loop_wall_s"] = time.perf_counter() - loop_start
-    return rec
+        self.rec.rows.append(row)
+        self.state = state
+        self.k += 1
+
+    def finish(self) -> EpisodeRecord:
+        """The record with the end, the step count, SUMO's collision count and the loop's wall time."""
+        rec = self.rec
+        rec.meta.update({"reason": self.reason or "time_limit", "steps": len(rec.rows),
+                         "sumo_collisions": self.sumo_collisions, "sumo_start_time": self.sim.start_time})
+        rec.timing["loop_wall_s"] = time.perf_counter() - self._start
+        return rec
 
 
 # ---- the parts of a step -----------------------------------------------------------------
