@@ -166,7 +166,10 @@ class SumoBackend:
         return float(x), float(y), float(yaw), float(self._api.vehicle.getSpeed(EGO))
 
     def ego_collided(self) -> bool:
-        """Whether SUMO's own collision check flagged the ego in the last step (a cross-check of ours)."""
+        """Whether SUMO's own collision check flagged the ego in the last step (a cross-check of ours).
+
+        That check is lane-based: a vehicle SUMO has on the ego's lane is hit once their extents along the
+        lane overlap, whatever the lateral gap, reported at the step the overlap begins (README, "Metrics")."""
         return EGO in self._api.simulation.getCollidingVehiclesIDList()
 
     def ego_lane(self) -> str:

@@ -71,7 +71,7 @@ class Output:
 # sim.record.save_episode's files, and the FCD output the loop writes beside them
 EPISODE = Output("an episode record",
                  frozenset({"trajectory.csv", "config.json", "plans.json", "metrics.json", "vtypes.add.xml",
-                            "fcd.xml", "plot.png", "timing.csv", "timing.json"}),
+                            "fcd.xml", "plot.png", "timing.csv", "timing.json", "replay.sumocfg"}),
                  frozenset({"trajectory.csv", "config.json", "metrics.json"}))
 # sim.evaluate's batch.json and episodes/, and sim.report.build_report's files
 BATCH = Output("an evaluate output",

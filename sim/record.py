@@ -18,8 +18,9 @@ A run folder holds:
 - ``fcd.xml``: SUMO's FCD output (its header comment names the file
   ``fcd.xml``, not the temporary folder it was written in, and holds
   SUMO's time of writing), and ``vtypes.add.xml`` with the vehicle
-  types it refers to; replay in the GUI with
-  ``sumo-gui -n NET -a vtypes.add.xml --device.fcd-replay.file fcd.xml --step-length 0.1``;
+  types it refers to;
+- ``replay.sumocfg`` (beside ``fcd.xml``): ``sumo-gui -c replay.sumocfg``
+  replays the episode with SUMO's fcd-replay device (:mod:`sim.replay`);
 - ``plot.png``: :func:`sim.plot.plot_episode`.
 
 Metrics are pure functions of ``trajectory.csv`` + ``config.json``
@@ -43,6 +44,7 @@ import numpy as np
 from sim import criteria, metrics
 from sim.errors import SimError
 from sim.loop import COLUMNS, TIMING_COLUMNS, EpisodeRecord
+from sim.replay import write_replay
 
 STRING_COLUMNS = ("lane",)
 BOOL_COLUMNS = ("collision", "offroad", "sumo_collision", "red", "reversed")
@@ -80,7 +82,9 @@ def compute_metrics(rows: dict[str, np.ndarray], meta: dict) -> dict:
 
     Keys: passed (and its alias success), collision, offroad, reason, steps,
     duration_s, distance_m, cte_mean/p95 [m], heading_err_mean/p95 [deg],
-    speed_err_mean [m/s], min_clearance [m], reversed, sumo_collision_steps,
+    speed_err_mean [m/s], min_clearance [m], reversed, sumo_collision_steps (SUMO's lane-based check,
+    a cross-check: 1 where the ego passes a car SUMO has on its lane, collision-free,
+    ``tests/sim/test_sumo_collision_flag.py``),
     cost_mean (median of the plans' costs), criteria (per-criterion checks),
     and :func:`sim.metrics.episode_metrics`: score (0..100, nuPlan-style),
     score_multipliers, score_terms, progress_m, progress_ref_m [m],
@@ -221,8 +225,9 @@ def load_record(run_dir: str | Path) -> tuple[dict[str, np.ndarray], dict, list]
 
 def save_episode(rec: EpisodeRecord, run_dir: str | Path, extra_config: dict | None = None,
                  plot: bool = True) -> dict:
-    """Write trajectory.csv, timing.csv, config.json, plans.json, metrics.json, timing.json (and plot.png) into
-    ``run_dir``; returns the metrics with the timing figures (:func:`timing_metrics`) added."""
+    """Write trajectory.csv, timing.csv, config.json, plans.json, metrics.json, timing.json, vtypes.add.xml,
+    replay.sumocfg (where ``run_dir`` holds the episode's fcd.xml already) and plot.png into ``run_dir``;
+    returns the metrics with the timing figures (:func:`timing_metrics`) added."""
     d = Path(run_dir)
     d.mkdir(parents=True, exist_ok=True)
     write_csv(d / "trajectory.csv", rec)
@@ -231,6 +236,7 @@ def save_episode(rec: EpisodeRecord, run_dir: str | Path, extra_config: dict | N
     write_json(d / "config.json", meta)
     write_json(d / "plans.json", rec.plans)
     write_vtypes(d / "vtypes.add.xml", meta)
+    write_replay(d, meta)
     cols = rec.columns()
     metrics = compute_metrics(cols, meta)
     write_json(d / "metrics.json", metrics)

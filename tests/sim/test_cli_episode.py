@@ -30,7 +30,8 @@ def test_short_scenario_passes_end_to_end(tmp_path: Path):
     assert m["passed"] and not m["collision"] and not m["offroad"] and m["reason"] == "time_limit"
     assert m["steps"] == 21 and "plan_ms_p50" not in m  # wall-clock figures: timing.json, timing.csv
     assert json.loads((out / "timing.json").read_text())["plan_ms_p50"] > 0
-    for f in ("trajectory.csv", "fcd.xml", "plot.png", "config.json", "vtypes.add.xml", "plans.json", "timing.csv"):
+    for f in ("trajectory.csv", "fcd.xml", "plot.png", "config.json", "vtypes.add.xml", "plans.json", "timing.csv",
+              "replay.sumocfg"):
         assert (out / f).stat().st_size > 0
     # metrics are recomputable from the files alone
     rows, meta, _ = load_record(out)
