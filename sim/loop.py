@@ -207,8 +207,9 @@ class ClosedLoop:
     :attr:`state` says, then observe and check), the caller's control, :meth:`record`; :meth:`finish`.
 
     :func:`rollout` runs it with a planner's :class:`Act`; :class:`sim.gym_env.RnnplanEnv` with the
-    agent's action. ``k``: the step about to be sensed; ``reason``: why the episode ended (None while
-    it runs); ``rec`` gains a row per step.
+    agent's action. ``k``: the step about to be sensed; ``obs``: the last step's observation (also
+    of the step an episode ended at); ``reason``: why the episode ended (None while it runs);
+    ``rec`` gains a row per step.
     """
 
     def __init__(self, sim: SumoBackend, sc: Scenario, cfg: PlannerConfig, route: RouteGeometry,
@@ -220,6 +221,7 @@ class ClosedLoop:
         self.state = sim.ego_state()
         self.s = route.project(np.array(self.state[:2]))[0]
         self.stop = None  # the red light's stop line shown to the planner (kept from step to step)
+        self.obs: Observation | None = None
         self.reason: str | None = None
         self.sumo_collisions, self.k = 0, 0
         self._start = time.perf_counter()
@@ -244,7 +246,7 @@ class ClosedLoop:
         tic = time.perf_counter()
         self.stop = red_stop(sim, self.route, self.s, veh.front_offset, state[3], self.cfg.model.object_range,
                              self.stop)
-        obs = self.observer.observe(*state, sc.vd, self.stop)
+        self.obs = obs = self.observer.observe(*state, sc.vd, self.stop)
         self.s = obs.s
         observe_ms = (time.perf_counter() - tic) * 1e3
 
