@@ -21,7 +21,9 @@ folder is not known when it is written, while the network stays where the
 episode found it. Time: ``begin`` 0, ``end`` one step past the last
 recorded step, ``step-length`` the episode's. The same processing options
 as the episode (:data:`sim.sumo.BASE_OPTIONS`: no teleports, collisions
-only warned of, which keeps a vehicle in a collision episode in the replay).
+only warned of, which keeps a vehicle in a collision episode in the replay),
+and no insertion checks (``_OPTIONS``), so every vehicle is there from the
+FCD's first step as in the episode.
 
 Fidelity: the FCD holds positions to 0.01 m, and the replay reproduces them
 to that rounding (``tests/sim/test_replay.py``: the ego's front bumper within
@@ -42,8 +44,11 @@ VTYPES_FILE = "vtypes.add.xml"
 # episode writes it and, for the comparison, once more when the replay writes its own FCD
 REPLAY_TOLERANCE = 0.015
 
-# the episode's processing options (sim.sumo.BASE_OPTIONS) that matter to a replay, and quiet logs
-_OPTIONS = (("processing", "time-to-teleport", "-1"), ("processing", "collision.action", "warn"),
+# the episode's processing options (sim.sumo.BASE_OPTIONS) that matter to a replay, and quiet logs; no
+# insertion checks: the device inserts at the lane's speed, and SUMO then refuses (for a step) a recorded
+# vehicle standing close behind another (warm-up traffic), which the episode inserted at rest
+_OPTIONS = (("processing", "insertion-checks", "none"), ("processing", "time-to-teleport", "-1"),
+            ("processing", "collision.action", "warn"),
             ("processing", "collision.mingap-factor", "0"), ("processing", "collision.check-junctions", "true"),
             ("report", "no-step-log", "true"), ("report", "no-warnings", "true"),
             ("report", "duration-log.disable", "true"))

@@ -70,10 +70,11 @@ def _check_replay(episode: Path, cwd: Path) -> int:
 
 
 def test_replay_of_a_scripted_episode_reverses_steers_and_changes_lanes(tmp_path):
-    """On the curved road: reverse, then forward steering across a lane (a lane change in SUMO), a frozen car
-    on the curve."""
+    """On the curved road: reverse, then forward steering across a lane (a lane change in SUMO); frozen cars on
+    the curve, three of them queued 0.5 m apart as warm-up traffic stands (which SUMO's insertion checks would
+    hold back for the replay's first step)."""
     sc = replace(load_scenario("lane_change_left_to_right"), v0=0.0, time_limit=8.0,
-                 objects=(ObjectSpec("C1", 2, 40.0),))
+                 objects=tuple(ObjectSpec("C1", 2, pos) for pos in (40.0, 45.5, 51.0)))
     episode, elsewhere = tmp_path / "episode", tmp_path / "elsewhere"
     episode.mkdir()
     elsewhere.mkdir()
