@@ -663,6 +663,24 @@ class Network:
         return pos * lane.getLength() / shape_len if shape_len > 0 else pos
 
 
+def allowed_classes(lane) -> str:
+    """The vehicle classes a sumolib lane allows, short: ``all``, ``all but bus, tram``, or ``bus, taxi``
+    (SUMO's current classes; the deprecated aliases left out)."""
+    from sim.sumo import module
+
+    net_lane = module("sumolib").net.lane
+    every = net_lane.SUMO_VEHICLE_CLASSES - net_lane.SUMO_VEHICLE_CLASSES_DEPRECATED
+    allowed = set(lane.getPermissions()) & every
+    if allowed == every:
+        return "all"
+    if not allowed:
+        return "none"
+    closed = every - allowed
+    if len(closed) < len(allowed):
+        return "all but " + ", ".join(sorted(closed))
+    return ", ".join(sorted(allowed))
+
+
 def _nearest_lane(lanes: list, index: int):
     """The lane of ``lanes`` whose SUMO index is nearest ``index`` (ties: the lower index).
 

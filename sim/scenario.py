@@ -29,8 +29,19 @@ the field's name, :func:`sim.checks.number`).
 
 Network paths: an absolute path; or a path relative to the scenario file's
 folder; or a name in the repository's ``networks/`` folder (``.net.xml`` may
-be left off). Objects are added to SUMO as vehicles and frozen for the whole
-episode.
+be left off); or ``$SUMO_HOME/...`` (also ``${SUMO_HOME}/...``): relative to
+the SUMO installation :func:`sim.sumo.sumo_home` finds (the variable, else
+the eclipse-sumo wheel's ``sumo`` package), so a file that names a network
+shipped with SUMO works on any machine. Objects are added to SUMO as
+vehicles and frozen for the whole episode.
+
+Validation (:func:`from_dict`, every failure one :class:`SimError` line):
+unknown keys anywhere (top level, ``ego``, each object and signal), lanes
+that passenger cars may not use (the ego's and every object's), and a start
+the loop would end at once: the ego's box (the default 4.5 x 1.8 m,
+:class:`planner.config.VehicleConfig`) with a corner more than
+:data:`sim.observe.OFFROAD_TOL` outside the road, or overlapping an object,
+or two objects overlapping (SUMO would not insert them).
 
 Positions are arc lengths along the lane *shape*, not SUMO lane positions
 (which SUMO scales on curves); :mod:`sim.loop` converts.
@@ -42,6 +53,8 @@ import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+import numpy as np
 
 from sim.checks import number
 from sim.criteria import check_criterion_spec
@@ -57,6 +70,14 @@ PAPER_SUITE = (
 )
 
 SIGNAL_WORDS = {"red": "r", "yellow": "y", "green": "G"}
+
+# every key a scenario file may hold, in the order the messages list them
+KEYS = ("name", "description", "network", "route", "target_lane", "ego", "vd", "objects", "signals",
+        "time_limit", "step_length", "criterion")
+EGO_KEYS = ("lane", "pos", "lateral", "v0", "h0_deg")
+OBJECT_KEYS = ("edge", "lane", "pos", "length", "width")
+SIGNAL_KEYS = ("tls", "state")
+SUMO_HOME_PREFIXES = ("$SUMO_HOME/", "${SUMO_HOME}/")
 
 
 @dataclass(frozen=True)
@@ -115,6 +136,12 @@ def shipped() -> list[str]:
 
 
 def resolve_network(ref: str, base: Path) -> Path:
+    """The network file a scenario's ``network`` names (see "Network paths" in the module docstring)."""
+    for prefix in SUMO_HOME_PREFIXES:
+        if ref.startswith(prefix):
+            from sim.sumo import sumo_home
+
+            return (Path(sumo_home()) / ref[len(prefix):]).resolve()
     p = Path(ref)
     if p.is_absolute():
         return p
@@ -151,17 +178,22 @@ def from_dict(data: dict, base: Path = Path("."), name: str = "scenario", source
     where = source or name
     if not isinstance(data, dict):
         raise SimError(f"{where}: a scenario must be a JSON object")
-    known = {"name", "description", "network", "route", "target_lane", "ego", "vd", "objects", "signals",
-             "time_limit", "step_length", "criterion"}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise SimError(f"{where}: unknown key(s) {', '.join(unknown)}")
+    known_keys(data, KEYS, where)
     for key in ("network", "route", "ego", "vd", "time_limit", "criterion"):
         if key not in data:
             raise SimError(f"{where}: missing key {key!r}")
     ego = data["ego"]
     if not isinstance(ego, dict):
         raise SimError(f"{where}: 'ego' must be an object")
+    known_keys(ego, EGO_KEYS, f"{where}: ego")
+    for field_, keys in (("objects", OBJECT_KEYS), ("signals", SIGNAL_KEYS)):
+        items = data.get(field_, [])
+        if not isinstance(items, list):
+            raise SimError(f"{where}: '{field_}' must be a list of objects")
+        for i, item in enumerate(items):
+            if not isinstance(item, dict):
+                raise SimError(f"{where}: {field_}[{i}] must be an object ({{{', '.join(keys)}}}), got {item!r}")
+            known_keys(item, keys, f"{where}: {field_}[{i}]")
     if "v0" not in ego:  # no silent default: a start at rest and one at speed are different scenarios
         raise SimError(f"{where}: missing key 'ego.v0' (the initial speed, m/s)")
 
@@ -215,14 +247,91 @@ def from_dict(data: dict, base: Path = Path("."), name: str = "scenario", source
     if sc.target_lane > top:  # clamped at a lane drop, but a lane that no route edge has is a typo
         raise SimError(f"{where}: target_lane {sc.target_lane} is on no edge of the route (its {VCLASS} "
                        f"lanes' indices are at most {top})")
-    net.route(route, sc.target_lane)  # SimError if the route does not connect
+    geom = net.route(route, sc.target_lane)  # SimError if the route does not connect
     net.lane_point(route[0], sc.ego_lane, sc.ego_pos, sc.ego_lateral)
-    for o in objects:
+    car_lane(net, route[0], sc.ego_lane, f"{where}: ego")
+    for i, o in enumerate(objects):
         net.lane_point(o.edge, o.lane, o.pos)
+        car_lane(net, o.edge, o.lane, f"{where}: objects[{i}]")
     for s in signals:
         if s.tls not in {t.getID() for t in net.net.getTrafficLights()}:
             raise SimError(f"{where}: no traffic light {s.tls!r} in {Path(sc.network).name}")
+    check_start(sc, net, geom, where)
     return sc
+
+
+def known_keys(mapping: dict, keys: tuple[str, ...], where: str) -> None:
+    """SimError naming the first key of ``mapping`` that is not one of ``keys`` (and listing those)."""
+    unknown = [k for k in mapping if k not in keys]
+    if unknown:
+        raise SimError(f"{where}: unknown key {unknown[0]!r} (expected: {', '.join(keys)})")
+
+
+def car_lane(net, edge_id: str, index: int, where: str) -> None:
+    """SimError where lane ``index`` of ``edge_id`` is closed to passenger cars (the ego and the frozen
+    vehicles are passenger cars), naming the lane, the classes it allows and the edge's car lanes."""
+    from sim.network import allowed_classes
+
+    lane = net.edge(edge_id).getLanes()[index]
+    if lane.allows(VCLASS):
+        return
+    cars = [str(la.getIndex()) for la in net.edge(edge_id).getLanes() if la.allows(VCLASS)]
+    raise SimError(f"{where}: lane {lane.getID()} is closed to {VCLASS} cars (it allows: "
+                   f"{allowed_classes(lane)}); {VCLASS} lanes of edge {edge_id!r}: "
+                   f"{', '.join(cars) or 'none'}")
+
+
+def start_boxes(sc: Scenario, net) -> tuple[np.ndarray, np.ndarray, float]:
+    """The start's boxes ``[cx, cy, yaw, length, width]``: the ego's ``(5,)`` (rear axle at ``ego.pos``
+    along its lane's shape, ``ego.lateral`` off it, the lane's heading + ``h0_deg``; the default vehicle
+    size) and the objects' ``(N, 5)`` (box centre at ``pos`` along its lane's shape, the lane's heading);
+    and the ego's rear overhang [m]. The loop's are SUMO's placements of the same; on a curve an object's
+    may differ from these by centimetres."""
+    from planner.config import VehicleConfig
+
+    veh = VehicleConfig()
+    p0, lane_yaw = net.lane_point(sc.route[0], sc.ego_lane, sc.ego_pos, sc.ego_lateral)
+    yaw = lane_yaw + math.radians(sc.h0_deg)
+    ego = np.array([p0[0] + veh.center_offset * math.cos(yaw), p0[1] + veh.center_offset * math.sin(yaw), yaw,
+                    veh.length, veh.width])
+    objs = []
+    for o in sc.objects:
+        c, o_yaw = net.lane_point(o.edge, o.lane, o.pos)
+        objs.append((c[0], c[1], o_yaw, o.length, o.width))
+    return ego, np.array(objs, dtype=np.float64).reshape(-1, 5), veh.rear_overhang
+
+
+def check_start(sc: Scenario, net, geom, where: str) -> None:
+    """SimError for a start the loop would end at its first step: the ego's box off the road (a corner
+    more than ``OFFROAD_TOL`` outside the route's boundaries, the loop's test), the ego's box overlapping
+    an object's, or two objects' boxes overlapping (SUMO would not insert them)."""
+    from sim.boxes import axes, corners, sat_gap
+    from sim.observe import OFFROAD_TOL
+
+    ego, objs, overhang = start_boxes(sc, net)
+    ec = corners(*ego)  # (1, 4, 2)
+    rear_axle = np.array(ego[:2]) - (ego[3] / 2 - overhang) * np.array([math.cos(ego[2]), math.sin(ego[2])])
+    excess = float(geom.outside(ec[0], geom.project(rear_axle)[0]).max())
+    if excess > OFFROAD_TOL:
+        raise SimError(f"{where}: the ego's start is off the road: a corner of its {ego[3]:g} x {ego[4]:g} m box "
+                       f"lies {excess:.2f} m outside the road (more than {OFFROAD_TOL:g} m; ego lane {sc.ego_lane}, "
+                       f"pos {sc.ego_pos:g}, lateral {sc.ego_lateral:g}, h0_deg {sc.h0_deg:g})")
+    boxes = np.vstack((ego[None], objs))
+    bc, ba = corners(*boxes.T), axes(boxes[:, 2])
+    for i in range(len(objs)):  # box 0 is the ego, box i + 1 objects[i]
+        gap = sat_gap(bc[:i + 1], ba[:i + 1], bc[i + 1:i + 2], ba[i + 1:i + 2])
+        hit = np.flatnonzero(gap <= 0.0)
+        if not len(hit):
+            continue
+        o, j = sc.objects[i], int(hit[0])
+        span = f"{o.pos - o.length / 2:g} to {o.pos + o.length / 2:g} m along {o.edge}_{o.lane}"
+        if j == 0:
+            raise SimError(f"{where}: the ego's start overlaps objects[{i}] (the ego's box spans "
+                           f"{sc.ego_pos - overhang:g} to {sc.ego_pos - overhang + ego[3]:g} m along "
+                           f"{sc.route[0]}_{sc.ego_lane}, the object's {span}): move one of them")
+        p = sc.objects[j - 1]
+        raise SimError(f"{where}: objects[{j - 1}] and objects[{i}] overlap ({p.pos - p.length / 2:g} to "
+                       f"{p.pos + p.length / 2:g} m along {p.edge}_{p.lane} and {span}): SUMO cannot insert both")
 
 
 def signal_string(state: str, n_links: int) -> str:

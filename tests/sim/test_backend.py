@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -13,6 +14,7 @@ from sim.errors import SimError
 from sim.loop import run_episode
 from sim.network import load_network
 from sim.planners import SumoDriver
+from sim.scenario import ObjectSpec
 from tests.sim.conftest import make_scenario
 
 CFG = PlannerConfig()
@@ -63,7 +65,8 @@ def test_unknown_ego_driver():
 
 def test_setup_failure_closes_sumo_and_names_its_fcd(tmp_path):
     fcd = tmp_path / "fcd.xml"
-    sc = make_scenario(objects=[{"edge": "S0", "lane": 1, "pos": 22.0}])  # on top of the ego
+    # on top of the ego: validation refuses it (sim.scenario.check_start), so past it, as SUMO sees it
+    sc = dataclasses.replace(make_scenario(), objects=(ObjectSpec("S0", 1, 22.0),))
     with pytest.raises(SimError, match="could not insert"):
         _backend(sc, fcd_file=fcd, drop_uninsertable=False)
     text = fcd.read_text()

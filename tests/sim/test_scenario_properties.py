@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from sim.errors import SimError
@@ -39,8 +39,10 @@ def scenarios(bad: bool = True):
     ego = st.fixed_dictionaries(
         {"lane": m(lanes, st.integers(0, 2)), "pos": m(numbers | weird, st.floats(0.0, 195.0)),
          "v0": m(numbers | weird, st.floats(0.0, 30.0))},
-        optional={"lateral": m(numbers | weird, st.floats(-1.5, 1.5)),
-                  "h0_deg": m(numbers | weird, st.floats(-30.0, 30.0))})
+        # on any lane the box stays on the road (sim.scenario.check_start): a corner at most
+        # 0.3 + 0.9 cos 10 deg + 3.6 sin 10 deg = 1.81 m from a 3.5 m lane's centre
+        optional={"lateral": m(numbers | weird, st.floats(-0.3, 0.3)),
+                  "h0_deg": m(numbers | weird, st.floats(-10.0, 10.0))})
     objects = st.lists(st.fixed_dictionaries(
         {"edge": m(edges, st.sampled_from(EDGES)), "lane": m(lanes, st.integers(0, 2)),
          "pos": m(numbers | weird, st.floats(0.0, 195.0))},
@@ -85,6 +87,16 @@ def test_scenario_validation_raises_only_sim_error(d):
 @settings(max_examples=60, deadline=None)
 @given(scenarios(bad=False))
 def test_a_valid_scenario_builds(d):
+    # boxes in one lane must not overlap (sim.scenario.check_start); those more than 8 m apart cannot
+    # (ego box centre 1.35 m ahead of its rear axle, half-lengths <= 2.25 + 5 m), in other lanes never
+    # (widths <= 3 m on 3.5 m lanes, the ego's box within 0.3 m + 10 deg of its lane's centre)
+    # (positions along the road: S1 starts where S0's 200 m end)
+    along = {"S0": 0.0, "S1": 200.0}
+    objs, ego = d.get("objects", []), d["ego"]
+    centres = [(ego["lane"], along[d["route"][0]] + ego["pos"] + 1.35)]
+    centres += [(o["lane"], along[o["edge"]] + o["pos"]) for o in objs]
+    assume(all(a[0] != b[0] or abs(a[1] - b[1]) > 8.0 + 5.0 * (i > 0)
+               for i, a in enumerate(centres) for b in centres[i + 1:]))
     sc = from_dict(d, name="prop")
     assert sc.v0 == d["ego"]["v0"] and sc.ego_pos == d["ego"]["pos"] and len(sc.objects) == len(d.get("objects", []))
 
