@@ -394,6 +394,8 @@ def build_parser() -> argparse.ArgumentParser:
     cli_episode.register(sub)
     report.register(sub)
     wheel_nets.register(sub)
+    from sim import net_info  # net-info
+    net_info.register(sub)
     return p
 
 

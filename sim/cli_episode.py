@@ -115,7 +115,7 @@ def _names(items: list[str], flag: str) -> list[str]:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from sim.evaluate import BatchOptions, evaluate, random_specs, suite_specs
+    from sim.evaluate import BatchOptions, evaluate, random_specs, scenario_specs, suite_specs
     from sim.planners import ABLATIONS, parse_name
 
     random_config(args)  # range checks
@@ -137,8 +137,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.checkpoint is not None:
         _loadable(args.checkpoint, "--checkpoint")
     specs = []
-    if args.suite or not args.net:
+    if args.suite or not (args.net or args.scenarios):
         specs += suite_specs(args.suite or "paper", args.seed)
+    if args.scenarios:
+        specs += scenario_specs(args.scenarios, args.seed)
     if args.net:
         specs += random_specs(args.net, args.episodes, args.seed)
     options = BatchOptions(checkpoint=args.checkpoint, variants=variants, time_limit=args.time_limit,
@@ -184,11 +186,14 @@ def register(subparsers) -> None:
     p.set_defaults(func=cmd_episode)
 
     e = subparsers.add_parser("evaluate", help="run episodes x planners in parallel; write the report",
-                              description="Run the paper suite and/or random episodes on networks for every "
+                              description="Run the paper suite, scenario files and/or random episodes on networks for every "
                                           "planner: DIR/episodes/<planner>/<group>/<episode>/, DIR/summary.json, "
                                           "DIR/episodes.csv, DIR/report.md, DIR/report.html.")
     e.add_argument("--suite", default=None, choices=SUITES,
-                   help="scenario suite (default: paper, unless --net is given)")
+                   help="scenario suite (default: paper, unless --net or --scenarios is given)")
+    e.add_argument("--scenarios", action="extend", nargs="+", default=[], metavar="PATH",
+                   help="scenario files (.json, sim/scenarios/README.md), or folders of them (their *.json): "
+                        "one episode each, group 'scenarios' (repeatable)")
     e.add_argument("--net", action="append", default=[], metavar="PATH",
                    help="random episodes on this .net.xml (repeatable)")
     e.add_argument("--episodes", type=int, default=50, help="random episodes per network (with --net)")

@@ -1,7 +1,8 @@
 """Batch evaluation: many episodes x planners, in parallel, resumable; the report from the records.
 
-A batch is a list of :class:`EpisodeSpec` (the paper suite's scenarios and/or
-random episodes on networks) times a list of planner names
+A batch is a list of :class:`EpisodeSpec` (the paper suite's scenarios, users'
+scenario files (group ``scenarios``, :func:`scenario_specs`) and/or random
+episodes on networks) times a list of planner names
 (:mod:`sim.planners`). Every (episode, planner) pair is one *task*; a task
 runs in a worker process (``spawn``: libsumo allows one simulation per
 process) or as a Ray task, into a private temporary folder, and returns the
@@ -47,6 +48,7 @@ from sim.checks import BATCH, output_dir
 from sim.errors import SimError
 
 SUITES = ("paper",)
+SCENARIOS = "scenarios"  # the group of users' scenario files (evaluate --scenarios)
 EXECUTORS = ("local", "ray")
 
 
@@ -54,7 +56,7 @@ EXECUTORS = ("local", "ray")
 class EpisodeSpec:
     """One episode of a batch: a shipped/own scenario (``scenario``) or a random one (``net`` + ``seed``)."""
 
-    group: str                  # "paper" or the network's stem
+    group: str                  # "paper", "scenarios" or the network's stem
     name: str                   # scenario name or the episode's 3-digit index
     seed: int
     scenario: str | None = None
@@ -85,6 +87,47 @@ def suite_specs(suite: str, seed: int = 0) -> list[EpisodeSpec]:
     return [EpisodeSpec(group=suite, name=n, seed=seed, scenario=n) for n in PAPER_SUITE]
 
 
+def scenario_files(paths: list[str], flag: str = "--scenarios") -> list[Path]:
+    """The scenario files ``paths`` name: each a file, or a folder's ``*.json`` (sorted); each once, in order.
+
+    SimError (one line) for a path that does not exist and a folder without ``.json`` files.
+    """
+    files: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(f for f in p.glob("*.json") if f.is_file())
+            if not found:
+                raise SimError(f"{flag} {p}: a folder without .json scenario files")
+            files += found
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise SimError(f"{flag} {p}: no such file or folder")
+    out, seen = [], set()
+    for f in files:  # a file named twice (itself and in its folder) runs once
+        if f.resolve() not in seen:
+            seen.add(f.resolve())
+            out.append(f)
+    return out
+
+
+def scenario_specs(paths: list[str], seed: int = 0) -> list[EpisodeSpec]:
+    """The episodes of users' scenario files (group ``scenarios``, named by file stem), every file validated
+    (:func:`sim.scenario.load_scenario`) before anything runs."""
+    from sim.scenario import load_scenario
+
+    files = scenario_files(paths)
+    for f in files:
+        load_scenario(f)
+    return [EpisodeSpec(group=SCENARIOS, name=n, seed=seed, scenario=str(f.resolve()))
+            for f, n in zip(files, unique_names([f.stem for f in files]))]
+
+
+def unique_names(names: list[str]) -> list[str]:
+    """``names`` as they are, or, where two are the same, each prefixed by its index (``0-a``, ``1-a``)."""
+    return names if len(set(names)) == len(names) else [f"{i}-{n}" for i, n in enumerate(names)]
+
+
 def random_specs(nets: list[str], episodes: int, seed: int) -> list[EpisodeSpec]:
     from sim.scenes import check_network_path
 
@@ -92,9 +135,7 @@ def random_specs(nets: list[str], episodes: int, seed: int) -> list[EpisodeSpec]
         raise SimError(f"--episodes must be > 0, got {episodes}")
     for n in nets:
         check_network_path(n)  # every network is valid before anything runs
-    stems = [Path(n).name.split(".")[0] for n in nets]
-    if len(set(stems)) < len(stems):
-        stems = [f"{i}-{s}" for i, s in enumerate(stems)]
+    stems = unique_names([Path(n).name.split(".")[0] for n in nets])
     return [EpisodeSpec(group=stem, name=f"{i:03d}", seed=seed * 1000 + i, net=str(net))
             for net, stem in zip(nets, stems) for i in range(episodes)]
 

@@ -663,9 +663,10 @@ class Network:
         return pos * lane.getLength() / shape_len if shape_len > 0 else pos
 
 
-def allowed_classes(lane) -> str:
-    """The vehicle classes a sumolib lane allows, short: ``all``, ``all but bus, tram``, or ``bus, taxi``
-    (SUMO's current classes; the deprecated aliases left out)."""
+def allowed_classes(lane, most: int | None = None) -> str:
+    """The vehicle classes a sumolib lane allows, short: ``all``, ``all but bus, tram``, ``bus, taxi`` or
+    ``none`` (SUMO's current classes; the deprecated aliases left out); ``most``: name at most that many
+    classes, then ``+N more``."""
     from sim.sumo import module
 
     net_lane = module("sumolib").net.lane
@@ -676,9 +677,9 @@ def allowed_classes(lane) -> str:
     if not allowed:
         return "none"
     closed = every - allowed
-    if len(closed) < len(allowed):
-        return "all but " + ", ".join(sorted(closed))
-    return ", ".join(sorted(allowed))
+    names = sorted(closed if len(closed) < len(allowed) else allowed)
+    shown = names if most is None or len(names) <= most else names[:most] + [f"+{len(names) - most} more"]
+    return ("all but " if len(closed) < len(allowed) else "") + ", ".join(shown)
 
 
 def _nearest_lane(lanes: list, index: int):

@@ -9,7 +9,7 @@ one holds ``error.json`` (``{"reason", "kind"}``). It writes, each file
 atomically:
 
 - ``summary.json``: per planner (``planners``), per paper scenario
-  (``suite.paper``) and per group (``groups``), see :func:`summarize`; its
+  (``suite.paper``) and scenario file (``suite.scenarios``) and per group (``groups``), see :func:`summarize`; its
   wall-clock figures (when it was built, plan latency per planner) in
   ``timing``, so that the rest is the same when the same batch runs twice;
 - ``episodes.csv``: one row per episode x planner (:data:`CSV_COLUMNS`);
@@ -48,12 +48,14 @@ import numpy as np
 
 from sim.criteria import GOOD_ENDINGS
 from sim.errors import SimError
+from sim.evaluate import SCENARIOS
 
 CSV_COLUMNS = ("planner", "group", "episode", "passed", "reason", "score", "progress_m", "collision", "offroad",
                "min_clearance", "cte_mean", "plan_ms_p50", "plan_ms_p95", "executed_cost", "error", "cause")
 UNCOUNTED_ERRORS = ("setup_error", "record_error")
 TIMING_STATS = ("plan_ms_p50", "plan_ms_p95", "plan_ms_max")  # summary.json's timing.planners.<planner>
 PAPER = "paper"
+SUITE_GROUPS = {PAPER: "Paper suite", SCENARIOS: "Scenario files"}  # groups reported scenario by scenario
 # whose paper suite the report draws and replays (else the first planner): the default planner,
 # sim.planners.DEFAULT_PLANNER, written out so that building a report never imports torch
 GIF_PLANNER = "default"
@@ -254,14 +256,15 @@ def summarize(eps: Sequence[Episode], batch: dict | None = None) -> dict:
     planners = _unique(e.planner for e in eps)
     by = {p: [e for e in eps if e.planner == p] for p in planners}
     summary: dict = {"planners": {p: planner_stats(v) for p, v in by.items()}}
-    paper = [e for e in eps if e.group == PAPER]
-    if paper:
+    for group in SUITE_GROUPS:
         suite: dict = {}
-        for e in paper:
-            suite.setdefault(e.name, {})[e.planner] = {
-                "passed": e.passed, "reason": e.reason, "score": _num(e.get("score")),
-                "cause": e.cause, "error": e.error.get("kind") if e.error else None}
-        summary["suite"] = {PAPER: suite}
+        for e in eps:
+            if e.group == group:
+                suite.setdefault(e.name, {})[e.planner] = {
+                    "passed": e.passed, "reason": e.reason, "score": _num(e.get("score")),
+                    "cause": e.cause, "error": e.error.get("kind") if e.error else None}
+        if suite:
+            summary.setdefault("suite", {})[group] = suite
     groups: dict = {}
     for g in _unique(e.group for e in eps):
         for p in planners:
@@ -538,18 +541,20 @@ def document(d: Path, eps: Sequence[Episode], summary: dict, batch: dict, fig_di
     terms = _score_terms_table(eps, planners)
     if terms:
         blocks += [("h", 3, "Score multipliers and terms (means over finished episodes)"), terms]
-    suite = summary.get("suite", {}).get(PAPER)
-    if suite:
-        blocks += [("h", 2, "Paper suite"),
+    for group, title in SUITE_GROUPS.items():
+        suite = summary.get("suite", {}).get(group)
+        if not suite:
+            continue
+        blocks += [("h", 2, title),
                    _table(["scenario", *planners], [[name, *[_suite_cell(r.get(p)) for p in planners]]
                                                    for name, r in suite.items()])]
         gp = GIF_PLANNER if GIF_PLANNER in planners else planners[0]
-        finished = [e for e in eps if e.planner == gp and e.group == PAPER and e.metrics is not None]
+        finished = [e for e in eps if e.planner == gp and e.group == group and e.metrics is not None]
         if finished:
             from sim.plot import plot_suite
 
-            plot_suite([(*e.load(), e.metrics) for e in finished], path := figs.path(f"paper_suite_{gp}", "png"))
-            blocks.append(("imgs", [(path, f"the paper suite, {gp}: paths coloured by speed")]))
+            plot_suite([(*e.load(), e.metrics) for e in finished], path := figs.path(f"{group}_suite_{gp}", "png"))
+            blocks.append(("imgs", [(path, f"{title.lower()}, {gp}: paths coloured by speed")]))
     blocks += [("h", 2, "Groups"), _table(["group", *planners], [
         [g, *[DASH if p not in r else f"{r[p]['successes']}/{r[p]['episodes']} "
               f"({_fmt(r[p]['success_rate'], 2, True)}), score {_fmt(r[p]['score'], 1)}" for p in planners]]
@@ -603,11 +608,12 @@ def document(d: Path, eps: Sequence[Episode], summary: dict, batch: dict, fig_di
 
     if gifs:
         gp = GIF_PLANNER if GIF_PLANNER in planners else planners[0]
-        replays = [e for e in eps if e.planner == gp and e.group == PAPER and e.get("steps")]
+        replays = [e for e in eps if e.planner == gp and e.group in SUITE_GROUPS and e.get("steps")]
         worst1 = [w for p in planners for w in _worst([x for x in eps if x.planner == p], 1)]
         blocks.append(("h", 2, "Replays"))
         made: dict[tuple, Path] = {}
-        for title, sel in ((f"Paper suite ({gp})", replays), ("Worst episode per planner", worst1)):
+        sections = [(f"{title} ({gp})", [e for e in replays if e.group == g]) for g, title in SUITE_GROUPS.items()]
+        for title, sel in sections + [("Worst episode per planner", worst1)]:
             shown, again = [], []
             for e in sel:
                 if (e.planner, e.id) in made:
