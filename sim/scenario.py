@@ -40,8 +40,7 @@ unknown keys anywhere (top level, ``ego``, each object and signal), lanes
 that passenger cars may not use (the ego's and every object's), and a start
 the loop would end at once: the ego's box (the default 4.5 x 1.8 m,
 :class:`planner.config.VehicleConfig`) with a corner more than
-:data:`sim.observe.OFFROAD_TOL` outside the road, or overlapping an object,
-or two objects overlapping (SUMO would not insert them).
+:data:`sim.observe.OFFROAD_TOL` outside the road, or overlapping an object.
 
 Positions are arc lengths along the lane *shape*, not SUMO lane positions
 (which SUMO scales on curves); :mod:`sim.loop` converts.
@@ -303,8 +302,10 @@ def start_boxes(sc: Scenario, net) -> tuple[np.ndarray, np.ndarray, float]:
 
 def check_start(sc: Scenario, net, geom, where: str) -> None:
     """SimError for a start the loop would end at its first step: the ego's box off the road (a corner
-    more than ``OFFROAD_TOL`` outside the route's boundaries, the loop's test), the ego's box overlapping
-    an object's, or two objects' boxes overlapping (SUMO would not insert them)."""
+    more than ``OFFROAD_TOL`` outside the route's boundaries, the loop's test) or overlapping an object's.
+    (Objects overlapping each other are left to SUMO, which refuses to insert them, one SimError line at
+    set-up: a random episode's frozen traffic, clamped onto its lanes, may touch, and its episode drops
+    what SUMO cannot insert, ``drop_uninsertable``.)"""
     from sim.boxes import axes, corners, sat_gap
     from sim.observe import OFFROAD_TOL
 
@@ -316,22 +317,17 @@ def check_start(sc: Scenario, net, geom, where: str) -> None:
         raise SimError(f"{where}: the ego's start is off the road: a corner of its {ego[3]:g} x {ego[4]:g} m box "
                        f"lies {excess:.2f} m outside the road (more than {OFFROAD_TOL:g} m; ego lane {sc.ego_lane}, "
                        f"pos {sc.ego_pos:g}, lateral {sc.ego_lateral:g}, h0_deg {sc.h0_deg:g})")
-    boxes = np.vstack((ego[None], objs))
-    bc, ba = corners(*boxes.T), axes(boxes[:, 2])
-    for i in range(len(objs)):  # box 0 is the ego, box i + 1 objects[i]
-        gap = sat_gap(bc[:i + 1], ba[:i + 1], bc[i + 1:i + 2], ba[i + 1:i + 2])
-        hit = np.flatnonzero(gap <= 0.0)
-        if not len(hit):
-            continue
-        o, j = sc.objects[i], int(hit[0])
-        span = f"{o.pos - o.length / 2:g} to {o.pos + o.length / 2:g} m along {o.edge}_{o.lane}"
-        if j == 0:
-            raise SimError(f"{where}: the ego's start overlaps objects[{i}] (the ego's box spans "
-                           f"{sc.ego_pos - overhang:g} to {sc.ego_pos - overhang + ego[3]:g} m along "
-                           f"{sc.route[0]}_{sc.ego_lane}, the object's {span}): move one of them")
-        p = sc.objects[j - 1]
-        raise SimError(f"{where}: objects[{j - 1}] and objects[{i}] overlap ({p.pos - p.length / 2:g} to "
-                       f"{p.pos + p.length / 2:g} m along {p.edge}_{p.lane} and {span}): SUMO cannot insert both")
+    if not len(objs):
+        return
+    gap = sat_gap(ec, axes(ego[2]), corners(*objs.T), axes(objs[:, 2]))  # <= 0: the boxes overlap
+    hit = np.flatnonzero(gap <= 0.0)
+    if len(hit):
+        i = int(hit[0])
+        o = sc.objects[i]
+        raise SimError(f"{where}: the ego's start overlaps objects[{i}] (the ego's box spans "
+                       f"{sc.ego_pos - overhang:g} to {sc.ego_pos - overhang + ego[3]:g} m along "
+                       f"{sc.route[0]}_{sc.ego_lane}, the object's {o.pos - o.length / 2:g} to "
+                       f"{o.pos + o.length / 2:g} m along {o.edge}_{o.lane}): move one of them")
 
 
 def signal_string(state: str, n_links: int) -> str:

@@ -129,8 +129,6 @@ CASES = {
     "overlap": (dict(objects=[{"edge": "S0", "lane": 1, "pos": 23.0}]),
                 "the ego's start overlaps objects[0] (the ego's box spans 19.1 to 23.6 m along S0_1, "
                 "the object's 20.5 to 25.5 m along S0_1)"),
-    "objects_overlap": (dict(objects=[{"edge": "S0", "lane": 1, "pos": 60.0}, {"edge": "S0", "lane": 1, "pos": 64.0}]),
-                        "objects[0] and objects[1] overlap"),
 }
 
 

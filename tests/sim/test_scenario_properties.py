@@ -87,16 +87,14 @@ def test_scenario_validation_raises_only_sim_error(d):
 @settings(max_examples=60, deadline=None)
 @given(scenarios(bad=False))
 def test_a_valid_scenario_builds(d):
-    # boxes in one lane must not overlap (sim.scenario.check_start); those more than 8 m apart cannot
-    # (ego box centre 1.35 m ahead of its rear axle, half-lengths <= 2.25 + 5 m), in other lanes never
-    # (widths <= 3 m on 3.5 m lanes, the ego's box within 0.3 m + 10 deg of its lane's centre)
-    # (positions along the road: S1 starts where S0's 200 m end)
+    # the ego's box must not overlap an object's (sim.scenario.check_start): in its lane one whose centre is
+    # more than 8 m from the ego box's (1.35 m ahead of the rear axle; half-lengths <= 2.25 + 5 m) cannot,
+    # in another lane none can (widths <= 3 m on 3.5 m lanes, the ego's box within 0.3 m + 10 deg of its
+    # lane's centre); positions along the road: S1 starts where S0's 200 m end
     along = {"S0": 0.0, "S1": 200.0}
-    objs, ego = d.get("objects", []), d["ego"]
-    centres = [(ego["lane"], along[d["route"][0]] + ego["pos"] + 1.35)]
-    centres += [(o["lane"], along[o["edge"]] + o["pos"]) for o in objs]
-    assume(all(a[0] != b[0] or abs(a[1] - b[1]) > 8.0 + 5.0 * (i > 0)
-               for i, a in enumerate(centres) for b in centres[i + 1:]))
+    ego = d["ego"]
+    at = along[d["route"][0]] + ego["pos"] + 1.35
+    assume(all(o["lane"] != ego["lane"] or abs(along[o["edge"]] + o["pos"] - at) > 8.0 for o in d.get("objects", [])))
     sc = from_dict(d, name="prop")
     assert sc.v0 == d["ego"]["v0"] and sc.ego_pos == d["ego"]["pos"] and len(sc.objects) == len(d.get("objects", []))
 
