@@ -663,6 +663,25 @@ class Network:
         return pos * lane.getLength() / shape_len if shape_len > 0 else pos
 
 
+def allowed_classes(lane, most: int | None = None) -> str:
+    """The vehicle classes a sumolib lane allows, short: ``all``, ``all but bus, tram``, ``bus, taxi`` or
+    ``none`` (SUMO's current classes; the deprecated aliases left out); ``most``: name at most that many
+    classes, then ``+N more``."""
+    from sim.sumo import module
+
+    net_lane = module("sumolib").net.lane
+    every = net_lane.SUMO_VEHICLE_CLASSES - net_lane.SUMO_VEHICLE_CLASSES_DEPRECATED
+    allowed = set(lane.getPermissions()) & every
+    if allowed == every:
+        return "all"
+    if not allowed:
+        return "none"
+    closed = every - allowed
+    names = sorted(closed if len(closed) < len(allowed) else allowed)
+    shown = names if most is None or len(names) <= most else names[:most] + [f"+{len(names) - most} more"]
+    return ("all but " if len(closed) < len(allowed) else "") + ", ".join(shown)
+
+
 def _nearest_lane(lanes: list, index: int):
     """The lane of ``lanes`` whose SUMO index is nearest ``index`` (ties: the lower index).
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from sim.errors import SimError
@@ -39,8 +39,10 @@ def scenarios(bad: bool = True):
     ego = st.fixed_dictionaries(
         {"lane": m(lanes, st.integers(0, 2)), "pos": m(numbers | weird, st.floats(0.0, 195.0)),
          "v0": m(numbers | weird, st.floats(0.0, 30.0))},
-        optional={"lateral": m(numbers | weird, st.floats(-1.5, 1.5)),
-                  "h0_deg": m(numbers | weird, st.floats(-30.0, 30.0))})
+        # on any lane the box stays on the road (sim.scenario.check_start): a corner at most
+        # 0.3 + 0.9 cos 10 deg + 3.6 sin 10 deg = 1.81 m from a 3.5 m lane's centre
+        optional={"lateral": m(numbers | weird, st.floats(-0.3, 0.3)),
+                  "h0_deg": m(numbers | weird, st.floats(-10.0, 10.0))})
     objects = st.lists(st.fixed_dictionaries(
         {"edge": m(edges, st.sampled_from(EDGES)), "lane": m(lanes, st.integers(0, 2)),
          "pos": m(numbers | weird, st.floats(0.0, 195.0))},
@@ -85,6 +87,14 @@ def test_scenario_validation_raises_only_sim_error(d):
 @settings(max_examples=60, deadline=None)
 @given(scenarios(bad=False))
 def test_a_valid_scenario_builds(d):
+    # the ego's box must not overlap an object's (sim.scenario.check_start): in its lane one whose centre is
+    # more than 8 m from the ego box's (1.35 m ahead of the rear axle; half-lengths <= 2.25 + 5 m) cannot,
+    # in another lane none can (widths <= 3 m on 3.5 m lanes, the ego's box within 0.3 m + 10 deg of its
+    # lane's centre); positions along the road: S1 starts where S0's 200 m end
+    along = {"S0": 0.0, "S1": 200.0}
+    ego = d["ego"]
+    at = along[d["route"][0]] + ego["pos"] + 1.35
+    assume(all(o["lane"] != ego["lane"] or abs(along[o["edge"]] + o["pos"] - at) > 8.0 for o in d.get("objects", [])))
     sc = from_dict(d, name="prop")
     assert sc.v0 == d["ego"]["v0"] and sc.ego_pos == d["ego"]["pos"] and len(sc.objects) == len(d.get("objects", []))
 
