@@ -1,11 +1,13 @@
 """Episode plots (matplotlib, Agg backend; imported lazily by the CLI).
 
 :func:`plot_episode` writes one run's figure: road geometry (target
-centerline dashed, road boundaries solid), the frozen vehicles' boxes, the
-stop line when a red light was shown, the ego path coloured by speed with its
-box at the start and end, a few planned horizons; speed and controls over
-time beneath. :func:`plot_suite` puts several runs' trajectory panels side
-by side.
+centerline dashed, road boundaries solid, the lane markings between the
+route's car lanes dotted where the record's network can be read), the frozen
+vehicles' boxes, the stop line when a red light was shown, the ego path
+coloured by speed with its box at the start and end, a few planned horizons;
+speed and controls over time beneath. :func:`plot_suite` puts several runs'
+trajectory panels in a grid with one legend and one speed colorbar; each
+panel's title says what was checked and which check failed.
 """
 
 from __future__ import annotations
@@ -35,18 +37,45 @@ def _box(cx: float, cy: float, yaw: float, length: float, width: float) -> np.nd
     return local @ np.array(((c, s), (-s, c))) + (cx, cy)
 
 
+def _lane_markings(meta: dict) -> list[np.ndarray]:
+    """The lines between neighbouring car lanes of the record's route edges ``[(N, 2) [m], ...]``: each
+    lane's left edge (its shape offset by half its width), but the leftmost lane's. Empty where the
+    record names no network or it cannot be read here (a record copied from another machine)."""
+    sc = meta.get("scenario", {})
+    try:
+        from sim.network import load_network
+
+        net = load_network(sc["network"])
+        lines = []
+        for edge in sc.get("route", []):
+            lanes = net.car_lanes(edge)
+            for lane in lanes[:-1]:
+                shp = net.lane_shape(lane.getID())
+                if len(shp) < 2:
+                    continue
+                d = np.gradient(shp, axis=0)
+                n = np.stack((-d[:, 1], d[:, 0]), -1) / np.linalg.norm(d, axis=1, keepdims=True).clip(1e-9)
+                lines.append(shp + n * lane.getWidth() / 2)
+        return lines
+    except Exception:  # a figure without markings beats no figure; the record itself is unaffected
+        return []
+
+
 def draw_trajectory(ax, rows: dict, meta: dict, plans: Sequence[dict] = (), title: str | None = None,
-                    colorbar: bool = True):
-    """Draw the road, frozen boxes, ego path (coloured by speed) and planned horizons on ``ax``."""
+                    colorbar: bool = True, norm=None):
+    """Draw the road, lane markings, frozen boxes, ego path (coloured by |speed| [m/s], on ``norm`` where
+    given) and planned horizons on ``ax``; returns the path's LineCollection (None: no path)."""
     plt, LineCollection, Polygon = _mpl()
     route = meta["route"]
     center, left, right = (np.asarray(route[k]) for k in ("center", "left", "right"))
-    ax.plot(left[:, 0], left[:, 1], "k-", lw=1.2)
+    ax.plot(left[:, 0], left[:, 1], "k-", lw=1.2, label="road boundary")
     ax.plot(right[:, 0], right[:, 1], "k-", lw=1.2)
+    for i, m in enumerate(_lane_markings(meta)):
+        ax.plot(m[:, 0], m[:, 1], ":", color="0.45", lw=0.9, label="lane marking" if i == 0 else None)
     ax.plot(center[:, 0], center[:, 1], "--", color="tab:blue", lw=0.8, label="target centerline")
-    for o in meta.get("objects", []):
+    for i, o in enumerate(meta.get("objects", [])):
         ax.add_patch(Polygon(_box(o["x"], o["y"], o["yaw"], o["length"], o["width"]), closed=True,
-                             fc="0.6", ec="k", lw=0.8))
+                             fc="0.6", ec="k", lw=0.8, label="frozen vehicle" if i == 0 else None))
     x, y, v = (np.asarray(rows[k], dtype=float) for k in ("x", "y", "v"))
     veh = meta["vehicle"]
     off = veh["length"] / 2 - veh["rear_overhang"]
@@ -60,22 +89,24 @@ def draw_trajectory(ax, rows: dict, meta: dict, plans: Sequence[dict] = (), titl
         p = center[i] + (stop_s - cs[i]) / (cs[i + 1] - cs[i]) * d
         seg = np.array((p - 4 * n, p + 4 * n))
         ax.plot(seg[:, 0], seg[:, 1], "-", color="red", lw=3, label="red light stop line")
-    for pl in plans:
+    for i, pl in enumerate(plans):
         xy = np.asarray(pl["xy"])
-        ax.plot(xy[:, 0], xy[:, 1], "-", color="tab:orange", lw=0.7, alpha=0.7)
+        ax.plot(xy[:, 0], xy[:, 1], "-", color="tab:orange", lw=0.7, alpha=0.7,
+                label="planned horizon (every 1 s)" if i == 0 else None)
+    lc = None
     if len(x) > 1:
         pts = np.stack((x, y), -1)
         segs = np.stack((pts[:-1], pts[1:]), 1)
-        lc = LineCollection(segs, cmap="viridis", lw=2.5)
+        lc = LineCollection(segs, cmap="viridis", lw=2.5, norm=norm)
         lc.set_array(np.abs(v[:-1]))
         ax.add_collection(lc)
         if colorbar:
             plt.colorbar(lc, ax=ax, label="|speed| [m/s]", fraction=0.03)
-    for j, col in ((0, "tab:green"), (len(x) - 1, "tab:red")):
+    for j, col, name in ((0, "tab:green", "ego at the start"), (len(x) - 1, "tab:red", "ego at the end")):
         if len(x):
             ax.add_patch(Polygon(_box(x[j] + off * math.cos(rows["yaw"][j]), y[j] + off * math.sin(rows["yaw"][j]),
                                       rows["yaw"][j], veh["length"], veh["width"]), closed=True, fc="none",
-                                 ec=col, lw=1.2))
+                                 ec=col, lw=1.2, label=name))
     if len(x):
         pad = 12.0
         path = np.stack((x, y), -1)
@@ -94,13 +125,26 @@ def draw_trajectory(ax, rows: dict, meta: dict, plans: Sequence[dict] = (), titl
     ax.set_ylabel("y [m]")
     if title:
         ax.set_title(title, fontsize=9)
+    return lc
 
 
 def _title(meta: dict, metrics: dict | None) -> str:
+    """``name: PASS (what was checked)`` or ``name: FAIL (the failed checks with value and limit)``; a
+    random episode (no criteria): its end reason and score."""
     name = meta["scenario"]["name"]
     if not metrics:
         return name
-    return f"{name}: {'PASS' if metrics['passed'] else 'FAIL'} ({metrics['reason']})"
+    crit = metrics.get("criteria") or []
+    if not crit:
+        score = metrics.get("score")
+        tail = "" if score is None else f", score {score:.0f}"
+        return f"{name}: {'PASS' if metrics['passed'] else 'FAIL'} ({metrics['reason']}{tail})"
+    failed = [f"{k} {c['value']:.3g} vs {c['limit']:.3g}" for cr in crit for k, c in cr.get("checks", {}).items()
+              if not c.get("ok", True) and isinstance(c.get("value"), (int, float))
+              and isinstance(c.get("limit"), (int, float))]
+    if metrics["passed"]:
+        return f"{name}: PASS ({', '.join(cr['kind'] for cr in crit)} checks)"
+    return f"{name}: FAIL ({'; '.join(failed) or metrics['reason']})"
 
 
 def plot_episode(rows: dict, meta: dict, plans: Sequence[dict], path: str | Path, metrics: dict | None = None) -> None:
@@ -129,16 +173,34 @@ def plot_episode(rows: dict, meta: dict, plans: Sequence[dict], path: str | Path
 
 
 def plot_suite(runs: Sequence[tuple[dict, dict, Sequence[dict], dict | None]], path: str | Path,
-               cols: int = 4) -> None:
-    """One figure with each run's trajectory panel: ``runs = [(rows, meta, plans, metrics), ...]``."""
+               cols: int = 2) -> None:
+    """One figure with each run's trajectory panel: ``runs = [(rows, meta, plans, metrics), ...]``, wide
+    panels (the paper's roads are long and narrow) in ``cols`` columns, one legend above, one speed
+    colorbar (the same scale in every panel) beside them."""
     plt, _, _ = _mpl()
+    from matplotlib.colors import Normalize
+
     n = len(runs)
-    r = max(1, math.ceil(n / cols))
-    fig, axes = plt.subplots(r, min(cols, n), figsize=(4.5 * min(cols, n), 4.2 * r), squeeze=False)
+    c = max(1, min(cols, n))
+    r = max(1, math.ceil(n / c))
+    speeds = [np.abs(np.asarray(rows["v"], dtype=float)) for rows, *_ in runs]
+    vmax = max([float(np.nanmax(v)) for v in speeds if len(v)] + [1.0])
+    norm = Normalize(0.0, vmax)
+    fig, axes = plt.subplots(r, c, figsize=(7.5 * c + 1.2, 2.9 * r + 0.9), squeeze=False)
+    lc = None
     for ax, (rows, meta, plans, metrics) in zip(axes.flat, runs):
-        draw_trajectory(ax, rows, meta, plans, title=_title(meta, metrics), colorbar=False)
+        lc = draw_trajectory(ax, rows, meta, plans, title=_title(meta, metrics), colorbar=False, norm=norm) or lc
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    handles, labels = {}, []
+    for ax in axes.flat:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.tight_layout(rect=(0, 0, 0.93, 1 - 0.55 / (2.9 * r + 0.9)))
+    fig.legend(handles.values(), handles.keys(), loc="upper center", ncol=min(4, len(handles)), fontsize=9,
+               frameon=False)
+    if lc is not None:
+        cax = fig.add_axes((0.945, 0.15, 0.012, 0.7))
+        fig.colorbar(lc, cax=cax, label="|speed| [m/s]")
+    fig.savefig(path, dpi=110)
     plt.close(fig)
