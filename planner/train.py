@@ -24,6 +24,7 @@ import dataclasses
 import functools
 import json
 import math
+import sys
 import time
 from pathlib import Path
 import torch
@@ -263,6 +264,10 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
     cfg.validate()
     run = Path(run_dir)
     ckpt_path = run / "checkpoints" / "last.pt"
+    if resume:
+        if not ckpt_path.is_file():
+            raise TrainError(f"{run}: nothing to resume (no checkpoints/last.pt)")
+        changes = resume_changes(run, cfg)  # before any work: a refused option leaves the run as it was
     torch.set_num_threads(cfg.train.threads)
     torch.manual_seed(cfg.train.seed)
     net = PlannerNet(cfg.planner)
@@ -275,16 +280,17 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
     start_epoch = 0
     real, real_info = load_scene_files(cfg)
     if resume:
-        if not ckpt_path.is_file():
-            raise TrainError(f"{run}: nothing to resume (no checkpoints/last.pt)")
-        saved = json.loads((run / "config.json").read_text())
-        # compare as configs, so a run saved before a field was added (with its default) still resumes
-        if _as_config(saved) != cfg:
-            raise TrainError(f"{run}: config differs from the run being resumed; rerun with the saved config.json")
         start_epoch = _resume_state(ckpt_path, net, opt)
         saved_files = run / "scene_files.json"
         if real_info and (not saved_files.is_file() or json.loads(saved_files.read_text()) != real_info):
             raise TrainError(f"{run}: the scene files differ from those the run started with (scene_files.json)")
+        if cfg.train.epochs < start_epoch:
+            raise TrainError(f"{run}: train.epochs {cfg.train.epochs} is below the {start_epoch} epochs its "
+                             f"checkpoints/last.pt holds")
+        if changes:  # applied: the run's config.json is now the config it continues with
+            _atomic_write_text(run / "config.json", dumps(cfg))
+            for name, old, new in changes:
+                print(f"resume: {name} {_show(old)} -> {_show(new)}", file=sys.stderr)
         _truncate_csv(run / "metrics.csv", start_epoch)
     else:
         if ckpt_path.exists():
@@ -349,6 +355,47 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
     return net
 
 
+# what a resume may change: how long the run goes on and how it is run, not what it trains
+# (train.epochs also moves the cosine schedule's end, so the remaining epochs' learning rates follow it)
+RESUMABLE = ("train.epochs", "train.checkpoint_every", "train.threads")
+
+
+def config_changes(a, b, prefix: str = "") -> list[tuple[str, object, object]]:
+    """Every leaf field (dotted name, value in ``a``, value in ``b``) where the config dataclasses differ."""
+    out = []
+    for f in dataclasses.fields(a):
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if dataclasses.is_dataclass(va):
+            out += config_changes(va, vb, prefix + f.name + ".")
+        elif va != vb:
+            out.append((prefix + f.name, va, vb))
+    return out
+
+
+def resume_changes(run_dir: str | Path, cfg: TrainRunConfig) -> list[tuple[str, object, object]]:
+    """The fields where ``cfg`` differs from the run's saved config.json, each one that :data:`RESUMABLE`
+    allows; any other difference is a :class:`TrainError` naming each field and both values."""
+    path = Path(run_dir) / "config.json"
+    saved = load_run_config(run_dir)  # compared as configs: a field added since the run was saved has its default
+    changes = config_changes(saved, cfg)
+    refused = [c for c in changes if c[0] not in RESUMABLE]
+    if refused:
+        what = "; ".join(f"{name} is {_show(new)}, the run's is {_show(old)}" for name, old, new in refused)
+        raise TrainError(f"{path}: config differs from the run being resumed: {what} (a resume may change only "
+                         f"{', '.join(RESUMABLE)}; start another run with --out for the rest)")
+    return changes
+
+
+def _show(v) -> str:
+    return repr(v) if isinstance(v, (str, tuple)) else str(v)
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
 def _resume_state(path: Path, net: PlannerNet, opt: torch.optim.Optimizer) -> int:
     """Load the training state at ``path`` into ``net`` and ``opt``; returns the epochs it holds.
 
@@ -385,13 +432,6 @@ def _start_net(cfg: TrainRunConfig) -> PlannerNet:
     torch.set_rng_state(rng)
     net.eval()
     return net
-
-
-def _as_config(data: dict) -> TrainRunConfig | None:
-    try:
-        return from_dict(TrainRunConfig, data)
-    except (ConfigError, TypeError):
-        return None
 
 
 def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:

@@ -60,12 +60,18 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, prefix: str = ""
         parser.add_argument("--" + name, **kw)
 
 
-def config_from_args(args: argparse.Namespace) -> TrainRunConfig:
-    cfg = preset(args.preset)
+def config_from_args(args: argparse.Namespace, base: TrainRunConfig | None = None) -> TrainRunConfig:
+    """The preset's config (``base``: this one, a resumed run's saved config) with every option given on the
+    command line applied."""
+    name = args.preset or "default"
+    cfg = preset(name) if base is None else base
     for key, value in vars(args).items():
         if key.startswith("cfg:") and value is not None:
             cfg = replace_path(cfg, key[4:], value)
-    cfg = dataclasses.replace(cfg, preset=args.preset)
+    if base is None or args.preset is not None:
+        cfg = dataclasses.replace(cfg, preset=name)
+    if args.scenes:
+        cfg = replace_path(cfg, "train.scene_files", tuple(str(Path(p).resolve()) for p in args.scenes))
     cfg.validate()
     return cfg
 
@@ -92,12 +98,9 @@ def positive_int(s: str) -> int:
 def cmd_train(args) -> int:
     from planner.train import load_run_config, train
     run = RUNS / args.name if args.out is None else Path(args.out)
-    if args.resume:
-        cfg = load_run_config(run)
-    else:
-        cfg = config_from_args(args)
-        if args.scenes:
-            cfg = replace_path(cfg, "train.scene_files", tuple(str(Path(p).resolve()) for p in args.scenes))
+    # on --resume, the options given are compared with the run's config.json: train.epochs and the like are
+    # applied and said ('resume: train.epochs 10 -> 20'), any other change is refused by name (planner.train.RESUMABLE)
+    cfg = config_from_args(args, base=load_run_config(run) if args.resume else None)
     train(cfg, run, resume=args.resume, progress=not args.quiet)
     print(json.dumps({"run": str(run), "model": str(run / "model.pt")}))
     return 0
@@ -301,10 +304,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train the planner without demonstrations")
-    t.add_argument("--preset", default="default", help=f"named preset: {', '.join(sorted(PRESETS))}")
+    t.add_argument("--preset", default=None, help=f"named preset: {', '.join(sorted(PRESETS))} (default: default)")
     t.add_argument("--name", default="train", help="run folder runs/<name>/")
     t.add_argument("--out", default=None, help="run folder (overrides --name)")
-    t.add_argument("--resume", action="store_true", help="continue the run in the folder from its last checkpoint")
+    t.add_argument("--resume", action="store_true",
+                   help="continue the run in the folder from its last checkpoint, with its config.json; of the "
+                        "options, only --train.epochs, --train.checkpoint_every and --train.threads may differ "
+                        "from it (applied and printed), any other that differs is refused")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument("--scenes", action="append", default=[], metavar="FILE",
                    help="Scene file from 'rnnplan scenes' (repeatable): --train.real_fraction of every batch "

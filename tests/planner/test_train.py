@@ -56,12 +56,33 @@ def test_resume_equals_uninterrupted(tmp_path):
 def test_resume_refuses_other_config_and_fresh_run_refuses_existing(tmp_path):
     cfg = tiny(epochs=2)
     train(cfg, tmp_path / "r", progress=False, stop_after_epochs=1)
-    with pytest.raises(TrainError, match="config differs"):
-        train(tiny(epochs=3), tmp_path / "r", resume=True, progress=False)
+    saved = (tmp_path / "r" / "config.json").read_bytes()
+    with pytest.raises(TrainError, match=r"config differs from the run being resumed: train.lr is 0.001, "
+                                         r"the run's is 0.01 \(a resume may change only train.epochs"):
+        train(replace_path(tiny(epochs=3), "train.lr", 1e-3), tmp_path / "r", resume=True, progress=False)
+    assert (tmp_path / "r" / "config.json").read_bytes() == saved
     with pytest.raises(TrainError, match="already holds"):
         train(cfg, tmp_path / "r", progress=False)
     with pytest.raises(TrainError, match="nothing to resume"):
         train(cfg, tmp_path / "empty", resume=True, progress=False)
+
+
+def test_resume_with_more_epochs_applies_them_and_equals_the_longer_run(tmp_path, capsys):
+    """Issue 44 item 6: train.epochs may change on resume (train.RESUMABLE); it is applied, said on stderr and
+    saved in config.json. With a constant learning rate, 2 epochs resumed to 4 are the 4-epoch run exactly."""
+    short, long = tiny(epochs=2, **{"train.lr_schedule": "constant"}), tiny(epochs=4, **{"train.lr_schedule": "constant"})
+    full = train(long, tmp_path / "full", progress=False)
+    train(short, tmp_path / "r", progress=False)  # finished: model.pt written at epoch 2
+    capsys.readouterr()
+    resumed = train(long, tmp_path / "r", resume=True, progress=False)
+    assert capsys.readouterr().err == "resume: train.epochs 2 -> 4\n"
+    for a, b in zip(full.state_dict().values(), resumed.state_dict().values()):
+        assert torch.equal(a, b)
+    assert json.loads((tmp_path / "r" / "config.json").read_text())["train"]["epochs"] == 4
+    assert [int(r["epoch"]) for r in csv.DictReader(open(tmp_path / "r" / "metrics.csv"))] == [1, 2, 3, 4]
+    with pytest.raises(TrainError, match="train.epochs 3 is below the 4 epochs its checkpoints/last.pt holds"):
+        train(tiny(epochs=3, **{"train.lr_schedule": "constant"}), tmp_path / "r", resume=True, progress=False)
+    assert json.loads((tmp_path / "r" / "config.json").read_text())["train"]["epochs"] == 4
 
 
 def test_init_from_checkpoint(tmp_path):

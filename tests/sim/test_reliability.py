@@ -260,6 +260,33 @@ def test_train_resume_from_a_damaged_state(tmp_path: Path, content: str, main_cl
     assert files(tmp_path) == before
 
 
+# ---- train --resume with options that differ from the run's config.json (issue item 6) -------------------
+def test_train_resume_refuses_a_changed_option_and_applies_more_epochs(tmp_path: Path, main_cli):
+    """Was: every option given with --resume silently ignored (the saved config.json ran, rc 0). Now a changed
+    option that a resume may not change (--train.lr, --preset) is refused by name with both values, the run as it
+    was; --train.epochs is applied, printed ('resume: train.epochs 1 -> 2') and saved in config.json."""
+    from planner.config import replace_path
+    from planner.train import train
+    from tests.planner.test_train import tiny
+
+    cfg = replace_path(tiny(epochs=1, **{"train.steps_per_epoch": 1, "train.batch_size": 16,
+                                         "train.eval_scenes": 16}), "train.lr", 3e-3)
+    train(cfg, tmp_path / "r", progress=False)
+    before = files(tmp_path)
+    line = refused(main_cli("train", "--resume", "--out", "r", "--quiet", "--train.lr", "1e-3", cwd=tmp_path))
+    assert "r/config.json: config differs from the run being resumed: train.lr is 0.001, the run's is 0.003" in line
+    line = refused(main_cli("train", "--resume", "--out", "r", "--quiet", "--preset", "paper", "--train.epochs", "2",
+                            cwd=tmp_path))
+    assert "preset is 'paper', the run's is 'default'" in line and "train.epochs" not in line.split("(")[0]
+    assert files(tmp_path) == before
+    proc = main_cli("train", "--resume", "--out", "r", "--quiet", "--train.epochs", "2", cwd=tmp_path)
+    assert proc.returncode == 0 and proc.stderr == "resume: train.epochs 1 -> 2\n", proc.stderr
+    assert json.loads((tmp_path / "r" / "config.json").read_text())["train"]["epochs"] == 2
+    assert len((tmp_path / "r" / "metrics.csv").read_text().splitlines()) == 3  # the header, epochs 1 and 2
+    line = refused(main_cli("train", "--resume", "--out", "r", "--quiet", "--train.epochs", "1", cwd=tmp_path))
+    assert "train.epochs 1 is below the 2 epochs its checkpoints/last.pt holds" in line
+
+
 # ---- 6. weights that do not fit their config: what differs, in one line ----------------------------------
 def test_weights_that_do_not_fit_their_config(tmp_path: Path):
     import torch
