@@ -489,8 +489,9 @@ def _suite_cell(r: dict | None) -> str:
         return DASH
     if r["error"]:
         return f"ERROR ({r['error']})"
+    # the score is nuPlan's, which knows nothing of the scenario's own checks: a FAIL may score 100
     verdict = "PASS" if r["passed"] else f"FAIL ({r['cause']})"
-    return f"{verdict} {_fmt(r['score'], 1)}"
+    return f"{verdict}, score {_fmt(r['score'], 1)}"
 
 
 def _score_terms_table(eps: Sequence[Episode], planners: Sequence[str]) -> tuple | None:
