@@ -6,7 +6,7 @@ its path so far, the planned horizon of that step (the latest plan recorded at
 or before the frame's time; none for planners that record no plans, like the
 ``sumo`` baseline), the stop line while a red light is shown, and a title with
 the time, speed and planner. The view follows the ego (a ~60 m window), so long
-routes stay readable. Files stay small: a small figure at low dpi, at most
+routes stay readable. 800 x 360 px, readable ticks; files stay small: at most
 ``max_frames`` frames, one fixed palette without dithering (so each GIF
 frame stores only the pixels that changed).
 """
@@ -96,8 +96,8 @@ def _stop_segment(center: np.ndarray, s: float, half: float = 4.0) -> np.ndarray
 
 
 def episode_gif(rows: dict, meta: dict, plans: Sequence[dict], path: str | Path, every: int = 3,
-                max_frames: int = 120, dpi: int = 72, fps: float | None = None,
-                figsize: tuple[float, float] = (6.0, 3.0)) -> int:
+                max_frames: int = 120, dpi: int = 80, fps: float | None = None,
+                figsize: tuple[float, float] = (10.0, 4.5)) -> int:
     """Write the episode's top-down replay to ``path`` (GIF); returns the number of frames.
 
     ``rows``: the record's columns (:func:`sim.record.load_record`; ``x, y, yaw``
@@ -135,8 +135,10 @@ def episode_gif(rows: dict, meta: dict, plans: Sequence[dict], path: str | Path,
     ego = Polygon(np.zeros((4, 2)), closed=True, fc="tab:red", ec="k", lw=0.8, alpha=0.85)
     ax.add_patch(ego)
     ax.set_aspect("equal", adjustable="box")
-    ax.tick_params(labelsize=6)
-    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.08, top=0.9)
+    ax.tick_params(labelsize=9)
+    ax.set_xlabel("x [m]", fontsize=9)
+    ax.set_ylabel("y [m]", fontsize=9)
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.12, top=0.9)
     plan_at = plan_lookup(plans)
     half_w = WINDOW_M / 2
     half_h = half_w * figsize[1] / figsize[0]
