@@ -31,6 +31,8 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class VehicleConfig:
+    """The ego vehicle's box and wheelbase."""
+
     length: float = fld(4.5, "ego box length [m]")
     width: float = fld(1.8, "ego box width [m]")
     wheelbase: float = fld(2.7, "bicycle wheelbase [m]")
@@ -54,6 +56,8 @@ class VehicleConfig:
 
 @dataclass(frozen=True)
 class SceneConfig:
+    """The scene the network sees: polyline sampling and object slots."""
+
     n_points: int = fld(20, "points per polyline (centerline, left, right)")
     spacing: float = fld(5.0, "arc-length spacing of polyline points [m]")
     back: float = fld(5.0, "polylines start this far behind the ego's projection [m]")
@@ -77,6 +81,8 @@ class SceneConfig:
 
 @dataclass(frozen=True)
 class DynamicsConfig:
+    """The kinematic model the plans are rolled out with: step, horizon and limits."""
+
     model: str = fld("bicycle", "kinematic model: bicycle (accel, steering angle) or unicycle (accel, heading rate)",
                      choices=("bicycle", "unicycle"))
     dt: float = fld(0.2, "planning step [s]")
@@ -97,6 +103,8 @@ class DynamicsConfig:
 
 @dataclass(frozen=True)
 class CostConfig:
+    """The plan cost: term weights, their per-step weighting and the penalties' shapes."""
+
     alpha: float = fld(15.0, "cross-track weight")
     beta: float = fld(9.0, "heading-error weight")
     gamma: float = fld(11.0, "speed-error weight")
@@ -151,6 +159,8 @@ class CostConfig:
 
 @dataclass(frozen=True)
 class ModelConfig:
+    """The network: recurrent cell, widths, input scaling, hypotheses and reverse gear."""
+
     rnn: str = fld("gru", "recurrent cell: gru or lstm", choices=("gru", "lstm"))
     hidden: int = fld(64, "RNN hidden size")
     poly_embed: int = fld(128, "polyline MLP width")
@@ -228,6 +238,8 @@ class PlannerConfig:
 
 @dataclass(frozen=True)
 class SyntheticConfig:
+    """The distribution of synthetic training scenes: roads, turns, starts and static vehicles."""
+
     lanes_min: int = fld(1, "fewest lanes per road")
     lanes_max: int = fld(4, "most lanes per road")
     lane_width_min: float = fld(2.8, "narrowest lane [m]")
@@ -298,6 +310,8 @@ IMITATION_SHARES = ("p_edge", "p_close", "p_block")
 
 @dataclass(frozen=True)
 class TrainConfig:
+    """The optimisation: learning rate, loss, batches, checkpoints and the optional training stages."""
+
     lr: float = fld(3e-3, "Adam learning rate")
     lr_schedule: str = fld("cosine", "constant or cosine (to lr_min at the last epoch)", choices=("constant", "cosine"))
     lr_min: float = fld(5e-5, "final learning rate of the cosine schedule")

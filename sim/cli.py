@@ -34,37 +34,122 @@ def _known_errors() -> tuple[type[BaseException], ...]:
 
 
 # ---- dataclass -> argparse ------------------------------------------------------------
+CFG = "cfg:"  # dest prefix of the generated options (config_from_args reads them back)
+
+
 def add_config_args(parser: argparse.ArgumentParser, cls: type, prefix: str = "",
-                    only: tuple[str, ...] | None = None) -> None:
-    """One ``--a.b.c`` option per leaf field of the (nested) dataclass ``cls`` (``only``: of these fields);
-    defaults come from the preset."""
+                    only: tuple[str, ...] | None = None, *, defaults: typing.Any = None,
+                    others: dict[str, typing.Any] | None = None, unset: str | None = None) -> None:
+    """One ``--a.b.c`` option per leaf field of the (nested) dataclass ``cls`` (``only``: of these fields),
+    in one argument group per dataclass (title ``a.b``, description its docstring's first line).
+
+    The options' argparse defaults are None (a value not given keeps the configuration's); their help ends
+    with ``(default: V)``, V from ``defaults`` (an instance of ``cls``, e.g. the preset the command resolves
+    against; None: ``cls()``), followed by ``; LABEL: W`` for each ``others`` instance whose value differs
+    (``{"--preset paper": PRESETS["paper"]}``). ``unset``: the default's text instead, where the value left
+    out comes from elsewhere (``grow``: "the checkpoint's")."""
+    if defaults is None and unset is None:
+        defaults = cls()
+    others = others or {}
     hints = typing.get_type_hints(cls)
+    group = None
     for f in dataclasses.fields(cls):
         if only is not None and f.name not in only:
             continue
         name = prefix + f.name
         ftype = hints[f.name]
         if dataclasses.is_dataclass(ftype):
-            add_config_args(parser, ftype, name + ".")
+            add_config_args(parser, ftype, name + ".", defaults=None if unset else getattr(defaults, f.name),
+                            others={k: getattr(v, f.name) for k, v in others.items()}, unset=unset)
             continue
         if name == "preset" or f.metadata.get("cli") is False:
             continue
-        kw: dict = {"dest": "cfg:" + name, "default": None, "help": f.metadata.get("help", "")}
-        if ftype is bool:
-            kw["type"] = _parse_bool
-            kw["metavar"] = "{true,false}"
+        if group is None:
+            group = parser.add_argument_group(prefix.rstrip(".") or cls.__name__, _first_line(cls))
+        if unset is not None:
+            shown = unset
         else:
-            kw["type"] = ftype
+            value = getattr(defaults, f.name)
+            shown = _show(value) + "".join(f"; {label}: {_show(getattr(o, f.name))}" for label, o in others.items()
+                                           if getattr(o, f.name) != value)
+        text = f.metadata.get("help", "")
+        kw: dict = {"dest": CFG + name, "default": None, "metavar": _metavar(ftype, f.metadata),
+                    "help": f"{text} (default: {shown})".replace("%", "%%"), "type": _parser(ftype, f.default)}
         if "choices" in f.metadata:
             kw["choices"] = f.metadata["choices"]
-        parser.add_argument("--" + name, **kw)
+        group.add_argument("--" + name, **kw)
+
+
+def _first_line(cls: type) -> str:
+    """The first line of ``cls``'s own docstring ('' for the signature dataclasses write in its place)."""
+    doc = (cls.__doc__ or "").strip()
+    return "" if doc.startswith(cls.__name__ + "(") else doc.splitlines()[0] if doc else ""
+
+
+def _metavar(ftype: type, meta: typing.Mapping) -> str:
+    if "metavar" in meta:
+        return meta["metavar"]
+    if "choices" in meta:
+        return "{" + ",".join(meta["choices"]) + "}"
+    return {bool: "{true,false}", int: "N", float: "X", tuple: "A,B,..."}.get(ftype, "TEXT")
+
+
+def _parser(ftype: type, default: typing.Any):
+    if ftype is bool:
+        return _parse_bool
+    if ftype is tuple:  # comma-separated, each item of the default's item type (str without one)
+        item = type(default[0]) if isinstance(default, tuple) and default else str
+        return lambda s: tuple(item(x) for x in s.split(",") if x.strip()) if s.strip() else ()
+    return ftype
+
+
+def _show(v: typing.Any) -> str:
+    """A default as one types it on the command line."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        g = f"{v:g}"
+        return g if float(g) == v else repr(v)
+    if isinstance(v, tuple):
+        return ",".join(map(_show, v)) if v else "none"
+    if isinstance(v, str):
+        return v if v else "''"
+    return str(v)
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Every ``rnnplan`` command's help: the generated ``--a.b.c`` options fold into one
+    ``[--SECTION.FIELD VALUE]`` in the usage line (each is listed in its group below), and a hand-written
+    option whose help names no default gets ``(default: V)`` where V says something (not None, False, [])."""
+
+    def add_usage(self, usage, actions, groups, prefix=None):
+        if usage is None and any(a.dest.startswith(CFG) for a in actions):
+            actions = [a for a in actions if not a.dest.startswith(CFG)]
+            actions.append(argparse._StoreAction(["--SECTION.FIELD"], "section_field", metavar="VALUE"))
+        super().add_usage(usage, actions, groups, prefix)
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        d = action.default
+        if ("(default" in text or "default:" in text or action.dest.startswith(CFG) or action.required or not action.option_strings
+                or d is None or d is argparse.SUPPRESS or d is False or d == []):
+            return text
+        return text + f" (default: {_show(d)})".replace("%", "%%")
+
+    def _get_default_metavar_for_optional(self, action):
+        """``N`` for a whole number, ``X`` for a real one; otherwise argparse's own (the dest in capitals)."""
+        if action.type in (int, positive_int) or getattr(action.type, "__name__", "") == "_workers":
+            return "N"
+        if action.type is float:
+            return "X"
+        return super()._get_default_metavar_for_optional(action)
 
 
 def config_from_args(args: argparse.Namespace) -> TrainRunConfig:
     cfg = preset(args.preset)
     for key, value in vars(args).items():
-        if key.startswith("cfg:") and value is not None:
-            cfg = replace_path(cfg, key[4:], value)
+        if key.startswith(CFG) and value is not None:
+            cfg = replace_path(cfg, key[len(CFG):], value)
     cfg = dataclasses.replace(cfg, preset=args.preset)
     cfg.validate()
     return cfg
@@ -300,37 +385,50 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rnnplan", description="RNN motion planner in closed loop with SUMO")
     sub = p.add_subparsers(dest="command", required=True)
 
-    t = sub.add_parser("train", help="train the planner without demonstrations")
-    t.add_argument("--preset", default="default", help=f"named preset: {', '.join(sorted(PRESETS))}")
-    t.add_argument("--name", default="train", help="run folder runs/<name>/")
-    t.add_argument("--out", default=None, help="run folder (overrides --name)")
+    t = sub.add_parser("train", help="train the planner without demonstrations",
+                       description="Train the planner without demonstrations. The --SECTION.FIELD options set "
+                                   "one field of the run's configuration (planner/config.py); left out, a field "
+                                   "keeps the value of --preset. The defaults shown are those of --preset "
+                                   "default; where --preset paper differs, its value follows ('; --preset paper: "
+                                   "V').")
+    t.add_argument("--preset", metavar="NAME", default="default", help=f"named preset: {', '.join(sorted(PRESETS))}")
+    t.add_argument("--name", metavar="NAME", default="train", help="run folder runs/<name>/")
+    t.add_argument("--out", metavar="PATH", default=None, help="run folder (overrides --name)")
     t.add_argument("--resume", action="store_true", help="continue the run in the folder from its last checkpoint")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument("--scenes", action="append", default=[], metavar="FILE",
                    help="Scene file from 'rnnplan scenes' (repeatable): --train.real_fraction of every batch "
                         "is drawn from them, the rest is synthetic")
-    add_config_args(t, TrainRunConfig)
+    add_config_args(t, TrainRunConfig, defaults=PRESETS["default"],
+                    others={f"--preset {k}": v for k, v in sorted(PRESETS.items()) if k != "default"})
     t.set_defaults(func=cmd_train)
 
-    o = sub.add_parser("openloop", help="open-loop figures on fresh synthetic scenes")
-    o.add_argument("--count", type=positive_int, default=1000)
-    o.add_argument("--seed", type=int, default=20261213)
-    o.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
+    o = sub.add_parser("openloop", help="open-loop figures on fresh synthetic scenes",
+                       description="Open-loop figures of a planner on fresh synthetic scenes. The --synthetic.* "
+                                   "options set the scenes' distribution; the defaults shown are SyntheticConfig's "
+                                   "(planner/config.py), not a training preset's: where train's --preset default "
+                                   "differs, its value follows ('; train --preset default: V').")
+    o.add_argument("--count", type=positive_int, default=1000, help="synthetic scenes evaluated")
+    o.add_argument("--seed", type=int, default=20261213, help="seed of the scenes")
+    o.add_argument("--checkpoint", metavar="PATH", default=None, help="planner checkpoint (default: the shipped model)")
     o.add_argument("--planner", choices=OPENLOOP_PLANNERS, default="default",
                    help="the planner under test: default (the network's modes, judged), rnn (the network "
                         "alone), lattice")
     o.add_argument("--ref-iters", type=positive_int, default=400,
                    help="iterations of the reference's projected Newton (from zeros, the network's and the "
                         "lattice's plans; the same for every --planner)")
-    o.add_argument("--threads", type=positive_int, default=2)
-    o.add_argument("--out", default=None, help="also write openloop.json and plans.png here")
-    add_config_args(o, SyntheticConfig, "synthetic.")  # the scenes' distribution (default: SyntheticConfig's)
+    o.add_argument("--threads", type=positive_int, default=2, help="torch threads")
+    o.add_argument("--out", metavar="PATH", default=None, help="also write openloop.json and plans.png here")
+    add_config_args(o, SyntheticConfig, "synthetic.",  # the scenes' distribution (default: SyntheticConfig's)
+                    others={"train --preset default": PRESETS["default"].synthetic})
     o.set_defaults(func=cmd_openloop)
 
     z = sub.add_parser("optimize", help="per-scene optimisation (controls, or the paper's weight fine-tuning)")
-    z.add_argument("--mode", choices=("controls", "finetune"), default="controls")
+    z.add_argument("--mode", choices=("controls", "finetune"), default="controls",
+                   help="controls: optimise the plan's controls; finetune: the paper's per-scene fine-tuning of "
+                        "the network's weights")
     z.add_argument("--method", choices=METHODS, default="newton", help="control optimiser (pnewton: projected Newton on the controls)")
-    z.add_argument("--iterations", type=positive_int, default=25)
+    z.add_argument("--iterations", type=positive_int, default=25, help="optimiser iterations")
     z.add_argument("--continuation", action="store_true",
                    help="newton/pnewton: step on a cost whose |x| kinks start wide and narrow to the cost's own "
                         "(planner.optimize.CONTINUATION; fewer iterations to the optimum, README \"Speed\")")
@@ -340,15 +438,15 @@ def build_parser() -> argparse.ArgumentParser:
     z.add_argument("--mixed", action="store_true",
                    help="controls: three starts (planner.optimize.MIXED): the network's and the lattice's plans under "
                         "Newton, the network's also under projected Newton")
-    z.add_argument("--checkpoint", default=None)
-    z.add_argument("--scene", default=None, help="scene file (default: one synthetic scene from --seed)")
+    z.add_argument("--checkpoint", metavar="PATH", default=None, help="planner checkpoint (default: the shipped model)")
+    z.add_argument("--scene", metavar="PATH", default=None, help="scene file (default: one synthetic scene from --seed)")
     z.add_argument("--index", type=int, default=0, help="scene index in --scene")
-    z.add_argument("--seed", type=int, default=0)
+    z.add_argument("--seed", type=int, default=0, help="seed of the synthetic scene (without --scene)")
     z.set_defaults(func=cmd_optimize)
 
     c = sub.add_parser("curve", help="plot a training run's curve from its metrics.csv")
     c.add_argument("run", help="training run folder")
-    c.add_argument("--out", default=None, help="image path (default RUN/training_curve.png)")
+    c.add_argument("--out", metavar="PATH", default=None, help="image path (default RUN/training_curve.png)")
     c.set_defaults(func=cmd_curve)
 
     g = sub.add_parser("scenes", help="sample training scenes from real road geometry (.net.xml)",
@@ -356,23 +454,23 @@ def build_parser() -> argparse.ArgumentParser:
                                    "observation code; writes one Scene file with per-scene meta.")
     g.add_argument("--net", action="append", required=True, metavar="PATH", help="a .net.xml (repeatable)")
     g.add_argument("--count", type=int, required=True, help="scenes in all, spread evenly over the networks")
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--out", required=True, help="Scene file to write")
+    g.add_argument("--seed", type=int, default=0, help="seed of the routes and scene positions")
+    g.add_argument("--out", metavar="PATH", required=True, help="Scene file to write")
     g.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
-    g.add_argument("--preset", default="default", help="planner preset whose scene size (n, spacing, k) to use")
+    g.add_argument("--preset", metavar="NAME", default="default", help="planner preset whose scene size (n, spacing, k) to use")
     g.add_argument("--turnarounds", action="store_true", help="routes may take U-turn connections")
     g.set_defaults(func=cmd_scenes)
 
     b = sub.add_parser("bench", help="print speed figures as one JSON object")
     b.add_argument("--quick", action="store_true", help="fewer repetitions (for tests)")
-    b.add_argument("--checkpoint", default=None)
+    b.add_argument("--checkpoint", metavar="PATH", default=None, help="planner checkpoint (default: the shipped model)")
     b.set_defaults(func=cmd_bench)
 
     k = sub.add_parser("compile", help="compile a network's batch-1 plan ahead of time (AOTInductor, cached)",
                        description="Compile the batch-1 plan into a shared library cached under $RNNPLAN_CACHE "
                                    "(default ~/.cache/rnnplan); episodes, evaluations and bench then use it "
                                    "for this exact network instead of TorchScript.")
-    k.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
+    k.add_argument("--checkpoint", metavar="PATH", default=None, help="planner checkpoint (default: the shipped model)")
     k.add_argument("--force", action="store_true", help="recompile even if cached")
     k.add_argument("--no-autotune", action="store_true", help="skip the GEMM autotuning (faster compile, slower plan)")
     k.set_defaults(func=cmd_compile)
@@ -383,11 +481,11 @@ def build_parser() -> argparse.ArgumentParser:
                                    "offsets drawn from --seed times hypothesis_spread, so with spread 0 every "
                                    "hypothesis plans the checkpoint's plan and a reverse one is its copy in "
                                    "reverse gear. Model options left out keep the checkpoint's values.")
-    w.add_argument("--checkpoint", required=True, help="the planner checkpoint to grow")
-    w.add_argument("--out", required=True, help="the grown checkpoint's path")
+    w.add_argument("--checkpoint", metavar="PATH", required=True, help="the planner checkpoint to grow")
+    w.add_argument("--out", metavar="PATH", required=True, help="the grown checkpoint's path")
     w.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     w.add_argument("--seed", type=int, default=0, help="seed of the added hypotheses' offsets")
-    add_config_args(w, ModelConfig, "planner.model.", only=GROWN)  # unset ones keep the checkpoint's
+    add_config_args(w, ModelConfig, "planner.model.", only=GROWN, unset="the checkpoint's")
     w.set_defaults(func=cmd_grow)
 
     from sim import cli_episode, report, wheel_nets  # episode / evaluate / report / wheel-nets (import no SUMO until a run starts)
@@ -396,6 +494,8 @@ def build_parser() -> argparse.ArgumentParser:
     wheel_nets.register(sub)
     from sim import net_info  # net-info
     net_info.register(sub)
+    for command in sub.choices.values():  # one help layout for every command (the modules' ones too)
+        command.formatter_class = HelpFormatter
     return p
 
 

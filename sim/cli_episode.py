@@ -168,7 +168,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("episode", help="run one closed-loop scenario in SUMO",
                               description="Run one scenario in closed loop: writes metrics.json, trajectory.csv, "
                                           "config.json, fcd.xml and plot.png into the run folder.")
-    p.add_argument("--scenario", default=None, help="shipped scenario name (sim/scenarios/*.json) or a .json path")
+    p.add_argument("--scenario", metavar="NAME|PATH", default=None, help="shipped scenario name (sim/scenarios/*.json) or a .json path")
     p.add_argument("--net", default=None, metavar="PATH",
                    help="instead of --scenario: a random episode on this .net.xml (start, route, traffic from --seed)")
     _random_args(p)
@@ -176,8 +176,8 @@ def register(subparsers) -> None:
                    help="default: the network plans every explicit mode, exact checks choose; rnn: the network alone; "
                         "rnn+opt / optimizer: L-BFGS on its controls; lattice: sampling "
                         f"baseline; sumo: SUMO's own driver (default {DEFAULT_PLANNER})")
-    p.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
-    p.add_argument("--out", default=None, help="run folder (default: runs/<scenario>-<planner>); an existing "
+    p.add_argument("--checkpoint", metavar="PATH", default=None, help="planner checkpoint (default: the shipped model)")
+    p.add_argument("--out", metavar="PATH", default=None, help="run folder (default: runs/<scenario>-<planner>); an existing "
                    "non-empty one is refused unless --overwrite")
     p.add_argument("--overwrite", action="store_true",
                    help="replace --out if it holds an earlier episode record (and nothing else)")
@@ -204,14 +204,14 @@ def register(subparsers) -> None:
                         f"{', '.join(ABLATIONS)}")
     e.add_argument("--variant", action="append", default=[], metavar="LABEL=CHECKPOINT",
                    help="also run the rnn planner with this checkpoint, as planner rnn@LABEL (repeatable)")
-    e.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
+    e.add_argument("--checkpoint", metavar="PATH", default=None, help="planner checkpoint (default: the shipped model)")
     e.add_argument("--workers", type=_workers, default=DEFAULT_WORKERS,
                    help=f"parallel SUMO processes, one episode each (local executor; default: the core count, "
                         f"at most 8, here {DEFAULT_WORKERS})")
     e.add_argument("--executor", default="local", choices=("local", "ray"),
                    help="local processes, or Ray tasks (pip install 'rnnplan[ray]')")
-    e.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
-    e.add_argument("--out", default=None, help="output folder (default: runs/evaluate)")
+    e.add_argument("--address", metavar="HOST:PORT", default=None, help="Ray cluster address (default: start a local Ray)")
+    e.add_argument("--out", metavar="PATH", default=None, help="output folder (default: runs/evaluate)")
     e.add_argument("--resume", action="store_true", help="continue the batch in --out where it stopped; it may add --planners "
                         "(their episodes run, the others' are kept)")
     e.add_argument("--overwrite", action="store_true", help="delete --out's earlier results first (only an earlier "
@@ -222,8 +222,8 @@ def register(subparsers) -> None:
 
 
 def _random_args(p) -> None:
-    p.add_argument("--time-limit", type=float, default=30.0, help="random episodes: simulated seconds")
-    p.add_argument("--vd-cap", type=float, default=15.0, help="random episodes: desired speed = min(lane limit, this)")
+    p.add_argument("--time-limit", type=float, default=30.0, help="random episodes: simulated time [s]")
+    p.add_argument("--vd-cap", type=float, default=15.0, help="random episodes: desired speed = min(lane limit, this) [m/s]")
     p.add_argument("--warmup", type=float, default=60.0, help="random episodes: traffic warm-up before freezing [s]")
     p.add_argument("--turnarounds", action="store_true",
                    help="random episodes: the ego's route may take U-turn connections "
