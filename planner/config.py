@@ -345,7 +345,7 @@ class TrainConfig:
                                     "plan's 1 (the loss is (L0 + w * sum L_k) / (1 + w * unroll_steps))")
     init: str = fld("", "start from this planner checkpoint's weights (its planner config must equal this run's, except "
                         "the cost, dynamics.dt, the object range/fade, object_lane on, and wider hidden/poly_embed/"
-                        "obj_embed: planner.widen); empty: random")
+                        "obj_embed: planner.widen); empty: random", metavar="PATH")
     imitation_scenes: int = fld(0, "self-imitation (planner.self_imitation): this many synthetic scenes get the "
                                    "cheapest L-BFGS plan from the network's and the lattice's starts (and "
                                    "imitation_reverse's) once, at the "
