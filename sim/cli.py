@@ -446,7 +446,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("curve", help="plot a training run's curve from its metrics.csv")
     c.add_argument("run", help="training run folder")
-    c.add_argument("--out", metavar="PATH", default=None, help="image path (default RUN/training_curve.png)")
+    c.add_argument("--out", metavar="PATH", default=None, help="image path (default: RUN/training_curve.png)")
     c.set_defaults(func=cmd_curve)
 
     g = sub.add_parser("scenes", help="sample training scenes from real road geometry (.net.xml)",

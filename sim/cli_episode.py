@@ -175,7 +175,7 @@ def register(subparsers) -> None:
     p.add_argument("--planner", choices=PLANNERS, default=DEFAULT_PLANNER,
                    help="default: the network plans every explicit mode, exact checks choose; rnn: the network alone; "
                         "rnn+opt / optimizer: L-BFGS on its controls; lattice: sampling "
-                        f"baseline; sumo: SUMO's own driver (default {DEFAULT_PLANNER})")
+                        f"baseline; sumo: SUMO's own driver (default: {DEFAULT_PLANNER})")
     p.add_argument("--checkpoint", metavar="PATH", default=None, help="planner checkpoint (default: the shipped model)")
     p.add_argument("--out", metavar="PATH", default=None, help="run folder (default: runs/<scenario>-<planner>); an existing "
                    "non-empty one is refused unless --overwrite")
@@ -198,7 +198,7 @@ def register(subparsers) -> None:
                    help="random episodes on this .net.xml (repeatable)")
     e.add_argument("--episodes", type=int, default=50, help="random episodes per network (with --net)")
     e.add_argument("--planners", action="append", default=[], metavar="NAME[,NAME]",
-                   help=f"planners on the same episodes: {', '.join(PLANNERS)} (default {DEFAULT_PLANNER})")
+                   help=f"planners on the same episodes: {', '.join(PLANNERS)} (default: {DEFAULT_PLANNER})")
     e.add_argument("--ablations", action="append", default=[], metavar="NAME[,NAME]",
                    help="also run every planner (but sumo) with this change to its cost or observation: "
                         f"{', '.join(ABLATIONS)}")

@@ -266,8 +266,8 @@ def register(subparsers) -> None:
                     "generate --scenes training scenes and check them finite, run --episodes random episodes "
                     "with --planner (evaluate's batch); print and write the table (DIR/wheel_nets.md). Exit 1 "
                     "where anything crashed or a scene was not finite.")
-    w.add_argument("--scenes", type=int, default=200, help="training scenes per network (default 200)")
-    w.add_argument("--episodes", type=int, default=5, help="random episodes per network (default 5)")
+    w.add_argument("--scenes", type=int, default=200, help="training scenes per network")
+    w.add_argument("--episodes", type=int, default=5, help="random episodes per network")
     w.add_argument("--planner", choices=PLANNERS, default="default", help="the planner of the episodes")
     w.add_argument("--checkpoint", metavar="PATH", default=None, help="planner checkpoint (default: the shipped model)")
     w.add_argument("--workers", type=_workers, default=None, help="parallel episodes (default: as evaluate)")
@@ -276,7 +276,7 @@ def register(subparsers) -> None:
     w.add_argument("--only", action="append", default=[], metavar="LABEL",
                    help="only this network (its label in the table, or file name; repeatable)")
     w.add_argument("--root", metavar="PATH", default=None, help="search this folder instead of the wheel's sumo package")
-    w.add_argument("--out", metavar="PATH", default=str(DEFAULT_OUT), help=f"output folder (default {DEFAULT_OUT})")
+    w.add_argument("--out", metavar="PATH", default=str(DEFAULT_OUT), help="output folder")
     w.add_argument("--resume", action="store_true", help="continue the run in --out (finished episodes are kept)")
     w.add_argument("--overwrite", action="store_true", help="replace an earlier wheel-nets output in --out")
     w.add_argument("--quiet", action="store_true", help="no progress")
