@@ -27,10 +27,11 @@ class UsageError(ValueError):
 
 def _known_errors() -> tuple[type[BaseException], ...]:
     from planner.checkpoint import CheckpointError
+    from planner.onnx_plan import OnnxError
     from planner.scene import SceneError
     from planner.train import TrainError
     from sim.errors import SimError
-    return (ConfigError, SceneError, CheckpointError, TrainError, UsageError, SimError, OSError)
+    return (ConfigError, SceneError, CheckpointError, TrainError, UsageError, SimError, OnnxError, OSError)
 
 
 # ---- dataclass -> argparse ------------------------------------------------------------
@@ -271,6 +272,27 @@ def cmd_compile(args) -> int:
     return 1 if failed else 0
 
 
+def cmd_export(args) -> int:
+    """``rnnplan export --onnx PATH``: the network's plan as an ONNX graph, checked with onnxruntime
+    against the network before it is written (:func:`planner.onnx_plan.export`)."""
+    from sim.checks import output_file
+    from planner.onnx_plan import require
+
+    out = Path(args.onnx)
+    output_file(out, overwrite=args.overwrite, flag="--onnx")  # before the checkpoint and the export
+    require()
+    import torch
+    from planner.checkpoint import load_planner
+    from planner.onnx_plan import export
+
+    torch.set_num_threads(1)
+    net = load_planner(args.checkpoint)
+    print(f"exporting {args.checkpoint or 'the shipped model'} to ONNX ...", file=sys.stderr, flush=True)
+    res = export(net, out)
+    print(json.dumps({**res, "checkpoint": args.checkpoint}))
+    return 0
+
+
 def cmd_grow(args) -> int:
     from planner.checkpoint import load_planner, save_planner
     from planner.widen import grown
@@ -376,6 +398,17 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--force", action="store_true", help="recompile even if cached")
     k.add_argument("--no-autotune", action="store_true", help="skip the GEMM autotuning (faster compile, slower plan)")
     k.set_defaults(func=cmd_compile)
+
+    x = sub.add_parser("export", help="write the network's plan as an ONNX graph (checked with onnxruntime)",
+                       description="Write the network's plan (the Scene's tensors state, centerline, left, right, "
+                                   "objects, object_mask -> controls (B, T, 2), any batch size) as an ONNX graph; "
+                                   "it is written only once onnxruntime plans 16 seeded synthetic scenes as the "
+                                   "network does (max abs difference <= 1e-4, printed). Needs "
+                                   "pip install 'rnnplan[onnx]'.")
+    x.add_argument("--onnx", required=True, metavar="PATH", help="the .onnx file to write (its folder must exist)")
+    x.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
+    x.add_argument("--overwrite", action="store_true", help="replace PATH if it exists")
+    x.set_defaults(func=cmd_export)
 
     w = sub.add_parser("grow", help="add hypotheses or the reverse gear to a checkpoint without training",
                        description="Write CHECKPOINT grown to more hypotheses and/or the reverse gear "

@@ -18,7 +18,7 @@ from typing import Any
 from sim.checks import EPISODE, number, output_dir
 from sim.errors import SimError
 from sim.evaluate import SUITES
-from sim.planners import ABLATIONS, DEFAULT_PLANNER, PLANNERS, make_planner
+from sim.planners import ABLATIONS, DEFAULT_PLANNER, PLANNERS, RUNTIMES, check_runtime, make_planner
 
 DEFAULT_RUNS = Path("runs")
 DEFAULT_WORKERS = max(1, min(8, os.cpu_count() or 1))
@@ -71,6 +71,7 @@ def cmd_episode(args: argparse.Namespace) -> int:
     if (args.scenario is None) == (args.net is None):
         raise SimError("give exactly one of --scenario NAME and --net PATH")
     rc = random_config(args)  # range checks before any work
+    check_runtime(args.planner, args.runtime)  # --runtime onnx: planner rnn, onnxruntime installed
     if args.net is not None:
         from sim.random_episode import episode_name
 
@@ -80,7 +81,7 @@ def cmd_episode(args: argparse.Namespace) -> int:
         name = Path(args.scenario).stem
     out = Path(args.out) if args.out else DEFAULT_RUNS / f"{name}-{args.planner}"
     output_dir(out, EPISODE, overwrite=args.overwrite)  # before any work: a refused --out costs nothing
-    planner = make_planner(args.planner, args.checkpoint)
+    planner = make_planner(args.planner, args.checkpoint, args.runtime)
     if args.net is not None:
         from sim.random_episode import random_scenario
 
@@ -177,6 +178,11 @@ def register(subparsers) -> None:
                         "rnn+opt / optimizer: L-BFGS on its controls; lattice: sampling "
                         f"baseline; sumo: SUMO's own driver (default {DEFAULT_PLANNER})")
     p.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
+    p.add_argument("--runtime", choices=RUNTIMES, default="torch",
+                   help="what --planner rnn plans through: torch (the library of `rnnplan compile` where cached, "
+                        "else TorchScript) or onnx (the network's ONNX graph through onnxruntime, exported into "
+                        "$RNNPLAN_CACHE on first use; pip install 'rnnplan[onnx]'); recorded as plan_runtime "
+                        "in config.json (default torch)")
     p.add_argument("--out", default=None, help="run folder (default: runs/<scenario>-<planner>); an existing "
                    "non-empty one is refused unless --overwrite")
     p.add_argument("--overwrite", action="store_true",

@@ -10,7 +10,8 @@ SUMO's own driver move the ego.
   target, pass-and-return, speed fraction) in one batch, the lattice's exact
   contact and drivable-area checks judge, analytic emergency stops
   (:class:`planner.modes.ModePlanner`);
-- ``rnn``: the network (TorchScript-frozen);
+- ``rnn``: the network (AOTInductor or TorchScript-frozen; ``--runtime onnx``: its ONNX graph through
+  onnxruntime, :data:`RUNTIMES`);
 - ``rnn+opt``: the network's plan refined by a few L-BFGS iterations on the
   controls (:data:`RNN_OPT_ITERATIONS`);
 - ``optimizer``: the quality reference: L-BFGS on the controls run to
@@ -48,6 +49,9 @@ PLANNERS = ("default", "rnn", "rnn+opt", "optimizer", "lattice", "sumo")
 DEFAULT_PLANNER = "default"
 RNN_OPT_ITERATIONS = 8
 OPTIMIZER_ITERATIONS = 40
+# what the rnn planner plans through: torch (the AOTInductor library where `rnnplan compile` cached one,
+# else TorchScript) or onnx (the network's ONNX graph through onnxruntime, planner.onnx_plan)
+RUNTIMES = ("torch", "onnx")
 
 
 def _cost(**change):
@@ -71,12 +75,20 @@ _NAME = re.compile(r"^(?P<base>[a-z+]+)(\[(?P<abl>[a-z_]+)\])?$")
 
 
 class NetPlanner(BasePlanner):
-    """``rnn``: the network's fastest ``plan`` (:meth:`planner.model.PlannerNet.compiled`)."""
+    """``rnn``: the network's fastest ``plan`` (:meth:`planner.model.PlannerNet.compiled`), or with
+    ``runtime`` ``"onnx"`` its ONNX graph through onnxruntime (:func:`planner.onnx_plan.onnx_plan`)."""
 
-    def __init__(self, net: Any, cfg: PlannerConfig | None = None):
+    def __init__(self, net: Any, cfg: PlannerConfig | None = None, runtime: str = "torch"):
         self.net = net
         self.cfg = cfg or net.cfg
-        self._plan = net.compiled() if hasattr(net, "compiled") else net.plan
+        if runtime == "onnx":
+            from planner.onnx_plan import onnx_plan
+
+            self._plan = onnx_plan(net)
+        elif runtime == "torch":
+            self._plan = net.compiled() if hasattr(net, "compiled") else net.plan
+        else:
+            raise SimError(f"unknown runtime {runtime!r}; expected one of {', '.join(RUNTIMES)}")
         # what batch-1 plans run on (aoti / torchscript / eager): recorded in each episode's config.json
         self.runtime = getattr(self._plan, "runtime", "eager")
 
@@ -183,10 +195,30 @@ def parse_name(name: str) -> tuple[str, str | None]:
     return m["base"], m["abl"]
 
 
-def make_planner(name: str, checkpoint: str | None = None) -> Any:
-    """The planner called ``name`` (see the module docstring); ``checkpoint``: the network (None: shipped)."""
-    from planner.checkpoint import CheckpointError, load_planner
+def check_runtime(name: str, runtime: str) -> None:
+    """SimError unless planner ``name`` can plan through ``runtime`` (:data:`RUNTIMES`): ``onnx`` is the
+    network alone (``rnn``), and needs onnxruntime (the error names the install command)."""
+    if runtime not in RUNTIMES:
+        raise SimError(f"unknown runtime {runtime!r}; expected one of {', '.join(RUNTIMES)}")
+    if runtime == "torch":
+        return
+    if parse_name(name)[0] != "rnn":
+        raise SimError(f"--runtime {runtime} plans through the network alone: it applies to planner rnn, not {name!r}")
+    from planner.onnx_plan import OnnxError, require
 
+    try:
+        require()
+    except OnnxError as e:
+        raise SimError(str(e)) from None
+
+
+def make_planner(name: str, checkpoint: str | None = None, runtime: str = "torch") -> Any:
+    """The planner called ``name`` (see the module docstring); ``checkpoint``: the network (None: shipped);
+    ``runtime``: what ``rnn`` plans through (:data:`RUNTIMES`; other planners take ``torch`` only)."""
+    from planner.checkpoint import CheckpointError, load_planner
+    from planner.onnx_plan import OnnxError
+
+    check_runtime(name, runtime)
     base, ablation = parse_name(name)
     try:
         net = load_planner(checkpoint)
@@ -198,7 +230,10 @@ def make_planner(name: str, checkpoint: str | None = None) -> Any:
     if base == "default":
         return ModeNetPlanner(net, cfg)
     if base == "rnn":
-        return NetPlanner(net, cfg)
+        try:
+            return NetPlanner(net, cfg, runtime)
+        except OnnxError as e:
+            raise SimError(str(e)) from None
     if base == "rnn+opt":
         return RefinedPlanner(net, cfg, RNN_OPT_ITERATIONS, ("net",))
     if base == "optimizer":
