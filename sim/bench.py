@@ -1,7 +1,8 @@
 """``rnnplan bench``: speed figures as one JSON object.
 
 Planner part: plan latency at batch 1 on one thread (in a fresh process of
-its own, see :func:`plan_latency`), batched planning,
+its own, see :func:`plan_latency`; beside it the same plan through the
+network's ONNX graph on onnxruntime, ``onnx_plan_ms_*``), batched planning,
 training throughput (T = 30), warm-started control optimisation to within
 2% of the reference cost, and the paper's per-scene fine-tuning. The
 co-simulation part is added by :mod:`sim.bench_cosim`. The default planner's
@@ -67,7 +68,24 @@ def plan_latency(net: PlannerNet, quick: bool = False) -> dict:
         res["plan_ms_p50_standstill"] = float(np.percentile(lat, 50))
         res["plan_ms_p99_standstill"] = float(np.percentile(lat, 99))
         res["plan_v0"] = float(one.state[0, 0])
+    # last: exporting traces the network with TorchScript, which slows the torch plans after it (see above)
+    res.update(onnx_latency(net, one, quick))
     return res
+
+
+def onnx_latency(net: PlannerNet, one, quick: bool = False) -> dict:
+    """``onnx_plan_ms_p50`` / ``_p99``: the same batch-1 plan through the network's ONNX graph on onnxruntime,
+    one intra-op thread (:func:`planner.onnx_plan.onnx_plan`; its export, on first use, is not timed);
+    without onnxruntime only ``onnx_plan_note`` saying so."""
+    from planner import onnx_plan
+
+    if not onnx_plan.available():
+        return {"onnx_plan_note": f"skipped: onnxruntime or onnx not installed ({onnx_plan.INSTALL_HINT})"}
+    plan = onnx_plan.onnx_plan(net, threads=1)
+    for _ in range(50):
+        plan(one)
+    lat = _timeit(lambda: plan(one), 200 if quick else 3000)
+    return {"onnx_plan_ms_p50": float(np.percentile(lat, 50)), "onnx_plan_ms_p99": float(np.percentile(lat, 99))}
 
 
 BARE_GRU = {"hidden": 128, "steps": 30, "inputs": 256}   # the paper's planner shape (issue 40, "Speed")
