@@ -137,6 +137,18 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             planners.append(f"rnn@{label}")
     if args.checkpoint is not None:
         _loadable(args.checkpoint, "--checkpoint")
+    if args.runtime != "torch":
+        nets = sorted({variants.get(p.partition("@")[2], args.checkpoint) or "" for p in planners
+                       if parse_name(p.partition("@")[0])[0] == "rnn"})
+        if not nets:
+            raise SimError(f"--runtime {args.runtime} plans through the network alone: it applies to planner rnn, "
+                           f"and --planners has none")
+        check_runtime("rnn", args.runtime)
+        from planner.checkpoint import load_planner
+        from planner.onnx_plan import onnx_plan
+
+        for ckpt in nets:  # exported into the cache here, once, not by every worker at once
+            onnx_plan(load_planner(ckpt or None))
     specs = []
     if args.suite or not (args.net or args.scenarios):
         specs += suite_specs(args.suite or "paper", args.seed)
@@ -145,7 +157,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.net:
         specs += random_specs(args.net, args.episodes, args.seed)
     options = BatchOptions(checkpoint=args.checkpoint, variants=variants, time_limit=args.time_limit,
-                           vd_cap=args.vd_cap, warmup=args.warmup, turnarounds=args.turnarounds)
+                           vd_cap=args.vd_cap, warmup=args.warmup, turnarounds=args.turnarounds,
+                           runtime=args.runtime)
     out = Path(args.out) if args.out else DEFAULT_RUNS / "evaluate"
     s = evaluate(specs, planners, out, options, workers=args.workers, resume=args.resume,
                  overwrite=args.overwrite, executor=args.executor, address=args.address)
@@ -211,6 +224,9 @@ def register(subparsers) -> None:
     e.add_argument("--variant", action="append", default=[], metavar="LABEL=CHECKPOINT",
                    help="also run the rnn planner with this checkpoint, as planner rnn@LABEL (repeatable)")
     e.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped model)")
+    e.add_argument("--runtime", choices=RUNTIMES, default="torch",
+                   help="what the rnn planners (rnn, rnn@LABEL) plan through: torch or onnx (as for episode; "
+                        "the other planners keep torch; default torch)")
     e.add_argument("--workers", type=_workers, default=DEFAULT_WORKERS,
                    help=f"parallel SUMO processes, one episode each (local executor; default: the core count, "
                         f"at most 8, here {DEFAULT_WORKERS})")

@@ -75,6 +75,7 @@ class BatchOptions:
     vd_cap: float = 15.0                   # random episodes [m/s]
     warmup: float = 60.0                   # random episodes [s]
     turnarounds: bool = False              # random episodes: routes may take U-turns
+    runtime: str = "torch"                 # what rnn (and rnn@label) plan through (sim.planners.RUNTIMES)
 
 
 def suite_specs(suite: str, seed: int = 0) -> list[EpisodeSpec]:
@@ -145,7 +146,7 @@ _PLANNERS: dict[tuple, Any] = {}  # per worker process: building a planner (Torc
 
 
 def _planner(name: str, options: BatchOptions) -> Any:
-    from sim.planners import make_planner
+    from sim.planners import make_planner, parse_name
 
     base, _, label = name.partition("@")
     ckpt = options.checkpoint
@@ -153,9 +154,10 @@ def _planner(name: str, options: BatchOptions) -> Any:
         if label not in options.variants:
             raise SimError(f"planner {name!r}: no --variant {label}=CHECKPOINT given")
         ckpt = options.variants[label]
-    key = (name, ckpt)
+    runtime = options.runtime if parse_name(base)[0] == "rnn" else "torch"
+    key = (name, ckpt, runtime)
     if key not in _PLANNERS:
-        _PLANNERS[key] = make_planner(base, ckpt)
+        _PLANNERS[key] = make_planner(base, ckpt, runtime)
     return _PLANNERS[key]
 
 
@@ -254,7 +256,8 @@ def recorded(d: Path) -> str | None:
 
 def _batch_doc(specs: list[EpisodeSpec], planners: list[str], options: BatchOptions) -> dict:
     return {"planners": list(planners), "episodes": [{**dataclasses.asdict(s), "id": s.id} for s in specs],
-            "options": dataclasses.asdict(options)}
+            # the default runtime left out: a batch.json from before --runtime resumes
+            "options": {k: v for k, v in dataclasses.asdict(options).items() if k != "runtime" or v != "torch"}}
 
 
 def _prepare(out: Path, doc: dict, resume: bool, overwrite: bool, log: Callable[[str], None] = print) -> None:

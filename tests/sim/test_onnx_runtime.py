@@ -69,9 +69,18 @@ def short_follow_lane(tmp_path: Path) -> Path:
     return path
 
 
-def test_episode_plans_through_onnxruntime_and_records_it(tmp_path, monkeypatch, capsys):
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    """An empty $RNNPLAN_CACHE for the module: the shipped network's graph is exported into it once."""
+    mp = pytest.MonkeyPatch()
+    path = tmp_path_factory.mktemp("cache")
+    mp.setenv("RNNPLAN_CACHE", str(path))
+    yield path
+    mp.undo()
+
+
+def test_episode_plans_through_onnxruntime_and_records_it(tmp_path, cache, capsys):
     """The shipped network on a 3 s follow_lane through onnxruntime (its graph exported into the cache)."""
-    monkeypatch.setenv("RNNPLAN_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "run"
     assert cli.main(["episode", "--scenario", str(short_follow_lane(tmp_path)), "--planner", "rnn",
                      "--runtime", "onnx", "--out", str(out)]) == 0
@@ -79,8 +88,20 @@ def test_episode_plans_through_onnxruntime_and_records_it(tmp_path, monkeypatch,
     assert m["passed"] and not m["collision"] and not m["offroad"] and m["steps"] == 31
     config = json.loads((out / "config.json").read_text())
     assert config["plan_runtime"] == "onnx" and config["planner"] == "rnn"
-    assert len(list((tmp_path / "cache" / "onnx").glob("plan_*.onnx"))) == 1
+    assert len(list((cache / "onnx").glob("plan_*.onnx"))) == 1
     assert "PASS" in capsys.readouterr().out
+
+
+def test_evaluate_runs_the_rnn_planners_through_onnxruntime(tmp_path, cache):
+    out = tmp_path / "eval"
+    assert cli.main(["evaluate", "--scenarios", str(short_follow_lane(tmp_path)), "--planners", "rnn,lattice",
+                     "--runtime", "onnx", "--workers", "1", "--out", str(out)]) == 0
+    runtimes = {p: json.loads(next((out / "episodes" / p).glob("*/*/config.json")).read_text())["plan_runtime"]
+                for p in ("rnn", "lattice")}
+    assert runtimes == {"rnn": "onnx", "lattice": "eager"}  # the other planners keep their own
+    assert json.loads((out / "batch.json").read_text())["options"]["runtime"] == "onnx"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["planners"]["rnn"]["successes"] == 1
 
 
 def test_runtime_onnx_is_for_rnn_and_needs_onnxruntime(tmp_path, monkeypatch, capsys):
