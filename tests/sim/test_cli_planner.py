@@ -131,6 +131,12 @@ def test_bench_quick_prints_every_issue_figure():
     for k in keys:
         assert isinstance(res[k], float) and res[k] > 0 and res[k] < float("inf"), (k, res[k])
     assert res["plan_latency_process"] == "fresh" and res["plan_ms_p50"] <= res["plan_ms_p99"]
+    try:  # the ONNX graph's batch-1 plan beside it, or a note saying why not
+        import onnx, onnxruntime  # noqa: F401
+    except ImportError:
+        assert "pip install 'rnnplan[onnx]'" in res["onnx_plan_note"] and "onnx_plan_ms_p50" not in res
+    else:
+        assert 0 < res["onnx_plan_ms_p50"] <= res["onnx_plan_ms_p99"] < float("inf")
     assert res["train_process"] == "fresh" and res["train_rollouts_per_s_eager"] > 0
     for k in ("default_plan_ms", "default_blocked_plan_ms"):
         assert res[f"{k}_p50"] <= res[f"{k}_p99"], k
