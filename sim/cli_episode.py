@@ -18,7 +18,7 @@ from typing import Any
 from sim.checks import EPISODE, number, output_dir
 from sim.errors import SimError
 from sim.evaluate import SUITES
-from sim.planners import ABLATIONS, DEFAULT_PLANNER, PLANNERS, make_planner
+from sim.planners import ABLATIONS, DEFAULT_PLANNER, PLANNERS, RUNTIMES, check_runtime, make_planner
 
 DEFAULT_RUNS = Path("runs")
 DEFAULT_WORKERS = max(1, min(8, os.cpu_count() or 1))
@@ -71,6 +71,7 @@ def cmd_episode(args: argparse.Namespace) -> int:
     if (args.scenario is None) == (args.net is None):
         raise SimError("give exactly one of --scenario NAME and --net PATH")
     rc = random_config(args)  # range checks before any work
+    check_runtime(args.planner, args.runtime)  # --runtime onnx: planner rnn, onnxruntime installed
     if args.net is not None:
         from sim.random_episode import episode_name
 
@@ -80,7 +81,7 @@ def cmd_episode(args: argparse.Namespace) -> int:
         name = Path(args.scenario).stem
     out = Path(args.out) if args.out else DEFAULT_RUNS / f"{name}-{args.planner}"
     output_dir(out, EPISODE, overwrite=args.overwrite)  # before any work: a refused --out costs nothing
-    planner = make_planner(args.planner, args.checkpoint)
+    planner = make_planner(args.planner, args.checkpoint, args.runtime)
     if args.net is not None:
         from sim.random_episode import random_scenario
 
@@ -136,6 +137,18 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             planners.append(f"rnn@{label}")
     if args.checkpoint is not None:
         _loadable(args.checkpoint, "--checkpoint")
+    if args.runtime != "torch":
+        nets = sorted({variants.get(p.partition("@")[2], args.checkpoint) or "" for p in planners
+                       if parse_name(p.partition("@")[0])[0] == "rnn"})
+        if not nets:
+            raise SimError(f"--runtime {args.runtime} plans through the network alone: it applies to planner rnn, "
+                           f"and --planners has none")
+        check_runtime("rnn", args.runtime)
+        from planner.checkpoint import load_planner
+        from planner.onnx_plan import onnx_plan
+
+        for ckpt in nets:  # exported into the cache here, once, not by every worker at once
+            onnx_plan(load_planner(ckpt or None))
     specs = []
     if args.suite or not (args.net or args.scenarios):
         specs += suite_specs(args.suite or "paper", args.seed)
@@ -144,7 +157,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.net:
         specs += random_specs(args.net, args.episodes, args.seed)
     options = BatchOptions(checkpoint=args.checkpoint, variants=variants, time_limit=args.time_limit,
-                           vd_cap=args.vd_cap, warmup=args.warmup, turnarounds=args.turnarounds)
+                           vd_cap=args.vd_cap, warmup=args.warmup, turnarounds=args.turnarounds,
+                           runtime=args.runtime)
     out = Path(args.out) if args.out else DEFAULT_RUNS / "evaluate"
     s = evaluate(specs, planners, out, options, workers=args.workers, resume=args.resume,
                  overwrite=args.overwrite, executor=args.executor, address=args.address)
@@ -175,8 +189,13 @@ def register(subparsers) -> None:
     p.add_argument("--planner", choices=PLANNERS, default=DEFAULT_PLANNER,
                    help="default: the network plans every explicit mode, exact checks choose; rnn: the network alone; "
                         "rnn+opt / optimizer: L-BFGS on its controls; lattice: sampling "
-                        f"baseline; sumo: SUMO's own driver (default: {DEFAULT_PLANNER})")
+                         f"baseline; sumo: SUMO's own driver (default: {DEFAULT_PLANNER})")
     p.add_argument("--checkpoint", metavar="PATH", default=None, help="planner checkpoint (default: the shipped model)")
+    p.add_argument("--runtime", choices=RUNTIMES, default="torch",
+                   help="what --planner rnn plans through: torch (the library of `rnnplan compile` where cached, "
+                        "else TorchScript) or onnx (the network's ONNX graph through onnxruntime, exported into "
+                        "$RNNPLAN_CACHE on first use; pip install 'rnnplan[onnx]'); recorded as plan_runtime "
+                        "in config.json (default: torch)")
     p.add_argument("--out", metavar="PATH", default=None, help="run folder (default: runs/<scenario>-<planner>); an existing "
                    "non-empty one is refused unless --overwrite")
     p.add_argument("--overwrite", action="store_true",
@@ -205,6 +224,9 @@ def register(subparsers) -> None:
     e.add_argument("--variant", action="append", default=[], metavar="LABEL=CHECKPOINT",
                    help="also run the rnn planner with this checkpoint, as planner rnn@LABEL (repeatable)")
     e.add_argument("--checkpoint", metavar="PATH", default=None, help="planner checkpoint (default: the shipped model)")
+    e.add_argument("--runtime", choices=RUNTIMES, default="torch",
+                   help="what the rnn planners (rnn, rnn@LABEL) plan through: torch or onnx (as for episode; "
+                        "the other planners keep torch; default: torch)")
     e.add_argument("--workers", type=_workers, default=DEFAULT_WORKERS,
                    help=f"parallel SUMO processes, one episode each (local executor; default: the core count, "
                         f"at most 8, here {DEFAULT_WORKERS})")
