@@ -21,8 +21,17 @@ Who moves the ego is decided once, at construction (``ego_driver``):
 
 The loop calls the same :meth:`SumoBackend.advance` and
 :meth:`SumoBackend.ego_state` in both modes. All other vehicles are inserted
-at the start and frozen with ``setSpeed(0)`` (``--time-to-teleport -1`` keeps
-SUMO from teleporting them).
+at the start and, in the scenario's ``traffic`` mode:
+
+- ``"frozen"`` (the paper's static obstacles): frozen with ``setSpeed(0)``
+  (``--time-to-teleport -1`` keeps SUMO from teleporting them);
+- ``"moving"``: they keep driving under SUMO's own models (IDM car following,
+  :data:`SUMO_DRIVER_OPTIONS`, and LC2013 lane changes), each from its
+  object's ``speed`` along its ``route``; the ego is a vehicle on SUMO's
+  lanes like any other, so they follow it and change lanes around it. Each
+  step :meth:`SumoBackend.traffic_boxes` reads the vehicles within
+  :data:`TRAFFIC_RADIUS` of the ego through a context subscription around it
+  (SUMO answers for the nearby vehicles only, no scan of all of them).
 
 :func:`run_traffic` is the other simulation: random traffic driving through a
 warm-up (:mod:`sim.random_episode`), read back where it stands.
@@ -49,6 +58,9 @@ EGO_TYPE, FROZEN_TYPE = "rnnplan_ego", "rnnplan_frozen"
 # SUMO drives the ego itself (the ``sumo`` baseline): IDM car following; LC2013 is SUMO's default lane changer
 SUMO_DRIVER_OPTIONS = ("--default.carfollowmodel", "IDM")
 EGO_DRIVERS = ("external", "sumo")
+# [m] moving traffic: the context subscription's radius around the ego, beyond the planner's default
+# object range (100 m, planner.config.ModelConfig.object_range) by a vehicle length and some
+TRAFFIC_RADIUS = 110.0
 
 State = tuple[float, float, float, float]  # rear axle x [m], y [m], yaw [rad], speed v [m/s]
 
@@ -79,8 +91,10 @@ class SumoBackend:
     warm-up traffic standing closer than SUMO's insertion gap) are left out
     instead of failing the episode. ``boxes``: the frozen vehicles as SUMO
     placed them, ``(N, 5)`` rows ``[cx m, cy m, yaw rad, length m, width m]``;
-    ``start_time`` [s]: SUMO's clock once they stand. Use as a context
-    manager, or call :meth:`close`.
+    ``start_time`` [s]: SUMO's clock once they stand. ``ids``: their SUMO ids, row by row
+    (``obj<i>``, ``i`` the scenario's object index). Use as a context manager, or call :meth:`close`.
+    In moving traffic (``sc.traffic``) ``boxes`` is where they stood at the start and
+    :meth:`traffic_boxes` where they are now.
     """
 
     def __init__(self, sc: Scenario, cfg: PlannerConfig, net, route: RouteGeometry, *,
@@ -91,10 +105,18 @@ class SumoBackend:
         self.sc, self.cfg, self.route = sc, cfg, route
         self.fcd_file = None if fcd_file is None else Path(fcd_file)
         sumo_drives = ego_driver == "sumo"
+        self.moving = sc.traffic == "moving"
         self._api = sumo.start(sc.network, gui=gui, step_length=sc.step_length, fcd_file=fcd_file, seed=seed,
-                               extra=SUMO_DRIVER_OPTIONS if sumo_drives else ())
+                               extra=SUMO_DRIVER_OPTIONS if sumo_drives or self.moving else ())
         try:
+            self.ids: list[str] = []
             self.boxes = self._setup(net, drop_uninsertable, sumo_drives)
+            if self.moving:
+                tc = self._api.constants
+                self._row = {vid: i for i, vid in enumerate(self.ids)}
+                self._vars = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_LENGTH, tc.VAR_WIDTH, tc.VAR_SPEED)
+                self._api.vehicle.subscribeContext(EGO, tc.CMD_GET_VEHICLE_VARIABLE, TRAFFIC_RADIUS,
+                                                   list(self._vars))
             if gui:
                 self._track_ego()
             self.start_time = self._api.simulation.getTime()
@@ -172,6 +194,24 @@ class SumoBackend:
         lane overlap, whatever the lateral gap, reported at the step the overlap begins (README, "Metrics")."""
         return EGO in self._api.simulation.getCollidingVehiclesIDList()
 
+    def traffic_boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Moving traffic: the other vehicles within :data:`TRAFFIC_RADIUS` of the ego after the last step,
+        from the context subscription: ``(boxes (N, 5) [cx, cy, yaw, length, width], rows (N,) int,
+        speeds (N,) [m/s])``, ``rows`` each vehicle's row of :attr:`boxes` (its object), ordered by it."""
+        got = self._api.vehicle.getContextSubscriptionResults(EGO) or {}
+        pos, ang, ln, wd, sp = self._vars
+        out, rows, speeds = [], [], []
+        for vid, r in got.items():
+            if vid == EGO or vid not in self._row:
+                continue
+            (xf, yf), length = r[pos], float(r[ln])
+            out.append((*from_sumo_pose(xf, yf, r[ang], length / 2), length, float(r[wd])))
+            rows.append(self._row[vid])
+            speeds.append(float(r[sp]))
+        order = np.argsort(rows, kind="stable")
+        return (np.array(out, dtype=np.float64).reshape(-1, 5)[order], np.array(rows, dtype=np.int64)[order],
+                np.array(speeds, dtype=np.float64)[order])
+
     def ego_lane(self) -> str:
         """The SUMO lane id the ego is on (``""`` while SUMO has it off any lane)."""
         return self._api.vehicle.getLaneID(EGO)
@@ -205,7 +245,7 @@ class SumoBackend:
                         departPos=f"{depart:.3f}", departSpeed="0")
         for i, o in enumerate(sc.objects):
             vid = f"obj{i}"
-            api.route.add(f"route_{vid}", [o.edge])
+            api.route.add(f"route_{vid}", list(o.route) if self.moving and o.route else [o.edge])
             # SUMO's departPos is the front bumper, in (scaled) lane coordinates
             pos = net.sumo_lane_pos(o.edge, o.lane, o.pos + o.length / 2)
             api.vehicle.add(vid, f"route_{vid}", typeID=type_of[(o.length, o.width)], depart="now",
@@ -231,8 +271,13 @@ class SumoBackend:
             vid = f"obj{i}"
             if vid not in present:
                 continue
-            api.vehicle.setSpeed(vid, 0.0)
-            api.vehicle.setLaneChangeMode(vid, 0)
+            if self.moving:  # inserted at rest (SUMO's insertion gap), then on at its speed: SUMO's to drive
+                if o.speed:
+                    api.vehicle.setPreviousSpeed(vid, o.speed)
+            else:
+                api.vehicle.setSpeed(vid, 0.0)
+                api.vehicle.setLaneChangeMode(vid, 0)
+            self.ids.append(vid)
             xf, yf = api.vehicle.getPosition(vid)
             # box centre: half a length behind the front bumper
             cx, cy, yaw = from_sumo_pose(xf, yf, api.vehicle.getAngle(vid), o.length / 2)
@@ -256,7 +301,8 @@ class SumoBackend:
         for j, (length, width) in enumerate(sorted({(o.length, o.width) for o in self.sc.objects})):
             tid = f"{FROZEN_TYPE}{j}"
             api.vehicletype.copy("DEFAULT_VEHTYPE", tid)
-            api.vehicletype.setMinGap(tid, 0.0)
+            if not self.moving:  # moving traffic keeps SUMO's standstill gap (2.5 m), as in the warm-up
+                api.vehicletype.setMinGap(tid, 0.0)
             api.vehicletype.setLength(tid, length)
             api.vehicletype.setWidth(tid, width)
             type_of[(length, width)] = tid
@@ -324,6 +370,8 @@ class Standing:
     pos: float
     length: float
     width: float
+    speed: float = 0.0  # [m/s]
+    route: tuple[str, ...] = ()  # its edges from the one it is on to its route's end
 
 
 def run_traffic(net_path: str | Path, seed: int, step_length: float, trips: Sequence[tuple[Sequence[str], float]],
@@ -340,6 +388,7 @@ def run_traffic(net_path: str | Path, seed: int, step_length: float, trips: Sequ
         while api.simulation.getTime() < until:
             api.simulationStep()
         v = api.vehicle
-        return [Standing(v.getLaneID(i), v.getLanePosition(i), v.getLength(i), v.getWidth(i)) for i in v.getIDList()]
+        return [Standing(v.getLaneID(i), v.getLanePosition(i), v.getLength(i), v.getWidth(i), v.getSpeed(i),
+                         tuple(v.getRoute(i)[v.getRouteIndex(i):])) for i in v.getIDList()]
     finally:
         sumo.close(api)

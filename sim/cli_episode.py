@@ -19,6 +19,7 @@ from sim.checks import EPISODE, number, output_dir
 from sim.errors import SimError
 from sim.evaluate import SUITES
 from sim.planners import ABLATIONS, DEFAULT_PLANNER, PLANNERS, make_planner
+from sim.scenario import TRAFFIC_MODES
 
 DEFAULT_RUNS = Path("runs")
 DEFAULT_WORKERS = max(1, min(8, os.cpu_count() or 1))
@@ -59,7 +60,7 @@ def random_config(args: argparse.Namespace):
     return RandomEpisodeConfig(time_limit=number(args.time_limit, "--time-limit", above=0, unit="s"),
                                vd_cap=number(args.vd_cap, "--vd-cap", above=0, unit="m/s"),
                                warmup=number(args.warmup, "--warmup", at_least=0, unit="s"),
-                               turnarounds=args.turnarounds)
+                               turnarounds=args.turnarounds, traffic=args.traffic)
 
 
 def cmd_episode(args: argparse.Namespace) -> int:
@@ -71,10 +72,12 @@ def cmd_episode(args: argparse.Namespace) -> int:
     if (args.scenario is None) == (args.net is None):
         raise SimError("give exactly one of --scenario NAME and --net PATH")
     rc = random_config(args)  # range checks before any work
+    if args.traffic != "frozen" and args.net is None:
+        raise SimError(f"--traffic {args.traffic}: random episodes only (--net); scenario files keep frozen objects")
     if args.net is not None:
         from sim.random_episode import episode_name
 
-        name = episode_name(args.net, args.seed)
+        name = episode_name(args.net, args.seed) + ("" if args.traffic == "frozen" else f"-{args.traffic}")
     else:
         load_scenario(args.scenario)  # bad scenarios fail before the (slower) planner load
         name = Path(args.scenario).stem
@@ -119,6 +122,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from sim.planners import ABLATIONS, parse_name
 
     random_config(args)  # range checks
+    if args.traffic != "frozen" and not args.net:
+        raise SimError(f"--traffic {args.traffic}: random episodes only (--net); scenario files keep frozen objects")
     planners = _names(args.planners, "--planners") or [DEFAULT_PLANNER]
     for abl in _names(args.ablations, "--ablations"):
         if abl not in ABLATIONS:
@@ -144,7 +149,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.net:
         specs += random_specs(args.net, args.episodes, args.seed)
     options = BatchOptions(checkpoint=args.checkpoint, variants=variants, time_limit=args.time_limit,
-                           vd_cap=args.vd_cap, warmup=args.warmup, turnarounds=args.turnarounds)
+                           vd_cap=args.vd_cap, warmup=args.warmup, turnarounds=args.turnarounds,
+                           traffic=args.traffic)
     out = Path(args.out) if args.out else DEFAULT_RUNS / "evaluate"
     s = evaluate(specs, planners, out, options, workers=args.workers, resume=args.resume,
                  overwrite=args.overwrite, executor=args.executor, address=args.address)
@@ -228,3 +234,7 @@ def _random_args(p) -> None:
     p.add_argument("--turnarounds", action="store_true",
                    help="random episodes: the ego's route may take U-turn connections "
                         "(off: SUMO's need full lock and the whole road)")
+    p.add_argument("--traffic", choices=TRAFFIC_MODES, default="frozen",
+                   help="random episodes: the warm-up's cars frozen where they stand (the paper's static "
+                        "obstacles), or moving: SUMO's drivers (IDM, LC2013) drive on, the ego among them; the "
+                        "planner sees them standing where they are at each step (default frozen)")

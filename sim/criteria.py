@@ -145,11 +145,13 @@ def evaluate(rows: dict[str, np.ndarray], meta: dict, spec: dict) -> dict:
         mc = float(np.min(clear))
         _check(checks, "min_clearance", mc, 0.0, mc > 0.0)
     elif kind == "progress":
+        from sim.metrics import traffic_objects  # moving traffic: where it stood at the end
+
         s = np.asarray(rows["s"], dtype=float)
         progress = float(s[-1] - s[0])
         reach = float(rows["s_front"][0]) + th["min_progress"] + th["blocked_within"]
         blocked = any(o.get("s") is not None and abs(o.get("lateral", 0.0)) < 2.5 and s[0] < o["s"] <= reach
-                      for o in meta.get("objects", []))
+                      for o in traffic_objects(meta))
         red = bool(np.any(np.asarray(rows["red"], dtype=bool)))
         ok = reason == "route_end" or progress >= th["min_progress"] or blocked or red
         _check(checks, "progress", progress, th["min_progress"], ok)

@@ -75,6 +75,7 @@ class BatchOptions:
     vd_cap: float = 15.0                   # random episodes [m/s]
     warmup: float = 60.0                   # random episodes [s]
     turnarounds: bool = False              # random episodes: routes may take U-turns
+    traffic: str = "frozen"                # random episodes: sim.scenario.TRAFFIC_MODES
 
 
 def suite_specs(suite: str, seed: int = 0) -> list[EpisodeSpec]:
@@ -179,7 +180,8 @@ def run_task(spec: EpisodeSpec, planner_name: str, options: BatchOptions) -> dic
                 from sim.random_episode import RandomEpisodeConfig, random_scenario
 
                 rc = RandomEpisodeConfig(time_limit=options.time_limit, vd_cap=options.vd_cap,
-                                         warmup=options.warmup, turnarounds=options.turnarounds)
+                                         warmup=options.warmup, turnarounds=options.turnarounds,
+                                         traffic=options.traffic)
                 sc = random_scenario(spec.net, spec.seed, planner.cfg, rc)
             else:
                 from sim.scenario import load_scenario
@@ -269,6 +271,8 @@ def _prepare(out: Path, doc: dict, resume: bool, overwrite: bool, log: Callable[
         new = json.loads(json.dumps(doc))
         if not isinstance(old, dict) or not isinstance(old.get("planners"), list):
             raise SimError(f"{batch}: not a batch (no planner list)")
+        if isinstance(old.get("options"), dict):  # a batch.json from before an option: its default
+            old["options"] = {**dataclasses.asdict(BatchOptions()), **old["options"]}
         if {k: old.get(k) for k in ("episodes", "options")} != {k: new[k] for k in ("episodes", "options")}:
             raise SimError(f"{out}: --resume needs the same batch as batch.json "
                            f"(its episodes or options differ; a new --variant is a new batch)")

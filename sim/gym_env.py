@@ -211,9 +211,9 @@ def step_cost(obs: Observation, cfg: PlannerConfig) -> dict[str, float]:
 
 
 def _metrics(rec: EpisodeRecord) -> dict:
-    from sim.record import compute_metrics
+    from sim.record import compute_metrics, metrics_meta
 
-    return compute_metrics(rec.columns(), rec.meta)
+    return compute_metrics(rec.columns(), metrics_meta(rec))
 
 
 gym.register(id=ENV_ID, entry_point="sim.gym_env:RnnplanEnv")

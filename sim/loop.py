@@ -7,7 +7,9 @@ Per step (``step_length``, 0.1 s by default), :func:`rollout`:
 2. observe: Scene from the ego state and the cached route geometry;
    a red/yellow signal ahead adds the stop-line row (:func:`red_stop`);
 3. check the current state: our oriented-box collision test against every
-   frozen vehicle, the off-road test (an ego footprint corner more than
+   frozen vehicle (in moving traffic: every vehicle near the ego where it is
+   now, :meth:`sim.backend.SumoBackend.traffic_boxes`, which is also what the
+   planner sees, each vehicle a standing box), the off-road test (an ego footprint corner more than
    ``OFFROAD_TOL`` outside a boundary), route end, time limit;
 4. plan ``T`` controls and apply the **first** to our kinematic state with
    ``planner.dynamics.step`` and ``dt = step_length`` (:class:`Act`), record the step.
@@ -117,6 +119,9 @@ COLUMNS = ("step", "t", "x", "y", "yaw", "v", "a", "u", "accel", "steer", "vd", 
 # wall-clock timings of a step [ms]: they differ between two runs of the same episode, so sim.record writes
 # them to timing.csv (with the step), never to trajectory.csv, which is byte-identical run to run
 TIMING_COLUMNS = ("plan_ms", "observe_ms", "sumo_ms")
+# moving traffic, per step and vehicle near the ego (traffic.csv): ``object`` its row of meta["objects"],
+# its box [m, rad] and speed [m/s] after the step's SUMO step, as the planner and the checks saw it
+TRAFFIC_COLUMNS = ("step", "object", "x", "y", "yaw", "length", "width", "v")
 
 
 COST_TERMS = ("total",) + TERMS
@@ -135,13 +140,16 @@ class EpisodeRecord:
     and the planner's ``info_*``); ``meta``: the resolved scenario, planner
     config, route geometry (world polylines), frozen boxes, end reason (all
     of it the same run to run); ``plans``: a few planned horizons in the world
-    frame; ``timing``: wall-clock figures of the whole episode (``loop_wall_s``).
+    frame; ``timing``: wall-clock figures of the whole episode (``loop_wall_s``); ``traffic``: moving
+    traffic's vehicles near the ego per step, rows :data:`TRAFFIC_COLUMNS` (``traffic.csv``; empty
+    in frozen traffic, whose boxes are ``meta["objects"]``).
     """
 
     rows: list[dict] = field(default_factory=list)
     meta: dict = field(default_factory=dict)
     plans: list[dict] = field(default_factory=list)
     timing: dict = field(default_factory=dict)
+    traffic: list[tuple] = field(default_factory=list)
 
     def info_columns(self) -> list[str]:
         """The planner's per-step ``info_*`` columns (:meth:`planner.protocol.Planner.info`), in order."""
@@ -216,8 +224,10 @@ class ClosedLoop:
                  rec: EpisodeRecord, limit_steps: int):
         self.sim, self.sc, self.cfg, self.route, self.rec, self.limit_steps = sim, sc, cfg, route, rec, limit_steps
         veh = cfg.vehicle
+        self.moving = bool(getattr(sim, "moving", False))
         self.observer = make_observer(route, cfg, sim.boxes)
         self.checker = BoxChecker(sim.boxes, veh.length, veh.width)
+        self.rows_of = None  # moving traffic: each current box's object row
         self.state = sim.ego_state()
         self.s = route.project(np.array(self.state[:2]))[0]
         self.stop = None  # the red light's stop line shown to the planner (kept from step to step)
@@ -244,6 +254,8 @@ class ClosedLoop:
         self.sumo_collisions += int(sumo_hit)
 
         tic = time.perf_counter()
+        if self.moving:  # the vehicles where they are now: the planner sees them standing there
+            self._traffic_now(k)
         self.stop = red_stop(sim, self.route, self.s, veh.front_offset, state[3], self.cfg.model.object_range,
                              self.stop)
         self.obs = obs = self.observer.observe(*state, sc.vd, self.stop)
@@ -251,6 +263,8 @@ class ClosedLoop:
         observe_ms = (time.perf_counter() - tic) * 1e3
 
         row = step_row(k, k * sc.step_length, state, obs, self.stop, self.checker, self.route, veh)
+        if self.rows_of is not None and row["nearest"] >= 0:
+            row["nearest"] = int(self.rows_of[row["nearest"]])
         row.update(sumo_collision=sumo_hit, lane=sim.ego_lane(), observe_ms=observe_ms, sumo_ms=sumo_ms)
         end = end_reason(row, self.route.length, k, self.limit_steps)
         if end == "route_end" and k == 0:
@@ -261,6 +275,15 @@ class ClosedLoop:
             self.reason = end
             return None
         return obs, row
+
+    def _traffic_now(self, k: int) -> None:
+        """Moving traffic: step ``k``'s vehicles near the ego to the observer, the checker and the record."""
+        boxes, rows, speeds = self.sim.traffic_boxes()
+        self.observer.set_objects(*object_points(boxes))
+        self.checker = BoxChecker(boxes, self.cfg.vehicle.length, self.cfg.vehicle.width)
+        self.rows_of = rows
+        self.boxes_now = boxes
+        self.rec.traffic.extend((k, int(r), *map(float, b), float(v)) for r, b, v in zip(rows, boxes, speeds))
 
     def record(self, row: dict, cols: dict, state: State) -> None:
         """The sensed step's ``row`` with its control's columns ``cols``; ``state``: where the ego goes next."""
@@ -274,6 +297,8 @@ class ClosedLoop:
         rec = self.rec
         rec.meta.update({"reason": self.reason or "time_limit", "steps": len(rec.rows),
                          "sumo_collisions": self.sumo_collisions, "sumo_start_time": self.sim.start_time})
+        if self.moving:  # where the traffic near the ego stood at the last step (sim.metrics' progress reference)
+            rec.meta["objects_end"] = object_entries(self.route, getattr(self, "boxes_now", np.zeros((0, 5))))
         rec.timing["loop_wall_s"] = time.perf_counter() - self._start
         return rec
 
@@ -281,10 +306,15 @@ class ClosedLoop:
 # ---- the parts of a step -----------------------------------------------------------------
 def make_observer(route: RouteGeometry, cfg: PlannerConfig, boxes: np.ndarray) -> Observer:
     """The episode's :class:`sim.observe.Observer`: the frozen ``boxes`` ``(N, 5)`` as object points."""
+    return Observer(route, cfg.scene, *object_points(boxes), vehicle=cfg.vehicle)
+
+
+def object_points(boxes: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | float]:
+    """Vehicle ``boxes (N, 5)`` -> ``(object points (3N, 2), their half widths (3N,))`` for the Observer."""
     if not len(boxes):
-        return Observer(route, cfg.scene, None, VEHICLE_HALF_WIDTH, vehicle=cfg.vehicle)
+        return None, VEHICLE_HALF_WIDTH
     pts = vehicle_points(boxes[:, :2], boxes[:, 2], boxes[:, 3])
-    return Observer(route, cfg.scene, pts, np.repeat(boxes[:, 4] / 2, len(pts) // len(boxes)), vehicle=cfg.vehicle)
+    return pts, np.repeat(boxes[:, 4] / 2, len(pts) // len(boxes))
 
 
 def step_row(k: int, t: float, state: State, obs: Observation, stop: StopLine | None, checker: BoxChecker,
@@ -384,12 +414,7 @@ def episode_meta(sc: Scenario, cfg: PlannerConfig, seed: int, planner: Planner |
     """The record's ``meta`` before the loop runs: scenario, config, vehicle, frozen boxes (with their
     route arc length ``s`` [m] where they stand on the route), stop lines and route geometry."""
     veh = cfg.vehicle
-    objects = []
-    for (cx, cy, yaw, length, width) in boxes:
-        s_o, lat_o, _ = route.project(np.array((cx, cy)))
-        on_route = -2.0 < s_o < route.length + 2.0 and abs(lat_o) < 15.0
-        objects.append({"x": cx, "y": cy, "yaw": yaw, "length": length, "width": width,
-                        "s": s_o if on_route else None, "lateral": lat_o})
+    objects = object_entries(route, boxes)
     return {
         "scenario": sc.to_dict(), "planner_config": asdict(cfg), "seed": seed, "step_length": sc.step_length,
         "vd": sc.vd, "plan_runtime": planner.runtime if planner is not None else None,
@@ -399,6 +424,17 @@ def episode_meta(sc: Scenario, cfg: PlannerConfig, seed: int, planner: Planner |
         "route": {"center": route.center.tolist(), "left": route.left.tolist(), "right": route.right.tolist(),
                   "length": route.length},
     }
+
+
+def object_entries(route: RouteGeometry, boxes: np.ndarray) -> list[dict]:
+    """``meta["objects"]``' entries of ``boxes (N, 5)``: the box and, near the route, its arc length ``s``."""
+    objects = []
+    for (cx, cy, yaw, length, width) in boxes:
+        s_o, lat_o, _ = route.project(np.array((cx, cy)))
+        on_route = -2.0 < s_o < route.length + 2.0 and abs(lat_o) < 15.0
+        objects.append({"x": cx, "y": cy, "yaw": yaw, "length": length, "width": width,
+                        "s": s_o if on_route else None, "lateral": lat_o})
+    return objects
 
 
 def red_stop(sim: SumoBackend, route: RouteGeometry, s: float, front_offset: float, v: float = 0.0,

@@ -26,6 +26,13 @@ trajectory)::
   (or the initial speed where that is higher).
 - ``comfort``: 1 if every signal of :func:`comfort_signals` stays within
   nuPlan's limits (:data:`COMFORT_LIMITS`), else 0.
+
+Moving traffic (``meta["scenario"]["traffic"] == "moving"``): the other
+vehicles' boxes are per step (``meta["_traffic"]``, ``traffic.csv``, which
+:func:`sim.record.load_record` reads), the TTC moves them on at their speeds
+as it moves the ego, the progress reference stops behind the traffic where
+it stood at the end (``meta["objects_end"]``), and a collision says who ran
+into whom (:func:`collision_by`).
 """
 
 from __future__ import annotations
@@ -205,7 +212,7 @@ def _blocking_stop(rows: dict, meta: dict) -> float | None:
     if kinds != {"progress"}:
         return None
     s0 = float(_col(rows, "s_front")[0])
-    ahead = [o["s"] - o["length"] / 2 for o in meta.get("objects", [])
+    ahead = [o["s"] - o["length"] / 2 for o in traffic_objects(meta)
              if o.get("s") is not None and abs(o.get("lateral", 0.0)) < BLOCK_LATERAL and o["s"] - o["length"] / 2 > s0]
     return min(ahead) - BLOCK_GAP if ahead else None
 
@@ -251,6 +258,23 @@ def speed_limit_term(rows: dict, meta: dict) -> float:
 
 
 # ---- time to collision -----------------------------------------------------------------
+def moving(meta: dict) -> bool:
+    """Whether the record's other vehicles drove (moving traffic) rather than stood frozen."""
+    return (meta.get("scenario") or {}).get("traffic") == "moving"
+
+
+def traffic_objects(meta: dict) -> list[dict]:
+    """The other vehicles as ``meta["objects"]`` entries where they stood at the end: the set-up boxes in
+    frozen traffic, the last step's (``objects_end``) in moving traffic."""
+    return meta.get("objects_end", []) if moving(meta) else meta.get("objects", [])
+
+
+def _traffic(meta: dict) -> np.ndarray:
+    """Moving traffic's per-step boxes ``(K, 8)``: step, object, x, y, yaw, length, width, v."""
+    t = meta.get("_traffic")
+    return np.zeros((0, 8)) if t is None else np.asarray(t, dtype=float).reshape(-1, 8)
+
+
 def _object_boxes(meta: dict) -> np.ndarray:
     objs = meta.get("objects") or []
     return np.array([[o["x"], o["y"], o["yaw"], o["length"], o["width"]] for o in objs], float).reshape(-1, 5)
@@ -271,19 +295,33 @@ def time_to_collision(rows: dict, meta: dict) -> np.ndarray:
     heading (backwards when ``v < 0``), in steps of 0.1 s from 0 to 1 s; the
     TTC is the first of these times at which it overlaps a frozen box
     (:func:`sim.boxes.sat_gap` <= 0). A step already in contact has TTC 0.
+    Moving traffic: each step's boxes (``meta["_traffic"]``), each moved on the same way at its speed.
     """
-    boxes = _object_boxes(meta)
     v, yaw = _col(rows, "v"), _col(rows, "yaw")
     ttc = np.full(len(v), np.inf)
-    if len(boxes) == 0 or len(v) == 0:
-        return ttc
     veh = meta["vehicle"]
     centre = ego_box_centres(rows, meta)
     taus = np.arange(0.0, TTC_HORIZON_S + 1e-9, TTC_STEP_S)
-    # only pairs whose circumcircles can meet within the horizon need the box test
-    reach = np.abs(v)[:, None] * TTC_HORIZON_S + 0.5 * (math.hypot(veh["length"], veh["width"])
-                                                        + np.hypot(boxes[:, 3], boxes[:, 4]))[None]
-    step, obj = np.nonzero(np.linalg.norm(centre[:, None] - boxes[None, :, :2], axis=-1) <= reach)
+    ego_r = 0.5 * math.hypot(veh["length"], veh["width"])
+    if moving(meta):
+        if len(v) == 0:
+            return ttc
+        t, steps = _traffic(meta), _col(rows, "step")
+        idx = np.minimum(np.searchsorted(steps, t[:, 0]), len(v) - 1)  # each box's row (rows ordered by step)
+        ok = steps[idx] == t[:, 0]
+        t, step = t[ok], idx[ok]
+        b, bv = t[:, 2:7], t[:, 7]
+        reach = (np.abs(v[step]) + np.abs(bv)) * TTC_HORIZON_S + ego_r + 0.5 * np.hypot(b[:, 3], b[:, 4])
+        near = np.linalg.norm(centre[step] - b[:, :2], axis=-1) <= reach
+        step, b, bv = step[near], b[near], bv[near]
+    else:
+        boxes = _object_boxes(meta)
+        if len(boxes) == 0 or len(v) == 0:
+            return ttc
+        # only pairs whose circumcircles can meet within the horizon need the box test
+        reach = np.abs(v)[:, None] * TTC_HORIZON_S + (ego_r + 0.5 * np.hypot(boxes[:, 3], boxes[:, 4]))[None]
+        step, obj = np.nonzero(np.linalg.norm(centre[:, None] - boxes[None, :, :2], axis=-1) <= reach)
+        b, bv = boxes[obj], None
     if len(step) == 0:
         return ttc
     heading = np.stack((np.cos(yaw[step]), np.sin(yaw[step])), -1)  # (P, 2)
@@ -292,12 +330,64 @@ def time_to_collision(rows: dict, meta: dict) -> np.ndarray:
     ego = box_corners(moved[..., 0].ravel(), moved[..., 1].ravel(), np.repeat(yaw[step], k),
                       veh["length"], veh["width"]).reshape(len(step), k, 4, 2)
     ego_ax = np.broadcast_to(box_axes(yaw[step])[:, None], (len(step), k, 2, 2))  # sat_gap broadcasts over axes
-    b = boxes[obj]
-    hit = sat_gap(ego, ego_ax, box_corners(b[:, 0], b[:, 1], b[:, 2], b[:, 3], b[:, 4])[:, None],
-                  box_axes(b[:, 2])[:, None]) <= 0.0  # (P, K)
+    if bv is None:
+        other = box_corners(b[:, 0], b[:, 1], b[:, 2], b[:, 3], b[:, 4])[:, None]
+    else:  # each vehicle moved on along its heading at its speed, as the ego is
+        ob = b[:, 2:3] * np.ones(k)  # (P, K) yaw
+        ox = b[:, 0:1] + bv[:, None] * taus * np.cos(b[:, 2:3])
+        oy = b[:, 1:2] + bv[:, None] * taus * np.sin(b[:, 2:3])
+        other = box_corners(ox.ravel(), oy.ravel(), ob.ravel(), np.repeat(b[:, 3], k),
+                            np.repeat(b[:, 4], k)).reshape(len(step), k, 4, 2)
+    hit = sat_gap(ego, ego_ax, other, box_axes(b[:, 2])[:, None]) <= 0.0  # (P, K)
     first = np.where(hit.any(-1), taus[np.argmax(hit, -1)], np.inf)
     np.minimum.at(ttc, step, first)
     return ttc
+
+
+def collision_by(rows: dict, meta: dict) -> str | None:
+    """Moving traffic, a record that ends in a collision: whose front made contact, ``"ego"`` or
+    ``"other"`` (None without a collision, or without the other's box at that step).
+
+    The contact point: the mean of the corners of each box that lie inside the other (the boxes'
+    centres' midpoint where none does); the vehicle whose front face (the segment between its two
+    front corners) is nearer that point ran into the other. A rear-end collision by the ego, or a
+    vehicle that drove into the ego's side, is decided by the front face that touches the other's box.
+    """
+    hit = np.flatnonzero(_col(rows, "collision", bool))
+    if not len(hit):
+        return None
+    i = int(hit[0])
+    step, obj = float(_col(rows, "step")[i]), float(_col(rows, "nearest")[i])
+    t = _traffic(meta)
+    sel = t[(t[:, 0] == step) & (t[:, 1] == obj)]
+    if not len(sel):
+        return None
+    veh = meta["vehicle"]
+    yaw = float(_col(rows, "yaw")[i])
+    c = ego_box_centres(rows, meta)[i]
+    ego = box_corners(np.array([c[0]]), np.array([c[1]]), np.array([yaw]), veh["length"], veh["width"])[0]
+    ob = sel[0, 2:7]
+    other = box_corners(ob[0:1], ob[1:2], ob[2:3], ob[3:4], ob[4:5])[0]
+    inside = [p for p in ego if _inside(p, ob)] + [p for p in other if _inside(p, (c[0], c[1], yaw, veh["length"],
+                                                                                   veh["width"]))]
+    contact = np.mean(inside, axis=0) if inside else (c + ob[:2]) / 2
+
+    def front_distance(cx, cy, yw, length, width):
+        d, n = np.array((math.cos(yw), math.sin(yw))), np.array((-math.sin(yw), math.cos(yw)))
+        mid = np.array((cx, cy)) + length / 2 * d
+        u = float(np.clip(np.dot(contact - mid, n), -width / 2, width / 2))
+        return float(np.linalg.norm(contact - (mid + u * n)))
+
+    ego_d = front_distance(c[0], c[1], yaw, veh["length"], veh["width"])
+    return "ego" if ego_d <= front_distance(*ob) else "other"
+
+
+def _inside(p, box) -> bool:
+    """Whether point ``p (2,)`` lies inside ``box`` ``(cx, cy, yaw, length, width)``."""
+    cx, cy, yaw, length, width = box
+    dx, dy = p[0] - cx, p[1] - cy
+    along, across = dx * math.cos(yaw) + dy * math.sin(yaw), -dx * math.sin(yaw) + dy * math.cos(yaw)
+    return abs(along) <= length / 2 + 1e-9 and abs(across) <= width / 2 + 1e-9
 
 
 def min_ttc(rows: dict, meta: dict) -> float:
@@ -405,6 +495,8 @@ def episode_metrics(rows: dict, meta: dict) -> dict:
     out.update({"collisions_per_km": collisions_per_km(rows),
                 "executed_cost": None if terms is None else _f(terms["total"]),
                 "executed_cost_terms": None if terms is None else {k: _f(v) for k, v in terms.items()}})
+    if moving(meta):  # only there: frozen records' metrics stay as they were (a frozen car never runs into one)
+        out.update({"traffic": "moving", "collision_by": collision_by(rows, meta)})
     return {k: _f(v) if isinstance(v, float) else v for k, v in out.items()}
 
 

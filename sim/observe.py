@@ -134,6 +134,18 @@ class Observer:
                  half_widths: np.ndarray | float = VEHICLE_HALF_WIDTH, vehicle: VehicleConfig = VehicleConfig()):
         self.route = route
         self.cfg = cfg
+        self._offsets = cfg.spacing * np.arange(cfg.n_points)
+        self._vehicle = vehicle
+        self.set_objects(object_points, half_widths)
+        self._s_hint: float | None = None
+
+    def set_objects(self, object_points: np.ndarray | None, half_widths: np.ndarray | float = VEHICLE_HALF_WIDTH
+                    ) -> None:
+        """The vehicles' object points ``(M, 2) [m]`` (world) and half widths from now on.
+
+        The constructor's; moving traffic (:mod:`sim.loop`) sets each step's, which the planner sees as
+        standing where they are (and the blocked-road cap as standing there)."""
+        route, cfg, vehicle = self.route, self.cfg, self._vehicle
         pts = (np.zeros((0, 2)) if object_points is None
                else np.asarray(object_points, dtype=np.float64).reshape(-1, 2))
         # A point on a vehicle's long axis more than its half width + OFFROAD_TOL outside the road
@@ -145,8 +157,6 @@ class Observer:
             near = route.distance_outside(pts) <= half + OFFROAD_TOL
             pts, half = pts[near], half[near]
         self.points = pts
-        self._offsets = cfg.spacing * np.arange(cfg.n_points)
-        self._vehicle = vehicle
         # frozen vehicles never move: which of them block the road is fixed for the episode
         block = blocking_s(route, pts[None], None, half[None], vehicle.width)[0] if cfg.blocked_decel > 0 else []
         self._block_s = sorted(float(b) for b in block if math.isfinite(b))  # for bisect, one pose per step
@@ -154,7 +164,6 @@ class Observer:
         self._step_points = {None: self.points[None]}
         self._step_points.update({id(sl): np.concatenate((self.points, stop_row(sl)))[None]
                                   for sl in route.stop_lines})
-        self._s_hint: float | None = None
 
     def reset(self) -> None:
         self._s_hint = None

@@ -18,6 +18,12 @@
    ``vd_cap``; signals keep running their programs in the episode and a red
    or yellow one ahead becomes the loop's stop-line row.
 
+Traffic (``traffic``): ``"frozen"`` as above, the paper's static obstacles; or
+``"moving"``: the same episode (start, route, warm-up, the same cars where
+they stand), but each car keeps its warm-up speed and the rest of its route
+and SUMO's drivers go on driving it (:mod:`sim.backend`), the ego one of the
+vehicles they see.
+
 The episode passes (criterion ``progress``, see :mod:`sim.criteria`) with no
 collision, no off-road, the route's end or the time limit reached, and
 progress along the route unless blocked.
@@ -56,6 +62,7 @@ class RandomEpisodeConfig:
     max_vehicles: int = 150
     v0_fraction: float = 0.5  # ego's initial speed as a share of vd
     turnarounds: bool = False  # the ego's route may take U-turn connections (sim.scenes.NetworkSampler.random_route)
+    traffic: str = "frozen"  # sim.scenario.TRAFFIC_MODES: the warm-up's cars frozen, or driving on
 
 
 def random_scenario(net_path: str | Path, seed: int, cfg: PlannerConfig,
@@ -93,6 +100,11 @@ def random_scenario(net_path: str | Path, seed: int, cfg: PlannerConfig,
             "route": list(route), "target_lane": index,
             "ego": {"lane": index, "pos": pos, "lateral": 0.0, "v0": rc.v0_fraction * vd, "h0_deg": 0.0},
             "vd": vd, "objects": objects, "time_limit": rc.time_limit, "criterion": {"kind": "progress"}}
+    if rc.traffic != "frozen":
+        data["traffic"] = rc.traffic
+    else:  # frozen cars have no speed or route: the scenario (and its record) as before moving traffic
+        for o in objects:
+            o.pop("speed"), o.pop("route")
     return from_dict(data, name=data["name"], source=str(net.path))
 
 
@@ -141,7 +153,7 @@ def _warmup_traffic(net, sampler: NetworkSampler, rng: np.random.Generator, seed
         if centre < car.length / 2:  # lane shorter than the car
             continue
         out.append({"edge": e, "lane": int(idx), "pos": float(centre), "length": float(car.length),
-                    "width": float(car.width)})
+                    "width": float(car.width), "speed": float(car.speed), "route": list(car.route) or [e]})
     return out
 
 

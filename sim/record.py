@@ -12,6 +12,9 @@ A run folder holds:
 - ``config.json``: the resolved scenario, planner config, seed, vehicle,
   frozen boxes, route geometry (world polylines), end reason;
 - ``plans.json``: a few planned horizons (world frame) for the plot;
+- ``traffic.csv`` (moving traffic only): per step the vehicles near the ego,
+  columns :data:`sim.loop.TRAFFIC_COLUMNS`; :func:`load_record` hands them to
+  the metrics as ``meta["_traffic"]`` (``(K, 8)``, not in ``config.json``);
 - ``metrics.json``: :func:`compute_metrics` of the two above (no timings);
 - ``timing.json``: :func:`timing_metrics` (plan/observe/SUMO step
   percentiles [ms]) and ``loop_wall_s``;
@@ -43,7 +46,7 @@ import numpy as np
 
 from sim import criteria, metrics
 from sim.errors import SimError
-from sim.loop import COLUMNS, TIMING_COLUMNS, EpisodeRecord
+from sim.loop import COLUMNS, TIMING_COLUMNS, TRAFFIC_COLUMNS, EpisodeRecord
 from sim.replay import write_replay
 
 STRING_COLUMNS = ("lane",)
@@ -220,7 +223,21 @@ def load_record(run_dir: str | Path) -> tuple[dict[str, np.ndarray], dict, list]
         rows.update({c: timing[c] for c in TIMING_COLUMNS})
     for c in TIMING_COLUMNS:
         rows.setdefault(c, np.full(len(rows["step"]), math.nan))
+    if (d / "traffic.csv").is_file():
+        t = read_csv(d / "traffic.csv", TRAFFIC_COLUMNS)
+        meta["_traffic"] = np.stack([t[c] for c in TRAFFIC_COLUMNS], -1).reshape(-1, len(TRAFFIC_COLUMNS))
     return rows, meta, plans
+
+
+def traffic_array(rec: EpisodeRecord) -> np.ndarray:
+    """``rec.traffic`` as ``(K, 8)`` floats, columns :data:`sim.loop.TRAFFIC_COLUMNS` (as in ``traffic.csv``)."""
+    return np.array(rec.traffic, dtype=np.float64).reshape(-1, len(TRAFFIC_COLUMNS))
+
+
+def metrics_meta(rec: EpisodeRecord, meta: dict | None = None) -> dict:
+    """The ``meta`` that :func:`compute_metrics` takes for ``rec``: with moving traffic's ``_traffic``."""
+    meta = rec.meta if meta is None else meta
+    return {**meta, "_traffic": traffic_array(rec)} if meta["scenario"].get("traffic") == "moving" else meta
 
 
 def save_episode(rec: EpisodeRecord, run_dir: str | Path, extra_config: dict | None = None,
@@ -235,10 +252,12 @@ def save_episode(rec: EpisodeRecord, run_dir: str | Path, extra_config: dict | N
     meta = {**rec.meta, **(extra_config or {})}
     write_json(d / "config.json", meta)
     write_json(d / "plans.json", rec.plans)
+    if meta["scenario"].get("traffic") == "moving":
+        write_traffic(d / "traffic.csv", rec)
     write_vtypes(d / "vtypes.add.xml", meta)
     write_replay(d, meta)
     cols = rec.columns()
-    metrics = compute_metrics(cols, meta)
+    metrics = compute_metrics(cols, metrics_meta(rec, meta))
     write_json(d / "metrics.json", metrics)
     timing = {**timing_metrics(cols), **rec.timing}
     write_json(d / "timing.json", timing)
@@ -246,6 +265,15 @@ def save_episode(rec: EpisodeRecord, run_dir: str | Path, extra_config: dict | N
         from sim.plot import plot_episode
         plot_episode(cols, meta, rec.plans, d / "plot.png", metrics=metrics)
     return {**metrics, **timing}
+
+
+def write_traffic(path: Path, rec: EpisodeRecord) -> None:
+    """``traffic.csv``: ``rec.traffic``'s rows, :data:`sim.loop.TRAFFIC_COLUMNS` (step and object as integers)."""
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(TRAFFIC_COLUMNS)
+        for r in rec.traffic:
+            w.writerow([int(r[0]), int(r[1]), *(repr(float(x)) for x in r[2:])])
 
 
 def write_vtypes(path: Path, meta: dict) -> None:

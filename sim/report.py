@@ -286,6 +286,8 @@ def summarize(eps: Sequence[Episode], batch: dict | None = None) -> dict:
 
     # what `--planners default` and a plain `rnnplan episode` run, so a reader knows which row is the product's
     summary["default_planner"] = DEFAULT_PLANNER
+    # the random episodes' other vehicles: frozen (the paper's static obstacles) or moving (SUMO drives them)
+    summary["traffic"] = (batch.get("options") or {}).get("traffic", "frozen")
     # wall-clock figures apart: the rest of the summary is the same when the same batch runs twice
     summary["timing"] = {"generated": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                          "planners": {p: {k: st.pop(k) for k in TIMING_STATS}

@@ -35,6 +35,14 @@ the eclipse-sumo wheel's ``sumo`` package), so a file that names a network
 shipped with SUMO works on any machine. Objects are added to SUMO as
 vehicles and frozen for the whole episode.
 
+Moving traffic (``"traffic": "moving"``, written by random episodes run with
+``--traffic moving``, :mod:`sim.random_episode`; the default ``"frozen"`` is
+never written): the objects keep driving under SUMO's own models from the
+start, each from ``speed`` [m/s] along ``route`` (its edges from ``edge`` on,
+both optional object keys that random episodes write; without them an object
+starts at rest and drives to the end of its edge). Scenario files keep frozen
+objects.
+
 Validation (:func:`from_dict`, every failure one :class:`SimError` line):
 unknown keys anywhere (top level, ``ego``, each object and signal), lanes
 that passenger cars may not use (the ego's and every object's), and a start
@@ -72,22 +80,37 @@ SIGNAL_WORDS = {"red": "r", "yellow": "y", "green": "G"}
 
 # every key a scenario file may hold, in the order the messages list them
 KEYS = ("name", "description", "network", "route", "target_lane", "ego", "vd", "objects", "signals",
-        "time_limit", "step_length", "criterion")
+        "time_limit", "step_length", "criterion", "traffic")
 EGO_KEYS = ("lane", "pos", "lateral", "v0", "h0_deg")
-OBJECT_KEYS = ("edge", "lane", "pos", "length", "width")
+OBJECT_KEYS = ("edge", "lane", "pos", "length", "width", "speed", "route")
+TRAFFIC_MODES = ("frozen", "moving")  # the other vehicles stand still (the paper's assumption) or SUMO drives them
 SIGNAL_KEYS = ("tls", "state")
 SUMO_HOME_PREFIXES = ("$SUMO_HOME/", "${SUMO_HOME}/")
 
 
 @dataclass(frozen=True)
 class ObjectSpec:
-    """A frozen vehicle: box centre at arc length ``pos`` [m] along lane ``lane`` of ``edge``."""
+    """A frozen vehicle: box centre at arc length ``pos`` [m] along lane ``lane`` of ``edge``.
+
+    In moving traffic it starts at ``speed`` [m/s] (None: at rest) on ``route`` (its edges, the first
+    ``edge``; None: ``edge`` alone); frozen traffic ignores both."""
 
     edge: str
     lane: int
     pos: float
     length: float = 5.0
     width: float = 1.8
+    speed: float | None = None
+    route: tuple[str, ...] | None = None
+
+    def to_dict(self) -> dict:
+        """The file format: ``speed`` and ``route`` only where given (a frozen record stays as it was)."""
+        d = {"edge": self.edge, "lane": self.lane, "pos": self.pos, "length": self.length, "width": self.width}
+        if self.speed is not None:
+            d["speed"] = self.speed
+        if self.route is not None:
+            d["route"] = list(self.route)
+        return d
 
 
 @dataclass(frozen=True)
@@ -117,16 +140,20 @@ class Scenario:
     step_length: float = 0.1
     description: str = ""
     source: str = ""
+    traffic: str = "frozen"  # TRAFFIC_MODES
 
     def to_dict(self) -> dict:
         """The scenario in its file format (:func:`from_dict` reads it back: episode records rerun exactly)."""
-        return {"name": self.name, "description": self.description, "network": self.network,
-                "route": list(self.route), "target_lane": self.target_lane,
-                "ego": {"lane": self.ego_lane, "pos": self.ego_pos, "lateral": self.ego_lateral, "v0": self.v0,
-                        "h0_deg": self.h0_deg},
-                "vd": self.vd, "objects": [asdict(o) for o in self.objects],
-                "signals": [asdict(s) for s in self.signals], "time_limit": self.time_limit,
-                "step_length": self.step_length, "criterion": list(self.criterion)}
+        d = {"name": self.name, "description": self.description, "network": self.network,
+             "route": list(self.route), "target_lane": self.target_lane,
+             "ego": {"lane": self.ego_lane, "pos": self.ego_pos, "lateral": self.ego_lateral, "v0": self.v0,
+                     "h0_deg": self.h0_deg},
+             "vd": self.vd, "objects": [o.to_dict() for o in self.objects],
+             "signals": [asdict(s) for s in self.signals], "time_limit": self.time_limit,
+             "step_length": self.step_length, "criterion": list(self.criterion)}
+        if self.traffic != "frozen":  # frozen, the default, is not written: frozen records stay as they were
+            d["traffic"] = self.traffic
+        return d
 
 
 def shipped() -> list[str]:
@@ -210,8 +237,12 @@ def from_dict(data: dict, base: Path = Path("."), name: str = "scenario", source
         route = tuple(str(e) for e in data["route"])
         objects = tuple(ObjectSpec(str(o["edge"]), index(o["lane"], f"objects[{i}].lane"), num(o["pos"], f"objects[{i}].pos", unit="m"),
                                    num(o.get("length", 5.0), f"objects[{i}].length", above=0, unit="m"),
-                                   num(o.get("width", 1.8), f"objects[{i}].width", above=0, unit="m"))
+                                   num(o.get("width", 1.8), f"objects[{i}].width", above=0, unit="m"),
+                                   None if o.get("speed") is None
+                                   else num(o["speed"], f"objects[{i}].speed", at_least=0, unit="m/s"),
+                                   None if o.get("route") is None else tuple(str(e) for e in o["route"]))
                         for i, o in enumerate(data.get("objects", [])))
+        traffic = str(data.get("traffic", "frozen"))
         signals = tuple(SignalSpec(str(s["tls"]), str(s["state"])) for s in data.get("signals", []))
         sc = Scenario(
             name=str(data.get("name", name)), network=str(resolve_network(str(data["network"]), base)),
@@ -226,11 +257,16 @@ def from_dict(data: dict, base: Path = Path("."), name: str = "scenario", source
             criterion=tuple(dict(c) for c in (data["criterion"] if isinstance(data["criterion"], list)
                                                else [data["criterion"]])), objects=objects, signals=signals,
             step_length=num(data.get("step_length", 0.1), "step_length", above=0, unit="s"),
-            description=str(data.get("description", "")), source=source)
+            description=str(data.get("description", "")), source=source, traffic=traffic)
     except (KeyError, TypeError, ValueError) as e:
         raise SimError(f"{where}: malformed scenario ({type(e).__name__}: {e})") from None
     if not route:
         raise SimError(f"{where}: empty route")
+    if traffic not in TRAFFIC_MODES:
+        raise SimError(f"{where}: traffic {traffic!r}: expected one of {', '.join(TRAFFIC_MODES)}")
+    for i, o in enumerate(objects):
+        if o.route is not None and (not o.route or o.route[0] != o.edge):
+            raise SimError(f"{where}: objects[{i}].route must start at its edge {o.edge!r}, got {list(o.route)}")
     if not sc.criterion:
         raise SimError(f"{where}: empty criterion list")
     for spec in sc.criterion:
