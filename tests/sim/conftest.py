@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import importlib.util
+import subprocess
+from pathlib import Path
+
 import pytest
 import torch
 
 from sim.scenario import NETWORK_DIR, from_dict
+
+NETS = Path(__file__).parent / "nets"
 
 
 @pytest.fixture(autouse=True)
@@ -20,3 +26,19 @@ def make_scenario(**over):
             "objects": [], "time_limit": 5.0, "criterion": {"kind": "follow_lane", "after": 0.5}}
     data.update(over)
     return from_dict(data, name=data["name"])
+
+
+def build_test_net(name: str, out_dir: Path) -> Path:
+    """``tests/sim/nets/<name>.*`` (nodes, edges, connections where there are) built by netconvert, no
+    turnarounds, into ``out_dir/<name>.net.xml``."""
+    spec = importlib.util.spec_from_file_location("networks_build_tests", NETWORK_DIR / "build.py")
+    build = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(build)
+    path = Path(out_dir) / f"{name}.net.xml"
+    cmd = [build.netconvert(), "--node-files", str(NETS / f"{name}.nod.xml"), "--edge-files",
+           str(NETS / f"{name}.edg.xml"), "--output-file", str(path), "--no-turnarounds", "true",
+           "--no-warnings", "true"]
+    if (NETS / f"{name}.con.xml").is_file():
+        cmd += ["--connection-files", str(NETS / f"{name}.con.xml")]
+    subprocess.run(cmd, check=True, capture_output=True)
+    return path

@@ -5,10 +5,8 @@ Real SUMO on the straight road and on tests/sim/nets/ring; short episodes."""
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +22,8 @@ from sim.random_episode import RandomEpisodeConfig, random_scenario
 from sim.record import load_record, save_episode
 from sim.scenario import NETWORK_DIR
 
-from .conftest import make_scenario
+from .conftest import build_test_net, make_scenario
 
-NETS = Path(__file__).parent / "nets"
 # behind the ego (standing in lane 1 at 100 m) at 10 m/s, and beside it in lane 0 at 8 m/s
 TRAFFIC = [{"edge": "S0", "lane": 1, "pos": 40.0, "speed": 10.0, "route": ["S0", "S1"]},
            {"edge": "S0", "lane": 0, "pos": 30.0, "speed": 8.0, "route": ["S0", "S1"]}]
@@ -126,14 +123,7 @@ def test_collision_by_names_the_front_that_made_contact():
 
 @pytest.fixture(scope="module")
 def ring(tmp_path_factory) -> Path:
-    spec = importlib.util.spec_from_file_location("networks_build_moving", NETWORK_DIR / "build.py")
-    build = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(build)
-    path = tmp_path_factory.mktemp("ring") / "ring.net.xml"
-    subprocess.run([build.netconvert(), "--node-files", str(NETS / "ring.nod.xml"), "--edge-files",
-                    str(NETS / "ring.edg.xml"), "--output-file", str(path), "--no-warnings", "true"],
-                   check=True, capture_output=True)
-    return path
+    return build_test_net("ring", tmp_path_factory.mktemp("ring"))
 
 
 def test_random_episode_same_start_frozen_or_moving(ring: Path):

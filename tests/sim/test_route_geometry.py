@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +11,8 @@ import pytest
 from sim.errors import SimError
 from sim.network import load_network, sample
 from sim.scenario import NETWORK_DIR
+
+from .conftest import build_test_net
 
 JUNCTION = NETWORK_DIR / "junction.net.xml"
 
@@ -107,7 +107,6 @@ def test_polylines_never_turn_back_and_lanes_lie_inside_the_road(net, edges):
         assert max(float(r.outside(p[None], x)[0]) for p, x in zip(pts, s)) < -1.5
 
 
-TURNS = Path(__file__).parent / "nets" / "turns"
 TURN_ROUTES = [(["W2J", "J2N"], 3), (["W2J", "J2N"], 0), (["W2J", "J2S"], 0), (["W2J", "J2S"], 3),
                (["W2J", "J2E"], 3), (["W2J", "J2E"], 0), (["S2J", "J2E"], 0), (["S2J", "J2N"], 0)]
 
@@ -115,14 +114,7 @@ TURN_ROUTES = [(["W2J", "J2N"], 3), (["W2J", "J2N"], 0), (["W2J", "J2S"], 0), ([
 @pytest.fixture(scope="module")
 def turns(tmp_path_factory) -> Path:
     """tests/sim/nets/turns.*: a junction with 4/2/1/3/1-lane arms, turning lanes and one-lane turns."""
-    spec = importlib.util.spec_from_file_location("networks_build_geometry", NETWORK_DIR / "build.py")
-    build = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(build)
-    path = tmp_path_factory.mktemp("turns") / "turns.net.xml"
-    subprocess.run([build.netconvert(), "--node-files", f"{TURNS}.nod.xml", "--edge-files", f"{TURNS}.edg.xml",
-                    "--connection-files", f"{TURNS}.con.xml", "--output-file", str(path),
-                    "--no-turnarounds", "true", "--no-warnings", "true"], check=True, capture_output=True)
-    return path
+    return build_test_net("turns", tmp_path_factory.mktemp("turns"))
 
 
 @pytest.mark.parametrize("edges,lane", TURN_ROUTES)
