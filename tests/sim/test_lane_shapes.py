@@ -11,8 +11,6 @@ examples (``tools/game``, ``tools/sumolib/scenario``).
 
 from __future__ import annotations
 
-import importlib.util
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -24,12 +22,9 @@ from sim.network import load_network
 from sim.scenario import NETWORK_DIR
 from sim.wheel_nets import label, sumo_package_dir, wheel_networks
 
-NETS = Path(__file__).parent / "nets"
-TEST_NETS = ("chain", "ring", "nocar", "turns")  # tests/sim/nets/<name>.{nod,edg[,con]}.xml
+from .conftest import build_test_net
 
-_spec = importlib.util.spec_from_file_location("networks_build_shapes", NETWORK_DIR / "build.py")
-build = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(build)
+TEST_NETS = ("chain", "ring", "nocar", "turns")  # tests/sim/nets/<name>.{nod,edg[,con]}.xml
 
 
 def _networks() -> list:
@@ -44,17 +39,7 @@ def _networks() -> list:
 def built(tmp_path_factory) -> dict[str, Path]:
     """tests/sim/nets/ built by netconvert, as the tests that use them build them."""
     out = tmp_path_factory.mktemp("shape_nets")
-    paths = {}
-    for name in TEST_NETS:
-        path = out / f"{name}.net.xml"
-        cmd = [build.netconvert(), "--node-files", str(NETS / f"{name}.nod.xml"), "--edge-files",
-               str(NETS / f"{name}.edg.xml"), "--output-file", str(path), "--no-turnarounds", "true",
-               "--no-warnings", "true"]
-        if (NETS / f"{name}.con.xml").is_file():
-            cmd += ["--connection-files", str(NETS / f"{name}.con.xml")]
-        subprocess.run(cmd, check=True, capture_output=True)
-        paths[name] = path
-    return paths
+    return {name: build_test_net(name, out) for name in TEST_NETS}
 
 
 @pytest.mark.parametrize("net", _networks())
