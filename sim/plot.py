@@ -73,9 +73,14 @@ def draw_trajectory(ax, rows: dict, meta: dict, plans: Sequence[dict] = (), titl
     for i, m in enumerate(_lane_markings(meta)):
         ax.plot(m[:, 0], m[:, 1], ":", color="0.45", lw=0.9, label="lane marking" if i == 0 else None)
     ax.plot(center[:, 0], center[:, 1], "--", color="tab:blue", lw=0.8, label="target centerline")
+    moving = (meta.get("scenario") or {}).get("traffic") == "moving"
     for i, o in enumerate(meta.get("objects", [])):
         ax.add_patch(Polygon(_box(o["x"], o["y"], o["yaw"], o["length"], o["width"]), closed=True,
-                             fc="0.6", ec="k", lw=0.8, label="frozen vehicle" if i == 0 else None))
+                             fc="0.85" if moving else "0.6", ec="0.5" if moving else "k", lw=0.8,
+                             label=("vehicle at the start" if moving else "frozen vehicle") if i == 0 else None))
+    for i, o in enumerate(meta.get("objects_end", []) if moving else []):  # near the ego at the last step
+        ax.add_patch(Polygon(_box(o["x"], o["y"], o["yaw"], o["length"], o["width"]), closed=True,
+                             fc="0.45", ec="k", lw=0.8, label="vehicle at the end" if i == 0 else None))
     x, y, v = (np.asarray(rows[k], dtype=float) for k in ("x", "y", "v"))
     veh = meta["vehicle"]
     off = veh["length"] / 2 - veh["rear_overhang"]
