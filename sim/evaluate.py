@@ -76,6 +76,7 @@ class BatchOptions:
     warmup: float = 60.0                   # random episodes [s]
     turnarounds: bool = False              # random episodes: routes may take U-turns
     runtime: str = "torch"                 # what rnn (and rnn@label) plan through (sim.planners.RUNTIMES)
+    traffic: str = "frozen"                # random episodes: sim.scenario.TRAFFIC_MODES
 
 
 def suite_specs(suite: str, seed: int = 0) -> list[EpisodeSpec]:
@@ -181,7 +182,8 @@ def run_task(spec: EpisodeSpec, planner_name: str, options: BatchOptions) -> dic
                 from sim.random_episode import RandomEpisodeConfig, random_scenario
 
                 rc = RandomEpisodeConfig(time_limit=options.time_limit, vd_cap=options.vd_cap,
-                                         warmup=options.warmup, turnarounds=options.turnarounds)
+                                         warmup=options.warmup, turnarounds=options.turnarounds,
+                                         traffic=options.traffic)
                 sc = random_scenario(spec.net, spec.seed, planner.cfg, rc)
             else:
                 from sim.scenario import load_scenario
@@ -256,8 +258,7 @@ def recorded(d: Path) -> str | None:
 
 def _batch_doc(specs: list[EpisodeSpec], planners: list[str], options: BatchOptions) -> dict:
     return {"planners": list(planners), "episodes": [{**dataclasses.asdict(s), "id": s.id} for s in specs],
-            # the default runtime left out: a batch.json from before --runtime resumes
-            "options": {k: v for k, v in dataclasses.asdict(options).items() if k != "runtime" or v != "torch"}}
+            "options": dataclasses.asdict(options)}
 
 
 def _prepare(out: Path, doc: dict, resume: bool, overwrite: bool, log: Callable[[str], None] = print) -> None:
@@ -272,6 +273,11 @@ def _prepare(out: Path, doc: dict, resume: bool, overwrite: bool, log: Callable[
         new = json.loads(json.dumps(doc))
         if not isinstance(old, dict) or not isinstance(old.get("planners"), list):
             raise SimError(f"{batch}: not a batch (no planner list)")
+        # a batch.json from before an option was added: that option at its default, on both sides
+        defaults = json.loads(json.dumps(dataclasses.asdict(BatchOptions())))
+        for d in (old, new):
+            if isinstance(d.get("options"), dict):
+                d["options"] = {**defaults, **d["options"]}
         if {k: old.get(k) for k in ("episodes", "options")} != {k: new[k] for k in ("episodes", "options")}:
             raise SimError(f"{out}: --resume needs the same batch as batch.json "
                            f"(its episodes or options differ; a new --variant is a new batch)")

@@ -234,6 +234,9 @@ def planner_stats(eps: Sequence[Episode]) -> dict:
     for key in ("collision", "offroad"):
         out[f"{key}s"] = sum(bool(e.get(key)) for e in fin)
         out[f"{key}_rate"], out[f"{key}_rate_ci"] = _rate(out[f"{key}s"], len(fin))
+    by = Counter(e.get("collision_by") for e in fin if e.get("collision") and e.get("traffic") == "moving")
+    if by:  # moving traffic: whose front made contact (sim.metrics.collision_by; None: not decided)
+        out["collision_by"] = {str(k): n for k, n in sorted(by.items(), key=lambda kv: str(kv[0]))}
     scores = [e.get("score") for e in fin if e.get("score") is not None]
     if scores:  # a planner error scores 0
         scores += [0.0] * sum(1 for e in counted if e.error is not None)
@@ -286,6 +289,8 @@ def summarize(eps: Sequence[Episode], batch: dict | None = None) -> dict:
 
     # what `--planners default` and a plain `rnnplan episode` run, so a reader knows which row is the product's
     summary["default_planner"] = DEFAULT_PLANNER
+    # the random episodes' other vehicles: frozen (the paper's static obstacles) or moving (SUMO drives them)
+    summary["traffic"] = (batch.get("options") or {}).get("traffic", "frozen")
     # wall-clock figures apart: the rest of the summary is the same when the same batch runs twice
     summary["timing"] = {"generated": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                          "planners": {p: {k: st.pop(k) for k in TIMING_STATS}
