@@ -452,7 +452,10 @@ def test_ctrl_c_while_workers_start(tmp_path: Path, when: str):
     proc = subprocess.Popen([sys.executable, "-m", "sim.cli", "evaluate", "--suite", "paper", "--planners",
                              "lattice", "--workers", "2", "--out", str(tmp_path / "ev")],
                             cwd=Path(__file__).resolve().parents[2], env={**os.environ, "TMPDIR": str(tmp)},
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            # as a terminal starts it: a suite run in the background (`pytest &`) would hand the
+                            # driver SIGINT ignored, and Python keeps an inherited SIG_IGN
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline and proc.poll() is None:

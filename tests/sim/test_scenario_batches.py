@@ -115,7 +115,7 @@ CASES = {
     "top_key": (dict(colour="red"), "unknown key 'colour' (expected: name, description, network, route"),
     "ego_key": (dict(ego={**EGO, "speed": 3.0}), "ego: unknown key 'speed' (expected: lane, pos, lateral, v0, h0_deg)"),
     "object_key": (dict(objects=[{"edge": "S0", "lane": 1, "pos": 60.0, "heading": 0}]),
-                   "objects[0]: unknown key 'heading' (expected: edge, lane, pos, length, width)"),
+                   "objects[0]: unknown key 'heading' (expected: edge, lane, pos, length, width, speed, route)"),
     "signal_key": (dict(signals=[{"tls": "J", "state": "red", "for": 3}]),
                    "signals[0]: unknown key 'for' (expected: tls, state)"),
     "ego_bus_lane": ("chain", dict(route=["wide"], target_lane=2, ego={"lane": 0, "pos": 20.0, "v0": 5.0}),
