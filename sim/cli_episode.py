@@ -37,8 +37,9 @@ def _workers(s: str) -> int:
 
 def run_one(scenario: Any, planner: Any, out: Path, *, gui: bool = False, seed: int = 0,
             planner_name: str = "rnn", checkpoint: str | None = None, plot: bool = True,
-            drop_uninsertable: bool = False) -> dict:
-    """Run one scenario (a name, a path or a Scenario) into run folder ``out`` (atomically); returns its metrics."""
+            drop_uninsertable: bool = False, progress: bool = False) -> dict:
+    """Run one scenario (a name, a path or a Scenario) into run folder ``out`` (atomically); returns its metrics.
+    ``progress``: a bar of the simulated steps (rate, ETA) on stderr while it runs."""
     import torch
 
     from sim.loop import run_episode
@@ -47,10 +48,27 @@ def run_one(scenario: Any, planner: Any, out: Path, *, gui: bool = False, seed: 
 
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     torch.manual_seed(seed)
-    with atomic_dir(out) as tmp:
-        rec = run_episode(sc, planner, gui=gui, seed=seed, fcd_file=tmp / "fcd.xml",
-                          drop_uninsertable=drop_uninsertable)
-        return save_episode(rec, tmp, extra_config={"planner": planner_name, "checkpoint": checkpoint}, plot=plot)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        # disable=None: a terminal only, so piped and captured output (tests, logs) stays one line per message
+        bar = tqdm(total=int(round(sc.time_limit / sc.step_length)), unit="step", desc=sc.name, leave=False,
+                   disable=None)
+
+    def on_step(done: int, limit: int) -> None:
+        bar.total = limit
+        bar.update(done - bar.n)
+
+    try:
+        with atomic_dir(out) as tmp:
+            rec = run_episode(sc, planner, gui=gui, seed=seed, fcd_file=tmp / "fcd.xml",
+                              drop_uninsertable=drop_uninsertable, on_step=on_step if bar is not None else None)
+            return save_episode(rec, tmp, extra_config={"planner": planner_name, "checkpoint": checkpoint},
+                                plot=plot)
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 def random_config(args: argparse.Namespace):
@@ -91,7 +109,7 @@ def cmd_episode(args: argparse.Namespace) -> int:
         scenario = random_scenario(args.net, args.seed, planner.cfg, rc)
     else:
         scenario = args.scenario
-    m = run_one(scenario, planner, out, gui=args.gui, seed=args.seed, planner_name=args.planner,
+    m = run_one(scenario, planner, out, gui=args.gui, seed=args.seed, planner_name=args.planner, progress=True,
                 checkpoint=args.checkpoint, drop_uninsertable=args.net is not None)
     plan = "no plans" if m.get("plan_ms_p50") is None else f"plan p50 {m['plan_ms_p50']:.2f} ms"
     print(f"{m['scenario']}: {'PASS' if m['passed'] else 'FAIL'} ({m['reason']}, {m['steps']} steps, {plan}) -> {out}")

@@ -165,7 +165,8 @@ class EpisodeRecord:
 def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *, gui: bool = False,
                 seed: int = 0, fcd_file: str | Path | None = None, record_cost: bool = True,
                 plans_every: float = 1.0, controller: Callable[[Observation, int], Any] | None = None,
-                max_steps: int | None = None, drop_uninsertable: bool = False) -> EpisodeRecord:
+                max_steps: int | None = None, drop_uninsertable: bool = False,
+                on_step: Callable[[int, int], None] | None = None) -> EpisodeRecord:
     """Run one closed-loop episode of ``sc`` and return its record.
 
     ``planner.plan(scene) -> (1, T, 2)`` controls in [-1, 1]; ``cfg`` the
@@ -174,7 +175,8 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
     plan is still computed unless ``planner`` is None. ``plans_every`` [s]:
     how often a planned horizon is kept for the plot. SUMO is closed on
     return (also on errors), which flushes ``fcd_file``. ``drop_uninsertable``:
-    see :class:`sim.backend.SumoBackend`.
+    see :class:`sim.backend.SumoBackend`. ``on_step(steps done, step limit)`` after every step (a
+    progress bar).
     """
     if planner is not None and not isinstance(planner, Planner):
         raise TypeError(f"{type(planner).__name__} is not a planner.protocol.Planner")
@@ -190,11 +192,13 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
                      fcd_file=fcd_file, drop_uninsertable=drop_uninsertable) as sim:
         rec = EpisodeRecord(meta=episode_meta(sc, cfg, seed, planner, route, sim.boxes))
         limit = int(round(sc.time_limit / sc.step_length))
-        return rollout(sim, sc, cfg, route, act, rec, limit if max_steps is None else min(limit, max_steps))
+        return rollout(sim, sc, cfg, route, act, rec, limit if max_steps is None else min(limit, max_steps),
+                       on_step)
 
 
 def rollout(sim: SumoBackend, sc: Scenario, cfg: PlannerConfig, route: RouteGeometry, act: Callable,
-            rec: EpisodeRecord, limit_steps: int) -> EpisodeRecord:
+            rec: EpisodeRecord, limit_steps: int, on_step: Callable[[int, int], None] | None = None
+            ) -> EpisodeRecord:
     """The closed loop of the module docstring until a check, the step limit or SUMO ends it.
 
     ``act(obs, state, k, t, plans) -> (plan columns, next state)`` (:class:`Act`
@@ -207,6 +211,8 @@ def rollout(sim: SumoBackend, sc: Scenario, cfg: PlannerConfig, route: RouteGeom
         obs, row = step
         cols, state = act(obs, loop.state, loop.k, loop.k * sc.step_length, rec.plans)
         loop.record(row, cols, state)
+        if on_step is not None:
+            on_step(loop.k, limit_steps)
     return loop.finish()
 
 
