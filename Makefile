@@ -11,12 +11,13 @@ TEST_STAMP := $(VENV)/.installed-test
 setup: $(STAMP)
 
 # torch first and pinned: the CPU wheel of 2.13.0; an unpinned torch would pull a CUDA build.
-# The demo needs the runtime only; the test extras (pytest, hypothesis, Ray) come with make test.
+# The demo needs the runtime only; the test extras (pytest, hypothesis, Ray, gymnasium, onnxruntime) come
+# with make test. The two long installs are not -q, so their downloads show progress.
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e .
+	$(PY) -m pip install --progress-bar on torch==2.13.0
+	$(PY) -m pip install --progress-bar on -e .
 	touch $(STAMP)
 
 $(TEST_STAMP): $(STAMP)
