@@ -31,7 +31,8 @@ compile: setup
 	$(RNNPLAN) compile || echo "compile failed: plans keep running on TorchScript (see above)"
 
 # The paper's eight scenarios in closed loop with the default planner and the network alone
-# (~2 min here after the install; uses the compiled libraries where make compile built them).
+# (2 min 26 s here on a fresh clone with empty compile caches, the install included with a warm pip
+# download cache; uses the compiled libraries where make compile built them).
 demo: setup
 	$(RNNPLAN) evaluate --suite paper --planners default,rnn --out runs/demo --overwrite
 
