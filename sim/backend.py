@@ -49,7 +49,7 @@ import numpy as np
 from planner.config import PlannerConfig
 from sim import sumo
 from sim.errors import SimError
-from sim.network import RouteGeometry
+from sim.network import RouteGeometry, arclength
 from sim.scenario import Scenario, signal_string
 
 EGO = "ego"
@@ -237,8 +237,7 @@ class SumoBackend:
         api.route.add("ego_route", list(sc.route))
         # insert the ego on its lane; moveToXY puts it at the exact start pose
         front = sc.ego_pos + veh.front_offset
-        lane_len = float(np.linalg.norm(np.diff(net.lane_shape(f"{sc.route[0]}_{sc.ego_lane}"), axis=0),
-                                        axis=1).sum())
+        lane_len = float(arclength(net.lane_shape(f"{sc.route[0]}_{sc.ego_lane}"))[-1])
         depart = min(net.sumo_lane_pos(sc.route[0], sc.ego_lane, min(front, lane_len)),
                      net.edge(sc.route[0]).getLanes()[sc.ego_lane].getLength())
         api.vehicle.add(EGO, "ego_route", typeID=EGO_TYPE, depart="now", departLane=str(sc.ego_lane),

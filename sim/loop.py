@@ -230,10 +230,11 @@ class ClosedLoop:
                  rec: EpisodeRecord, limit_steps: int):
         self.sim, self.sc, self.cfg, self.route, self.rec, self.limit_steps = sim, sc, cfg, route, rec, limit_steps
         veh = cfg.vehicle
-        self.moving = bool(getattr(sim, "moving", False))
+        self.moving = sim.moving
         self.observer = make_observer(route, cfg, sim.boxes)
         self.checker = BoxChecker(sim.boxes, veh.length, veh.width)
         self.rows_of = None  # moving traffic: each current box's object row
+        self.boxes_now = np.zeros((0, 5))  # moving traffic: the vehicles near the ego at the last step
         self.state = sim.ego_state()
         self.s = route.project(np.array(self.state[:2]))[0]
         self.stop = None  # the red light's stop line shown to the planner (kept from step to step)
@@ -304,7 +305,7 @@ class ClosedLoop:
         rec.meta.update({"reason": self.reason or "time_limit", "steps": len(rec.rows),
                          "sumo_collisions": self.sumo_collisions, "sumo_start_time": self.sim.start_time})
         if self.moving:  # where the traffic near the ego stood at the last step (sim.metrics' progress reference)
-            rec.meta["objects_end"] = object_entries(self.route, getattr(self, "boxes_now", np.zeros((0, 5))))
+            rec.meta["objects_end"] = object_entries(self.route, self.boxes_now)
         rec.timing["loop_wall_s"] = time.perf_counter() - self._start
         return rec
 
