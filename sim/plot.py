@@ -43,19 +43,15 @@ def _lane_markings(meta: dict) -> list[np.ndarray]:
     record names no network or it cannot be read here (a record copied from another machine)."""
     sc = meta.get("scenario", {})
     try:
-        from sim.network import load_network
+        from sim.network import arclength, load_network
 
         net = load_network(sc["network"])
         lines = []
         for edge in sc.get("route", []):
-            lanes = net.car_lanes(edge)
-            for lane in lanes[:-1]:
-                shp = net.lane_shape(lane.getID())
-                if len(shp) < 2:
-                    continue
-                d = np.gradient(shp, axis=0)
-                n = np.stack((-d[:, 1], d[:, 0]), -1) / np.linalg.norm(d, axis=1, keepdims=True).clip(1e-9)
-                lines.append(shp + n * lane.getWidth() / 2)
+            for lane in net.car_lanes(edge)[:-1]:
+                length = float(arclength(net.lane_shape(lane.getID()))[-1])
+                pos = np.linspace(0.0, length, max(2, int(length) + 1))  # every metre or so
+                lines.append(net.lane_points(lane.getID(), pos, np.full(len(pos), lane.getWidth() / 2))[0])
         return lines
     except Exception:  # a figure without markings beats no figure; the record itself is unaffected
         return []
