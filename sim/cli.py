@@ -139,7 +139,7 @@ class HelpFormatter(argparse.HelpFormatter):
 
     def _get_default_metavar_for_optional(self, action):
         """``N`` for a whole number, ``X`` for a real one; otherwise argparse's own (the dest in capitals)."""
-        if action.type in (int, positive_int) or getattr(action.type, "__name__", "") == "_workers":
+        if action.type in (int, positive_int) or getattr(action.type, "__name__", "") == "workers_arg":
             return "N"
         if action.type is float:
             return "X"
@@ -532,8 +532,9 @@ def build_parser() -> argparse.ArgumentParser:
     cli_episode.register(sub)
     report.register(sub)
     wheel_nets.register(sub)
-    from sim import net_info  # net-info
+    from sim import net_info, study  # net-info, study
     net_info.register(sub)
+    study.register(sub)
     for command in sub.choices.values():  # one help layout for every command (the modules' ones too)
         command.formatter_class = HelpFormatter
     return p

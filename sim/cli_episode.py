@@ -25,7 +25,7 @@ DEFAULT_RUNS = Path("runs")
 DEFAULT_WORKERS = max(1, min(8, os.cpu_count() or 1))
 
 
-def _workers(s: str) -> int:
+def workers_arg(s: str) -> int:
     try:
         n = int(s)
     except ValueError:
@@ -116,7 +116,7 @@ def cmd_episode(args: argparse.Namespace) -> int:
     return 0
 
 
-def _loadable(path: str, flag: str) -> str:
+def loadable_checkpoint(path: str, flag: str) -> str:
     """``path`` once it loads as a planner checkpoint: a bad one would otherwise become every episode's
     setup error in a batch that exits 0."""
     from planner.checkpoint import CheckpointError, load_planner
@@ -155,11 +155,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         label, sep, path = v.partition("=")
         if not sep or not label or not path:
             raise SimError(f"--variant {v!r}: expected LABEL=CHECKPOINT")
-        variants[label] = _loadable(path, f"--variant {label}")
+        variants[label] = loadable_checkpoint(path, f"--variant {label}")
         if f"rnn@{label}" not in planners:
             planners.append(f"rnn@{label}")
     if args.checkpoint is not None:
-        _loadable(args.checkpoint, "--checkpoint")
+        loadable_checkpoint(args.checkpoint, "--checkpoint")
     if args.runtime != "torch":
         nets = sorted({variants.get(p.partition("@")[2], args.checkpoint) or "" for p in planners
                        if parse_name(p.partition("@")[0])[0] == "rnn"})
@@ -250,7 +250,7 @@ def register(subparsers) -> None:
     e.add_argument("--runtime", choices=RUNTIMES, default="torch",
                    help="what the rnn planners (rnn, rnn@LABEL) plan through: torch or onnx (as for episode; "
                         "the other planners keep torch; default: torch)")
-    e.add_argument("--workers", type=_workers, default=DEFAULT_WORKERS,
+    e.add_argument("--workers", type=workers_arg, default=DEFAULT_WORKERS,
                    help=f"parallel SUMO processes, one episode each (local executor; default: the core count, "
                         f"at most 8, here {DEFAULT_WORKERS})")
     e.add_argument("--executor", default="local", choices=("local", "ray"),

@@ -435,8 +435,10 @@ def _ray_results(tasks: list[tuple[EpisodeSpec, str]], options: BatchOptions, ad
 
 def evaluate(specs: list[EpisodeSpec], planners: list[str], out: str | Path, options: BatchOptions = BatchOptions(),
              *, workers: int = 1, resume: bool = False, overwrite: bool = False, executor: str = "local",
-             address: str | None = None, progress: bool = True, log: Callable[[str], None] = print) -> dict:
-    """Run every (episode, planner) task not yet done into ``out``; returns the report's summary."""
+             address: str | None = None, progress: bool = True, log: Callable[[str], None] = print,
+             gifs: bool = True) -> dict:
+    """Run every (episode, planner) task not yet done into ``out``; returns the report's summary
+    (``gifs``: the report's animated replays of the worst episodes)."""
     from sim.planners import parse_name
     from sim.report import build_report
 
@@ -503,4 +505,4 @@ def evaluate(specs: list[EpisodeSpec], planners: list[str], out: str | Path, opt
     if lost:
         log(f"a worker process died: {lost} episodes did not finish and are not recorded; "
             f"run the same command with --resume to run them")
-    return build_report(out, repaired=repaired)
+    return build_report(out, repaired=repaired, gifs=gifs)

@@ -174,10 +174,11 @@ def plot_episode(rows: dict, meta: dict, plans: Sequence[dict], path: str | Path
 
 
 def plot_suite(runs: Sequence[tuple[dict, dict, Sequence[dict], dict | None]], path: str | Path,
-               cols: int = 2) -> None:
+               cols: int = 2, titles: Sequence[str] | None = None) -> None:
     """One figure with each run's trajectory panel: ``runs = [(rows, meta, plans, metrics), ...]``, wide
     panels (the paper's roads are long and narrow) in ``cols`` columns, one legend above, one speed
-    colorbar (the same scale in every panel) beside them."""
+    colorbar (the same scale in every panel) beside them; ``titles``: the panels' (default: each run's
+    scenario and verdict)."""
     plt, _, _ = _mpl()
     from matplotlib.colors import Normalize
 
@@ -189,8 +190,9 @@ def plot_suite(runs: Sequence[tuple[dict, dict, Sequence[dict], dict | None]], p
     norm = Normalize(0.0, vmax)
     fig, axes = plt.subplots(r, c, figsize=(7.5 * c + 1.2, 2.9 * r + 0.9), squeeze=False)
     lc = None
-    for ax, (rows, meta, plans, metrics) in zip(axes.flat, runs):
-        lc = draw_trajectory(ax, rows, meta, plans, title=_title(meta, metrics), colorbar=False, norm=norm) or lc
+    for i, (ax, (rows, meta, plans, metrics)) in enumerate(zip(axes.flat, runs)):
+        title = titles[i] if titles is not None else _title(meta, metrics)
+        lc = draw_trajectory(ax, rows, meta, plans, title=title, colorbar=False, norm=norm) or lc
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
     handles, labels = {}, []

@@ -232,9 +232,9 @@ def cmd_wheel_nets(args: argparse.Namespace) -> int:
         raise SimError(f"--scenes and --episodes must be >= 1, got {args.scenes} and {args.episodes}")
     time_limit = number(args.time_limit, "--time-limit", above=0, unit="s")
     if args.checkpoint is not None:
-        from sim.cli_episode import _loadable
+        from sim.cli_episode import loadable_checkpoint
 
-        _loadable(args.checkpoint, "--checkpoint")  # else every episode would be a setup error
+        loadable_checkpoint(args.checkpoint, "--checkpoint")  # else every episode would be a setup error
     root = Path(args.root) if args.root else sumo_package_dir()
     if not root.is_dir():
         raise SimError(f"--root {root}: not a folder")
@@ -257,7 +257,7 @@ def cmd_wheel_nets(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
-    from sim.cli_episode import _workers
+    from sim.cli_episode import workers_arg
     from sim.planners import PLANNERS
 
     w = subparsers.add_parser(
@@ -270,7 +270,7 @@ def register(subparsers) -> None:
     w.add_argument("--episodes", type=int, default=5, help="random episodes per network")
     w.add_argument("--planner", choices=PLANNERS, default="default", help="the planner of the episodes")
     w.add_argument("--checkpoint", metavar="PATH", default=None, help="planner checkpoint (default: the shipped model)")
-    w.add_argument("--workers", type=_workers, default=None, help="parallel episodes (default: as evaluate)")
+    w.add_argument("--workers", type=workers_arg, default=None, help="parallel episodes (default: as evaluate)")
     w.add_argument("--time-limit", type=float, default=30.0, help="simulated time per episode [s]")
     w.add_argument("--seed", type=int, default=0, help="scene seed; episode i uses seed*1000+i")
     w.add_argument("--only", action="append", default=[], metavar="LABEL",

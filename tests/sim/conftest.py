@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import subprocess
 from pathlib import Path
@@ -9,6 +10,9 @@ from pathlib import Path
 import pytest
 import torch
 
+from planner.checkpoint import save_planner
+from planner.config import PlannerConfig
+from planner.model import PlannerNet
 from sim.scenario import NETWORK_DIR, from_dict
 
 NETS = Path(__file__).parent / "nets"
@@ -41,4 +45,14 @@ def build_test_net(name: str, out_dir: Path) -> Path:
     if (NETS / f"{name}.con.xml").is_file():
         cmd += ["--connection-files", str(NETS / f"{name}.con.xml")]
     subprocess.run(cmd, check=True, capture_output=True)
+    return path
+
+
+def tiny_checkpoint(path: Path) -> Path:
+    """An untrained network of 16 hidden units and a 4-step horizon, saved at ``path`` (seed 0)."""
+    cfg = PlannerConfig()
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, poly_embed=16, obj_embed=8),
+                              dynamics=dataclasses.replace(cfg.dynamics, horizon=4))
+    torch.manual_seed(0)
+    save_planner(PlannerNet(cfg).eval(), path)
     return path

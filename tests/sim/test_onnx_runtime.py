@@ -2,19 +2,16 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
-import torch
 
-from planner.checkpoint import save_planner
-from planner.config import PlannerConfig
-from planner.model import PlannerNet
 from sim import cli, cli_episode
+
+from .conftest import tiny_checkpoint
 
 pytest.importorskip("onnxruntime")
 pytest.importorskip("onnx")
@@ -30,15 +27,6 @@ def one_error_line(proc) -> str:
     lines = [l for l in proc.stderr.strip().splitlines() if l.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in proc.stderr, proc.stderr
     return lines[0]
-
-
-def tiny_checkpoint(path: Path) -> Path:
-    cfg = PlannerConfig()
-    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, poly_embed=16, obj_embed=8),
-                              dynamics=dataclasses.replace(cfg.dynamics, horizon=4))
-    torch.manual_seed(0)
-    save_planner(PlannerNet(cfg).eval(), path)
-    return path
 
 
 def test_export_writes_a_checked_graph_and_refuses_bad_paths(tmp_path):

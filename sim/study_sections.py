@@ -1,0 +1,449 @@
+"""The study's sections (:mod:`sim.study`): each reads its batches, stores its numbers in ``study.data``,
+draws its figures and returns its document blocks (:func:`sim.report.render_md`'s format)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from sim.report import DASH, Episode, _table
+from sim.scenario import load_scenario
+from sim.study import Study, fmt_mean, fmt_rate, paired, score, stats, write_text
+
+SWEEPS = {  # sweep -> (the paper's scenario, the ego field it sweeps, the size field giving its values)
+    "reverse": ("reverse_then_forward", "h0_deg", "h0_deg"),
+    "red_light": ("red_light_stop", "v0", "v0"),
+}
+
+
+def _plt():
+    from sim.plot import _mpl
+
+    return _mpl()[0]
+
+
+def _cmd(st: Study) -> str:
+    return st.command
+
+
+# ---- 1. the paper's eight scenarios ----------------------------------------------------------------------
+def _cell(e: Episode | None) -> str:
+    if e is None:
+        return DASH
+    if e.error:
+        return f"ERROR ({e.error.get('kind')})"
+    return ("PASS" if e.passed else f"FAIL ({e.cause})") + f", score {score(e):.1f}"
+
+
+def scenarios_section(st: Study, runs: dict[str, list[Episode]]) -> list[tuple]:
+    from sim.plot import plot_suite
+
+    planners = list(runs)
+    blocks: list[tuple] = [("h", 2, "1. The paper's eight scenarios"),
+                           ("p", "Every planner on each scenario in closed loop (SUMO, frozen objects); the check "
+                                 "each must pass is the scenario's criterion (docs/scenarios.md). "
+                                 f"Command: {_cmd(st)} (batch batches/suite).")]
+    rows, imgs, data = [], [], {}
+    for name in st.size.scenarios:
+        sc = load_scenario(name)
+        eps = {p: next((e for e in runs[p] if e.name == name), None) for p in planners}
+        rows.append([name, f"{sc.v0:g} / {sc.h0_deg:g} / {sc.vd:g}", ", ".join(c["kind"] for c in sc.criterion)]
+                    + [_cell(eps[p]) for p in planners])
+        data[name] = {p: {"passed": e.passed, "score": score(e), "cause": e.cause} for p, e in eps.items()
+                      if e is not None}
+        done = [(p, e) for p, e in eps.items() if e is not None and e.metrics is not None]
+        if done:
+            path = st.figs / f"scenario_{name}.png"
+            plot_suite([(*e.load(), e.metrics) for _, e in done], path, cols=1,
+                       titles=[f"{p}: {_cell(e)}" for p, e in done])
+            imgs.append((path, f"{name}: {', '.join(p for p, _ in done)} (top to bottom); path coloured by "
+                               f"speed, plans every second in orange"))
+    passed = {p: sum(bool(d.get(p, {}).get("passed")) for d in data.values()) for p in planners}
+    st.data["scenarios"] = {"episodes": data, "passed": passed}
+    blocks.append(_table(["scenario", "v0 [m/s] / h0 [deg] / vd [m/s]", "check"] + planners, rows))
+    blocks.append(("p", "Passed: " + ", ".join(f"{p} {passed[p]}/{len(data)}" for p in planners) + "."))
+    blocks.append(("imgs", imgs))
+    return blocks
+
+
+# ---- 2. the model as an optimiser ------------------------------------------------------------------------
+def start_scene(name: str, cfg) -> Any:
+    """The batch-1 Scene the planner sees at scenario ``name``'s first step (SUMO runs one step)."""
+    from sim.loop import run_episode
+
+    got = []
+
+    def hold(obs, k):
+        got.append(obs.scene)
+        return (0.0, 0.0)
+
+    run_episode(load_scenario(name), None, cfg, controller=hold, max_steps=1, record_cost=False)
+    if not got:
+        raise RuntimeError(f"scenario {name}: no first step to take a scene from")
+    return got[0]
+
+
+def optimiser_runs(st: Study) -> list[dict]:
+    """Per scene: the amortised plan's cost, the paper's weight fine-tuning and the control optimiser
+    (L-BFGS from the network's plan), each cost after every iteration; cached in ``sections/optimiser/``."""
+    import torch
+
+    from planner.checkpoint import load_planner
+    from planner.config import SyntheticConfig
+    from planner.model import plan_cost
+    from planner.optimize import ControlOptimizer, finetune
+    from planner.synthetic import generate
+
+    torch.set_num_threads(1)
+    net = load_planner(st.checkpoint)
+    size = st.size
+    d = st.out / "sections" / "optimiser"
+    d.mkdir(parents=True, exist_ok=True)
+    names = [f"scenario-{n}" for n in size.optimiser_scenarios] + [f"synthetic-{i:03d}" for i in range(size.scenes)]
+    synthetic = None
+    results = []
+    for name in names:
+        f = d / f"{name}.json"
+        if f.is_file():
+            results.append(json.loads(f.read_text()))
+            continue
+        st.log(f"study: optimiser on {name}")
+        if name.startswith("scenario-"):
+            scene = start_scene(name[len("scenario-"):], net.cfg)
+        else:
+            if synthetic is None:
+                synthetic = generate(size.scenes, st.seed, net.cfg, SyntheticConfig())[0]
+            scene = synthetic[int(name.rsplit("-", 1)[1])]
+        torch.manual_seed(st.seed)
+        c_net = float(plan_cost(scene, net.plan(scene), net.cfg)["total"])
+        ft = finetune(net, scene, max_iterations=size.finetune_iterations)
+        opt = ControlOptimizer(net.cfg, iterations=size.control_iterations, method="lbfgs", tol=1e-6)
+        r = opt.optimize(scene, net.plan(scene))
+        res = {"scene": name, "network_cost": c_net, "finetune": [float(c) for c in ft.cost_history],
+               "finetune_converged": ft.converged, "control": [float(c) for c in r.history[:, 0]]}
+        write_text(f, json.dumps(res) + "\n")
+        results.append(res)
+    return results
+
+
+def to_converge(history: Sequence[float], within: float = 0.01) -> int:
+    """Iterations until the running best comes within ``within`` (relative) of the run's best."""
+    best = np.minimum.accumulate(np.asarray(history, dtype=float))
+    final = best[-1]
+    return int(np.argmax(best <= final + within * abs(final)))
+
+
+def optimiser_section(st: Study, runs: list[dict]) -> list[tuple]:
+    plt = _plt()
+    rows, data = [], []
+    for r in runs:
+        ft, ct, c = r["finetune"], r["control"], r["network_cost"]
+        item = {"scene": r["scene"], "network_cost": c, "finetune_best": min(ft), "finetune_iterations": len(ft),
+                "finetune_to_1pct": to_converge(ft), "finetune_converged": r["finetune_converged"],
+                "control_best": min(ct), "control_to_1pct": to_converge(ct)}
+        data.append(item)
+        rows.append([r["scene"], f"{c:.4g}", f"{item['finetune_best']:.4g} ({item['finetune_best'] / c:.2f})",
+                     f"{item['finetune_to_1pct']} / {len(ft)}{'' if r['finetune_converged'] else ' (cap)'}",
+                     f"{item['control_best']:.4g} ({item['control_best'] / c:.2f})", str(item["control_to_1pct"])])
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), sharey=True)
+    for ax, key, title in ((axes[0], "finetune", "the paper's weight fine-tuning (Adam, lr 1e-4)"),
+                           (axes[1], "control", "control optimiser (L-BFGS from the network's plan)")):
+        for r in runs:
+            h = np.minimum.accumulate(np.asarray(r[key], dtype=float)) / r["network_cost"]
+            ax.plot(np.arange(len(h)), h, lw=1.0, alpha=0.8,
+                    color="tab:blue" if r["scene"].startswith("scenario") else "tab:gray",
+                    label=r["scene"] if r["scene"].startswith("scenario") else None)
+        ax.axhline(1.0, color="k", lw=0.8, ls="--")
+        ax.set_xlabel("iteration")
+        ax.set_title(title, fontsize=10)
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("best cost so far / the amortised plan's cost")
+    axes[0].axvspan(300, 400, color="tab:orange", alpha=0.15, label="the paper's 300-400 iterations")
+    axes[0].legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    path = st.figs / "optimiser_curves.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    its = [d["finetune_to_1pct"] for d in data]
+    st.data["optimiser"] = data
+    ratio_ft = [d["finetune_best"] / d["network_cost"] for d in data]
+    ratio_ct = [d["control_best"] / d["network_cost"] for d in data]
+    return [("h", 2, "2. The model as a per-scene optimiser"),
+            ("p", f"The paper fine-tunes the network's weights on one scene and reports convergence in 300-400 "
+                  f"iterations. On {len(runs)} scenes (the first step of {len(st.size.optimiser_scenarios)} "
+                  f"scenarios, and {st.size.scenes} synthetic scenes of seed {st.seed}): iterations until the "
+                  f"best cost is within 1 % of the run's best, median {np.median(its):.0f} (range "
+                  f"{min(its)}-{max(its)}; cap {st.size.finetune_iterations}); fine-tuning reaches a median "
+                  f"{np.median(ratio_ft):.2f} of the amortised plan's cost, the control optimiser "
+                  f"{np.median(ratio_ct):.2f} (cap {st.size.control_iterations} iterations). "
+                  f"Command: {_cmd(st)} (sections/optimiser/)."),
+            _table(["scene", "amortised cost", "fine-tuned best (ratio)", "fine-tuning: to 1 % / run",
+                    "control optimiser best (ratio)", "control: to 1 %"], rows),
+            ("imgs", [(path, "Best cost so far over the iterations, relative to the amortised plan (dashed); "
+                             "blue: scenario starts, grey: synthetic scenes")])]
+
+
+# ---- 3. emergent behaviours ------------------------------------------------------------------------------
+def sweep_files(st: Study) -> list[Path]:
+    """The sweeps' scenario files in ``scenarios/``: the paper's scenario with one ego value changed (the
+    red-light approach at vd = v0, so that only the light makes it stop)."""
+    from sim.scenario import SCENARIO_DIR
+
+    d = st.out / "scenarios"
+    d.mkdir(parents=True, exist_ok=True)
+    files = []
+    for sweep, (base, key, size_key) in SWEEPS.items():
+        data = json.loads((SCENARIO_DIR / f"{base}.json").read_text())
+        for v in getattr(st.size, size_key):
+            doc = json.loads(json.dumps(data))
+            doc["ego"][key] = float(v)
+            if sweep == "red_light":
+                doc["vd"] = float(v)
+            doc["name"] = f"{sweep}_{key}_{v:g}"
+            doc["description"] = f"{data['name']} with ego.{key} = {v:g}" + (" and vd = v0" if sweep == "red_light"
+                                                                              else "")
+            f = d / f"{doc['name']}.json"
+            text = json.dumps(doc, indent=2) + "\n"
+            if not f.is_file() or f.read_text() != text:
+                write_text(f, text)
+            files.append(f)
+    return files
+
+
+def _reverse_m(e: Episode) -> float:
+    rows = e.load()[0]
+    v = np.asarray(rows["v"], dtype=float)
+    dt = float(np.median(np.diff(np.asarray(rows["t"], dtype=float)))) if len(v) > 1 else 0.1
+    return float(np.sum(np.clip(-v, 0.0, None)) * dt)
+
+
+def _stop_margin(e: Episode) -> float | None:
+    for c in e.get("criteria") or []:
+        chk = (c.get("checks") or {}).get("max_past_stop_line")
+        if chk and chk.get("value") is not None:
+            return -float(chk["value"])
+    return None
+
+
+def behaviours_section(st: Study, sweep: dict[str, list[Episode]], suite: dict[str, list[Episode]]) -> list[tuple]:
+    plt = _plt()
+    planners = list(sweep)
+    rev = {p: [] for p in planners}
+    red = {p: [] for p in planners}
+    for p, eps in sweep.items():
+        for e in eps:
+            if e.metrics is None:
+                continue
+            kind, _, value = e.name.rpartition("_")
+            if e.name.startswith("reverse_"):
+                rev[p].append({"h0_deg": float(value), "reverse_m": _reverse_m(e), "passed": e.passed})
+            elif e.name.startswith("red_light_"):
+                red[p].append({"v0": float(value), "stop_margin_m": _stop_margin(e), "passed": e.passed,
+                               "final_speed": e.get("final_speed")})
+    for d in (rev, red):
+        for p in d:
+            d[p].sort(key=lambda r: next(iter(r.values())))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    for p in planners:
+        axes[0].plot([r["h0_deg"] for r in rev[p]], [r["reverse_m"] for r in rev[p]], "o-", label=p)
+        axes[1].plot([r["v0"] for r in red[p]], [r["stop_margin_m"] if r["stop_margin_m"] is not None else np.nan
+                                                  for r in red[p]], "o-", label=p)
+    axes[0].set(xlabel="start heading h0 [deg]", ylabel="distance driven in reverse [m]",
+                title="reverse-then-forward over h0")
+    axes[1].axhline(0.0, color="red", lw=1.5, label="stop line")
+    axes[1].set(xlabel="approach speed v0 = vd [m/s]", ylabel="stopped short of the line [m]",
+                title="red light: stop margin over v0")
+    for p, eps in suite.items():  # pass-and-return: the lateral offset along the road
+        e = next((e for e in eps if e.name == "around_object" and e.metrics is not None), None)
+        if e is not None:
+            rows = e.load()[0]
+            axes[2].plot(rows["s"], rows["lateral"], label=p)
+    axes[2].set(xlabel="arc length s [m]", ylabel="lateral offset [m] (+left)",
+                title="around_object: pass and return")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = st.figs / "behaviours.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    st.data["behaviours"] = {"reverse": rev, "red_light": red}
+    rows_rev = [[f"{r['h0_deg']:g}"] + [next((f"{x['reverse_m']:.2f} m, {'PASS' if x['passed'] else 'FAIL'}"
+                                              for x in rev[p] if x["h0_deg"] == r["h0_deg"]), DASH)
+                                        for p in planners] for r in rev[planners[0]]]
+    rows_red = [[f"{r['v0']:g}"] + [next((f"{_m(x['stop_margin_m'])}, {'PASS' if x['passed'] else 'FAIL'}"
+                                          for x in red[p] if x["v0"] == r["v0"]), DASH)
+                                    for p in planners] for r in red[planners[0]]]
+    return [("h", 2, "3. Emergent behaviours"),
+            ("p", "Reverse-then-forward: the paper's reverse_then_forward start with its heading swept "
+                  "(distance driven in reverse; PASS: heading recovered and driving on). Red light: the "
+                  "red_light_stop approach with vd = v0, so only the light (a row of objects at the stop line) "
+                  "makes it stop (the margin is how far short of the line it stood; negative: past it). "
+                  f"Command: {_cmd(st)} (batch batches/sweeps, scenario files in scenarios/)."),
+            _table(["h0 [deg]"] + planners, rows_rev),
+            _table(["v0 = vd [m/s]"] + planners, rows_red),
+            ("imgs", [(path, "Left: reverse distance over the start heading; middle: the red-light stop margin "
+                             "over the approach speed; right: the lateral profile around the parked car")])]
+
+
+def _m(x: float | None) -> str:
+    return DASH if x is None else f"{x:.1f} m"
+
+
+# ---- 4. ablations ----------------------------------------------------------------------------------------
+def _stats_row(name: str, eps: Sequence[Episode]) -> list[str]:
+    s = stats(eps)
+    return [name, fmt_rate(s["success"]), str(s["collision"]["k"]), str(s["offroad"]["k"]), fmt_mean(s["score"])]
+
+
+def ablations_section(st: Study, runs: dict[str, list[Episode]]) -> list[tuple]:
+    subject = st.size.planners[0]
+    rows = [_stats_row(p, eps) for p, eps in runs.items()]
+    pair_rows, data = [], {}
+    for p, eps in runs.items():
+        if p == subject:
+            continue
+        pr = paired(runs[subject], eps)
+        data[p] = {**pr, **stats(eps)}
+        pair_rows.append([p, str(pr["n"]), str(pr["a_only"]), str(pr["b_only"]), fmt_mean(pr["score_diff"])])
+    st.data["ablations"] = {"subject": subject, "stats": {p: stats(e) for p, e in runs.items()}, "paired": data}
+    return [("h", 2, "4. Ablations, paired on the same episodes"),
+            ("p", f"{len(st.size.nets)} networks x {st.size.episodes} random episodes (seed {st.seed}), every "
+                  f"planner on the same ones. {subject}[paper_cost]: the paper's cost (midpoint cross-track, "
+                  "collision radius 5 m) in the judge; [no_t_weight]: no time weighting; [midpoint_cte]: the "
+                  "paper's midpoint cross-track error. rnn is the network alone (its own cheapest mode, no "
+                  "judge)" + (f": {subject} against rnn is what the exact judge adds" if subject != "rnn" else "")
+                  + ". Not built: the compiled "
+                  "refinement, an imitate variant (no demonstrations are used anywhere). "
+                  f"Command: {_cmd(st)} (batch batches/random)."),
+            _table(["planner", "success [95 % CI]", "collisions", "off-road", "score [95 % CI]"], rows),
+            _table(["against " + subject, "pairs", f"only {subject} passed", "only it passed",
+                    "score difference (it - subject) [95 % CI]"], pair_rows)]
+
+
+# ---- 5. the static assumption ----------------------------------------------------------------------------
+def static_section(st: Study, frozen: dict[str, list[Episode]], moving: dict[str, list[Episode]],
+                   planners: Sequence[str]) -> list[tuple]:
+    rows, data = [], {}
+    for p in planners:
+        for cond, eps in (("frozen", frozen[p]), ("moving, seen static", moving[p])):
+            s = stats(eps)
+            data.setdefault(p, {})[cond] = s
+            by = ", ".join(f"{k}: {n}" for k, n in sorted(s["collision_by"].items())) or DASH
+            rows.append([p, cond, fmt_rate(s["success"]), str(s["collision"]["k"]),
+                         by if cond != "frozen" else DASH, fmt_mean(s["score"])])
+        pr = paired(frozen[p], moving[p])
+        data[p]["paired"] = pr
+    st.data["static"] = data
+    pairs = "; ".join(f"{p}: moving - frozen score {fmt_mean(data[p]['paired']['score_diff'])}, passed only frozen "
+                      f"{data[p]['paired']['a_only']}, only moving {data[p]['paired']['b_only']}" for p in planners)
+    return [("h", 2, "5. The static assumption"),
+            ("p", "The same random episodes with the warm-up traffic frozen (the paper's assumption) and moving "
+                  "(SUMO's drivers go on, IDM / LC2013, the ego visible to them; the planner sees every vehicle "
+                  "standing where it is at each step, read by a context subscription around the ego). "
+                  "'Who hit whom': whose front made the contact (ego, other). Not built: object points "
+                  "extrapolated at constant velocity over the horizon (the paper's next step). "
+                  f"Command: {_cmd(st)} (batches random and moving)."),
+            _table(["planner", "traffic", "success [95 % CI]", "collisions", "who hit whom", "score [95 % CI]"],
+                   rows),
+            ("p", pairs + ".")]
+
+
+# ---- 6. where it fails, by geometry ----------------------------------------------------------------------
+BINS = {  # feature -> (label, unit, bin edges: [lo, hi) each)
+    "turning": ("route turning over the first 150 m", "deg/100 m", (0, 5, 20, 60, math.inf)),
+    "lanes": ("lanes at the start", "", (1, 2, 3, math.inf)),
+    "junctions": ("junction passages", "", (0, 1, 2, math.inf)),
+    "objects": ("vehicles within 150 m ahead", "", (0, 1, 3, 6, math.inf)),
+    "heading": ("start heading error", "deg", (0, 10, 45, 90, math.inf)),
+}
+
+
+def features(e: Episode) -> dict[str, float]:
+    """The episode's geometry: :data:`BINS`' features, from its record."""
+    rows, meta, _ = e.load()
+    route = meta["route"]
+    center = np.asarray(route["center"], dtype=float)
+    s0 = float(rows["s"][0]) if len(rows["s"]) else 0.0
+    seg = np.diff(center, axis=0)
+    cs = np.concatenate(([0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))))
+    yaw = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+    ahead = (cs[:-1] >= s0) & (cs[:-1] < s0 + 150.0)
+    turn = float(np.degrees(np.sum(np.abs(np.diff(yaw[ahead]))))) if ahead.sum() > 1 else 0.0
+    span = max(min(150.0, cs[-1] - s0), 1.0)
+    i = int(np.clip(np.searchsorted(cs, s0) - 1, 0, len(center) - 1))
+    width = float(np.hypot(*(np.asarray(route["left"][min(i, len(route["left"]) - 1)])
+                             - np.asarray(route["right"][min(i, len(route["right"]) - 1)]))))
+    lanes = max(1, round(width / 3.2))
+    lane = list(rows.get("lane", []))
+    junctions = sum(1 for a, b in zip([""] + lane, lane) if str(b).startswith(":") and not str(a).startswith(":"))
+    objects = sum(1 for o in meta.get("objects", []) if s0 <= float(o.get("s", -1e9)) < s0 + 150.0)
+    return {"turning": turn * 100.0 / span, "lanes": lanes, "junctions": junctions, "objects": objects,
+            "heading": abs(math.degrees(float(rows["heading_err"][0]))) if len(rows["heading_err"]) else 0.0}
+
+
+def _bin_label(edges: Sequence[float], j: int, unit: str) -> str:
+    lo, hi = edges[j], edges[j + 1]
+    u = f" {unit}" if unit else ""
+    if hi == math.inf:
+        return f">= {lo:g}{u}"
+    if hi - lo == 1 and unit == "":
+        return f"{lo:g}"
+    return f"{lo:g}-{hi:g}{u}"
+
+
+def geometry_section(st: Study, runs: dict[str, list[Episode]]) -> list[tuple]:
+    planners = [p for p in st.size.planners if p in runs]
+    feats = {e.id: features(e) for e in runs[planners[0]] if e.metrics is not None}
+    blocks: list[tuple] = [("h", 2, "6. Where it fails, by geometry"),
+                           ("p", "The random episodes of section 4 binned by their geometry (from the records: "
+                                 "the route's centerline, lane boundaries, the ego's lanes, the vehicles); each "
+                                 "bin: its episode count, success with its interval, mean score. "
+                                 f"Command: {_cmd(st)} (batch batches/random).")]
+    data = {}
+    for key, (label, unit, edges) in BINS.items():
+        rows = []
+        for j in range(len(edges) - 1):
+            ids = {i for i, f in feats.items() if edges[j] <= f[key] < edges[j + 1]}
+            if not ids:
+                continue
+            cells = []
+            for p in planners:
+                eps = [e for e in runs[p] if e.id in ids and e.counted]
+                s = stats(eps)
+                data.setdefault(key, {}).setdefault(_bin_label(edges, j, unit), {})[p] = s
+                cells.append(f"{fmt_rate(s['success'])}; {fmt_mean(s['score'])}")
+            rows.append([_bin_label(edges, j, unit), str(len(ids))] + cells)
+        blocks.append(("p", f"By {label}:"))
+        blocks.append(_table(["bin", "episodes"] + [f"{p}: success; score" for p in planners], rows))
+    st.data["geometry"] = {"features": feats, "bins": data}
+    return blocks
+
+
+# ---- 7. the amortisation gap -----------------------------------------------------------------------------
+def amortisation_section(st: Study, optimiser: list[dict]) -> list[tuple]:
+    plt = _plt()
+    subject = st.size.planners[0]
+    ratio = [min(r["control"]) / r["network_cost"] for r in optimiser]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.hist(ratio, bins=20, color="tab:blue")
+    ax.set(xlabel="optimised / amortised cost (open loop, one scene)", ylabel="scenes",
+           title="the network's amortisation gap")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = st.figs / "amortisation.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    st.data["amortisation"] = {"open_loop_ratio": ratio}
+    return [("h", 2, "7. The amortisation gap"),
+            ("p", f"Open loop: on the {len(ratio)} scenes of section 2 the control optimiser's best cost is a "
+                  f"median {np.median(ratio):.2f} of the network's own plan (1.00: no gap). Closed loop: per "
+                  "step, the network's plan against a refined plan needs the compiled refinement, not built; "
+                  f"the judge ({subject}) chooses among the network's 23 mode plans instead (section 4). "
+                  f"Command: {_cmd(st)}."),
+            ("imgs", [(path, "Optimised over amortised cost per scene")])]

@@ -1,0 +1,68 @@
+"""``rnnplan study`` for real on a tiny size: every section written, a killed study resumes to the same files."""
+
+from __future__ import annotations
+
+import dataclasses
+import html
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from sim.errors import SimError
+from sim.study import StudySize, run_study
+
+from .conftest import tiny_checkpoint
+
+SECTIONS = ("1. The paper's eight scenarios", "2. The model as a per-scene optimiser", "3. Emergent behaviours",
+            "4. Ablations, paired on the same episodes", "5. The static assumption",
+            "6. Where it fails, by geometry", "7. The amortisation gap")
+TINY = StudySize(nets=("straight",), episodes=2, scenes=1, finetune_iterations=5, control_iterations=3,
+                 h0_deg=(0, 60), v0=(4,), scenarios=("follow_lane", "around_object"),
+                 optimiser_scenarios=("follow_lane",), planners=("rnn", "lattice"), ablations=("no_t_weight",),
+                 time_limit=3.0)
+
+
+def _numbers(out: Path) -> dict:
+    return json.loads((out / "study.json").read_text())["data"]
+
+
+def test_study_writes_every_section_and_resumes_to_the_same_files(tmp_path: Path):
+    ckpt = str(tiny_checkpoint(tmp_path / "net.pt"))
+    out = tmp_path / "study"
+    quiet = dict(seed=0, workers=2, checkpoint=ckpt, log=lambda m: None, progress=False)
+    data = run_study(out, TINY, **quiet)
+    md, page = (out / "study.md").read_text(), (out / "study.html").read_text()
+    for title in SECTIONS:
+        assert f"## {title}" in md and html.escape(title) in page
+    assert page.count("<img src='data:image/png;base64,") == len(list((out / "figures").glob("*.png"))) >= 5
+    assert set(data) == {"scenarios", "optimiser", "behaviours", "ablations", "static", "geometry", "amortisation"}
+    # the numbers come from the episodes: every planner on every scenario, the ablation paired on both episodes
+    assert set(data["scenarios"]["episodes"]) == {"follow_lane", "around_object"}
+    assert data["ablations"]["paired"]["rnn[no_t_weight]"]["n"] == 2
+    assert data["static"]["lattice"]["paired"]["n"] == 2
+    assert [r["h0_deg"] for r in data["behaviours"]["reverse"]["lattice"]] == [0.0, 60.0]
+    assert len(data["optimiser"]) == 2 and all(r["finetune_best"] <= r["network_cost"] for r in data["optimiser"])
+    before_md, before = md, _numbers(out)
+
+    # a study killed part-way: its document not written, an episode and an optimiser scene not done
+    for f in ("study.md", "study.html", "study.json"):
+        (out / f).unlink()
+    shutil.rmtree(next((out / "batches" / "random" / "episodes" / "lattice").glob("*/001")))
+    (out / "sections" / "optimiser" / "synthetic-000.json").unlink()
+    logs: list[str] = []
+    run_study(out, TINY, **{**quiet, "log": logs.append})
+    assert any("already done" in m for m in logs)  # the batches continued, not started again
+    assert (out / "study.md").read_text() == before_md
+    assert _numbers(out) == before
+
+    # another size, or a folder of something else, is refused in one line, nothing touched
+    with pytest.raises(SimError, match="another size, seed or model"):
+        run_study(out, dataclasses.replace(TINY, episodes=3), **quiet)
+    assert (out / "study.md").read_text() == before_md
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    with pytest.raises(SimError, match="already holds results"):
+        run_study(other, TINY, **quiet)
+    assert (other / "notes.txt").read_text() == "mine"
