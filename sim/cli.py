@@ -406,10 +406,7 @@ def _atomic_write(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="rnnplan", description="RNN motion planner in closed loop with SUMO")
-    sub = p.add_subparsers(dest="command", required=True)
-
+def _add_train(sub) -> None:
     t = sub.add_parser("train", help="train the planner without demonstrations",
                        description="Train the planner without demonstrations. The --SECTION.FIELD options set "
                                    "one field of the run's configuration (planner/config.py); left out, a field "
@@ -432,6 +429,8 @@ def build_parser() -> argparse.ArgumentParser:
                     others={f"--preset {k}": v for k, v in sorted(PRESETS.items()) if k != "default"})
     t.set_defaults(func=cmd_train)
 
+
+def _add_openloop(sub) -> None:
     o = sub.add_parser("openloop", help="open-loop figures on fresh synthetic scenes",
                        description="Open-loop figures of a planner on fresh synthetic scenes. The --synthetic.* "
                                    "options set the scenes' distribution; the defaults shown are SyntheticConfig's "
@@ -452,6 +451,8 @@ def build_parser() -> argparse.ArgumentParser:
                     others={"train --preset default": PRESETS["default"].synthetic})
     o.set_defaults(func=cmd_openloop)
 
+
+def _add_optimize(sub) -> None:
     z = sub.add_parser("optimize", help="per-scene optimisation (controls, or the paper's weight fine-tuning)")
     z.add_argument("--mode", choices=("controls", "finetune"), default="controls",
                    help="controls: optimise the plan's controls; finetune: the paper's per-scene fine-tuning of "
@@ -473,6 +474,9 @@ def build_parser() -> argparse.ArgumentParser:
     z.add_argument("--seed", type=int, default=0, help="seed of the synthetic scene (without --scene)")
     z.set_defaults(func=cmd_optimize)
 
+
+def _add_tools(sub) -> None:
+    """curve, scenes, bench."""
     c = sub.add_parser("curve", help="plot a training run's curve from its metrics.csv")
     c.add_argument("run", help="training run folder")
     c.add_argument("--out", metavar="PATH", default=None, help="image path (default: RUN/training_curve.png)")
@@ -495,6 +499,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--checkpoint", metavar="PATH", default=None, help="planner checkpoint (default: the shipped model)")
     b.set_defaults(func=cmd_bench)
 
+
+def _add_model_tools(sub) -> None:
+    """compile, export, grow: what is done to a checkpoint."""
     k = sub.add_parser("compile", help="compile a network's batch-1 plan ahead of time (AOTInductor, cached)",
                        description="Compile the batch-1 plan into a shared library cached under $RNNPLAN_CACHE "
                                    "(default ~/.cache/rnnplan); episodes, evaluations and bench then use it "
@@ -528,6 +535,13 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_args(w, ModelConfig, "planner.model.", only=GROWN, unset="the checkpoint's")
     w.set_defaults(func=cmd_grow)
 
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rnnplan", description="RNN motion planner in closed loop with SUMO")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    for add in (_add_train, _add_openloop, _add_optimize, _add_tools, _add_model_tools):
+        add(sub)
     from sim import cli_episode, report, wheel_nets  # episode / evaluate / report / wheel-nets (import no SUMO until a run starts)
     cli_episode.register(sub)
     report.register(sub)

@@ -519,11 +519,19 @@ def _score_terms_table(eps: Sequence[Episode], planners: Sequence[str]) -> tuple
 def document(d: Path, eps: Sequence[Episode], summary: dict, batch: dict, fig_dir: Path, *, worst: int = 3,
              gifs: bool = True, log: Callable[[str], None] | None = None) -> list[tuple]:
     """Write the figures into ``fig_dir`` and return the report's blocks."""
-    from sim.animate import episode_gif
-    from sim.plot import plot_episode
-
     figs = Figures(fig_dir)
     stats = {p: {**st, **summary["timing"]["planners"][p]} for p, st in summary["planners"].items()}
+    planners = list(stats)
+    blocks = _overview(d, eps, summary, batch, stats, figs)
+    blocks += _distributions(eps, stats, figs)
+    blocks += _worst_plots(eps, planners, worst, figs)
+    if gifs:
+        blocks += _replays(eps, planners, figs, log)
+    return blocks
+
+
+def _overview(d: Path, eps: Sequence[Episode], summary: dict, batch: dict, stats: dict, figs: Figures) -> list[tuple]:
+    """The header, the comparison table, the suites (with their figure) and the groups."""
     planners = list(stats)
     blocks: list[tuple] = [("h", 1, f"Evaluation report: {d.name}"),
                            ("p", f"{summary['runs']} runs ({summary['episodes']} episodes x {len(planners)} planners), "
@@ -566,6 +574,13 @@ def document(d: Path, eps: Sequence[Episode], summary: dict, batch: dict, fig_di
               f"({_fmt(r[p]['success_rate'], 2, True)}), score {_fmt(r[p]['score'], 1)}" for p in planners]]
         for g, r in summary["groups"].items()])]
 
+    return blocks
+
+
+def _distributions(eps: Sequence[Episode], stats: dict, figs: Figures) -> list[tuple]:
+    """Scores, failures by cause, errors and plan latency."""
+    planners = list(stats)
+    blocks: list[tuple] = []
     blocks.append(("h", 2, "Score distributions"))
     scores = {p: np.array([e.get("score") for e in eps if e.planner == p and e.get("score") is not None])
               for p in planners}
@@ -602,6 +617,13 @@ def document(d: Path, eps: Sequence[Episode], summary: dict, batch: dict, fig_di
     else:
         blocks.append(("p", "No plan timings in these records."))
 
+    return blocks
+
+
+def _worst_plots(eps: Sequence[Episode], planners: Sequence[str], worst: int, figs: Figures) -> list[tuple]:
+    from sim.plot import plot_episode
+
+    blocks: list[tuple] = []
     blocks.append(("h", 2, f"Worst episodes per planner (lowest score, {worst} each)"))
     for p in planners:
         shown = []
@@ -612,31 +634,39 @@ def document(d: Path, eps: Sequence[Episode], summary: dict, batch: dict, fig_di
             shown.append((path, _caption(e)))
         blocks += [("h", 3, p), ("imgs", shown) if shown else ("p", "No finished episodes.")]
 
-    if gifs:
-        gp = GIF_PLANNER if GIF_PLANNER in planners else planners[0]
-        replays = [e for e in eps if e.planner == gp and e.group in SUITE_GROUPS and e.get("steps")]
-        worst1 = [w for p in planners for w in _worst([x for x in eps if x.planner == p], 1)]
-        blocks.append(("h", 2, "Replays"))
-        made: dict[tuple, Path] = {}
-        sections = [(f"{title} ({gp})", [e for e in replays if e.group == g]) for g, title in SUITE_GROUPS.items()]
-        for title, sel in sections + [("Worst episode per planner", worst1)]:
-            shown, again = [], []
-            for e in sel:
-                if (e.planner, e.id) in made:
-                    again.append(f"{e.planner} · {e.id}")
-                    continue
-                rows, meta, plans = e.load()
-                path = made[e.planner, e.id] = figs.path(f"replay_{e.planner}_{e.group}_{e.name}", "gif")
-                episode_gif(rows, {**meta, "planner": e.planner}, plans, path)
-                shown.append((path, _caption(e)))
-                if log:
-                    log(f"  {path.name}: {path.stat().st_size // 1024} KB")
-            if shown or again:
-                blocks.append(("h", 3, title))
-            if again:
-                blocks.append(("p", "Shown above: " + ", ".join(again)))
-            if shown:
-                blocks.append(("imgs", shown))
+    return blocks
+
+
+def _replays(eps: Sequence[Episode], planners: Sequence[str], figs: Figures,
+             log: Callable[[str], None] | None) -> list[tuple]:
+    """Animated replays of the suites' episodes and of each planner's worst one."""
+    from sim.animate import episode_gif
+
+    blocks: list[tuple] = []
+    gp = GIF_PLANNER if GIF_PLANNER in planners else planners[0]
+    replays = [e for e in eps if e.planner == gp and e.group in SUITE_GROUPS and e.get("steps")]
+    worst1 = [w for p in planners for w in _worst([x for x in eps if x.planner == p], 1)]
+    blocks.append(("h", 2, "Replays"))
+    made: dict[tuple, Path] = {}
+    sections = [(f"{title} ({gp})", [e for e in replays if e.group == g]) for g, title in SUITE_GROUPS.items()]
+    for title, sel in sections + [("Worst episode per planner", worst1)]:
+        shown, again = [], []
+        for e in sel:
+            if (e.planner, e.id) in made:
+                again.append(f"{e.planner} · {e.id}")
+                continue
+            rows, meta, plans = e.load()
+            path = made[e.planner, e.id] = figs.path(f"replay_{e.planner}_{e.group}_{e.name}", "gif")
+            episode_gif(rows, {**meta, "planner": e.planner}, plans, path)
+            shown.append((path, _caption(e)))
+            if log:
+                log(f"  {path.name}: {path.stat().st_size // 1024} KB")
+        if shown or again:
+            blocks.append(("h", 3, title))
+        if again:
+            blocks.append(("p", "Shown above: " + ", ".join(again)))
+        if shown:
+            blocks.append(("imgs", shown))
     return blocks
 
 

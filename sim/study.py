@@ -78,10 +78,10 @@ class StudySize:
 
 SIZES = {
     "full": StudySize(),
-    # <= 30 min here with 2 workers: two networks x 5 episodes, 4 + 3 optimiser scenes
-    "quick": StudySize(nets=DEV_NETS[:2], episodes=5, scenes=3, finetune_iterations=400, control_iterations=100,
+    # <= 30 min here with 2 workers: two networks x 5 episodes, 3 + 2 optimiser scenes
+    "quick": StudySize(nets=DEV_NETS[:2], episodes=5, scenes=2, finetune_iterations=400, control_iterations=100,
                        h0_deg=(0, 30, 60, 85), v0=(2, 6, 10),
-                       optimiser_scenarios=("follow_lane", "around_object", "red_light_stop", "reverse_then_forward")),
+                       optimiser_scenarios=("follow_lane", "around_object", "reverse_then_forward")),
 }
 
 
