@@ -521,26 +521,36 @@ class Network:
             if not c:
                 raise SimError(f"route does not connect: no {VCLASS} connection from edge {a!r} to {b!r}")
             conns.append(c)
-
-        # choose the lane on each edge and the connection into the next one
-        cur = _nearest_lane(lanes_of[0], int(target_lane)).getIndex()
-        chosen_lane, chosen_conn = [], []
-        for i in range(len(edges)):
-            if i == len(edges) - 1:
-                chosen_lane.append(_nearest_lane(lanes_of[i], cur))
-                break
-            from_idx = sorted({c.getFromLane().getIndex() for c in conns[i]})
-            if cur not in from_idx:
-                cur = min(from_idx, key=lambda j: (abs(j - cur), j))
-            want = _nearest_lane(lanes_of[i + 1], int(target_lane)).getIndex()
-            cands = [c for c in conns[i] if c.getFromLane().getIndex() == cur]
-            c = min(cands, key=lambda c: (abs(c.getToLane().getIndex() - want), c.getToLane().getIndex()))
-            chosen_lane.append(c.getFromLane())
-            chosen_conn.append(c)
-            cur = c.getToLane().getIndex()
-
+        chosen_lane, chosen_conn = _choose_lanes(lanes_of, conns, int(target_lane))
         # the lane each edge is entered on (the previous connection's target; the start lane on the first)
         entered = [_nearest_lane(lanes_of[0], int(target_lane))] + [c.getToLane() for c in chosen_conn]
+        pts, widths, pieces, stop_at, edge_s = self._centerline(edges, entered, chosen_lane, chosen_conn)
+        keep = _chain_keep(pts)
+        pts, widths = pts[keep], widths[keep]
+        keep = _clean_keep(pts)
+        center, widths = pts[keep], widths[keep]
+        cs = arclength(center)
+        grid, gw, bounds, beside = _boundaries(center, cs, widths)
+        # stop lines: across the road at the end of the incoming lane, between the two boundaries
+        stops = []
+        for tls, s_stop, e in stop_at:
+            j = min(max(int(np.searchsorted(cs, s_stop - 1e-6)), 1), len(center) - 1)
+            c = sample(center, cs, np.array([s_stop]))[0]
+            d = center[j] - center[j - 1]
+            n = np.array((-d[1], d[0])) / max(float(np.linalg.norm(d)), 1e-12)
+            wl, wr = np.interp(s_stop, grid, gw[:, 0]), np.interp(s_stop, grid, gw[:, 1])
+            stops.append(StopLine(tls, s_stop, c - wr * n, c + wl * n, e))
+        geom = RouteGeometry(edges=edges, target_lane=int(target_lane), center=center, left=bounds[0],
+                             right=bounds[1], pieces=pieces, stop_lines=stops, edge_s=edge_s, grid=grid,
+                             widths=gw, beside=beside)
+        self._routes[key] = geom
+        return geom
+
+    def _centerline(self, edges: tuple[str, ...], entered: list, chosen_lane: list, chosen_conn: list
+                    ) -> tuple[np.ndarray, np.ndarray, list, list, dict]:
+        """The route's raw centerline ``(N, 2)`` [m] and half-widths ``(N, 2)`` (left, right) [m] through the
+        chosen lanes and the junctions' internal lanes, its pieces, the signals passed ``(tls, s, edge)``
+        and each edge's start arc length."""
         center_parts, width_parts, pieces, stop_at = [], [], [], []
         edge_s: dict[str, float] = {}
         s = 0.0
@@ -583,50 +593,7 @@ class Network:
                 done += float(arclength(shp)[-1])
                 add(via, via.rsplit("_", 1)[0], int(via.rsplit("_", 1)[1]), shp,
                     (1.0 - f)[:, None] * w_in + f[:, None] * w_out)
-
-        pts = np.concatenate(center_parts)
-        widths = np.concatenate(width_parts)
-        keep = _chain_keep(pts)
-        pts, widths = pts[keep], widths[keep]
-        keep = _clean_keep(pts)
-        center, widths = pts[keep], widths[keep]
-        # boundaries: the centerline, sampled at its vertices and every BOUNDARY_STEP metres, offset by the
-        # half-widths along normals of its tangent smoothed over +-TANGENT_SPAN (the centerline has
-        # sideways steps and S-bends of decimetres where lane shapes meet, which a plain offset by many
-        # metres would turn into zigzags)
-        cs = arclength(center)
-        grid = np.unique(np.concatenate((cs, np.arange(0.0, cs[-1], BOUNDARY_STEP))))
-        mid = sample(center, cs, grid)
-        tan = sample(center, cs, grid + TANGENT_SPAN) - sample(center, cs, grid - TANGENT_SPAN)
-        tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-12)
-        normals = np.stack((-tan[:, 1], tan[:, 0]), 1)
-        gw = np.stack((np.interp(grid, cs, widths[:, 0]), np.interp(grid, cs, widths[:, 1])), 1)
-        beside, bounds = [], []
-        for col, side in ((0, +1.0), (1, -1.0)):
-            # on the inside of bends tighter than the half-width the offset would fold: cut its loops,
-            # and narrow the road there to the distance from the centerline to the cut boundary
-            raw, moved = remove_loops(mid + side * gw[:, col:col + 1] * normals, grid, np.pi * gw[:, col] + 1.0)
-            gw[moved, col] = np.linalg.norm(raw[moved] - mid[moved], axis=1)
-            # where the cut spans a U-turn the boundary has a cusp that belongs there: dropping it as a
-            # reversal would make the next point one, and so on through the whole leg
-            keep = _clean_keep(raw, protect=_turned_back(moved, tan))
-            bounds.append(raw[keep])
-            # arc length of the boundary beside every grid point (dropped ones interpolated)
-            beside.append(np.interp(np.arange(len(grid)), keep, arclength(raw[keep])))
-        # stop lines: across the road at the end of the incoming lane, between the two boundaries
-        stops = []
-        for tls, s_stop, e in stop_at:
-            j = min(max(int(np.searchsorted(cs, s_stop - 1e-6)), 1), len(center) - 1)
-            c = sample(center, cs, np.array([s_stop]))[0]
-            d = center[j] - center[j - 1]
-            n = np.array((-d[1], d[0])) / max(float(np.linalg.norm(d)), 1e-12)
-            wl, wr = np.interp(s_stop, grid, gw[:, 0]), np.interp(s_stop, grid, gw[:, 1])
-            stops.append(StopLine(tls, s_stop, c - wr * n, c + wl * n, e))
-        geom = RouteGeometry(edges=edges, target_lane=int(target_lane), center=center, left=bounds[0],
-                             right=bounds[1], pieces=pieces, stop_lines=stops, edge_s=edge_s, grid=grid,
-                             widths=gw, beside=np.stack(beside, 1))
-        self._routes[key] = geom
-        return geom
+        return np.concatenate(center_parts), np.concatenate(width_parts), pieces, stop_at, edge_s
 
     def lane_point(self, edge_id: str, lane_index: int, pos: float, lateral: float = 0.0
                    ) -> tuple[np.ndarray, float]:
@@ -702,3 +669,53 @@ def load_network(path: str | Path) -> Network:
     if not p.is_file():
         raise SimError(f"network file not found: {path}")
     return _load(str(p), p.stat().st_mtime)
+
+
+def _choose_lanes(lanes_of: list, conns: list, target_lane: int) -> tuple[list, list]:
+    """The lane driven on each edge and the connection taken into the next one: the target index where
+    the connections allow it, else the nearest lane that connects (missing links, lane drops)."""
+    cur = _nearest_lane(lanes_of[0], target_lane).getIndex()
+    chosen_lane, chosen_conn = [], []
+    for i in range(len(lanes_of)):
+        if i == len(lanes_of) - 1:
+            chosen_lane.append(_nearest_lane(lanes_of[i], cur))
+            break
+        from_idx = sorted({c.getFromLane().getIndex() for c in conns[i]})
+        if cur not in from_idx:
+            cur = min(from_idx, key=lambda j: (abs(j - cur), j))
+        want = _nearest_lane(lanes_of[i + 1], target_lane).getIndex()
+        cands = [c for c in conns[i] if c.getFromLane().getIndex() == cur]
+        c = min(cands, key=lambda c: (abs(c.getToLane().getIndex() - want), c.getToLane().getIndex()))
+        chosen_lane.append(c.getFromLane())
+        chosen_conn.append(c)
+        cur = c.getToLane().getIndex()
+    return chosen_lane, chosen_conn
+
+
+def _boundaries(center: np.ndarray, cs: np.ndarray, widths: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray], np.ndarray]:
+    """The road's left and right boundaries of ``center (N, 2)`` (arc length ``cs``) at half-widths
+    ``widths (N, 2)`` -> ``(grid, half-widths on the grid (G, 2), [left, right], beside (G, 2))``.
+
+    The centerline is sampled at its vertices and every BOUNDARY_STEP metres and offset along normals of
+    its tangent smoothed over +-TANGENT_SPAN: the centerline has sideways steps and S-bends of decimetres
+    where lane shapes meet, which a plain offset by many metres would turn into zigzags."""
+    grid = np.unique(np.concatenate((cs, np.arange(0.0, cs[-1], BOUNDARY_STEP))))
+    mid = sample(center, cs, grid)
+    tan = sample(center, cs, grid + TANGENT_SPAN) - sample(center, cs, grid - TANGENT_SPAN)
+    tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-12)
+    normals = np.stack((-tan[:, 1], tan[:, 0]), 1)
+    gw = np.stack((np.interp(grid, cs, widths[:, 0]), np.interp(grid, cs, widths[:, 1])), 1)
+    beside, bounds = [], []
+    for col, side in ((0, +1.0), (1, -1.0)):
+        # on the inside of bends tighter than the half-width the offset would fold: cut its loops,
+        # and narrow the road there to the distance from the centerline to the cut boundary
+        raw, moved = remove_loops(mid + side * gw[:, col:col + 1] * normals, grid, np.pi * gw[:, col] + 1.0)
+        gw[moved, col] = np.linalg.norm(raw[moved] - mid[moved], axis=1)
+        # where the cut spans a U-turn the boundary has a cusp that belongs there: dropping it as a
+        # reversal would make the next point one, and so on through the whole leg
+        keep = _clean_keep(raw, protect=_turned_back(moved, tan))
+        bounds.append(raw[keep])
+        # arc length of the boundary beside every grid point (dropped ones interpolated)
+        beside.append(np.interp(np.arange(len(grid)), keep, arclength(raw[keep])))
+    return grid, gw, bounds, np.stack(beside, 1)
