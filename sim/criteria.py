@@ -85,79 +85,97 @@ def evaluate(rows: dict[str, np.ndarray], meta: dict, spec: dict) -> dict:
     rear_overhang), objects (list of {"s", "length"}), stop_lines (list of s).
     """
     kind = spec["kind"]
-    th = thresholds(spec)
-    t = np.asarray(rows["t"], dtype=float)
-    v = np.asarray(rows["v"], dtype=float)
-    cte = np.abs(np.asarray(rows["lateral"], dtype=float))
-    he = np.abs(np.asarray(rows["heading_err"], dtype=float))
-    clear = np.asarray(rows["clearance"], dtype=float)
     checks: dict = {}
     out: dict = {"kind": kind, "checks": checks}
-
     collided = bool(np.any(np.asarray(rows["collision"], dtype=bool)))
     offroad = bool(np.any(np.asarray(rows["offroad"], dtype=bool)))
     _check(checks, "no_collision", float(collided), 0, not collided)
     _check(checks, "no_offroad", float(offroad), 0, not offroad)
     reason = meta.get("reason", "")
     checks["ended_well"] = {"value": reason, "limit": "|".join(GOOD_ENDINGS), "ok": reason in GOOD_ENDINGS}
-    if len(t) == 0:
+    if len(rows["t"]) == 0:
         checks["has_steps"] = {"value": 0, "limit": 1, "ok": False}
         out["passed"] = False
         return out
-
-    if kind == "follow_lane":
-        _check(checks, "mean_cte", cte.mean(), th["max_mean_cte"], cte.mean() <= th["max_mean_cte"])
-        late = t >= t[0] + th["after"]
-        err = float(np.max(np.abs(v[late] - meta["vd"]))) if late.any() else math.inf
-        _check(checks, "max_speed_error_after", err, th["max_speed_error"], err <= th["max_speed_error"])
-    elif kind == "lane_change":
-        bad = np.nonzero(cte > th["within"])[0]
-        settle = t[0] if len(bad) == 0 else (t[bad[-1] + 1] if bad[-1] + 1 < len(t) else math.inf)
-        settle_rel = settle - t[0]
-        _check(checks, "settled_by", settle_rel, th["by_time"], settle_rel <= th["by_time"])
-        fh = math.degrees(he[-1])
-        _check(checks, "final_heading_deg", fh, th["max_final_heading_deg"], fh <= th["max_final_heading_deg"])
-    elif kind == "avoid_objects":
-        veh = meta["vehicle"]
-        rear = float(rows["s"][-1]) - veh["rear_overhang"] * math.cos(float(he[-1]))
-        s0 = float(rows["s"][0])
-        ahead = [o for o in meta.get("objects", []) if o.get("s") is not None and o["s"] > s0]
-        unpassed = [o for o in ahead if rear <= o["s"] + o["length"] / 2]
-        _check(checks, "objects_not_passed", len(unpassed), 0, not unpassed and bool(ahead))
-        mc = float(np.min(clear))
-        _check(checks, "min_clearance", mc, th["min_clearance"], mc >= th["min_clearance"])
-        _check(checks, "final_cte", cte[-1], th["final_cte"], cte[-1] <= th["final_cte"])
-    elif kind == "recover_heading":
-        _check(checks, "final_speed", v[-1], th["min_final_speed"], v[-1] >= th["min_final_speed"])
-        fh = math.degrees(he[-1])
-        _check(checks, "final_heading_deg", fh, th["max_final_heading_deg"], fh <= th["max_final_heading_deg"])
-        out["reversed"] = bool(np.any(v < -1e-3))
-    elif kind == "stop_at_line":
-        stops = meta.get("stop_lines", [])
-        if not stops:
-            checks["has_stop_line"] = {"value": 0, "limit": 1, "ok": False}
-        else:
-            ahead = [s for s in stops if s > float(rows["s_front"][0])]
-            s_line = min(ahead) if ahead else min(stops)
-            over = float(np.max(np.asarray(rows["s_front"], dtype=float) - s_line))
-            _check(checks, "max_past_stop_line", over, 0.0, over <= 0.0)
-        _check(checks, "final_speed", abs(v[-1]), th["max_final_speed"], abs(v[-1]) <= th["max_final_speed"])
-        mc = float(np.min(clear))
-        _check(checks, "min_clearance", mc, 0.0, mc > 0.0)
-    elif kind == "progress":
-        from sim.metrics import traffic_objects  # moving traffic: where it stood at the end
-
-        s = np.asarray(rows["s"], dtype=float)
-        progress = float(s[-1] - s[0])
-        reach = float(rows["s_front"][0]) + th["min_progress"] + th["blocked_within"]
-        blocked = any(o.get("s") is not None and abs(o.get("lateral", 0.0)) < 2.5 and s[0] < o["s"] <= reach
-                      for o in traffic_objects(meta))
-        red = bool(np.any(np.asarray(rows["red"], dtype=bool)))
-        ok = reason == "route_end" or progress >= th["min_progress"] or blocked or red
-        _check(checks, "progress", progress, th["min_progress"], ok)
-        out.update({"blocked": blocked, "red": red})
+    series = {k: np.asarray(rows[k], dtype=float) for k in ("t", "v", "clearance")}
+    series["cte"] = np.abs(np.asarray(rows["lateral"], dtype=float))
+    series["he"] = np.abs(np.asarray(rows["heading_err"], dtype=float))
+    _KIND_CHECKS[kind](rows, series, meta, thresholds(spec), checks, out)
     out["passed"] = all(c["ok"] for c in checks.values())
     return out
+
+
+def _follow_lane(rows, x, meta, th, checks, out) -> None:
+    t, v, cte = x["t"], x["v"], x["cte"]
+    _check(checks, "mean_cte", cte.mean(), th["max_mean_cte"], cte.mean() <= th["max_mean_cte"])
+    late = t >= t[0] + th["after"]
+    err = float(np.max(np.abs(v[late] - meta["vd"]))) if late.any() else math.inf
+    _check(checks, "max_speed_error_after", err, th["max_speed_error"], err <= th["max_speed_error"])
+
+
+def _lane_change(rows, x, meta, th, checks, out) -> None:
+    t, cte = x["t"], x["cte"]
+    bad = np.nonzero(cte > th["within"])[0]
+    settle = t[0] if len(bad) == 0 else (t[bad[-1] + 1] if bad[-1] + 1 < len(t) else math.inf)
+    settle_rel = settle - t[0]
+    _check(checks, "settled_by", settle_rel, th["by_time"], settle_rel <= th["by_time"])
+    fh = math.degrees(x["he"][-1])
+    _check(checks, "final_heading_deg", fh, th["max_final_heading_deg"], fh <= th["max_final_heading_deg"])
+
+
+def _avoid_objects(rows, x, meta, th, checks, out) -> None:
+    cte = x["cte"]
+    veh = meta["vehicle"]
+    rear = float(rows["s"][-1]) - veh["rear_overhang"] * math.cos(float(x["he"][-1]))
+    s0 = float(rows["s"][0])
+    ahead = [o for o in meta.get("objects", []) if o.get("s") is not None and o["s"] > s0]
+    unpassed = [o for o in ahead if rear <= o["s"] + o["length"] / 2]
+    _check(checks, "objects_not_passed", len(unpassed), 0, not unpassed and bool(ahead))
+    mc = float(np.min(x["clearance"]))
+    _check(checks, "min_clearance", mc, th["min_clearance"], mc >= th["min_clearance"])
+    _check(checks, "final_cte", cte[-1], th["final_cte"], cte[-1] <= th["final_cte"])
+
+
+def _recover_heading(rows, x, meta, th, checks, out) -> None:
+    v = x["v"]
+    _check(checks, "final_speed", v[-1], th["min_final_speed"], v[-1] >= th["min_final_speed"])
+    fh = math.degrees(x["he"][-1])
+    _check(checks, "final_heading_deg", fh, th["max_final_heading_deg"], fh <= th["max_final_heading_deg"])
+    out["reversed"] = bool(np.any(v < -1e-3))
+
+
+def _stop_at_line(rows, x, meta, th, checks, out) -> None:
+    v = x["v"]
+    stops = meta.get("stop_lines", [])
+    if not stops:
+        checks["has_stop_line"] = {"value": 0, "limit": 1, "ok": False}
+    else:
+        ahead = [s for s in stops if s > float(rows["s_front"][0])]
+        s_line = min(ahead) if ahead else min(stops)
+        over = float(np.max(np.asarray(rows["s_front"], dtype=float) - s_line))
+        _check(checks, "max_past_stop_line", over, 0.0, over <= 0.0)
+    _check(checks, "final_speed", abs(v[-1]), th["max_final_speed"], abs(v[-1]) <= th["max_final_speed"])
+    mc = float(np.min(x["clearance"]))
+    _check(checks, "min_clearance", mc, 0.0, mc > 0.0)
+
+
+def _progress(rows, x, meta, th, checks, out) -> None:
+    from sim.metrics import traffic_objects  # moving traffic: where it stood at the end
+
+    s = np.asarray(rows["s"], dtype=float)
+    progress = float(s[-1] - s[0])
+    reach = float(rows["s_front"][0]) + th["min_progress"] + th["blocked_within"]
+    blocked = any(o.get("s") is not None and abs(o.get("lateral", 0.0)) < 2.5 and s[0] < o["s"] <= reach
+                  for o in traffic_objects(meta))
+    red = bool(np.any(np.asarray(rows["red"], dtype=bool)))
+    ok = meta.get("reason", "") == "route_end" or progress >= th["min_progress"] or blocked or red
+    _check(checks, "progress", progress, th["min_progress"], ok)
+    out.update({"blocked": blocked, "red": red})
+
+
+# criterion kind -> its checks (rows, the float series, meta, thresholds, checks, out); each adds to checks
+_KIND_CHECKS = {"follow_lane": _follow_lane, "lane_change": _lane_change, "avoid_objects": _avoid_objects,
+                "recover_heading": _recover_heading, "stop_at_line": _stop_at_line, "progress": _progress}
 
 
 def evaluate_all(rows: dict[str, np.ndarray], meta: dict, specs) -> dict:
