@@ -202,6 +202,15 @@ def load_scenario(ref: str | Path) -> Scenario:
 def from_dict(data: dict, base: Path = Path("."), name: str = "scenario", source: str = "") -> Scenario:
     """Build and validate a :class:`Scenario` from its JSON mapping."""
     where = source or name
+    _check_keys(data, where)
+    sc = _parse(data, base, name, source, where)
+    _check_values(sc, where)
+    _check_on_network(sc, where)
+    return sc
+
+
+def _check_keys(data: dict, where: str) -> None:
+    """The mapping's shape: an object with the required keys and no unknown ones, lists of objects."""
     if not isinstance(data, dict):
         raise SimError(f"{where}: a scenario must be a JSON object")
     known_keys(data, KEYS, where)
@@ -222,6 +231,11 @@ def from_dict(data: dict, base: Path = Path("."), name: str = "scenario", source
             known_keys(item, keys, f"{where}: {field_}[{i}]")
     if "v0" not in ego:  # no silent default: a start at rest and one at speed are different scenarios
         raise SimError(f"{where}: missing key 'ego.v0' (the initial speed, m/s)")
+
+
+def _parse(data: dict, base: Path, name: str, source: str, where: str) -> Scenario:
+    """The Scenario of ``data`` (its keys checked), every number range-checked."""
+    ego = data["ego"]
 
     def num(value, field: str, **bounds) -> float:
         return number(value, f"{where}: {field}", **bounds)
@@ -260,6 +274,13 @@ def from_dict(data: dict, base: Path = Path("."), name: str = "scenario", source
             description=str(data.get("description", "")), source=source, traffic=traffic)
     except (KeyError, TypeError, ValueError) as e:
         raise SimError(f"{where}: malformed scenario ({type(e).__name__}: {e})") from None
+    return sc
+
+
+def _check_values(sc: Scenario, where: str) -> None:
+    """What the file alone can get wrong: an empty route, an unknown traffic mode, object routes,
+    criteria, signal states."""
+    route, objects, signals, traffic = sc.route, sc.objects, sc.signals, sc.traffic
     if not route:
         raise SimError(f"{where}: empty route")
     if traffic not in TRAFFIC_MODES:
@@ -275,6 +296,11 @@ def from_dict(data: dict, base: Path = Path("."), name: str = "scenario", source
         if s.state not in SIGNAL_WORDS and not set(s.state) <= set("rRyYgGsuoO"):
             raise SimError(f"{where}: signal state {s.state!r} is not red/yellow/green or a SUMO state string")
 
+
+def _check_on_network(sc: Scenario, where: str) -> None:
+    """The scenario against its network: edges, lanes, the route's connections, positions, signals, a
+    start on the road and clear of objects."""
+    route, objects, signals = sc.route, sc.objects, sc.signals
     net = load_network(sc.network)  # SimError for missing / non-XML / no drivable lanes
     for e in route:
         net.edge(e)
@@ -292,7 +318,6 @@ def from_dict(data: dict, base: Path = Path("."), name: str = "scenario", source
         if s.tls not in {t.getID() for t in net.net.getTrafficLights()}:
             raise SimError(f"{where}: no traffic light {s.tls!r} in {Path(sc.network).name}")
     check_start(sc, net, geom, where)
-    return sc
 
 
 def known_keys(mapping: dict, keys: tuple[str, ...], where: str) -> None:
