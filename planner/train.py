@@ -277,7 +277,53 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
     if compiled:
         net.compile_training_step()
     opt = torch.optim.Adam(net.parameters(), lr=cfg.train.lr)
+    start_epoch, real = _open_run(cfg, run, resume, net, opt, changes if resume else [])
+    # a fresh run's network is still at its start weights here; a resumed one is rebuilt
+    pool = imitation_pool(cfg, run, (lambda: net) if not resume else (lambda: _start_net(cfg)), progress)
+    eval_scenes, _ = generate(cfg.train.eval_scenes, EVAL_SEED, cfg.planner, cfg.synthetic)
+    t_cfg = cfg.train
+    total_steps = (t_cfg.epochs - start_epoch) * t_cfg.steps_per_epoch
+    bar = _bar(total_steps, progress)
+    if compiled:
+        bar.note("the first step compiles the recurrence and the cost (train.compile; ~1 min once, then cached)")
+    done_epochs = 0
+    for epoch in range(start_epoch, t_cfg.epochs):
+        lr = lr_at(cfg, epoch)
+        for group in opt.param_groups:
+            group["lr"] = lr
+        net.train()
+        t0 = time.perf_counter()
+        losses = []
+        for step in range(t_cfg.steps_per_epoch):
+            loss, c, post = _step(net, cfg, opt, pool, epoch, step, real, compiled)
+            losses.append(loss)
+            bar.update(1, {"epoch": epoch, "loss": loss, "col": float(c["col"].detach().mean()),
+                           "cte": float(c["cte"].detach().mean()), **post})
+        secs = time.perf_counter() - t0
+        net.eval()
+        row = {"epoch": epoch + 1, "lr": lr, "train_loss": sum(losses) / len(losses), **evaluate_cost(net, eval_scenes),
+               "seconds": secs, "rollouts_per_s": t_cfg.steps_per_epoch * t_cfg.batch_size / secs}
+        with open(run / "metrics.csv", "a", newline="") as f:
+            csv.DictWriter(f, FIELDS).writerow(row)
+        last = epoch + 1 == t_cfg.epochs
+        if (epoch + 1) % t_cfg.checkpoint_every == 0 or last:
+            _atomic_save({"format": STATE_FORMAT, "net": net.state_dict(), "opt": opt.state_dict(),
+                          "epoch": epoch + 1}, ckpt_path)
+        done_epochs += 1
+        if stop_after_epochs is not None and done_epochs >= stop_after_epochs and not last:
+            bar.close()
+            return net
+    bar.close()
+    save_planner(net, run / "model.pt", meta={"train_config": to_dict(cfg)})
+    return net
+
+
+def _open_run(cfg: TrainRunConfig, run: Path, resume: bool, net: PlannerNet, opt: torch.optim.Optimizer,
+              changes: list) -> tuple[int, object]:
+    """The run folder made (fresh) or read back into ``net`` and ``opt`` (resume, with the accepted option
+    ``changes`` applied) -> ``(the epoch to start at, the real-geometry scenes or None)``."""
     start_epoch = 0
+    ckpt_path = run / "checkpoints" / "last.pt"
     real, real_info = load_scene_files(cfg)
     if resume:
         start_epoch = _resume_state(ckpt_path, net, opt)
@@ -301,58 +347,28 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
             (run / "scene_files.json").write_text(json.dumps(real_info, indent=2))
         with open(run / "metrics.csv", "w", newline="") as f:
             csv.writer(f).writerow(FIELDS)
+    return start_epoch, real
 
-    # a fresh run's network is still at its start weights here; a resumed one is rebuilt
-    pool = imitation_pool(cfg, run, (lambda: net) if not resume else (lambda: _start_net(cfg)), progress)
-    eval_scenes, _ = generate(cfg.train.eval_scenes, EVAL_SEED, cfg.planner, cfg.synthetic)
+
+def _step(net: PlannerNet, cfg: TrainRunConfig, opt: torch.optim.Optimizer, pool, epoch: int, step: int, real,
+          compiled: bool) -> tuple[float, dict, dict]:
+    """One optimizer step on a fresh batch -> ``(loss, the batch's cost terms, extra bar fields)``."""
     t_cfg = cfg.train
-    total_steps = (t_cfg.epochs - start_epoch) * t_cfg.steps_per_epoch
-    bar = _bar(total_steps, progress)
-    if compiled:
-        bar.note("the first step compiles the recurrence and the cost (train.compile; ~1 min once, then cached)")
-    done_epochs = 0
-    for epoch in range(start_epoch, t_cfg.epochs):
-        lr = lr_at(cfg, epoch)
-        for group in opt.param_groups:
-            group["lr"] = lr
-        net.train()
-        t0 = time.perf_counter()
-        losses = []
-        for step in range(t_cfg.steps_per_epoch):
-            scenes, world, pose = training_batch(cfg, epoch, step, real, net)
-            loss, c = training_loss(net, cfg, scenes, world, pose, compiled)
-            post = {}
-            if pool is not None:
-                im, share = imitation_loss(net, *pool.batch(t_cfg.imitation_batch, step_seed(cfg, epoch, step) + 2,
-                                                            t_cfg.imitation_clean),
-                                           compiled=compiled, space=t_cfg.imitation_space)
-                loss = loss + t_cfg.imitation_weight * im
-                post = {"im": float(im.detach()), "im_share": float(share)}
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            if t_cfg.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(net.parameters(), t_cfg.grad_clip)
-            opt.step()
-            losses.append(float(loss.detach()))
-            bar.update(1, {"epoch": epoch, "loss": losses[-1], "col": float(c["col"].detach().mean()),
-                           "cte": float(c["cte"].detach().mean()), **post})
-        secs = time.perf_counter() - t0
-        net.eval()
-        row = {"epoch": epoch + 1, "lr": lr, "train_loss": sum(losses) / len(losses), **evaluate_cost(net, eval_scenes),
-               "seconds": secs, "rollouts_per_s": t_cfg.steps_per_epoch * t_cfg.batch_size / secs}
-        with open(run / "metrics.csv", "a", newline="") as f:
-            csv.DictWriter(f, FIELDS).writerow(row)
-        last = epoch + 1 == t_cfg.epochs
-        if (epoch + 1) % t_cfg.checkpoint_every == 0 or last:
-            _atomic_save({"format": STATE_FORMAT, "net": net.state_dict(), "opt": opt.state_dict(),
-                          "epoch": epoch + 1}, ckpt_path)
-        done_epochs += 1
-        if stop_after_epochs is not None and done_epochs >= stop_after_epochs and not last:
-            bar.close()
-            return net
-    bar.close()
-    save_planner(net, run / "model.pt", meta={"train_config": to_dict(cfg)})
-    return net
+    scenes, world, pose = training_batch(cfg, epoch, step, real, net)
+    loss, c = training_loss(net, cfg, scenes, world, pose, compiled)
+    post = {}
+    if pool is not None:
+        im, share = imitation_loss(net, *pool.batch(t_cfg.imitation_batch, step_seed(cfg, epoch, step) + 2,
+                                                    t_cfg.imitation_clean),
+                                   compiled=compiled, space=t_cfg.imitation_space)
+        loss = loss + t_cfg.imitation_weight * im
+        post = {"im": float(im.detach()), "im_share": float(share)}
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if t_cfg.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(net.parameters(), t_cfg.grad_clip)
+    opt.step()
+    return float(loss.detach()), c, post
 
 
 # what a resume may change: how long the run goes on and how it is run, not what it trains
