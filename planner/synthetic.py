@@ -105,14 +105,61 @@ def scene_at(world: World, pose: Tensor, cfg: PlannerConfig) -> Scene:
 
 def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConfig
                    ) -> tuple[Scene, SceneInfo, World]:
-    """:func:`generate`, also returning the :class:`World` (to build scenes at other ego poses)."""
+    """:func:`generate`, also returning the :class:`World` (to build scenes at other ego poses).
+
+    The parts are drawn in a fixed order from one generator (road, ego, vehicles, distractors,
+    vehicles alongside, the stop row): an option left at its off value draws nothing, so the scenes
+    of earlier runs are reproduced."""
     g = torch.Generator().manual_seed(int(seed))
     b = count
+    U = _uniform(b, g)
+    r = _road(b, syn, g, U)
+    lanes, widths, centers, road_width = r["lanes"], r["widths"], r["centers"], r["road_width"]
+    e = _ego(b, syn, cfg, g, U, lanes, widths, centers, road_width)
+    veh_s, veh_r, veh_on = _vehicles(b, syn, cfg, g, U, lanes, widths, centers, e)
+    # distractors: what a closed loop's k nearest vehicles also hold -- parked cars behind
+    # the ego, and cars on other streets beside the road -- that the plan must ignore
+    # (drawn only when enabled, so p_distractors = 0 reproduces the scenes of earlier runs)
+    if syn.p_distractors > 0 and syn.max_distractors:
+        dis = _distractors(b, syn, g, U, lanes, centers, road_width)
+        veh_s, veh_r, veh_on = (torch.cat(x, 1) for x in zip((veh_s, veh_r, veh_on), dis))
+    # vehicles alongside: cars queued in the other lanes beside the ego (10 m behind to where
+    # the vehicles ahead begin); in SUMO they are common at junctions, and the network, which
+    # had only seen vehicles ahead, braked and swerved off the road away from them
+    if syn.p_alongside > 0:  # drawn only when enabled, as above
+        al = _alongside(b, syn, cfg, g, lanes, widths, centers, e)
+        veh_s, veh_r, veh_on = (torch.cat(x, 1) for x in zip((veh_s, veh_r, veh_on), al))
+    ppv = syn.points_per_vehicle
+    along = torch.linspace(-1, 1, ppv) * (syn.vehicle_length / 2 - 1.0) if ppv > 1 else torch.zeros(1)
+    pts_s = (veh_s[..., None] + along).reshape(b, -1)
+    pts_r = veh_r[..., None].expand(-1, -1, ppv).reshape(b, -1)
+    pts_ok = veh_on[..., None].expand(-1, -1, ppv).reshape(b, -1)
+    v0, vd = e["v0"], e["vd"]
+    stop = torch.rand(b, generator=g) < syn.p_stop_row
+    n_row = int(math.ceil(_MAX_LANES * syn.lane_width_max / _ROW_SPACING)) + 1
+    # the row stands where a 2.5 m/s^2 stop is possible, so the stop is feasible
+    row_s = (v0 * v0 / 5.0 + 6.0 + U(0.0, 40.0))[:, None].expand(b, n_row)
+    row_r = 0.5 + _ROW_SPACING * torch.arange(n_row, dtype=torch.float32)[None].expand(b, n_row)
+    row_ok = stop[:, None] & (row_r <= road_width[:, None] - 0.5 + 1e-6)
+    vd = torch.where(stop, torch.zeros_like(vd), vd)
 
+    obj_s = torch.cat((pts_s, row_s), 1)
+    obj_r = torch.cat((pts_r, row_r), 1)
+    obj_ok = torch.cat((pts_ok, row_ok), 1)
+    obj_xy = _road_to_xy(obj_s, obj_r, r["ref"], r["theta"])
+
+    return _to_ego_frame(b, cfg, r, e, obj_s, obj_r, obj_ok, obj_xy, vd, stop)
+
+
+def _uniform(b: int, g: torch.Generator):
     def U(lo, hi, *shape):
         return lo + (hi - lo) * torch.rand(b, *shape, generator=g)
+    return U
 
-    # --- road ---------------------------------------------------------------
+
+def _road(b: int, syn: SyntheticConfig, g: torch.Generator, U) -> dict[str, Tensor]:
+    """Lanes, widths, lane centres [m] and the road's reference line ``ref (B, S, 2)``, heading ``theta``
+    and ``normal``, the ego at index ``i0`` (heading 0 there)."""
     lanes = torch.randint(syn.lanes_min, syn.lanes_max + 1, (b,), generator=g)
     widths = U(syn.lane_width_min, syn.lane_width_max, _MAX_LANES)
     lane_ok = torch.arange(_MAX_LANES)[None] < lanes[:, None]
@@ -136,10 +183,15 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
     ref = ref - ref[:, i0:i0 + 1]
     normal = torch.stack((-torch.sin(theta), torch.cos(theta)), -1)
 
-    def offset_line(r: Tensor) -> Tensor:               # r: (B,) lateral offset -> (B, S, 2)
-        return ref + r[:, None, None] * normal
+    return {"lanes": lanes, "widths": widths, "centers": centers, "road_width": road_width, "ref": ref,
+            "theta": theta, "normal": normal, "i0": i0}
 
-    # --- ego ------------------------------------------------------------------
+
+def _ego(b: int, syn: SyntheticConfig, cfg: PlannerConfig, g: torch.Generator, U, lanes: Tensor, widths: Tensor,
+         centers: Tensor, road_width: Tensor) -> dict:
+    """The ego's lane, target lane, lateral position ``ego_r`` [m], heading, speeds, and which scenes
+    are edge, close or blocked-lane ones (their lead gaps)."""
+    edge = edge_left = close = close_gap = block = block_gap = None
     current = (torch.rand(b, generator=g) * lanes).long().clamp(max=_MAX_LANES - 1)
     # edge scenes: the outer lane on the side the ego faces (drawn only when enabled, as below)
     if syn.p_edge > 0:
@@ -199,7 +251,16 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
     ego_r = _keep_box_on_road(ego_r, h0, road_width, cfg)
     ego_xy = torch.stack((torch.zeros(b), ego_r), -1)
 
-    # --- objects ------------------------------------------------------------------
+    return {"current": current, "target": target, "ego_r": ego_r, "ego_xy": ego_xy, "h0": h0, "h_small": h_small,
+            "large": large, "v0": v0, "vd": vd, "close": close, "close_gap": close_gap, "edge": edge,
+            "block": block, "block_gap": block_gap}
+
+
+def _vehicles(b: int, syn: SyntheticConfig, cfg: PlannerConfig, g: torch.Generator, U, lanes: Tensor,
+              widths: Tensor, centers: Tensor, e: dict) -> tuple[Tensor, Tensor, Tensor]:
+    """The vehicles on the road: arc length ``s``, lateral ``r`` [m] and whether each is there, ``(B, nv)``."""
+    v0, target, current = e["v0"], e["target"], e["current"]
+    close, close_gap, block, block_gap = e["close"], e["close_gap"], e["block"], e["block_gap"]
     nv = syn.max_vehicles
     veh_on = (torch.rand(b, nv, generator=g) < 0.7) & (torch.rand(b, 1, generator=g) < syn.p_objects)
     # no vehicle closer than the ego can react to at v0 (1 s plus a margin)
@@ -242,58 +303,55 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
         veh_w = widths.gather(1, veh_lane)
         between = between & ~first
     veh_r = centers.gather(1, veh_lane) + torch.where(between, side / 2, wobble) * veh_w
-    # distractors: what a closed loop's k nearest vehicles also hold -- parked cars behind
-    # the ego, and cars on other streets beside the road -- that the plan must ignore
-    # (drawn only when enabled, so p_distractors = 0 reproduces the scenes of earlier runs)
-    nd = syn.max_distractors if syn.p_distractors > 0 else 0
-    if nd:
-        dis_on = (torch.rand(b, nd, generator=g) < 0.7) & (torch.rand(b, 1, generator=g) < syn.p_distractors)
-        dis_behind = torch.rand(b, nd, generator=g) < 0.5
-        dis_lane = (torch.rand(b, nd, generator=g) * lanes[:, None]).long()
-        side = torch.rand(b, nd, generator=g) < 0.5
-        off = U(2.5, 25.0, nd)
-        dis_r = torch.where(dis_behind, centers.gather(1, dis_lane),
-                            torch.where(side, road_width[:, None] + off, -off))
-        dis_s = torch.where(dis_behind, U(-syn.distractor_behind, -6.0, nd), U(-28.0, 100.0, nd))
-        if syn.distractor_far > 0:  # drawn only when enabled, as above
-            far = dis_behind & (torch.rand(b, nd, generator=g) < 0.5)
-            dis_s = torch.where(far, U(70.0, syn.distractor_far, nd), dis_s)
-        veh_s, veh_r, veh_on = (torch.cat(x, 1) for x in ((veh_s, dis_s), (veh_r, dis_r), (veh_on, dis_on)))
-    # vehicles alongside: cars queued in the other lanes beside the ego (10 m behind to where
-    # the vehicles ahead begin); in SUMO they are common at junctions, and the network, which
-    # had only seen vehicles ahead, braked and swerved off the road away from them
-    if syn.p_alongside > 0:  # drawn only when enabled, as above
-        na = _MAX_ALONGSIDE
-        al_on = ((torch.rand(b, na, generator=g) < 0.6) & (torch.rand(b, 1, generator=g) < syn.p_alongside)
-                 & (lanes[:, None] > 1) & ~large[:, None])
-        shift = 1 + (torch.rand(b, na, generator=g) * (lanes[:, None] - 1)).long().clamp_min(0)
-        al_lane = ((current[:, None] + shift) % lanes[:, None].clamp_min(1)).clamp(max=_MAX_LANES - 1)
-        al_r = centers.gather(1, al_lane) + 0.05 * torch.randn(b, na, generator=g) * widths.gather(1, al_lane)
-        al_s = -10.0 + (v0[:, None] + 18.0) * torch.rand(b, na, generator=g)
-        # never in contact at the start: both half widths, the ego's turned front and a margin apart
-        reach = cfg.vehicle.width / 2 + _HALF_CAR + cfg.vehicle.front_offset * h0.sin().abs()[:, None] + 0.3
-        al_on = al_on & ((al_r - ego_r[:, None]).abs() >= reach)
-        veh_s, veh_r, veh_on = (torch.cat(x, 1) for x in ((veh_s, al_s), (veh_r, al_r), (veh_on, al_on)))
-    ppv = syn.points_per_vehicle
-    along = torch.linspace(-1, 1, ppv) * (syn.vehicle_length / 2 - 1.0) if ppv > 1 else torch.zeros(1)
-    pts_s = (veh_s[..., None] + along).reshape(b, -1)
-    pts_r = veh_r[..., None].expand(-1, -1, ppv).reshape(b, -1)
-    pts_ok = veh_on[..., None].expand(-1, -1, ppv).reshape(b, -1)
+    veh_r = centers.gather(1, veh_lane) + torch.where(between, side / 2, wobble) * veh_w
+    return veh_s, veh_r, veh_on
 
-    stop = torch.rand(b, generator=g) < syn.p_stop_row
-    n_row = int(math.ceil(_MAX_LANES * syn.lane_width_max / _ROW_SPACING)) + 1
-    # the row stands where a 2.5 m/s^2 stop is possible, so the stop is feasible
-    row_s = (v0 * v0 / 5.0 + 6.0 + U(0.0, 40.0))[:, None].expand(b, n_row)
-    row_r = 0.5 + _ROW_SPACING * torch.arange(n_row, dtype=torch.float32)[None].expand(b, n_row)
-    row_ok = stop[:, None] & (row_r <= road_width[:, None] - 0.5 + 1e-6)
-    vd = torch.where(stop, torch.zeros_like(vd), vd)
 
-    obj_s = torch.cat((pts_s, row_s), 1)
-    obj_r = torch.cat((pts_r, row_r), 1)
-    obj_ok = torch.cat((pts_ok, row_ok), 1)
-    obj_xy = _road_to_xy(obj_s, obj_r, ref, theta)
+def _distractors(b: int, syn: SyntheticConfig, g: torch.Generator, U, lanes: Tensor, centers: Tensor,
+                 road_width: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Parked cars behind the ego and cars beside the road: ``(s, r, on)``, each ``(B, max_distractors)``."""
+    nd = syn.max_distractors
+    dis_on = (torch.rand(b, nd, generator=g) < 0.7) & (torch.rand(b, 1, generator=g) < syn.p_distractors)
+    dis_behind = torch.rand(b, nd, generator=g) < 0.5
+    dis_lane = (torch.rand(b, nd, generator=g) * lanes[:, None]).long()
+    side = torch.rand(b, nd, generator=g) < 0.5
+    off = U(2.5, 25.0, nd)
+    dis_r = torch.where(dis_behind, centers.gather(1, dis_lane),
+                        torch.where(side, road_width[:, None] + off, -off))
+    dis_s = torch.where(dis_behind, U(-syn.distractor_behind, -6.0, nd), U(-28.0, 100.0, nd))
+    if syn.distractor_far > 0:  # drawn only when enabled, as above
+        far = dis_behind & (torch.rand(b, nd, generator=g) < 0.5)
+        dis_s = torch.where(far, U(70.0, syn.distractor_far, nd), dis_s)
+    return dis_s, dis_r, dis_on
 
-    # --- into the ego frame -----------------------------------------------------------
+
+def _alongside(b: int, syn: SyntheticConfig, cfg: PlannerConfig, g: torch.Generator, lanes: Tensor,
+               widths: Tensor, centers: Tensor, e: dict) -> tuple[Tensor, Tensor, Tensor]:
+    """Cars queued in the other lanes beside the ego: ``(s, r, on)``, each ``(B, _MAX_ALONGSIDE)``."""
+    current, v0, h0, ego_r, large = e["current"], e["v0"], e["h0"], e["ego_r"], e["large"]
+    na = _MAX_ALONGSIDE
+    al_on = ((torch.rand(b, na, generator=g) < 0.6) & (torch.rand(b, 1, generator=g) < syn.p_alongside)
+             & (lanes[:, None] > 1) & ~large[:, None])
+    shift = 1 + (torch.rand(b, na, generator=g) * (lanes[:, None] - 1)).long().clamp_min(0)
+    al_lane = ((current[:, None] + shift) % lanes[:, None].clamp_min(1)).clamp(max=_MAX_LANES - 1)
+    al_r = centers.gather(1, al_lane) + 0.05 * torch.randn(b, na, generator=g) * widths.gather(1, al_lane)
+    al_s = -10.0 + (v0[:, None] + 18.0) * torch.rand(b, na, generator=g)
+    # never in contact at the start: both half widths, the ego's turned front and a margin apart
+    reach = cfg.vehicle.width / 2 + _HALF_CAR + cfg.vehicle.front_offset * h0.sin().abs()[:, None] + 0.3
+    al_on = al_on & ((al_r - ego_r[:, None]).abs() >= reach)
+    return al_s, al_r, al_on
+
+
+def _to_ego_frame(b: int, cfg: PlannerConfig, r: dict, e: dict, obj_s: Tensor, obj_r: Tensor, obj_ok: Tensor,
+                  obj_xy: Tensor, vd: Tensor, stop: Tensor) -> tuple[Scene, SceneInfo, World]:
+    """The Scene in the ego's start frame, its SceneInfo, and the World (the road frame at the start pose)."""
+    ref, normal, i0, centers, widths = r["ref"], r["normal"], r["i0"], r["centers"], r["widths"]
+    road_width, lanes = r["road_width"], r["lanes"]
+    current, target, ego_xy, v0, h0 = e["current"], e["target"], e["ego_xy"], e["v0"], e["h0"]
+
+    def offset_line(rr: Tensor) -> Tensor:               # rr: (B,) lateral offset -> (B, S, 2)
+        return ref + rr[:, None, None] * normal
+
     origin = ego_xy
     frame_yaw = torch.zeros(b)
     center_w = offset_line(centers.gather(1, target[:, None])[:, 0])
@@ -320,6 +378,8 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
     free = torch.where(ahead, obj_s, torch.full_like(obj_s, math.inf)).amin(1)  # the row's slots always exist
     info = SceneInfo(lanes, current, target, stop, free < 30.0, tgt_w[:, 0], free)
     return scene, info, world
+
+
 
 
 def pose_after(scene: Scene, controls: Tensor, steps: Tensor, cfg: PlannerConfig) -> Tensor:
