@@ -204,20 +204,10 @@ class ControlOptimizer:
                 g_new = self._value_grad(z_new, scene)[1] if it + 1 < iters else g
             rel = (f - f_new) / f.abs().clamp_min(1e-9)
             if self.method == "lbfgs":
-                s_k, y_k = z_new - z, g_new - g
-                st["S"].append(s_k)
-                st["Y"].append(y_k)
-                if len(st["S"]) > self.memory:
-                    st["S"].pop(0)
-                    st["Y"].pop(0)
+                self._remember(st, z_new - z, g_new - g, improved)
             # a failed step raises the damping (Newton) or resets to the gradient (L-BFGS);
             # three in a row mean no step length helps any more
             fails = torch.where(improved, torch.zeros_like(fails), fails + 1)
-            if self.method == "lbfgs":
-                stuck = ~improved
-                if bool(stuck.any()):
-                    st["S"] = [torch.where(stuck[:, None], 0.0, x) for x in st["S"]]
-                    st["Y"] = [torch.where(stuck[:, None], 0.0, x) for x in st["Y"]]
             stalled = fails >= 3
             z, f, g = z_new, f_new, g_new
             history.append(f.clone())
@@ -236,6 +226,19 @@ class ControlOptimizer:
         if cont:  # the cost itself is not monotone along a continuation path: the best iterate
             z, f = best_z, best_f
         return OptResult(_controls(z, self._box).reshape(b, t, 2), f, torch.stack(history), done)
+
+    def _remember(self, st: dict, s_k: Tensor, y_k: Tensor, improved: Tensor) -> None:
+        """L-BFGS memory: the newest ``(s, y)`` pair in, the oldest beyond ``memory`` out; a row whose step
+        failed forgets its pairs (its next direction is the gradient)."""
+        st["S"].append(s_k)
+        st["Y"].append(y_k)
+        if len(st["S"]) > self.memory:
+            st["S"].pop(0)
+            st["Y"].pop(0)
+        stuck = ~improved
+        if bool(stuck.any()):
+            st["S"] = [torch.where(stuck[:, None], 0.0, x) for x in st["S"]]
+            st["Y"] = [torch.where(stuck[:, None], 0.0, x) for x in st["Y"]]
 
     def _step_rows(self, step, rows: Tensor, z: Tensor, f: Tensor, g: Tensor, scene: Scene,
                    st: dict) -> tuple[Tensor, Tensor]:
