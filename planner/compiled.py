@@ -12,7 +12,7 @@ is done once per network by ``rnnplan compile`` (``make compile``, which
 ``make demo`` and ``make bench`` run, does it for the shipped model) and cached under ``$RNNPLAN_CACHE`` (default
 ``~/.cache/rnnplan``). The cache key is the network's weights and config, the
 torch version and the machine, so a retrained or edited network never picks up
-a stale library. :meth:`planner.model.PlannerNet.compiled` uses a cached
+a stale library. :func:`fast_plan` uses a cached
 library where one exists and TorchScript otherwise. Outputs agree with the
 eager network to float rounding (~1e-5 after 30 steps), like TorchScript's.
 """
@@ -280,3 +280,72 @@ def _check_step(run, net, modes, scenes: int, tolerance: float = 1e-3) -> dict:
                                    f"{rel:.3g} relative, controls {err:.3g}, violations equal: "
                                    f"{torch.equal(first, first0)}); not cached")
     return {"max_abs_diff": err}
+
+
+def fast_plan(net) -> Runner:
+    """``net``'s faster ``plan``: ahead-of-time compiled at batch 1, TorchScript otherwise.
+
+    Batch-1 plans (the closed loop's) run the AOTInductor library that
+    ``rnnplan compile`` cached for exactly this network
+    (this module), where one exists; every other batch size,
+    and batch 1 without a cached library, runs the network traced and
+    frozen by TorchScript, which folds the weights into the graph.
+    Returns a callable ``scene -> controls (B, T, 2)`` with a ``runtime``
+    attribute (``aoti`` or ``torchscript``; ``eager`` where tracing is
+    unavailable) naming what batch 1 runs, and ``general``, the
+    TorchScript path alone. Both check the Scene's sizes against the
+    config first (:meth:`PlannerNet.check_scene`), before any runtime sees it.
+    """
+    from planner.model import _TensorPlanner, _example_scene
+
+    if getattr(net, "_fast_plan", None) is not None:
+        return net._fast_plan
+    net.eval()
+    aoti = load_runner(net)
+    twin = net.forward_twin()
+    # at speed the gear cannot engage: the twin's plan is this network's, for less work. Not where
+    # only this network has a library: the twin's TorchScript would slow this one's library plans
+    if twin is not None and (cache_path(twin).is_file() or aoti is None):
+        twin_fast = fast_plan(twin)
+    else:
+        twin_fast = None
+    slow = net.cfg.model.reverse_speed
+    traced: list = []  # built on first use: see below
+
+    def script():
+        # Built only when a plan needs it (batch > 1, or no library): building it slows the
+        # library's plans in the same process by ~45 % (0.44 -> 0.64 ms, measured), so a
+        # closed loop that only plans batch 1 never pays for it
+        if not traced:
+            example = tuple(_example_scene(net.cfg).tensors().values())
+            try:
+                with torch.inference_mode(), warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    traced.append(torch.jit.freeze(
+                        torch.jit.trace(_TensorPlanner(net), example, check_trace=False).eval()))
+            except Exception:  # tracing is an optimisation only
+                traced.append(None)
+        return traced[0]
+
+    def general(scene: Scene) -> Tensor:
+        net.check_scene(scene)
+        with torch.inference_mode():
+            ts = script()
+            if ts is None:
+                return net(scene)
+            return ts(*scene.tensors().values())
+
+    def fast(scene: Scene) -> Tensor:
+        net.check_scene(scene)  # a library built for these sizes reads out of bounds on others
+        if twin_fast is not None and bool((scene.state[:, 0] > slow).all()):
+            return twin_fast(scene)
+        if aoti is not None and scene.state.shape[0] == 1:
+            return aoti(scene)
+        return general(scene)
+
+    fast.runtime = "aoti" if aoti is not None else "torchscript" if script() is not None else "eager"
+    fast.general = general  # the path without the library (bench compares the two)
+    fast.twin_runtime = None if twin_fast is None else twin_fast.runtime  # what batch 1 runs at speed
+    object.__setattr__(net, "_fast_plan", fast)
+    return fast
+

@@ -9,7 +9,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
-import warnings
 
 import torch
 from torch import Tensor, nn
@@ -285,73 +284,6 @@ class PlannerNet(nn.Module):
         self.check_scene(scene)
         with torch.inference_mode():
             return self(scene)
-
-    def compiled(self):
-        """A faster ``plan``: ahead-of-time compiled at batch 1, TorchScript otherwise.
-
-        Batch-1 plans (the closed loop's) run the AOTInductor library that
-        ``rnnplan compile`` cached for exactly this network
-        (:mod:`planner.compiled`), where one exists; every other batch size,
-        and batch 1 without a cached library, runs the network traced and
-        frozen by TorchScript, which folds the weights into the graph.
-        Returns a callable ``scene -> controls (B, T, 2)`` with a ``runtime``
-        attribute (``aoti`` or ``torchscript``; ``eager`` where tracing is
-        unavailable) naming what batch 1 runs, and ``general``, the
-        TorchScript path alone. Both check the Scene's sizes against the
-        config first (:meth:`check_scene`), before any runtime sees it.
-        """
-        if getattr(self, "_compiled", None) is not None:
-            return self._compiled
-        from planner.compiled import cache_path, load_runner
-
-        self.eval()
-        aoti = load_runner(self)
-        twin = self.forward_twin()
-        # at speed the gear cannot engage: the twin's plan is this network's, for less work. Not where
-        # only this network has a library: the twin's TorchScript would slow this one's library plans
-        if twin is not None and (cache_path(twin).is_file() or aoti is None):
-            twin_fast = twin.compiled()
-        else:
-            twin_fast = None
-        slow = self.cfg.model.reverse_speed
-        traced: list = []  # built on first use: see below
-
-        def script():
-            # Built only when a plan needs it (batch > 1, or no library): building it slows the
-            # library's plans in the same process by ~45 % (0.44 -> 0.64 ms, measured), so a
-            # closed loop that only plans batch 1 never pays for it
-            if not traced:
-                example = tuple(_example_scene(self.cfg).tensors().values())
-                try:
-                    with torch.inference_mode(), warnings.catch_warnings():
-                        warnings.simplefilter("ignore")
-                        traced.append(torch.jit.freeze(
-                            torch.jit.trace(_TensorPlanner(self), example, check_trace=False).eval()))
-                except Exception:  # tracing is an optimisation only
-                    traced.append(None)
-            return traced[0]
-
-        def general(scene: Scene) -> Tensor:
-            self.check_scene(scene)
-            with torch.inference_mode():
-                ts = script()
-                if ts is None:
-                    return self(scene)
-                return ts(*scene.tensors().values())
-
-        def fast(scene: Scene) -> Tensor:
-            self.check_scene(scene)  # a library built for these sizes reads out of bounds on others
-            if twin_fast is not None and bool((scene.state[:, 0] > slow).all()):
-                return twin_fast(scene)
-            if aoti is not None and scene.state.shape[0] == 1:
-                return aoti(scene)
-            return general(scene)
-
-        fast.runtime = "aoti" if aoti is not None else "torchscript" if script() is not None else "eager"
-        fast.general = general  # the path without the library (bench compares the two)
-        fast.twin_runtime = None if twin_fast is None else twin_fast.runtime  # what batch 1 runs at speed
-        object.__setattr__(self, "_compiled", fast)
-        return fast
 
 
 # steps of the recurrence per compiled call in training: one graph of 5 steps ran the training step

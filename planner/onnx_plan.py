@@ -13,7 +13,7 @@ tolerance is not written.
 :func:`onnx_plan` is the closed loop's ``--runtime onnx``: the network's
 graph cached under ``$RNNPLAN_CACHE/onnx`` (exported on first use, a few
 seconds), run on one intra-op thread like the other runtimes. Unlike
-:meth:`planner.model.PlannerNet.compiled` it plans every scene with the whole
+:func:`planner.compiled.fast_plan` it plans every scene with the whole
 network (never its forward twin: the same plan to float rounding).
 
 Needs the ``onnx`` extra (``pip install 'rnnplan[onnx]'``: onnxruntime, and

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from planner.checkpoint import load_planner
+from planner.compiled import fast_plan
 from planner.config import PRESETS, SyntheticConfig
 from planner.model import PlannerNet
 from planner.lattice import LatticePlanner
@@ -47,7 +48,7 @@ def plan_latency(net: PlannerNet, quick: bool = False) -> dict:
     res: dict = {}
     torch.set_num_threads(1)
     one, _ = generate(1, BENCH_SEED, cfg, SyntheticConfig())
-    fast = net.compiled() if hasattr(net, "compiled") else net.plan
+    fast = fast_plan(net) if isinstance(net, PlannerNet) else net.plan
     for _ in range(50):
         fast(one)
     lat = _timeit(lambda: fast(one), 200 if quick else 3000)
@@ -180,7 +181,7 @@ def bench_planner(net: PlannerNet, quick: bool = False, checkpoint: str | None =
     cfg = net.cfg
     res = _in_fresh_process("latency", checkpoint, quick)
     res["plan_latency_process"] = "fresh"
-    fast = net.compiled() if hasattr(net, "compiled") else net.plan
+    fast = fast_plan(net) if isinstance(net, PlannerNet) else net.plan
     big, _ = generate(256, BENCH_SEED + 1, cfg, SyntheticConfig())
     torch.set_num_threads(2)
     fast(big)
@@ -300,7 +301,7 @@ def run_bench(args) -> dict:
     net = load_planner(args.checkpoint)
     # the loop first: the planner part builds the TorchScript path (for its batch-256 and
     # comparison figures), which slows the compiled batch-1 plan for the rest of the process,
-    # and an episode's process never builds it (PlannerNet.compiled)
+    # and an episode's process never builds it (planner.compiled.fast_plan)
     cosim = bench_cosim(net, quick=args.quick)
     # the default planner on the same road, and its whole batch-1 plan timed alone beside the bare GRU
     default = make_planner(DEFAULT_PLANNER, args.checkpoint)

@@ -46,9 +46,9 @@ from typing import Any, Callable, Iterable
 
 from sim.checks import BATCH, output_dir
 from sim.errors import SimError
+from sim.report import SCENARIOS, build_report
 
 SUITES = ("paper",)
-SCENARIOS = "scenarios"  # the group of users' scenario files (evaluate --scenarios)
 EXECUTORS = ("local", "ray")
 
 
@@ -440,7 +440,6 @@ def evaluate(specs: list[EpisodeSpec], planners: list[str], out: str | Path, opt
     """Run every (episode, planner) task not yet done into ``out``; returns the report's summary
     (``gifs``: the report's animated replays of the worst episodes)."""
     from sim.planners import parse_name
-    from sim.report import build_report
 
     if not specs:
         raise SimError("no episodes to evaluate")

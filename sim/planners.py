@@ -37,8 +37,10 @@ from typing import Any
 
 import torch
 
+from planner.compiled import fast_plan
 from planner.config import PlannerConfig, preset
 from planner.lattice import LatticePlanner
+from planner.model import PlannerNet
 from planner.optimize import ControlOptimizer, multistart
 from planner.protocol import BasePlanner
 from sim.errors import SimError
@@ -75,7 +77,7 @@ _NAME = re.compile(r"^(?P<base>[a-z+]+)(\[(?P<abl>[a-z_]+)\])?$")
 
 
 class NetPlanner(BasePlanner):
-    """``rnn``: the network's fastest ``plan`` (:meth:`planner.model.PlannerNet.compiled`), or with
+    """``rnn``: the network's fastest ``plan`` (:func:`planner.compiled.fast_plan`), or with
     ``runtime`` ``"onnx"`` its ONNX graph through onnxruntime (:func:`planner.onnx_plan.onnx_plan`)."""
 
     def __init__(self, net: Any, cfg: PlannerConfig | None = None, runtime: str = "torch"):
@@ -86,7 +88,7 @@ class NetPlanner(BasePlanner):
 
             self._plan = onnx_plan(net)
         elif runtime == "torch":
-            self._plan = net.compiled() if hasattr(net, "compiled") else net.plan
+            self._plan = fast_plan(net) if isinstance(net, PlannerNet) else net.plan
         else:
             raise SimError(f"unknown runtime {runtime!r}; expected one of {', '.join(RUNTIMES)}")
         # what batch-1 plans run on (aoti / torchscript / eager): recorded in each episode's config.json

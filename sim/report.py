@@ -48,13 +48,13 @@ import numpy as np
 
 from sim.criteria import GOOD_ENDINGS
 from sim.errors import SimError
-from sim.evaluate import SCENARIOS
 
 CSV_COLUMNS = ("planner", "group", "episode", "passed", "reason", "score", "progress_m", "collision", "offroad",
                "min_clearance", "cte_mean", "plan_ms_p50", "plan_ms_p95", "executed_cost", "error", "cause")
 UNCOUNTED_ERRORS = ("setup_error", "record_error")
 TIMING_STATS = ("plan_ms_p50", "plan_ms_p95", "plan_ms_max")  # summary.json's timing.planners.<planner>
 PAPER = "paper"
+SCENARIOS = "scenarios"  # the group of users' scenario files (evaluate --scenarios)
 SUITE_GROUPS = {PAPER: "Paper suite", SCENARIOS: "Scenario files"}  # groups reported scenario by scenario
 # whose paper suite the report draws and replays (else the first planner): the default planner,
 # sim.planners.DEFAULT_PLANNER, written out so that building a report never imports torch

@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import shutil
 import time
 from dataclasses import dataclass
@@ -40,8 +39,10 @@ import numpy as np
 from sim.checks import Output, output_dir
 from sim.errors import SimError
 from sim.evaluate import BatchOptions, EpisodeSpec, evaluate, random_specs, scenario_specs, suite_specs
-from sim.report import Episode, load_episodes, read_batch, render_html, render_md
+from sim.report import load_episodes, read_batch, render_html, render_md
 from sim.scenario import PAPER_SUITE, SUMO_HOME_PREFIXES
+from sim import study_sections as sec
+from sim.study_sections import write_text
 
 STUDY = Output("a study output",
                frozenset({"study_config.json", "study.md", "study.html", "study.json", "figures", "batches",
@@ -85,63 +86,6 @@ SIZES = {
 }
 
 
-# ---- small statistics ------------------------------------------------------------------------------------
-def rate(k: int, n: int) -> dict:
-    from sim.metrics import wilson_ci
-
-    lo, hi = wilson_ci(k, n) if n else (math.nan, math.nan)
-    return {"k": k, "n": n, "rate": k / n if n else None, "ci": [lo, hi]}
-
-
-def mean(values: Sequence[float], lo_hi: tuple[float, float] | None = None) -> dict:
-    """The mean and its 95 % t-interval, clipped to ``lo_hi`` where the values live in a range."""
-    from sim.metrics import mean_ci
-
-    m, lo, hi = mean_ci(list(values))
-    if lo_hi is not None and m is not None:
-        lo, hi = max(lo, lo_hi[0]), min(hi, lo_hi[1])
-    return {"mean": m, "ci": [lo, hi], "n": sum(1 for v in values if v is not None and np.isfinite(v))}
-
-
-def fmt_rate(r: dict) -> str:
-    if not r["n"]:
-        return "–"
-    return f"{r['k']}/{r['n']} ({100 * r['rate']:.0f} % [{100 * r['ci'][0]:.0f}, {100 * r['ci'][1]:.0f}])"
-
-
-def fmt_mean(m: dict, digits: int = 1) -> str:
-    if m["mean"] is None:
-        return "–"
-    return f"{m['mean']:.{digits}f} [{m['ci'][0]:.{digits}f}, {m['ci'][1]:.{digits}f}]"
-
-
-def score(e: Episode) -> float:
-    """The episode's score, 0 for a planner error (as the report counts it)."""
-    s = e.get("score")
-    return float(s) if s is not None else 0.0
-
-
-def paired(a: Sequence[Episode], b: Sequence[Episode]) -> dict:
-    """``b`` against ``a`` on the episodes both ran: passes of each alone, the score difference b - a."""
-    by = {e.id: e for e in b if e.counted}
-    pairs = [(x, by[x.id]) for x in a if x.counted and x.id in by]
-    return {"n": len(pairs), "a_only": sum(x.passed and not y.passed for x, y in pairs),
-            "b_only": sum(y.passed and not x.passed for x, y in pairs),
-            "score_diff": mean([score(y) - score(x) for x, y in pairs], (-100.0, 100.0))}
-
-
-def stats(eps: Sequence[Episode]) -> dict:
-    counted = [e for e in eps if e.counted]
-    by = {}
-    for e in counted:
-        if e.get("collision") and e.get("collision_by") is not None:
-            by[str(e.get("collision_by"))] = by.get(str(e.get("collision_by")), 0) + 1
-    return {"success": rate(sum(e.passed for e in counted), len(counted)),
-            "collision": rate(sum(bool(e.get("collision")) for e in counted), len(counted)),
-            "offroad": rate(sum(bool(e.get("offroad")) for e in counted), len(counted)),
-            "score": mean([score(e) for e in counted], (0.0, 100.0)), "collision_by": by}
-
-
 # ---- the study -------------------------------------------------------------------------------------------
 class Study:
     """One study folder: its batches, its figures, its document. ``log``: one line per step."""
@@ -181,8 +125,6 @@ class Study:
         return random_specs(nets, self.size.episodes, self.seed)
 
     def run(self) -> dict:
-        from sim import study_sections as sec
-
         tic = time.perf_counter()
         self.figs.mkdir(parents=True, exist_ok=True)
         size = self.size
@@ -229,12 +171,6 @@ def intro(st: Study) -> str:
             f"planners {', '.join(s.planners)} (the first is the subject: its ablations, the judge's share); "
             f"every interval is 95 % (Wilson for rates, t for means). "
             f"Each batch is an rnnplan evaluate output under batches/ (its report.html has every episode).")
-
-
-def write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def prepare(out: Path, size: StudySize, seed: int, checkpoint: str | None, overwrite: bool) -> None:

@@ -6,13 +6,80 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
 from sim.report import DASH, Episode, _table
 from sim.scenario import load_scenario
-from sim.study import Study, fmt_mean, fmt_rate, paired, score, stats, write_text
+
+if TYPE_CHECKING:
+    from sim.study import Study
+
+
+# ---- small statistics and files --------------------------------------------------------------------------
+def rate(k: int, n: int) -> dict:
+    from sim.metrics import wilson_ci
+
+    lo, hi = wilson_ci(k, n) if n else (math.nan, math.nan)
+    return {"k": k, "n": n, "rate": k / n if n else None, "ci": [lo, hi]}
+
+
+def mean(values: Sequence[float], lo_hi: tuple[float, float] | None = None) -> dict:
+    """The mean and its 95 % t-interval, clipped to ``lo_hi`` where the values live in a range."""
+    from sim.metrics import mean_ci
+
+    m, lo, hi = mean_ci(list(values))
+    if lo_hi is not None and m is not None:
+        lo, hi = max(lo, lo_hi[0]), min(hi, lo_hi[1])
+    return {"mean": m, "ci": [lo, hi], "n": sum(1 for v in values if v is not None and np.isfinite(v))}
+
+
+def fmt_rate(r: dict) -> str:
+    if not r["n"]:
+        return "–"
+    return f"{r['k']}/{r['n']} ({100 * r['rate']:.0f} % [{100 * r['ci'][0]:.0f}, {100 * r['ci'][1]:.0f}])"
+
+
+def fmt_mean(m: dict, digits: int = 1) -> str:
+    if m["mean"] is None:
+        return "–"
+    return f"{m['mean']:.{digits}f} [{m['ci'][0]:.{digits}f}, {m['ci'][1]:.{digits}f}]"
+
+
+def score(e: Episode) -> float:
+    """The episode's score, 0 for a planner error (as the report counts it)."""
+    s = e.get("score")
+    return float(s) if s is not None else 0.0
+
+
+def paired(a: Sequence[Episode], b: Sequence[Episode]) -> dict:
+    """``b`` against ``a`` on the episodes both ran: passes of each alone, the score difference b - a."""
+    by = {e.id: e for e in b if e.counted}
+    pairs = [(x, by[x.id]) for x in a if x.counted and x.id in by]
+    return {"n": len(pairs), "a_only": sum(x.passed and not y.passed for x, y in pairs),
+            "b_only": sum(y.passed and not x.passed for x, y in pairs),
+            "score_diff": mean([score(y) - score(x) for x, y in pairs], (-100.0, 100.0))}
+
+
+def stats(eps: Sequence[Episode]) -> dict:
+    counted = [e for e in eps if e.counted]
+    by = {}
+    for e in counted:
+        if e.get("collision") and e.get("collision_by") is not None:
+            by[str(e.get("collision_by"))] = by.get(str(e.get("collision_by")), 0) + 1
+    return {"success": rate(sum(e.passed for e in counted), len(counted)),
+            "collision": rate(sum(bool(e.get("collision")) for e in counted), len(counted)),
+            "offroad": rate(sum(bool(e.get("offroad")) for e in counted), len(counted)),
+            "score": mean([score(e) for e in counted], (0.0, 100.0)), "collision_by": by}
+
+
+def write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
 
 SWEEPS = {  # sweep -> (the paper's scenario, the ego field it sweeps, the size field giving its values)
     "reverse": ("reverse_then_forward", "h0_deg", "h0_deg"),

@@ -6,6 +6,7 @@ import shutil
 import pytest
 import torch
 
+from planner.compiled import fast_plan
 from planner import compiled
 from planner.config import PlannerConfig, SyntheticConfig
 from planner.model import PlannerNet
@@ -38,7 +39,7 @@ def test_compiled_plan_is_the_network_at_batch_1_and_torchscript_elsewhere(cache
     monkeypatch.setattr(torch.jit, "trace", lambda *a, **k: traces.append(1) or trace(*a, **k))
     fresh = PlannerNet(net.cfg).eval()
     fresh.load_state_dict(net.state_dict())
-    fast = fresh.compiled()
+    fast = fast_plan(fresh)
     assert fast.runtime == "aoti"
     scenes, _ = generate(6, 21, net.cfg, SyntheticConfig())
     for i in range(scenes.batch):
@@ -55,7 +56,7 @@ def test_other_weights_do_not_pick_up_the_library(cache):
     with torch.no_grad():
         other.head.bias.add_(0.1)
     assert compiled.network_key(other) != compiled.network_key(net)
-    assert other.compiled().runtime == "torchscript"
+    assert fast_plan(other).runtime == "torchscript"
 
 
 def test_a_broken_cache_entry_falls_back(cache, tmp_path, monkeypatch):
@@ -67,7 +68,7 @@ def test_a_broken_cache_entry_falls_back(cache, tmp_path, monkeypatch):
     assert compiled.load_runner(net) is None
     fresh = PlannerNet(net.cfg).eval()
     fresh.load_state_dict(net.state_dict())
-    assert fresh.compiled().runtime == "torchscript"
+    assert fast_plan(fresh).runtime == "torchscript"
 
 
 def test_a_library_that_fails_its_check_is_not_cached_and_leaves_nothing_behind(cache, tmp_path, monkeypatch):

@@ -6,6 +6,7 @@ import math
 import pytest
 import torch
 
+from planner.compiled import fast_plan
 from planner.config import ConfigError, PlannerConfig, SyntheticConfig
 from planner.dynamics import initial_state, step
 from planner.model import (FEEDBACK_FEATURES, FeedbackFeatures, PlannerNet, object_lane_offsets, object_weight,
@@ -117,7 +118,7 @@ def test_object_lane_offsets_closed_form_and_the_network_uses_them():
     moved[0, 0, 1] = 3.5
     other = dataclasses.replace(scene, objects=moved)
     assert not torch.allclose(net.plan(scene), net.plan(other))
-    assert torch.allclose(net.compiled()(other), net.plan(other), atol=1e-5)
+    assert torch.allclose(fast_plan(net)(other), net.plan(other), atol=1e-5)
 
 
 @pytest.mark.parametrize("rnn", ["gru", "lstm"])
@@ -131,7 +132,7 @@ def test_feedback_network_is_differentiable_and_traces(rnn):
     plan_cost(scenes, u, cfg)["total"].sum().backward()
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in net.parameters())
     assert net.cell.weight_ih.grad.abs().sum() > 0
-    assert torch.allclose(net.compiled()(scenes), net.plan(scenes), atol=1e-5)
+    assert torch.allclose(fast_plan(net)(scenes), net.plan(scenes), atol=1e-5)
 
 
 def test_feedback_poses_are_the_costed_trajectory():
@@ -246,7 +247,7 @@ def test_hypotheses_plan_the_cheapest_and_only_each_scenes_winner_learns(feedbac
     plan_cost(scenes, net(scenes), cfg)["total"].sum().backward()
     won = torch.bincount(best, minlength=3) > 0
     assert torch.equal(net.hyp_h0.grad.abs().sum(1) > 0, won)
-    assert torch.allclose(net.compiled()(scenes), net.plan(scenes), atol=1e-5)
+    assert torch.allclose(fast_plan(net)(scenes), net.plan(scenes), atol=1e-5)
     for key, bad in (("hypotheses", 0), ("hypothesis_spread", -0.5), ("hypothesis_spread", float("nan"))):
         with pytest.raises(ConfigError, match=key):
             dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **{key: bad})).validate()
@@ -278,7 +279,7 @@ def test_reverse_hypotheses_start_slow_plans_in_reverse_gear_and_must_beat_the_f
     # from standstill the throttle the forward gear would give pushes backwards: v1 = -a * max_accel * dt
     v1 = trajectory(scenes, p1[:, 2], cfg)[:2, 0, 3]
     assert torch.allclose(v1, -p0[:2, 2, 0, 0] * cfg.dynamics.max_accel * cfg.dynamics.dt, atol=1e-6)
-    assert torch.allclose(geared.compiled()(scenes), geared.plan(scenes), atol=1e-5)
+    assert torch.allclose(fast_plan(geared)(scenes), geared.plan(scenes), atol=1e-5)
     # the choice: a reverse plan 10 % cheaper than the best forward one loses (margin 0.2), 30 % cheaper wins;
     # at speed the same hypothesis drives forward and needs no margin
     cost = torch.tensor([[100.0, 120.0, 90.0], [100.0, 120.0, 70.0]]).repeat(4, 1)
@@ -309,7 +310,7 @@ def test_forward_twin_plans_what_a_gear_that_repeats_a_forward_hypothesis_plans_
         assert torch.allclose(twin.plan(fast), net.plan(fast), atol=1e-6)
         p = net.proposals(still)
         assert not torch.allclose(p[:, 0], p[:, 1])      # from standstill the copy drives in reverse gear
-        planner = net.compiled()
+        planner = fast_plan(net)
         assert planner.twin_runtime in ("torchscript", "eager")   # no library cached here: the twin's trace
         for i in range(6):                               # batch 1, the closed loop's: the twin's path at speed
             assert torch.allclose(planner(fast[i]), net.plan(fast[i]), atol=1e-5)
@@ -344,7 +345,7 @@ def test_the_network_refuses_a_scene_of_other_sizes_than_its_config_before_any_r
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16),
                               dynamics=dataclasses.replace(cfg.dynamics, horizon=8))
     net = PlannerNet(cfg).eval()
-    fast = net.compiled()
+    fast = fast_plan(net)
     assert fast.runtime in ("torchscript", "eager")  # no library is cached for this network
     n, k = cfg.scene.n_points, cfg.scene.k_objects
     good = _sized_scene(n, k)

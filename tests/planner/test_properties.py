@@ -19,6 +19,7 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from planner.compiled import fast_plan
 from planner.config import PlannerConfig
 from planner.model import PlannerNet
 from planner.scene import SCENE_FIELDS, Scene, SceneError
@@ -157,7 +158,7 @@ def tiny():
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16),
                               dynamics=dataclasses.replace(cfg.dynamics, horizon=6))
     net = PlannerNet(cfg).eval()
-    return net, net.compiled()
+    return net, fast_plan(net)
 
 
 def _fitting(draw, cfg, b: int, n: int | None = None, k: int | None = None) -> Scene:
