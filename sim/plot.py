@@ -174,11 +174,11 @@ def plot_episode(rows: dict, meta: dict, plans: Sequence[dict], path: str | Path
 
 
 def plot_suite(runs: Sequence[tuple[dict, dict, Sequence[dict], dict | None]], path: str | Path,
-               cols: int = 2, titles: Sequence[str] | None = None) -> None:
+               cols: int = 2, titles: Sequence[str] | None = None, same_view: bool = False) -> None:
     """One figure with each run's trajectory panel: ``runs = [(rows, meta, plans, metrics), ...]``, wide
     panels (the paper's roads are long and narrow) in ``cols`` columns, one legend above, one speed
     colorbar (the same scale in every panel) beside them; ``titles``: the panels' (default: each run's
-    scenario and verdict)."""
+    scenario and verdict); ``same_view``: every panel shows the same area (runs of one scenario)."""
     plt, _, _ = _mpl()
     from matplotlib.colors import Normalize
 
@@ -193,6 +193,13 @@ def plot_suite(runs: Sequence[tuple[dict, dict, Sequence[dict], dict | None]], p
     for i, (ax, (rows, meta, plans, metrics)) in enumerate(zip(axes.flat, runs)):
         title = titles[i] if titles is not None else _title(meta, metrics)
         lc = draw_trajectory(ax, rows, meta, plans, title=title, colorbar=False, norm=norm) or lc
+    if same_view and n:
+        used = list(axes.flat)[:n]
+        x0, x1 = min(a.get_xlim()[0] for a in used), max(a.get_xlim()[1] for a in used)
+        y0, y1 = min(a.get_ylim()[0] for a in used), max(a.get_ylim()[1] for a in used)
+        for a in used:
+            a.set_xlim(x0, x1)
+            a.set_ylim(y0, y1)
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
     handles, labels = {}, []

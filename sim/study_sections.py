@@ -126,7 +126,7 @@ def scenarios_section(st: Study, runs: dict[str, list[Episode]]) -> list[tuple]:
         if done:
             path = st.figs / f"scenario_{name}.png"
             plot_suite([(*e.load(), e.metrics) for _, e in done], path, cols=1,
-                       titles=[f"{p}: {_cell(e)}" for p, e in done])
+                       titles=[f"{p}: {_cell(e)}" for p, e in done], same_view=True)
             imgs.append((path, f"{name}: {', '.join(p for p, _ in done)} (top to bottom); path coloured by "
                                f"speed, plans every second in orange"))
     passed = {p: sum(bool(d.get(p, {}).get("passed")) for d in data.values()) for p in planners}
@@ -219,11 +219,12 @@ def optimiser_section(st: Study, runs: list[dict]) -> list[tuple]:
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), sharey=True)
     for ax, key, title in ((axes[0], "finetune", "the paper's weight fine-tuning (Adam, lr 1e-4)"),
                            (axes[1], "control", "control optimiser (L-BFGS from the network's plan)")):
-        for r in runs:
+        for i, r in enumerate(runs):
             h = np.minimum.accumulate(np.asarray(r[key], dtype=float)) / r["network_cost"]
-            ax.plot(np.arange(len(h)), h, lw=1.0, alpha=0.8,
-                    color="tab:blue" if r["scene"].startswith("scenario") else "tab:gray",
-                    label=r["scene"] if r["scene"].startswith("scenario") else None)
+            start = r["scene"].startswith("scenario")
+            ax.plot(np.arange(len(h)), h, lw=1.2 if start else 0.8, alpha=0.9, color=f"C{i}" if start else "0.6",
+                    label=r["scene"] if start else ("synthetic scenes" if i == len(st.size.optimiser_scenarios)
+                                                     else None))
         ax.axhline(1.0, color="k", lw=0.8, ls="--")
         ax.set_xlabel("iteration")
         ax.set_title(title, fontsize=10)
@@ -252,7 +253,7 @@ def optimiser_section(st: Study, runs: list[dict]) -> list[tuple]:
             _table(["scene", "amortised cost", "fine-tuned best (ratio)", "fine-tuning: to 1 % / run",
                     "control optimiser best (ratio)", "control: to 1 %"], rows),
             ("imgs", [(path, "Best cost so far over the iterations, relative to the amortised plan (dashed); "
-                             "blue: scenario starts, grey: synthetic scenes")])]
+                             "coloured: scenario starts, grey: synthetic scenes")])]
 
 
 # ---- 3. emergent behaviours ------------------------------------------------------------------------------
@@ -316,10 +317,11 @@ def behaviours_section(st: Study, sweep: dict[str, list[Episode]], suite: dict[s
         for p in d:
             d[p].sort(key=lambda r: next(iter(r.values())))
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    for p in planners:
-        axes[0].plot([r["h0_deg"] for r in rev[p]], [r["reverse_m"] for r in rev[p]], "o-", label=p)
+    for i, p in enumerate(planners):  # a marker and dash each: equal results lie on top of one another
+        style = dict(marker="os^dv"[i % 5], ls=("-", "--", ":", "-.")[i % 4], ms=8 - 2 * (i % 3), label=p)
+        axes[0].plot([r["h0_deg"] for r in rev[p]], [r["reverse_m"] for r in rev[p]], **style)
         axes[1].plot([r["v0"] for r in red[p]], [r["stop_margin_m"] if r["stop_margin_m"] is not None else np.nan
-                                                  for r in red[p]], "o-", label=p)
+                                                  for r in red[p]], **style)
     axes[0].set(xlabel="start heading h0 [deg]", ylabel="distance driven in reverse [m]",
                 title="reverse-then-forward over h0")
     axes[1].axhline(0.0, color="red", lw=1.5, label="stop line")
@@ -422,9 +424,10 @@ def static_section(st: Study, frozen: dict[str, list[Episode]], moving: dict[str
 
 
 # ---- 6. where it fails, by geometry ----------------------------------------------------------------------
+TURN_STEP = 5.0  # [m] the spacing at which a route's turning is summed
 BINS = {  # feature -> (label, unit, bin edges: [lo, hi) each)
-    "turning": ("route turning over the first 150 m", "deg/100 m", (0, 5, 20, 60, math.inf)),
-    "lanes": ("lanes at the start", "", (1, 2, 3, math.inf)),
+    "turning": ("route turning over the first 150 m", "deg/100 m", (0, 5, 20, 60, 180, math.inf)),
+    "lanes": ("car lanes of the start edge", "", (1, 2, 3, math.inf)),
     "junctions": ("junction passages", "", (0, 1, 2, math.inf)),
     "objects": ("vehicles within 150 m ahead", "", (0, 1, 3, 6, math.inf)),
     "heading": ("start heading error", "deg", (0, 10, 45, 90, math.inf)),
@@ -432,25 +435,26 @@ BINS = {  # feature -> (label, unit, bin edges: [lo, hi) each)
 
 
 def features(e: Episode) -> dict[str, float]:
-    """The episode's geometry: :data:`BINS`' features, from its record."""
+    """The episode's geometry: :data:`BINS`' features, from its record (and its network's lane counts)."""
+    from sim.network import load_network
+
     rows, meta, _ = e.load()
-    route = meta["route"]
-    center = np.asarray(route["center"], dtype=float)
+    center = np.asarray(meta["route"]["center"], dtype=float)
+    cs = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(center, axis=0).T))))
     s0 = float(rows["s"][0]) if len(rows["s"]) else 0.0
-    seg = np.diff(center, axis=0)
-    cs = np.concatenate(([0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))))
-    yaw = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
-    ahead = (cs[:-1] >= s0) & (cs[:-1] < s0 + 150.0)
-    turn = float(np.degrees(np.sum(np.abs(np.diff(yaw[ahead]))))) if ahead.sum() > 1 else 0.0
-    span = max(min(150.0, cs[-1] - s0), 1.0)
-    i = int(np.clip(np.searchsorted(cs, s0) - 1, 0, len(center) - 1))
-    width = float(np.hypot(*(np.asarray(route["left"][min(i, len(route["left"]) - 1)])
-                             - np.asarray(route["right"][min(i, len(route["right"]) - 1)]))))
-    lanes = max(1, round(width / 3.2))
-    lane = list(rows.get("lane", []))
-    junctions = sum(1 for a, b in zip([""] + lane, lane) if str(b).startswith(":") and not str(a).startswith(":"))
-    objects = sum(1 for o in meta.get("objects", []) if s0 <= float(o.get("s", -1e9)) < s0 + 150.0)
-    return {"turning": turn * 100.0 / span, "lanes": lanes, "junctions": junctions, "objects": objects,
+    # the heading every 5 m over the first 150 m ahead: decimetre steps where lane shapes meet do not count
+    grid = np.arange(s0, min(s0 + 150.0, cs[-1]), TURN_STEP)
+    turn = 0.0
+    if len(grid) > 2:
+        xy = np.stack([np.interp(grid, cs, center[:, k]) for k in (0, 1)], 1)
+        yaw = np.unwrap(np.arctan2(*np.diff(xy, axis=0).T[::-1]))
+        turn = float(np.degrees(np.sum(np.abs(np.diff(yaw))))) * 100.0 / max(grid[-1] - grid[0], 1.0)
+    lane = [str(x) for x in rows.get("lane", [])]
+    edge = str(meta["scenario"]["route"][0])
+    lanes = len(load_network(meta["scenario"]["network"]).car_lanes(edge))
+    junctions = sum(1 for a, b in zip([""] + lane, lane) if b.startswith(":") and not a.startswith(":"))
+    objects = sum(1 for o in meta.get("objects", []) if o.get("s") is not None and s0 <= o["s"] < s0 + 150.0)
+    return {"turning": turn, "lanes": lanes, "junctions": junctions, "objects": objects,
             "heading": abs(math.degrees(float(rows["heading_err"][0]))) if len(rows["heading_err"]) else 0.0}
 
 
@@ -459,8 +463,8 @@ def _bin_label(edges: Sequence[float], j: int, unit: str) -> str:
     u = f" {unit}" if unit else ""
     if hi == math.inf:
         return f">= {lo:g}{u}"
-    if hi - lo == 1 and unit == "":
-        return f"{lo:g}"
+    if unit == "":  # counts: the whole numbers the bin holds
+        return f"{lo:g}" if hi - lo == 1 else f"{lo:g}-{hi - 1:g}"
     return f"{lo:g}-{hi:g}{u}"
 
 
@@ -469,7 +473,7 @@ def geometry_section(st: Study, runs: dict[str, list[Episode]]) -> list[tuple]:
     feats = {e.id: features(e) for e in runs[planners[0]] if e.metrics is not None}
     blocks: list[tuple] = [("h", 2, "6. Where it fails, by geometry"),
                            ("p", "The random episodes of section 4 binned by their geometry (from the records: "
-                                 "the route's centerline, lane boundaries, the ego's lanes, the vehicles); each "
+                                 "the route's centerline, the start edge's lanes, the ego's lanes, the vehicles); each "
                                  "bin: its episode count, success with its interval, mean score. "
                                  f"Command: {_cmd(st)} (batch batches/random).")]
     data = {}
@@ -496,10 +500,10 @@ def geometry_section(st: Study, runs: dict[str, list[Episode]]) -> list[tuple]:
 def amortisation_section(st: Study, optimiser: list[dict]) -> list[tuple]:
     plt = _plt()
     subject = st.size.planners[0]
-    ratio = [min(r["control"]) / r["network_cost"] for r in optimiser]
+    ratio = [min(min(r["control"]), min(r["finetune"])) / r["network_cost"] for r in optimiser]
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.hist(ratio, bins=20, color="tab:blue")
-    ax.set(xlabel="optimised / amortised cost (open loop, one scene)", ylabel="scenes",
+    ax.set(xlabel="best optimised / amortised cost (open loop, one scene)", ylabel="scenes",
            title="the network's amortisation gap")
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -508,8 +512,8 @@ def amortisation_section(st: Study, optimiser: list[dict]) -> list[tuple]:
     plt.close(fig)
     st.data["amortisation"] = {"open_loop_ratio": ratio}
     return [("h", 2, "7. The amortisation gap"),
-            ("p", f"Open loop: on the {len(ratio)} scenes of section 2 the control optimiser's best cost is a "
-                  f"median {np.median(ratio):.2f} of the network's own plan (1.00: no gap). Closed loop: per "
+            ("p", f"Open loop: on the {len(ratio)} scenes of section 2 the better of the two optimisers ends at a "
+                  f"median {np.median(ratio):.2f} of the cost of the network's own plan (1.00: no gap). Closed loop: per "
                   "step, the network's plan against a refined plan needs the compiled refinement, not built; "
                   f"the judge ({subject}) chooses among the network's 23 mode plans instead (section 4). "
                   f"Command: {_cmd(st)}."),
