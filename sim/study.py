@@ -153,7 +153,13 @@ class Study:
         self.timing["total"] = time.perf_counter() - tic
         write_text(self.out / "study.md", render_md(blocks))
         write_text(self.out / "study.html", render_html(blocks, "rnnplan study"))
+        # seconds per part summed over every run of this study (a continued one adds what it did)
+        spent_file = self.out / "sections" / "timing.json"
+        spent = json.loads(spent_file.read_text()) if spent_file.is_file() else {}
+        spent = {k: spent.get(k, 0.0) + self.timing.get(k, 0.0) for k in {*spent, *self.timing}}
+        write_text(spent_file, json.dumps(spent, indent=2, sort_keys=True) + "\n")
         write_text(self.out / "study.json", json.dumps({"data": self.data, "timing_s": self.timing,
+                                                        "timing_s_all_runs": spent,
                                                         "size": dataclasses.asdict(size), "seed": self.seed},
                                                        indent=2, default=_jsonable) + "\n")
         return self.data
