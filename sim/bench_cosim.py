@@ -37,18 +37,19 @@ def bench_cosim(planner: Any, steps: int = 500, n_vehicles: int = 50, record_cos
     Throughput counts the whole loop (SUMO step, observation, plan, checks,
     record) but not SUMO's start-up. ``record_cost`` adds the per-step cost
     terms of the plan (a diagnostic of the record, off by default).
-    ``planner``: a PlannerNet (its TorchScript ``compiled()`` plan is used, as
+    ``planner``: a PlannerNet (its fast plan, :func:`planner.compiled.fast_plan`, is used, as
     in ``rnnplan episode``) or any object with ``plan(scene)`` and ``cfg``.
     ``quick``: 150 steps (for tests).
     """
     import torch
 
+    from planner.model import PlannerNet
     from sim.planners import NetPlanner
     from sim.loop import run_episode
 
     if quick:
         steps = min(steps, 150)
-    if hasattr(planner, "compiled"):
+    if isinstance(planner, PlannerNet):
         planner = NetPlanner(planner)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the planner runs on one thread (issue 3's speed target)
