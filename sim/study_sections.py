@@ -284,10 +284,10 @@ def sweep_files(st: Study) -> list[Path]:
 
 
 def _reverse_m(e: Episode) -> float:
-    rows = e.load()[0]
+    """Distance driven in reverse [m]: |v| summed over the steps with v < 0, times the step length."""
+    rows, meta, _ = e.load()
     v = np.asarray(rows["v"], dtype=float)
-    dt = float(np.median(np.diff(np.asarray(rows["t"], dtype=float)))) if len(v) > 1 else 0.1
-    return float(np.sum(np.clip(-v, 0.0, None)) * dt)
+    return float(np.sum(np.clip(-v, 0.0, None)) * meta["step_length"])
 
 
 def _stop_margin(e: Episode) -> float | None:
@@ -436,11 +436,11 @@ BINS = {  # feature -> (label, unit, bin edges: [lo, hi) each)
 
 def features(e: Episode) -> dict[str, float]:
     """The episode's geometry: :data:`BINS`' features, from its record (and its network's lane counts)."""
-    from sim.network import load_network
+    from sim.network import arclength, load_network
 
     rows, meta, _ = e.load()
     center = np.asarray(meta["route"]["center"], dtype=float)
-    cs = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(center, axis=0).T))))
+    cs = arclength(center)
     s0 = float(rows["s"][0]) if len(rows["s"]) else 0.0
     # the heading every 5 m over the first 150 m ahead: decimetre steps where lane shapes meet do not count
     grid = np.arange(s0, min(s0 + 150.0, cs[-1]), TURN_STEP)
