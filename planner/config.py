@@ -121,23 +121,9 @@ class CostConfig:
                                         "nearing a vehicle now costs what it costs at the horizon's end, so a "
                                         "re-planning loop cannot keep putting the stop off)",
                                    choices=("t", "flat"))
-    speed_weighting: str = fld("t", "per-step weight of the speed term: t, or flat (T at every step: crawling now "
-                                    "costs what it costs at the horizon's end, so braking early and speeding up late "
-                                    "is no cheaper than passing an object at speed)",
-                               choices=("t", "flat"))
-    stop_lookahead: int = fld(0, "points on the braking path from the plan's last state (braking at stop_decel "
-                                 "until standstill) where the collision term is also evaluated, each weighted like "
-                                 "the last step (0: off, the paper): a plan must end where it can still stop short "
-                                 "of every object, or a re-planning loop keeps planning to reach vd just before an "
-                                 "object the horizon ends ahead of (README \"The planner\")")
-    stop_decel: float = fld(3.0, "deceleration of the stop look-ahead's braking path [m/s^2]")
     collision_radius: float = fld(5.0, "d0 in exp((d0 - d) / s) [m]")
     collision_scale: float = fld(1.0, "s in exp((d0 - d) / s) [m] (paper: 1)")
     boundary_margin: float = fld(0.25, "extra clearance beyond the half width before the boundary term rises [m]")
-    boundary: str = fld("hinge", "boundary penalty of a corner d inside a boundary: hinge h + h^2 with "
-                                 "h = relu(m - d), or exp: exp((m - d) / boundary_scale) (a barrier)",
-                        choices=("hinge", "exp"))
-    boundary_scale: float = fld(0.25, "exp boundary: length over which the penalty grows e-fold [m]")
     abs_smoothing: float = fld(1e-3, "e of the smooth |x| = sqrt(x^2 + e^2) - e in the cross-track, heading and "
                                       "speed terms [m, rad, m/s]")
 
@@ -146,14 +132,10 @@ class CostConfig:
             raise ConfigError(f"cost.cte={self.cte!r}: expected midpoint or exact")
         if not self.collision_scale > 0:
             raise ConfigError(f"cost.collision_scale={self.collision_scale} must be > 0")
-        for name in ("boundary_weighting", "collision_weighting", "speed_weighting"):
+        for name in ("boundary_weighting", "collision_weighting"):
             if getattr(self, name) not in ("t", "flat"):
                 raise ConfigError(f"cost.{name}={getattr(self, name)!r}: expected t or flat")
-        if self.boundary not in ("hinge", "exp"):
-            raise ConfigError(f"cost.boundary={self.boundary!r}: expected hinge or exp")
-        _positive(self, "abs_smoothing", "boundary_scale", "stop_decel")
-        if self.stop_lookahead < 0:
-            raise ConfigError(f"cost.stop_lookahead={self.stop_lookahead} must be >= 0")
+        _positive(self, "abs_smoothing")
         _nonnegative(self, "alpha", "beta", "gamma", "mu", "rho", "boundary_margin")
 
 
@@ -266,9 +248,6 @@ class SyntheticConfig:
     p_clear_target: float = fld(0.0, "share of multi-lane scenes whose static vehicles all stand in lanes other "
                                       "than the target lane (otherwise rare; the network braked for vehicles in "
                                       "other lanes, README)")
-    p_alongside: float = fld(0.0, "share of multi-lane scenes with up to two vehicles in the other lanes beside "
-                                  "the ego (10 m behind to where the vehicles ahead begin; measured: 0.3 lowered "
-                                  "closed-loop success, README)")
     p_close: float = fld(0.0, "share of scenes that start slow (0-3 m/s, |h0| <= 20 deg) close behind a vehicle in "
                               "the ego's lane: its rear 0.3-6 m plus the stopping distance ahead of the front "
                               "bumper; the closed loop creeps there into stopped cars, README")
@@ -291,7 +270,7 @@ class SyntheticConfig:
             raise ConfigError("synthetic turn radius range is invalid")
         if not 30.0 <= self.turn_max_deg <= 180.0:
             raise ConfigError(f"synthetic.turn_max_deg={self.turn_max_deg} must be in [30, 180]")
-        for name in ("p_turn", "p_large_heading", "p_stop_row", "p_objects", "p_distractors", "p_alongside",
+        for name in ("p_turn", "p_large_heading", "p_stop_row", "p_objects", "p_distractors",
                      "p_clear_target", "p_close", "p_edge", "p_block"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"synthetic.{name}={getattr(self, name)} must be in [0, 1]")
@@ -302,10 +281,6 @@ class SyntheticConfig:
         if self.min_gap - (self.vehicle_length / 2 - 1.0) < 4.0:  # the rear point clears a 3.6 m front by 0.4 m
             raise ConfigError(f"synthetic.min_gap={self.min_gap} puts a vehicle's rear point within 4 m of the "
                               f"ego's rear axle; use >= {4.0 + self.vehicle_length / 2 - 1.0:g}")
-
-
-# the synthetic shares the self-imitation pool may draw with values of its own (train.imitation_<share>)
-IMITATION_SHARES = ("p_edge", "p_close", "p_block")
 
 
 @dataclass(frozen=True)
@@ -321,66 +296,21 @@ class TrainConfig:
     grad_clip: float = fld(1.0, "gradient-norm clip (0: off)")
     loss: str = fld("log", "training loss: sum (paper: mean of the summed cost) or log (mean log cost, scale-free)",
                     choices=("sum", "log"))
-    safety_weight: float = fld(0.0, "log loss: weight of an extra log(1 + (col + bnd) / T) term, so collision and "
-                                    "boundary costs keep their gradient where a huge unavoidable speed error dominates "
-                                    "(measured: 1.0 lowered closed-loop success, README)")
-    loss_power: float = fld(0.0, "log loss: 0 is log(1 + c/T); p in (0, 1] uses ((1 + c/T)^p - 1) / p, so a "
-                                 "scene's gradient weight is (1 + c/T)^(p - 1): high-cost scenes count more")
     seed: int = fld(0, "seed for weights and scenes")
     checkpoint_every: int = fld(5, "epochs between checkpoints")
     threads: int = fld(2, "torch threads")
     eval_scenes: int = fld(512, "held-out scenes evaluated at each epoch end")
     scene_files: tuple = fld((), "Scene files (rnnplan scenes) mixed into every batch; set with --scenes", cli=False)
     real_fraction: float = fld(0.5, "share of each batch drawn from scene_files (ignored without them)")
-    on_policy_fraction: float = fld(0.0, "share of the synthetic scenes replaced by where the network's own "
-                                         "plan takes the ego (closed-loop states; see planner.synthetic.pose_after)")
-    on_policy_steps: int = fld(10, "on-policy scenes: the ego executes 1..this many planned steps first")
     unroll_steps: int = fld(0, "closed-loop unroll: the loss also counts the plans made after executing the "
                                   "previous plan's first control for unroll_dt, this many times (planner.unroll); 0: off")
     unroll_dt: float = fld(0.1, "closed-loop unroll: how long each first control is executed [s] (the loop's step)")
     unroll_batch: int = fld(0, "closed-loop unroll: only the first this many synthetic scenes of each batch are "
                                "unrolled, the rest count their plan's cost alone (an open-loop and an unroll "
                                "stage in one); 0: all")
-    unroll_weight: float = fld(1.0, "closed-loop unroll: each re-plan's loss counts this much against the first "
-                                    "plan's 1 (the loss is (L0 + w * sum L_k) / (1 + w * unroll_steps))")
     init: str = fld("", "start from this planner checkpoint's weights (its planner config must equal this run's, except "
                         "the cost, dynamics.dt, the object range/fade, object_lane on, and wider hidden/poly_embed/"
                         "obj_embed: planner.widen); empty: random", metavar="PATH")
-    imitation_scenes: int = fld(0, "self-imitation (planner.self_imitation): this many synthetic scenes get the "
-                                   "cheapest L-BFGS plan from the network's and the lattice's starts (and "
-                                   "imitation_reverse's) once, at the "
-                                   "start of the run; each step then pulls the network towards those plans where "
-                                   "they are still cheaper than its own; 0: off (measured: a weak pull changed "
-                                   "nothing, a strong one made the network collide; README \"Training\")")
-    imitation_weight: float = fld(1.0, "self-imitation: weight of the distance to the pool's plans (imitation_space) in the loss")
-    imitation_space: str = fld("controls", "self-imitation: controls (mean squared control error), logits (mean "
-                                           "squared error of atanh of the controls: a control saturated at +-1 "
-                                           "passes its tanh no gradient otherwise) or path (mean distance between "
-                                           "the rolled-out positions [m])", choices=("controls", "logits", "path"))
-    imitation_clean: bool = fld(False, "self-imitation: only the pool scenes whose optimised plan is free of contact "
-                                       "and inside the boundaries (many optima pass through a collision penalty)")
-    imitation_margin: float = fld(0.0, "self-imitation: added to the collision radius while the pool's plans are "
-                                       "optimised [m], so they pass with room for the network's error")
-    imitation_batch: int = fld(64, "self-imitation: pool scenes per step")
-    imitation_iterations: int = fld(200, "self-imitation: L-BFGS iterations per start when building the pool")
-    imitation_reverse: bool = fld(False, "self-imitation: two more starts per pool scene that back up at opposite lock "
-                                         "for 1 s or 2 s, then drive forward (the three-point turn the network's own "
-                                         "gradient never reaches from a standstill, README \"Training\")")
-    imitation_p_edge: float = fld(-1.0, "self-imitation: synthetic.p_edge of the pool's scenes; < 0: the run's")
-    imitation_p_close: float = fld(-1.0, "self-imitation: synthetic.p_close of the pool's scenes; < 0: the run's")
-    imitation_p_block: float = fld(-1.0, "self-imitation: synthetic.p_block of the pool's scenes (blocked-lane "
-                                         "starts, where the optimiser passes and the network brakes); < 0: the run's")
-    hypothesis_weight: float = fld(0.0, "with planner.model.hypotheses > 1: weight of every hypothesis's own loss "
-                                        "beside the cheapest one's (relaxed winner-takes-all); 0: only each "
-                                        "scene's winner learns")
-    saturation_weight: float = fld(0.0, "weight of saturation_penalty in the loss: mean(relu(|atanh(u)| - "
-                                        "saturation_limit)^2) over the plan's controls u (a control deep in the "
-                                        "tanh's tail passes the cost no gradient; README \"Training\"); 0: off")
-    saturation_limit: float = fld(1.0, "pre-activation [tanh units] beyond which saturation_penalty counts "
-                                        "(1: |u| > 0.76)")
-    saturation_braking: bool = fld(True, "saturation_penalty counts negative accelerations too; false: braking "
-                                         "and backing up are free (measured: the penalty on all controls cost "
-                                         "collisions, README \"Training\")")
     compile: bool = fld(False, "compile the training loss's cost and (feedback net) the recurrence's step with "
                                "torch.compile (~2x faster here; ~1 min to compile at the first step, then cached; "
                                "results equal to float rounding, not bit for bit)")
@@ -391,22 +321,10 @@ class TrainConfig:
             raise ConfigError(f"train.lr_schedule={self.lr_schedule!r}: expected constant or cosine")
         if self.loss not in ("sum", "log"):
             raise ConfigError(f"train.loss={self.loss!r}: expected sum or log")
-        if not 0.0 <= self.loss_power <= 1.0:
-            raise ConfigError(f"train.loss_power={self.loss_power} must be in [0, 1]")
         if not 0.0 <= self.real_fraction <= 1.0:
             raise ConfigError(f"train.real_fraction={self.real_fraction} must be in [0, 1]")
-        if not 0.0 <= self.on_policy_fraction <= 1.0:
-            raise ConfigError(f"train.on_policy_fraction={self.on_policy_fraction} must be in [0, 1]")
-        if self.on_policy_steps < 1:
-            raise ConfigError(f"train.on_policy_steps={self.on_policy_steps} must be >= 1")
-        _positive(self, "unroll_dt", "unroll_weight", "imitation_batch", "imitation_iterations", "saturation_limit")
-        if self.imitation_space not in ("controls", "logits", "path"):
-            raise ConfigError(f"train.imitation_space={self.imitation_space!r}: expected controls, logits or path")
-        _nonnegative(self, "safety_weight", "unroll_steps", "unroll_batch", "imitation_scenes", "imitation_margin",
-                     "imitation_weight", "saturation_weight", "hypothesis_weight")
-        for name in (f"imitation_{k}" for k in IMITATION_SHARES):
-            if not getattr(self, name) <= 1.0:
-                raise ConfigError(f"train.{name}={getattr(self, name)} must be <= 1 (< 0: the run's own)")
+        _positive(self, "unroll_dt")
+        _nonnegative(self, "unroll_steps", "unroll_batch")
 
 
 @dataclass(frozen=True)
@@ -478,13 +396,36 @@ def to_dict(cfg: Any) -> dict:
     return dataclasses.asdict(cfg)
 
 
+# Options measured and rejected, and removed (docs/history.md, "Options removed"): a saved config (a
+# checkpoint, a run's config.json) that still names one loads while it holds the value every run now has
+REMOVED: dict[str, dict[str, Any]] = {
+    "CostConfig": {"speed_weighting": "t", "stop_lookahead": 0, "stop_decel": 3.0, "boundary": "hinge",
+                   "boundary_scale": 0.25},
+    "SyntheticConfig": {"p_alongside": 0.0},
+    "TrainConfig": {"safety_weight": 0.0, "loss_power": 0.0, "on_policy_fraction": 0.0, "on_policy_steps": 10,
+                    "unroll_weight": 1.0, "hypothesis_weight": 0.0, "saturation_weight": 0.0,
+                    "saturation_limit": 1.0, "saturation_braking": True, "imitation_scenes": 0,
+                    "imitation_weight": 1.0, "imitation_space": "controls", "imitation_clean": False,
+                    "imitation_margin": 0.0, "imitation_batch": 64, "imitation_iterations": 200,
+                    "imitation_reverse": False, "imitation_p_edge": -1.0, "imitation_p_close": -1.0,
+                    "imitation_p_block": -1.0},
+}
+
+
 def from_dict(cls: type, data: dict) -> Any:
     """Rebuild a (nested) config dataclass from :func:`to_dict` output; unknown keys are an error."""
     if not isinstance(data, dict):
         raise ConfigError(f"{cls.__name__}: expected a mapping, got {type(data).__name__}")
     kwargs = {}
     fields = {f.name: f for f in dataclasses.fields(cls)}
+    removed = REMOVED.get(cls.__name__, {})
     for key, value in data.items():
+        if key in removed and key not in fields:
+            if value != removed[key]:
+                raise ConfigError(f"{cls.__name__}: {key}={value!r} is an option that was measured and removed "
+                                  f"(it now always behaves as {removed[key]!r}; docs/history.md, \"Options "
+                                  f"removed\")")
+            continue
         if key not in fields:
             raise ConfigError(f"{cls.__name__}: unknown key {key!r}")
         ftype = fields[key].type

@@ -1,9 +1,9 @@
 """The paper's differentiable driving cost, with a defined boundary term.
 
     L = sum_t w_t * (alpha*E_cte + beta*E_he + gamma*E_ve + mu*E_col + rho*E_bnd),
-    w_t = t (t = 1..T; the paper's t-weighting) or 1; optionally the boundary,
-    the collision and the speed term weigh every step by T (``boundary_weighting``,
-    ``collision_weighting``, ``speed_weighting = "flat"``).
+    w_t = t (t = 1..T; the paper's t-weighting) or 1; optionally the boundary
+    and the collision term weigh every step by T (``boundary_weighting``,
+    ``collision_weighting = "flat"``).
 
 - ``E_cte``: distance of the reference point to the target centerline: the
   paper's nearest-segment-midpoint distance, or the exact point-to-segment one
@@ -18,15 +18,11 @@
 - ``E_bnd`` (not defined in the paper): for each boundary, with ``d`` the
   distance of the ego box's outermost corner *inside* that boundary
   (negative outside) and ``m`` = ``boundary_margin`` (0.25 m), the term adds
-  (:func:`boundary_penalty`)
-  * ``hinge``: ``h + h^2`` with ``h = relu(m - d)``: zero while the whole box
-    is more than m inside the road, it grows linearly then quadratically as a
-    corner nears and crosses a boundary;
-  * ``exp``: ``exp((m - d) / s_b)`` (``s_b`` = ``boundary_scale``), a barrier
-    shaped like the collision term: e at d = m - s_b, e^5 when a 0.25 m
-    scale puts the corner 1 m outside; continued linearly beyond
-    ``exp(10)`` so that a plan far off the road keeps a finite gradient.
-  (see :func:`boundary_term` for how d is measured).
+  (:func:`boundary_penalty`) the hinge ``h + h^2`` with ``h = relu(m - d)``:
+  zero while the whole box is more than m inside the road, it grows linearly
+  then quadratically as a corner nears and crosses a boundary (see
+  :func:`boundary_term` for how d is measured; an exp barrier was measured
+  and rejected, docs/history.md).
 
 Smooth absolute values (``sqrt(x^2 + e^2) - e``, ``e`` = ``abs_smoothing``,
 1e-3) keep second derivatives finite for the Newton optimiser; they are 0 at
@@ -152,14 +148,8 @@ def _boundary(lat: Tensor, seg: Tensor, rel_yaw: Tensor, width_left: Tensor, wid
     return boundary_penalty(inside_left, cfg) + boundary_penalty(inside_right, cfg)
 
 
-_EXP_CAP = 10.0
-
-
 def boundary_penalty(inside: Tensor, cfg: CostConfig) -> Tensor:
     """Penalty of a corner ``inside [m]`` inside a boundary (negative: outside), elementwise."""
-    if cfg.boundary == "exp":
-        z = (cfg.boundary_margin - inside) / cfg.boundary_scale
-        return torch.exp(z.clamp(max=_EXP_CAP)) * (1.0 + torch.relu(z - _EXP_CAP))
     h = torch.relu(cfg.boundary_margin - inside)
     return h + h * h
 
@@ -169,12 +159,11 @@ def weights(cfg: CostConfig, horizon: int, like: Tensor, term: str = "cte") -> T
 
     With ``boundary_weighting = "flat"`` the boundary term weighs every step
     like the last one (T, or 1 without the t-weighting); ``collision_weighting``
-    and ``speed_weighting`` the same for the collision and the speed term.
+    the same for the collision term.
     """
     if not cfg.time_weighting:
         return torch.ones(horizon, dtype=like.dtype, device=like.device)
-    if (term, "flat") in (("bnd", cfg.boundary_weighting), ("col", cfg.collision_weighting),
-                          ("ve", cfg.speed_weighting)):
+    if (term, "flat") in (("bnd", cfg.boundary_weighting), ("col", cfg.collision_weighting)):
         return torch.full((horizon,), float(horizon), dtype=like.dtype, device=like.device)
     return torch.arange(1, horizon + 1, dtype=like.dtype, device=like.device)
 
@@ -191,38 +180,6 @@ def weighted_steps(cfg: CostConfig, terms: dict[str, Tensor], horizon: int, like
     return {k: coef[k] * terms[k] * weights(cfg, horizon, like, k).repeat(repeat) for k in TERMS}
 
 
-def stop_lookahead(states: Tensor, objects: Tensor, mask: Tensor, cfg: CostConfig, veh: VehicleConfig) -> Tensor:
-    """The collision term, unweighted, summed over ``cfg.stop_lookahead`` poses of the braking path
-    from each plan's last state: ``states (B, T, 4)`` -> ``(B,)``.
-
-    The path keeps the last heading and brakes at ``cfg.stop_decel`` to
-    standstill (backwards while reversing); its poses lie at equal times, the
-    i-th of n at ``s = v|v| / (2 a) * (2f - f^2)``, ``f = i / n``, ahead of the
-    last pose. Why: a plan's last steps weigh most, and without this a plan
-    that reaches ``vd`` just short of an object costs no collision at all,
-    so a receding-horizon loop can plan that approach again at every step.
-    With it a plan must end where it can still stop (a terminal constraint
-    of MPC). Measured (stop 38, README "Training"): a network trained with it
-    still stops in around_object.
-    """
-    n = cfg.stop_lookahead
-    x, y, yaw, v = states[:, -1].unbind(-1)                                   # (B,)
-    f = torch.arange(1, n + 1, dtype=states.dtype, device=states.device) / n
-    s = (v * v.abs() / (2 * cfg.stop_decel))[:, None] * (2 * f - f * f)       # (B, n) [m] along the heading
-    cos, sin = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]
-    ahead = s + veh.center_offset
-    d = geometry.point_box_distance_xy(objects[..., 0][:, None, :], objects[..., 1][:, None, :],
-                                       (x[:, None] + ahead * cos)[..., None], (y[:, None] + ahead * sin)[..., None],
-                                       yaw[:, None, None], veh.length, veh.width)  # (B, n, k)
-    return (torch.exp((cfg.collision_radius - d) / cfg.collision_scale) * mask[:, None, :]).sum((-2, -1))
-
-
-def stop_cost(states: Tensor, objects: Tensor, mask: Tensor, cfg: CostConfig, veh: VehicleConfig) -> Tensor:
-    """:func:`stop_lookahead` as the collision term weighs it ``(B,)``: ``mu`` times the last step's weight."""
-    last = weights(cfg, states.shape[-2], states, "col")[-1]
-    return cfg.mu * last * stop_lookahead(states, objects, mask, cfg, veh)
-
-
 def evaluate(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig,
              compiled: bool = False) -> dict[str, Tensor]:
     """Total cost and each weighted term.
@@ -232,8 +189,6 @@ def evaluate(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig,
     """
     terms = step_terms(scene, states, cfg, veh, compiled)
     out: dict = {k: w.sum(-1) for k, w in weighted_steps(cfg, terms, states.shape[-2], states).items()}
-    if cfg.stop_lookahead:
-        out["col"] = out["col"] + stop_cost(states, scene.objects, scene.object_mask, cfg, veh)
     out["total"] = sum(out[k] for k in TERMS)
     out["steps"] = terms
     return out

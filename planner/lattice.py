@@ -60,7 +60,7 @@ from torch import Tensor
 
 from planner import geometry
 from planner.config import ConfigError, PlannerConfig, _positive, fld
-from planner.cost import boundary_term, step_terms, stop_cost, weighted_steps
+from planner.cost import boundary_term, step_terms, weighted_steps
 from planner.dynamics import box_center, initial_state, step
 from planner.protocol import BasePlanner
 from planner.scene import Scene
@@ -197,10 +197,6 @@ class LatticePlanner(BasePlanner):
                                scene.objects[:, keep], scene.object_mask[:, keep])
         flat = traj.reshape(b, c * t, 4)
         cost = self._cost(slim, flat).reshape(b, c, t).sum(-1)
-        cc = self.cfg.cost
-        if cc.stop_lookahead:  # as planner.cost.evaluate adds it: each candidate's braking path
-            rep = slim.objects.repeat_interleave(c, 0), slim.object_mask.repeat_interleave(c, 0)
-            cost = cost + stop_cost(traj, *rep, cc, self.cfg.vehicle).view(b, c)
         if side is not None:
             flip = (torch.sign(self._offset)[None] * side[:, None]) < 0
             cost = torch.where(flip, cost * (1.0 + self.config.side_hysteresis), cost)
@@ -342,6 +338,6 @@ class LatticePlanner(BasePlanner):
         rel_yaw = yaw - geometry.segment_headings(cl).gather(-1, seg)
         # the hinge boundary_term with margin -tol is > 0 exactly where a corner is more than tol outside,
         # and grows with how far
-        edge = dataclasses.replace(self.cfg.cost, boundary_margin=-lc.offroad_tolerance, boundary="hinge")
+        edge = dataclasses.replace(self.cfg.cost, boundary_margin=-lc.offroad_tolerance)
         out = boundary_term(scene, lat, seg, rel_yaw, edge, veh)
         return coll, out[:, 1:] > out[:, :1] + 1e-6

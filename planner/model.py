@@ -469,24 +469,3 @@ def trajectory(scene: Scene, controls: Tensor, cfg: PlannerConfig) -> Tensor:
 def plan_cost(scene: Scene, controls: Tensor, cfg: PlannerConfig, compiled: bool = False) -> dict:
     """Cost terms of ``controls`` on ``scene`` (see :func:`planner.cost.evaluate`; ``compiled``: the training loss's)."""
     return cost_mod.evaluate(scene, trajectory(scene, controls, cfg), cfg.cost, cfg.vehicle, compiled)
-
-
-def pre_tanh(controls: Tensor, edge: float = 1e-6) -> Tensor:
-    """The head's pre-activation recovered from ``controls`` in [-1, 1]: ``atanh`` of them clipped to
-    ``|u| <= 1 - edge`` (float32 ``tanh`` reaches ``1 - 1e-6`` at ~7.25; beyond, nothing is recovered).
-    Its gradient with respect to the pre-activation is 1 where ``tanh``'s own is ~0."""
-    return torch.atanh(controls.clamp(-1.0 + edge, 1.0 - edge))
-
-
-def saturation_penalty(controls: Tensor, limit: float, braking: bool = True) -> Tensor:
-    """``mean(relu(|pre_tanh(controls)| - limit)^2)`` over ``controls (B, T, 2)``, a scalar;
-    ``braking`` false: negative accelerations (braking, backing up) count 0, so a hard stop costs nothing.
-
-    Why: a control planned deep in the ``tanh``'s tail (1 - |u| ~ 1e-5 at a full-lock start) passes
-    the cost's gradient through a factor of ~2e-5, so no training signal moves it; keeping
-    pre-activations near ``limit`` keeps every plan within the cost's reach (stop 34, README "Training").
-    """
-    z = pre_tanh(controls)
-    if not braking:
-        z = torch.stack((z[..., 0].clamp(min=0.0), z[..., 1]), -1)
-    return torch.relu(z.abs() - limit).pow(2).mean()

@@ -21,7 +21,6 @@ from torch import Tensor
 
 from planner import geometry
 from planner.config import PlannerConfig, SyntheticConfig
-from planner.model import trajectory
 from planner.scene import Scene
 
 _DS = 1.0          # reference-line sampling [m]
@@ -29,7 +28,6 @@ _S_MIN = -30.0     # reference line starts here (ego at s = 0) [m]
 _S_MAX = 140.0
 _MAX_LANES = 4
 _ROW_SPACING = 1.5  # red-light row point spacing [m]
-_MAX_ALONGSIDE = 2  # vehicles alongside per scene (synthetic.p_alongside)
 _HALF_CAR = 0.9     # half width of a static vehicle [m] (its points lie on its axis)
 _CLOSE_SPEED = 3.0  # fastest start of a close scene (synthetic.p_close) and of an edge scene (p_edge) [m/s]
 _EDGE_MIN_DEG = 45.0  # the smallest heading towards the edge of an edge scene (synthetic.p_edge)
@@ -108,7 +106,7 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
     """:func:`generate`, also returning the :class:`World` (to build scenes at other ego poses).
 
     The parts are drawn in a fixed order from one generator (road, ego, vehicles, distractors,
-    vehicles alongside, the stop row): an option left at its off value draws nothing, so the scenes
+    the stop row): an option left at its off value draws nothing, so the scenes
     of earlier runs are reproduced."""
     g = torch.Generator().manual_seed(int(seed))
     b = count
@@ -123,12 +121,6 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
     if syn.p_distractors > 0 and syn.max_distractors:
         dis = _distractors(b, syn, g, U, lanes, centers, road_width)
         veh_s, veh_r, veh_on = (torch.cat(x, 1) for x in zip((veh_s, veh_r, veh_on), dis))
-    # vehicles alongside: cars queued in the other lanes beside the ego (10 m behind to where
-    # the vehicles ahead begin); in SUMO they are common at junctions, and the network, which
-    # had only seen vehicles ahead, braked and swerved off the road away from them
-    if syn.p_alongside > 0:  # drawn only when enabled, as above
-        al = _alongside(b, syn, cfg, g, lanes, widths, centers, e)
-        veh_s, veh_r, veh_on = (torch.cat(x, 1) for x in zip((veh_s, veh_r, veh_on), al))
     ppv = syn.points_per_vehicle
     along = torch.linspace(-1, 1, ppv) * (syn.vehicle_length / 2 - 1.0) if ppv > 1 else torch.zeros(1)
     pts_s = (veh_s[..., None] + along).reshape(b, -1)
@@ -325,23 +317,6 @@ def _distractors(b: int, syn: SyntheticConfig, g: torch.Generator, U, lanes: Ten
     return dis_s, dis_r, dis_on
 
 
-def _alongside(b: int, syn: SyntheticConfig, cfg: PlannerConfig, g: torch.Generator, lanes: Tensor,
-               widths: Tensor, centers: Tensor, e: dict) -> tuple[Tensor, Tensor, Tensor]:
-    """Cars queued in the other lanes beside the ego: ``(s, r, on)``, each ``(B, _MAX_ALONGSIDE)``."""
-    current, v0, h0, ego_r, large = e["current"], e["v0"], e["h0"], e["ego_r"], e["large"]
-    na = _MAX_ALONGSIDE
-    al_on = ((torch.rand(b, na, generator=g) < 0.6) & (torch.rand(b, 1, generator=g) < syn.p_alongside)
-             & (lanes[:, None] > 1) & ~large[:, None])
-    shift = 1 + (torch.rand(b, na, generator=g) * (lanes[:, None] - 1)).long().clamp_min(0)
-    al_lane = ((current[:, None] + shift) % lanes[:, None].clamp_min(1)).clamp(max=_MAX_LANES - 1)
-    al_r = centers.gather(1, al_lane) + 0.05 * torch.randn(b, na, generator=g) * widths.gather(1, al_lane)
-    al_s = -10.0 + (v0[:, None] + 18.0) * torch.rand(b, na, generator=g)
-    # never in contact at the start: both half widths, the ego's turned front and a margin apart
-    reach = cfg.vehicle.width / 2 + _HALF_CAR + cfg.vehicle.front_offset * h0.sin().abs()[:, None] + 0.3
-    al_on = al_on & ((al_r - ego_r[:, None]).abs() >= reach)
-    return al_s, al_r, al_on
-
-
 def _to_ego_frame(b: int, cfg: PlannerConfig, r: dict, e: dict, obj_s: Tensor, obj_r: Tensor, obj_ok: Tensor,
                   obj_xy: Tensor, vd: Tensor, stop: Tensor) -> tuple[Scene, SceneInfo, World]:
     """The Scene in the ego's start frame, its SceneInfo, and the World (the road frame at the start pose)."""
@@ -380,15 +355,6 @@ def _to_ego_frame(b: int, cfg: PlannerConfig, r: dict, e: dict, obj_s: Tensor, o
     return scene, info, world
 
 
-
-
-def pose_after(scene: Scene, controls: Tensor, steps: Tensor, cfg: PlannerConfig) -> Tensor:
-    """The road-frame pose ``(B, 4) = [x, y, yaw, v]`` after ``steps (B,)`` (>= 1) of ``controls (B, T, 2)``
-    from the start pose of ``scene`` (a start scene of its world: its frame is the road frame).
-
-    On-policy scenes are :func:`scene_at` that pose."""
-    traj = trajectory(scene, controls, cfg)
-    return traj[torch.arange(scene.batch), (steps - 1).clamp(0, traj.shape[1] - 1)]
 
 
 def _turn_curvature(b: int, s: Tensor, road_width: Tensor, syn: SyntheticConfig, g: torch.Generator

@@ -12,9 +12,7 @@ them, so a resumed run trains on the same scenes.
 Run folder ``runs/<name>/``: ``config.json`` (resolved TrainRunConfig),
 ``metrics.csv`` (one row per epoch), ``checkpoints/last.pt`` (full training
 state, written atomically every ``checkpoint_every`` epochs and at the end),
-``model.pt`` (the planner alone, loadable by :func:`planner.checkpoint.load_planner`),
-``imitation.pt`` (with ``train.imitation_scenes``: the self-imitation pool,
-:mod:`planner.self_imitation`, built once and reused on resume).
+``model.pt`` (the planner alone, loadable by :func:`planner.checkpoint.load_planner`).
 """
 
 from __future__ import annotations
@@ -30,18 +28,16 @@ from pathlib import Path
 import torch
 
 from planner.checkpoint import CheckpointError, load_planner, mismatch, save_planner
-from planner.config import IMITATION_SHARES, ConfigError, TrainRunConfig, dumps, from_dict, to_dict
+from planner.config import ConfigError, TrainRunConfig, dumps, from_dict, to_dict
 from planner.cost import TERMS
-from planner.model import PlannerNet, plan_cost, repeated, saturation_penalty
+from planner.model import PlannerNet, plan_cost
 from planner.scene import Scene, SceneError
-from planner.self_imitation import Pool, build_pool, imitation_loss
 from planner.dynamics import initial_state
-from planner.synthetic import World, generate, generate_world, pose_after, scene_at
+from planner.synthetic import World, generate, generate_world
 from planner.unroll import unroll_costs
 from planner.widen import GROWN, WIDENED, narrowed, transfer_state
 
 EVAL_SEED = 987_654_321
-POOL_SEED = 555_555_555  # added to train.seed for the self-imitation pool's scenes
 STATE_FORMAT = "rnnplan.trainstate/1"
 FIELDS = ["epoch", "lr", "train_loss", "eval_cost", "eval_log_cost", *[f"eval_{t}" for t in TERMS], "seconds",
           "rollouts_per_s"]
@@ -51,99 +47,36 @@ class TrainError(RuntimeError):
     """Training cannot start or resume (bad run folder, mismatched config)."""
 
 
-def _scale_free(x: torch.Tensor, power: float) -> torch.Tensor:
-    """``log(1 + x)`` (``power`` 0) or its Box-Cox family ``((1 + x)^p - 1) / p``, elementwise."""
-    if power == 0.0:
-        return torch.log1p(x)
-    return torch.expm1(power * torch.log1p(x)) / power
-
-
-def loss_fn(costs: dict, kind: str, horizon: int, safety_weight: float = 0.0, power: float = 0.0) -> torch.Tensor:
+def loss_fn(costs: dict, kind: str, horizon: int) -> torch.Tensor:
     """Scalar training loss from per-scene cost terms (``planner.cost.evaluate``'s dict, each ``(B,)``).
 
     ``sum``: the paper's objective, averaged over the batch. ``log``: the mean of
     ``log(1 + cost / T)``: every scene counts by its *relative* improvement, so
     a few infeasible scenes with huge costs do not drown the rest.
-
-    ``safety_weight`` λ (log loss only) adds ``λ log(1 + (col + bnd) / T)``.
-    Why: behind a stopped car on a single lane the speed error is huge and
-    unavoidable, so in ``log(1 + total / T)`` the boundary and collision terms
-    get a gradient weight of only ``1 / (T + total)``; the network learned to
-    creep off the road there while the cost's own optimum stops in the lane.
-    Taking the safety terms' log on their own restores their weight. Measured
-    (README, "Training"): with 1.0 the boundary cost fell threefold and the
-    collision cost doubled, and closed-loop success dropped; off by default.
-
-    ``power`` p (log loss only) replaces ``log(1 + x)`` by ``((1 + x)^p - 1) / p``
-    (p -> 0 is the log, p = 1 the mean cost / T + const): a scene's gradient
-    weight becomes ``(1 + c/T)^(p - 1)`` instead of ``1 / (1 + c/T)``. Why:
-    the log gives the scenes where the plan costs many times the optimum
-    (backing up for a vehicle one lane over) the least push of all.
     """
     total = costs["total"]
     if kind == "sum":
         return total.mean()
-    loss = _scale_free(total / horizon, power).mean()
-    if safety_weight:
-        loss = loss + safety_weight * _scale_free((costs["col"] + costs["bnd"]) / horizon, power).mean()
-    return loss
+    return torch.log1p(total / horizon).mean()
 
 
 def step_seed(cfg: TrainRunConfig, epoch: int, step: int) -> int:
-    """The seed of one step's scenes (and of its self-imitation minibatch, plus 2)."""
+    """The seed of one step's scenes."""
     return (cfg.train.seed * 1_000_003 + epoch) * 10_007 + step
 
 
-def imitation_pool(cfg: TrainRunConfig, run: Path, start_net, progress: bool = True) -> Pool | None:
-    """The run's self-imitation pool (``train.imitation_scenes``; None when off), built once.
-
-    ``start_net()``: the network as the run started (its plans are one start of
-    the pool's optimisation). The pool is saved as ``run/imitation.pt`` and reused
-    when resuming; its scenes are seeded by ``train.seed`` + ``POOL_SEED``, never by
-    the evaluation seeds.
-    """
-    t = cfg.train
-    if not t.imitation_scenes:
-        return None
-    # what the pool depends on (not the loss's settings, so runs that differ only there can share it)
-    syn = dataclasses.replace(cfg.synthetic, **{k: getattr(t, f"imitation_{k}") for k in IMITATION_SHARES
-                                                if getattr(t, f"imitation_{k}") >= 0})
-    meta = {"planner": to_dict(cfg.planner), "synthetic": to_dict(syn), "seed": t.seed, "init": t.init,
-            "scenes": t.imitation_scenes, "iterations": t.imitation_iterations, "margin": t.imitation_margin}
-    if t.imitation_reverse:  # only then, so pools built before the option still match
-        meta["reverse"] = True
-    path = run / "imitation.pt"
-    pool = Pool.load(path, meta, cfg.planner) if path.is_file() else None
-    if pool is None:
-        bar = _bar(t.imitation_scenes, progress, unit="scene")
-        bar.note(f"self-imitation: optimising the plans of {t.imitation_scenes} pool scenes (once per run)")
-        pool = build_pool(start_net(), t.imitation_scenes, t.seed + POOL_SEED, syn, t.imitation_iterations,
-                          progress=lambda n: bar.update(n, {}), margin=t.imitation_margin, reverse=t.imitation_reverse)
-        bar.close()
-        pool.save(path, meta)
-    return pool
-
-
-def scene_batch(cfg: TrainRunConfig, epoch: int, step: int, real: Scene | None = None,
-                net: PlannerNet | None = None) -> Scene:
+def scene_batch(cfg: TrainRunConfig, epoch: int, step: int, real: Scene | None = None) -> Scene:
     """The training scenes of one step (see :func:`training_batch`)."""
-    return training_batch(cfg, epoch, step, real, net)[0]
+    return training_batch(cfg, epoch, step, real)[0]
 
 
-def training_batch(cfg: TrainRunConfig, epoch: int, step: int, real: Scene | None = None,
-                   net: PlannerNet | None = None) -> tuple[Scene, World | None, torch.Tensor | None]:
-    """The training scenes of one step; a pure function of the config, epoch, step (``real``, ``net``).
+def training_batch(cfg: TrainRunConfig, epoch: int, step: int, real: Scene | None = None
+                   ) -> tuple[Scene, World | None, torch.Tensor | None]:
+    """The training scenes of one step; a pure function of the config, epoch, step (and ``real``).
 
     ``real``: the scenes of ``cfg.train.scene_files`` (:func:`load_scene_files`);
     ``round(real_fraction * batch_size)`` of them are drawn with replacement,
     seeded like the synthetic ones, and put after the synthetic scenes.
-    ``net``: with ``on_policy_fraction > 0``, that share of the synthetic
-    scenes is replaced by the scene where executing 1..``on_policy_steps`` of
-    the network's own plan takes the ego: the states a closed loop visits
-    (braking, swerving, standing behind an object), which fresh random starts
-    rarely are. Still no demonstrations: the loss is the cost of the
-    network's plan from there.
-
     Returns ``(scenes, world, pose)``: ``world`` and ``pose (n, 4)`` (the ego's
     road-frame pose each scene was built at) cover the first ``n`` scenes, the
     synthetic ones (None when there are none), for :mod:`planner.unroll`.
@@ -155,15 +88,6 @@ def training_batch(cfg: TrainRunConfig, epoch: int, step: int, real: Scene | Non
     if n_real < t.batch_size:
         syn, _, world = generate_world(t.batch_size - n_real, seed, cfg.planner, cfg.synthetic)
         pose = initial_state(syn.state[:, 0], syn.state[:, 1])
-        n_on = round(t.on_policy_fraction * syn.batch) if net is not None else 0
-        if n_on:
-            g = torch.Generator().manual_seed(seed + 1)
-            steps = torch.randint(1, t.on_policy_steps + 1, (n_on,), generator=g)
-            with torch.no_grad():
-                moved_pose = pose_after(syn[:n_on], net(syn[:n_on]), steps, cfg.planner)
-                moved = scene_at(world[:n_on], moved_pose, cfg.planner)
-            syn = Scene.cat([moved, syn[n_on:]]) if n_on < syn.batch else moved
-            pose = torch.cat((moved_pose, pose[n_on:]))
         parts.append(syn)
     if n_real:
         g = torch.Generator().manual_seed(seed)
@@ -177,39 +101,24 @@ def training_loss(net: PlannerNet, cfg: TrainRunConfig, scenes: Scene, world: Wo
 
     ``scenes``, ``world``, ``pose``: :func:`training_batch`'s; with
     ``train.unroll_steps`` and a world, the loss averages the plan's and the
-    re-plans' (:mod:`planner.unroll`), each re-plan weighted by
-    ``train.unroll_weight``; ``train.unroll_batch`` limits the re-plans to
+    re-plans' (:mod:`planner.unroll`); ``train.unroll_batch`` limits the re-plans to
     the first scenes. ``compiled``: the cost through ``torch.compile``
     (:func:`planner.cost.step_terms`).
     """
     t = cfg.train
-    score = functools.partial(loss_fn, kind=t.loss, horizon=cfg.planner.dynamics.horizon,
-                              safety_weight=t.safety_weight, power=t.loss_power)
-    k = cfg.planner.model.hypotheses
-    every = None
-    if k > 1:
-        proposals = net.proposals(scenes)
-        if t.hypothesis_weight:
-            # relaxed winner-takes-all: every hypothesis also learns a little from every scene, so
-            # one that never wins still drifts into reach instead of staying where it started;
-            # the same costs pick the winner
-            every = plan_cost(repeated(scenes, k), proposals.flatten(0, 1), cfg.planner, compiled)
-        controls = net.select(scenes, proposals, None if every is None else every["total"].view(-1, k))[0]
+    score = functools.partial(loss_fn, kind=t.loss, horizon=cfg.planner.dynamics.horizon)
+    if cfg.planner.model.hypotheses > 1:  # winner takes all: only each scene's cheapest hypothesis learns
+        controls = net.select(scenes, net.proposals(scenes))[0]
     else:
         controls = net(scenes)
     c = plan_cost(scenes, controls, cfg.planner, compiled)
     loss = score(c)
-    if every is not None:
-        loss = loss + t.hypothesis_weight * score(every)
     if t.unroll_steps and world is not None:
         # re-plans exist only for the synthetic scenes (the first n), which have a world
         n = min(t.unroll_batch or pose.shape[0], pose.shape[0])
         later = unroll_costs(net, world[:n], pose[:n], controls[:n], t.unroll_steps, t.unroll_dt, cfg.planner,
                              compiled)
-        w = t.unroll_weight
-        loss = (loss + w * sum(score(x) for x in later)) / (1 + w * len(later))
-    if t.saturation_weight:
-        loss = loss + t.saturation_weight * saturation_penalty(controls, t.saturation_limit, t.saturation_braking)
+        loss = (loss + sum(score(x) for x in later)) / (1 + len(later))
     return loss, c
 
 
@@ -278,8 +187,6 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
         net.compile_training_step()
     opt = torch.optim.Adam(net.parameters(), lr=cfg.train.lr)
     start_epoch, real = _open_run(cfg, run, resume, net, opt, changes if resume else [])
-    # a fresh run's network is still at its start weights here; a resumed one is rebuilt
-    pool = imitation_pool(cfg, run, (lambda: net) if not resume else (lambda: _start_net(cfg)), progress)
     eval_scenes, _ = generate(cfg.train.eval_scenes, EVAL_SEED, cfg.planner, cfg.synthetic)
     t_cfg = cfg.train
     total_steps = (t_cfg.epochs - start_epoch) * t_cfg.steps_per_epoch
@@ -295,10 +202,10 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
         t0 = time.perf_counter()
         losses = []
         for step in range(t_cfg.steps_per_epoch):
-            loss, c, post = _step(net, cfg, opt, pool, epoch, step, real, compiled)
+            loss, c = _step(net, cfg, opt, epoch, step, real, compiled)
             losses.append(loss)
             bar.update(1, {"epoch": epoch, "loss": loss, "col": float(c["col"].detach().mean()),
-                           "cte": float(c["cte"].detach().mean()), **post})
+                           "cte": float(c["cte"].detach().mean())})
         secs = time.perf_counter() - t0
         net.eval()
         row = {"epoch": epoch + 1, "lr": lr, "train_loss": sum(losses) / len(losses), **evaluate_cost(net, eval_scenes),
@@ -350,25 +257,18 @@ def _open_run(cfg: TrainRunConfig, run: Path, resume: bool, net: PlannerNet, opt
     return start_epoch, real
 
 
-def _step(net: PlannerNet, cfg: TrainRunConfig, opt: torch.optim.Optimizer, pool, epoch: int, step: int, real,
-          compiled: bool) -> tuple[float, dict, dict]:
-    """One optimizer step on a fresh batch -> ``(loss, the batch's cost terms, extra bar fields)``."""
+def _step(net: PlannerNet, cfg: TrainRunConfig, opt: torch.optim.Optimizer, epoch: int, step: int, real,
+          compiled: bool) -> tuple[float, dict]:
+    """One optimizer step on a fresh batch -> ``(loss, the batch's cost terms)``."""
     t_cfg = cfg.train
-    scenes, world, pose = training_batch(cfg, epoch, step, real, net)
+    scenes, world, pose = training_batch(cfg, epoch, step, real)
     loss, c = training_loss(net, cfg, scenes, world, pose, compiled)
-    post = {}
-    if pool is not None:
-        im, share = imitation_loss(net, *pool.batch(t_cfg.imitation_batch, step_seed(cfg, epoch, step) + 2,
-                                                    t_cfg.imitation_clean),
-                                   compiled=compiled, space=t_cfg.imitation_space)
-        loss = loss + t_cfg.imitation_weight * im
-        post = {"im": float(im.detach()), "im_share": float(share)}
     opt.zero_grad(set_to_none=True)
     loss.backward()
     if t_cfg.grad_clip > 0:
         torch.nn.utils.clip_grad_norm_(net.parameters(), t_cfg.grad_clip)
     opt.step()
-    return float(loss.detach()), c, post
+    return float(loss.detach()), c
 
 
 # what a resume may change: how long the run goes on and how it is run, not what it trains
@@ -435,19 +335,6 @@ def _resume_state(path: Path, net: PlannerNet, opt: torch.optim.Optimizer) -> in
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise TrainError(f"{path}: a training state this run's config does not fit ({first})") from None
-
-
-def _start_net(cfg: TrainRunConfig) -> PlannerNet:
-    """The network a resumed run started from, rebuilt as :func:`train` builds it (seeded init, then
-    ``train.init``)."""
-    rng = torch.get_rng_state()  # building a network draws from the global generator; the run must not see it
-    torch.manual_seed(cfg.train.seed)
-    net = PlannerNet(cfg.planner)
-    if cfg.train.init:
-        _init_from(net, cfg)
-    torch.set_rng_state(rng)
-    net.eval()
-    return net
 
 
 def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:

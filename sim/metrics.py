@@ -454,7 +454,7 @@ def executed_cost_terms(rows: dict, meta: dict) -> dict[str, float] | None:
     he = np.abs((_col(rows, "heading_err") + math.pi) % (2 * math.pi) - math.pi)
     with np.errstate(over="ignore"):  # clearance inf -> exp(-inf) = 0
         col = np.exp((cost["collision_radius"] - _col(rows, "clearance")) / cost["collision_scale"])
-    bcfg = CostConfig(**{k: cost[k] for k in ("boundary_margin", "boundary", "boundary_scale") if k in cost})
+    bcfg = CostConfig(**{k: cost[k] for k in ("boundary_margin",) if k in cost})
     bnd = boundary_penalty(torch.from_numpy(-_col(rows, "offroad_excess").astype(np.float64)), bcfg).numpy()
     terms = {"cte": cost["alpha"] * np.abs(_col(rows, "lateral")), "he": cost["beta"] * he,
              "ve": cost["gamma"] * np.abs(_col(rows, "v") - _col(rows, "vd")), "col": cost["mu"] * col,

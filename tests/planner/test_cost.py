@@ -113,35 +113,6 @@ def test_sharper_collision_barrier_of_default_preset():
     assert at(2.6) < 0.15  # one lane over: cheap
 
 
-def test_exp_boundary_barrier_closed_form():
-    """exp((m - d) / s_b) per side: 1 at d = m, e at d = m - s_b; linear (finite slope) beyond e^10."""
-    cfg = CostConfig(boundary="exp", boundary_scale=0.25)
-    m, sb = cfg.boundary_margin, cfg.boundary_scale
-    d = torch.tensor([m, m - sb, m - 5 * sb, m - 10 * sb, m - 11 * sb, m + 4 * sb], dtype=torch.float64)
-    got = C.boundary_penalty(d, cfg)
-    e10 = math.exp(10.0)
-    want = torch.tensor([1.0, math.e, math.exp(5.0), e10, 2 * e10, math.exp(-4.0)], dtype=torch.float64)
-    assert torch.allclose(got, want, rtol=1e-9)
-    # slope continuous at the cap (e^10 / s_b on both sides)
-    x = torch.tensor([m - 10 * sb + 1e-6, m - 10 * sb - 1e-6], dtype=torch.float64, requires_grad=True)
-    C.boundary_penalty(x, cfg).sum().backward()
-    assert torch.allclose(x.grad, torch.full((2,), -e10 / sb, dtype=torch.float64), rtol=1e-4)
-    # through the cost: the box edge touching the boundary (d = 0) on one side of a 6 m road
-    hw = 3.0
-    val = C.step_terms(road(half_width=hw), states_at(torch.zeros(1) + 10, y=hw - 0.9), cfg, VEH)["bnd"]
-    other = math.exp((m - (2 * hw - 1.8)) / sb)
-    assert val.item() == pytest.approx(math.exp(m / sb) + other, rel=1e-4)
-    # the hinge form is unchanged by the new option
-    assert C.boundary_penalty(torch.tensor([m + 1.0, m - 1.0]), CostConfig()).tolist() == [0.0, 2.0]
-
-
-def test_boundary_option_validated():
-    with pytest.raises(ConfigError, match="cost.boundary"):
-        CostConfig(boundary="square").validate()
-    with pytest.raises(ConfigError, match="boundary_scale"):
-        CostConfig(boundary="exp", boundary_scale=0.0).validate()
-
-
 @pytest.mark.parametrize("make,key", [
     (lambda v: CostConfig(rho=v), "cost.rho"), (lambda v: CostConfig(alpha=v), "cost.alpha"),
     (lambda v: CostConfig(boundary_margin=v), "cost.boundary_margin"),
@@ -174,9 +145,7 @@ def test_flat_boundary_weighting_weighs_every_step_like_the_last():
 @pytest.mark.parametrize("term,option,coef,scene,states", [
     # creeping towards a car 8 m ahead
     ("col", "collision_weighting", "mu", lambda: road(objects=[[8.0, 0.0]]), lambda: states_at(torch.arange(1, 31) * 0.1)),
-    # crawling at 1 m/s under vd = 5 m/s
-    ("ve", "speed_weighting", "gamma", road, lambda: states_at(torch.arange(1, 31) * 0.2, v=1.0)),
-], ids=["collision", "speed"])
+], ids=["collision"])
 def test_flat_weighting_weighs_every_step_like_the_last(term, option, coef, scene, states):
     sc, st = scene(), states()
     t_cost = C.evaluate(sc, st, CostConfig(), VEH)
@@ -192,30 +161,3 @@ def test_flat_weighting_weighs_every_step_like_the_last(term, option, coef, scen
         CostConfig(**{option: "late"}).validate()
 
 
-@pytest.mark.parametrize("v", [6.0, -6.0, 0.0], ids=["forward", "reversing", "standing"])
-def test_stop_lookahead_costs_the_collision_term_along_the_braking_path_weighted_like_the_last_step(v):
-    # the plan ends 2 m short of (forward: in front of, reversing: behind) an object, 6 m/s braking at 3 m/s^2
-    # stops 6 m on: its n poses lie s_i = 6 (2f - f^2), f = i/n, along the way, d_i = 2 + 6 - s_i from the object
-    n, gap, stop = 4, 2.0, v * abs(v) / 6.0
-    st = states_at(torch.linspace(0.0, 20.0, 30), v=v)
-    ahead = 20.0 + VEH.front_offset + gap if v >= 0 else 20.0 - (VEH.length - VEH.front_offset) - gap
-    scene = road(objects=[[ahead + (stop if v >= 0 else -abs(stop)), 0.0]])
-    f = torch.arange(1, n + 1) / n
-    d = gap + abs(stop) * (1 - (2 * f - f * f))
-    expected = float(torch.exp(5.0 - d).sum())
-    cfg = CostConfig(stop_lookahead=n, stop_decel=3.0)
-    assert C.stop_lookahead(st, scene.objects, scene.object_mask, cfg, VEH).item() == pytest.approx(expected, rel=1e-4)
-    off, on = C.evaluate(scene, st, CostConfig(), VEH), C.evaluate(scene, st, cfg, VEH)
-    assert on["col"].item() - off["col"].item() == pytest.approx(100.0 * 30 * expected, rel=1e-4)
-    for k in set(C.TERMS) - {"col"}:
-        assert on[k].item() == off[k].item()
-    # the look-ahead's gradient reaches the last speed: braking harder before the end lowers it
-    if v > 0:
-        vel = torch.full((1, 30), v, requires_grad=True)
-        s2 = torch.cat((st[..., :3], vel[..., None]), -1)
-        C.evaluate(scene, s2, cfg, VEH)["col"].sum().backward()
-        assert vel.grad[0, -1] > 0
-    with pytest.raises(ConfigError, match="stop_lookahead"):
-        CostConfig(stop_lookahead=-1).validate()
-    with pytest.raises(ConfigError, match="stop_decel"):
-        CostConfig(stop_decel=0.0).validate()

@@ -168,9 +168,8 @@ def test_blocked_road_stops_before_the_objects():
     assert min_clearance(hist, ROW) >= HIT and float(hist[:, 0].max()) < ROW[0][0]
 
 
-@pytest.mark.parametrize("lookahead", [0, 4])
-def test_controls_in_range_and_rollout_reproduces_candidates(lookahead):
-    cfg = dataclasses.replace(CFG, cost=dataclasses.replace(CFG.cost, stop_lookahead=lookahead))
+def test_controls_in_range_and_rollout_reproduces_candidates():
+    cfg = CFG
     scenes, _ = generate(6, 3, CFG, SyntheticConfig())
     planner = LatticePlanner(cfg)
     r = planner.candidates(scenes)

@@ -10,7 +10,7 @@ from planner.compiled import fast_plan
 from planner.config import ConfigError, PlannerConfig, SyntheticConfig
 from planner.dynamics import initial_state, step
 from planner.model import (FEEDBACK_FEATURES, FeedbackFeatures, PlannerNet, object_lane_offsets, object_weight,
-                           plan_cost, pre_tanh, saturation_penalty, trajectory)
+                           plan_cost, trajectory)
 from planner.scene import Scene
 from planner.synthetic import generate
 
@@ -206,23 +206,6 @@ def test_compiled_training_step_matches_the_eager_one():
     assert torch.equal(net.plan(scenes), eager.plan(scenes))  # plans without a gradient keep the eager step
 
 
-def test_the_saturation_penalty_counts_pre_activations_beyond_the_limit_and_reaches_a_saturated_tanh():
-    z = torch.tensor([[[0.5, 1.5], [-3.0, 6.0]]], requires_grad=True)   # (1, 2, 2) pre-activations
-    u = torch.tanh(z)
-    assert torch.allclose(pre_tanh(u), z, rtol=1e-2)                   # float32 atanh at 1 - 1.2e-5: ~0.5 %
-    pen = saturation_penalty(u, 1.0)
-    assert float(pen.detach()) == pytest.approx((0 + 0.5 ** 2 + 2 ** 2 + 5 ** 2) / 4, rel=1e-2)
-    pen.backward()
-    # d/dz of (|z| - 1)^2 / 4, through the tanh: 2 (|z| - 1) sign(z) / 4, where tanh's own derivative is 2e-5 at z = 6
-    want = torch.tensor([[[0.0, 0.25], [-1.0, 2.5]]])
-    assert torch.allclose(z.grad, want, rtol=2e-2, atol=1e-6)
-    assert float(saturation_penalty(torch.tanh(torch.tensor([[[0.9, -0.99]]])), 1.0)) == 0.0
-    # braking free: the -3 acceleration counts nothing, the +6 steering still does
-    free = saturation_penalty(torch.tanh(torch.tensor([[[-3.0, 6.0], [2.0, 0.0]]])), 1.0, braking=False)
-    assert float(free) == pytest.approx((0 + 5 ** 2 + 1 ** 2 + 0) / 4, rel=1e-2)
-
-
-
 @pytest.mark.parametrize("feedback", [True, False])
 def test_hypotheses_plan_the_cheapest_and_only_each_scenes_winner_learns(feedback):
     torch.manual_seed(0)
@@ -286,7 +269,7 @@ def test_reverse_hypotheses_start_slow_plans_in_reverse_gear_and_must_beat_the_f
     _, got = geared.select(scenes, p1, cost)
     best = torch.tensor([0, 2, 0, 2, 2, 2, 2, 2])
     assert torch.equal(geared.select(scenes, p1, cost)[0], p1[torch.arange(8), best]) and torch.equal(got, cost)
-    assert torch.equal(geared.choose(scenes, cost), best)        # the index self-imitation weighs the pull by
+    assert torch.equal(geared.choose(scenes, cost), best)
     for key, bad in (("reverse_hypotheses", 3), ("reverse_hypotheses", -1), ("reverse_steps", 0),
                      ("reverse_steps", 31), ("reverse_margin", 1.0), ("reverse_margin", -0.1),
                      ("reverse_speed", float("nan"))):

@@ -43,9 +43,9 @@ def test_ranges_and_frame():
     assert torch.isfinite(s.centerline).all()
 
 
-def test_scene_at_the_start_pose_is_the_start_scene_and_pose_after_moves_the_ego():
+def test_scene_at_the_start_pose_is_the_start_scene_and_at_a_planned_pose_moves_the_ego():
     from planner.dynamics import initial_state
-    from planner.synthetic import generate_world, pose_after, scene_at
+    from planner.synthetic import generate_world, scene_at
 
     scene, _, world = generate_world(64, 5, CFG, SYN)
     again = scene_at(world, initial_state(scene.state[:, 0], scene.state[:, 1]), CFG)
@@ -54,16 +54,15 @@ def test_scene_at_the_start_pose_is_the_start_scene_and_pose_after_moves_the_ego
         assert torch.allclose(getattr(again, name), getattr(scene, name), atol=0.15), name
     assert torch.allclose(again.state, scene.state, atol=5e-3)
     assert torch.equal(again.object_mask, scene.object_mask)
-    # pose_after = the pose the plan reaches after those steps
+    # at the pose a plan reaches after a few steps: the ego's speed is that pose's
     from planner.dynamics import rollout
 
     u = torch.rand(64, CFG.dynamics.horizon, 2) * 2 - 1
     steps = torch.randint(1, 8, (64,))
-    moved = scene_at(world, pose_after(scene, u, steps, CFG), CFG)
     traj = rollout(initial_state(scene.state[:, 0], scene.state[:, 1]), u, CFG.dynamics, CFG.vehicle)
     pose = traj[torch.arange(64), steps - 1]
+    moved = scene_at(world, pose, CFG)
     assert torch.allclose(moved.state[:, 0], pose[:, 3]) and torch.isfinite(moved.centerline).all()
-    assert torch.equal(moved.centerline, scene_at(world, pose, CFG).centerline)
     # on a straight road, 10 m further along it: the same road ahead, every object 10 m nearer
     straight = (scene.centerline[:, :, 1] - scene.centerline[:, :1, 1]).abs().amax(1) < 1e-4
     assert straight.any()
@@ -126,31 +125,6 @@ def test_turns_are_junction_like_and_never_fold():
     # the option draws nothing while off: the default stream is unchanged
     a, _ = generate(64, 11, CFG, SyntheticConfig())
     b, _ = generate(64, 11, CFG, SyntheticConfig(p_turn=0.0, turn_max_deg=90.0))
-    assert a.digest() == b.digest()
-
-
-def test_vehicles_alongside_stand_in_other_lanes_beside_the_ego_and_never_touch_it():
-    """p_alongside = 1 with nothing else: object points only in multi-lane scenes with small headings,
-    10 m behind to where vehicles ahead begin, in another lane than the ego's, at least the two half
-    widths + 0.3 m from the ego's box; off, it draws nothing."""
-    from planner import geometry
-
-    syn = SyntheticConfig(p_objects=0.0, p_stop_row=0.0, p_alongside=1.0)
-    s, info = generate(600, 6, CFG, syn)
-    has = s.object_mask.any(1)
-    assert has[info.lanes > 1].float().mean() > 0.5 and not has[info.lanes == 1].any()
-    assert (s.state[has, 1].abs() <= math.radians(20) + 1e-6).all()
-    rows = s.object_mask.nonzero()[:, 0]
-    pts = s.objects[s.object_mask]
-    ahead_limit = s.state[rows, 0] + 8.0 + 1.5 + 1.0  # centres up to v0 + 8 m, points 1.5 m either way, curvature
-    assert (pts[:, 0] >= -12.5).all() and (pts[:, 0] <= ahead_limit + 1e-4).all()
-    assert (pts[:, 0].abs() < 3.0).any()  # really beside the ego
-    h = s.state[rows, 1]
-    centre = CFG.vehicle.center_offset * torch.stack((h.cos(), h.sin()), -1)
-    d = geometry.point_box_distance(pts[:, None], centre, h, CFG.vehicle.length, CFG.vehicle.width)[:, 0]
-    assert (d >= 0.9 + 0.3 - 0.15).all()  # less the road's curvature over the box (<= 0.02 1/m)
-    a, _ = generate(64, 11, CFG, SyntheticConfig())
-    b, _ = generate(64, 11, CFG, SyntheticConfig(p_alongside=0.0))
     assert a.digest() == b.digest()
 
 

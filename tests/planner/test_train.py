@@ -1,15 +1,14 @@
 """Tier 2: a tiny training run lowers the cost; resuming equals an uninterrupted run."""
 
 import csv
-import math
 import json
 
 import pytest
 import torch
 
 from planner.checkpoint import load_planner
-from planner.config import PRESETS, ConfigError, TrainConfig, replace_path
-from planner.model import PlannerNet, plan_cost, saturation_penalty
+from planner.config import PRESETS, ConfigError, replace_path
+from planner.model import PlannerNet, plan_cost
 from planner.synthetic import generate
 from planner.train import EVAL_SEED, TrainError, evaluate_cost, loss_fn, train, training_batch, training_loss
 from planner.unroll import unroll_costs
@@ -126,28 +125,8 @@ def test_init_from_checkpoint(tmp_path):
         train(back, tmp_path / "i", progress=False)
 
 
-def test_on_policy_scenes_come_from_the_networks_own_plan_and_resume_exactly(tmp_path):
-    from planner.model import PlannerNet
-    from planner.train import scene_batch
-
-    cfg = replace_path(tiny(epochs=2), "train.on_policy_fraction", 0.5)
-    net = PlannerNet(cfg.planner)
-    plain = scene_batch(cfg, 0, 0)
-    mixed = scene_batch(cfg, 0, 0, net=net)
-    half = round(0.5 * cfg.train.batch_size)
-    assert mixed.batch == plain.batch
-    assert torch.equal(mixed.centerline[half:], plain.centerline[half:])       # the rest untouched
-    assert not torch.equal(mixed.state[:half], plain.state[:half])             # the ego has moved on
-    assert torch.equal(scene_batch(cfg, 0, 0, net=net).state, mixed.state)      # seeded, given the weights
-    full = train(cfg, tmp_path / "full", progress=False)
-    train(cfg, tmp_path / "cut", progress=False, stop_after_epochs=1)
-    resumed = train(cfg, tmp_path / "cut", resume=True, progress=False)
-    for a, b in zip(full.state_dict().values(), resumed.state_dict().values()):
-        assert torch.equal(a, b)
-
-
 def test_unroll_training_changes_the_loss_and_resumes_exactly(tmp_path):
-    cfg = replace_path(replace_path(tiny(epochs=2), "train.unroll_steps", 2), "train.on_policy_fraction", 0.25)
+    cfg = replace_path(tiny(epochs=2), "train.unroll_steps", 2)
     full = train(cfg, tmp_path / "full", progress=False)
     plain = train(replace_path(cfg, "train.unroll_steps", 0), tmp_path / "plain", progress=False)
     assert not torch.equal(next(iter(full.state_dict().values())), next(iter(plain.state_dict().values())))
@@ -157,7 +136,7 @@ def test_unroll_training_changes_the_loss_and_resumes_exactly(tmp_path):
         assert torch.equal(a, b)
 
 
-def test_unroll_batch_and_weight_mix_the_open_loop_and_the_unroll_loss():
+def test_unroll_batch_mixes_the_open_loop_and_the_unroll_loss():
     cfg = replace_path(replace_path(tiny(), "train.unroll_steps", 2), "train.batch_size", 16)
     torch.manual_seed(0)
     net = PlannerNet(cfg.planner)
@@ -169,38 +148,19 @@ def test_unroll_batch_and_weight_mix_the_open_loop_and_the_unroll_loss():
     controls = net(scenes)
     first = loss(plan_cost(scenes, controls, cfg.planner))
     later = [loss(c) for c in unroll_costs(net, world[:5], pose[:5], controls[:5], 2, t.unroll_dt, cfg.planner)]
-    mixed = replace_path(replace_path(cfg, "train.unroll_batch", 5), "train.unroll_weight", 0.25)
+    mixed = replace_path(cfg, "train.unroll_batch", 5)
     got, _ = training_loss(net, mixed, scenes, world, pose)
-    assert torch.isclose(got, (first + 0.25 * sum(later)) / (1 + 0.25 * 2), rtol=1e-6)
+    assert torch.isclose(got, (first + sum(later)) / (1 + 2), rtol=1e-6)
     # unroll_batch 0 and unroll_batch >= the batch both unroll every synthetic scene
     whole, _ = training_loss(net, cfg, scenes, world, pose)
     big, _ = training_loss(net, replace_path(cfg, "train.unroll_batch", 999), scenes, world, pose)
     assert torch.equal(whole, big) and not torch.isclose(whole, got, rtol=1e-3)
-    for key, bad in (("train.unroll_batch", -1), ("train.unroll_weight", 0.0)):
+    for key, bad in (("train.unroll_batch", -1), ("train.unroll_dt", 0.0)):
         with pytest.raises(ConfigError):
             replace_path(cfg, key, bad).validate()
 
 
-def test_saturation_weight_adds_the_penalty_of_the_first_plans_controls_after_the_unroll_mix():
-    cfg = replace_path(replace_path(tiny(), "train.unroll_steps", 2), "train.batch_size", 16)
-    torch.manual_seed(0)
-    net = PlannerNet(cfg.planner)
-    with torch.no_grad():
-        net.head.bias.fill_(2.0)                 # plans beyond the limit: a penalty to add
-    scenes, world, pose = training_batch(cfg, 0, 0)
-    plain, _ = training_loss(net, cfg, scenes, world, pose)
-    pen = saturation_penalty(net(scenes), 0.5)
-    assert float(pen.detach()) > 0.1
-    on = replace_path(replace_path(cfg, "train.saturation_weight", 3.0), "train.saturation_limit", 0.5)
-    got, _ = training_loss(net, on, scenes, world, pose)
-    assert torch.isclose(got, plain + 3.0 * pen, rtol=1e-5)
-    for key, bad in (("train.saturation_weight", -1.0), ("train.saturation_limit", 0.0),
-                     ("train.saturation_weight", float("nan"))):
-        with pytest.raises(ConfigError, match=key.split(".")[1]):
-            replace_path(cfg, key, bad).validate()
-
-
-def test_hypothesis_weight_adds_every_hypothesis_loss_to_the_winners():
+def test_with_hypotheses_only_each_scenes_winner_counts_in_the_loss():
     cfg = replace_path(replace_path(tiny(), "train.batch_size", 16), "planner.model.hypotheses", 3)
     torch.manual_seed(0)
     net = PlannerNet(cfg.planner)
@@ -210,11 +170,8 @@ def test_hypothesis_weight_adds_every_hypothesis_loss_to_the_winners():
     winners = loss_fn(plan_cost(scenes, net.select(scenes, props)[0], cfg.planner), "log", T)
     plain, c = training_loss(net, cfg, scenes, world, pose)
     assert torch.isclose(plain, winners, rtol=1e-6)
-    every = torch.stack([loss_fn(plan_cost(scenes, props[:, j], cfg.planner), "log", T) for j in range(3)]).mean()
-    relaxed, _ = training_loss(net, replace_path(cfg, "train.hypothesis_weight", 0.1), scenes, world, pose)
-    assert torch.isclose(relaxed, winners + 0.1 * every, rtol=1e-5)
-    with pytest.raises(ConfigError, match="hypothesis_weight"):
-        replace_path(cfg, "train.hypothesis_weight", -1.0).validate()
+    every = torch.stack([loss_fn(plan_cost(scenes, props[:, j], cfg.planner), "log", T) for j in range(3)])
+    assert bool((plain <= every * (1 + 1e-6)).all())      # the winner is no dearer than any one hypothesis
 
 
 def test_init_adds_hypotheses_to_a_one_plan_checkpoint_and_never_drops_them(tmp_path):
@@ -240,37 +197,21 @@ def test_init_adds_hypotheses_to_a_one_plan_checkpoint_and_never_drops_them(tmp_
         train(wider, tmp_path / "d", progress=False)
 
 
-def test_safety_weight_adds_the_log_of_the_collision_and_boundary_terms():
-    T = 30
-    costs = {"total": torch.tensor([60000.0, 300.0]), "col": torch.tensor([500.0, 30.0]),
-             "bnd": torch.tensor([3000.0, 0.0])}
-    base = torch.log1p(costs["total"] / T).mean()
-    assert torch.isclose(loss_fn(costs, "log", T), base)
-    extra = torch.log1p(torch.tensor([3500.0, 30.0]) / T).mean()
-    assert torch.isclose(loss_fn(costs, "log", T, 0.5), base + 0.5 * extra)
-    assert torch.isclose(loss_fn(costs, "sum", T, 0.5), costs["total"].mean())  # the paper's loss ignores it
-    # why: in a scene whose total is dominated by an unavoidable speed error, the boundary term's
-    # gradient weight is 1/(T + total) alone and 1/(T + total) + λ/(T + col + bnd) with the term
-    bnd = costs["bnd"].clone().requires_grad_()
-    loss_fn({**costs, "bnd": bnd, "total": costs["total"] - costs["bnd"] + bnd}, "log", T, 1.0).backward()
-    expect = (1 / (T + costs["total"]) + 1 / (T + costs["col"] + costs["bnd"])) / 2
-    assert torch.allclose(bnd.grad, expect)
-    with pytest.raises(ConfigError, match="safety_weight"):
-        TrainConfig(safety_weight=-1.0).validate()
 
 
-def test_loss_power_weights_each_scene_by_its_cost_to_the_power_p_minus_1():
-    T = 30
-    total = torch.tensor([60000.0, 300.0], requires_grad=True)
-    assert torch.isclose(loss_fn({"total": total}, "log", T, power=0.0), torch.log1p(total / T).mean())
-    assert torch.isclose(loss_fn({"total": total}, "log", T, power=1.0), (total / T).mean())
-    assert torch.isclose(loss_fn({"total": total}, "log", T, power=1e-6), torch.log1p(total / T).mean(), rtol=1e-4)
-    loss_fn({"total": total}, "log", T, power=0.5).backward()
-    # closed form: d/dc ((1 + c/T)^p - 1)/p / B = (1 + c/T)^(p - 1) / (T B)
-    assert torch.allclose(total.grad, (1 + total.detach() / T) ** -0.5 / (2 * T))
-    # the costly scene's weight relative to the cheap one: sqrt of the log loss's ratio
-    log_ratio = (1 + 300.0 / T) / (1 + 60000.0 / T)
-    assert math.isclose(float(total.grad[0] / total.grad[1]), log_ratio ** 0.5, rel_tol=1e-4)
-    for bad in (-0.1, 1.5):
-        with pytest.raises(ConfigError, match="loss_power"):
-            TrainConfig(loss_power=bad).validate()
+def test_a_saved_config_naming_a_removed_option_loads_at_its_fixed_value_and_is_refused_otherwise(tmp_path):
+    from planner.config import REMOVED, TrainRunConfig, from_dict, to_dict
+    from planner.train import load_run_config
+
+    old = to_dict(tiny())
+    old["train"]["imitation_scenes"] = REMOVED["TrainConfig"]["imitation_scenes"]
+    old["planner"]["cost"]["stop_lookahead"] = 0
+    assert from_dict(TrainRunConfig, old) == tiny()          # an older run's config.json still loads
+    old["planner"]["cost"]["stop_lookahead"] = 6
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    with pytest.raises(TrainError, match=r"stop_lookahead=6 is an option that was measured and removed"):
+        load_run_config(tmp_path)
+    old["planner"]["cost"]["stop_lookahead"] = 0
+    old["train"]["no_such_option"] = 1
+    with pytest.raises(ConfigError, match="unknown key 'no_such_option'"):
+        from_dict(TrainRunConfig, old)

@@ -273,10 +273,10 @@ def test_executed_cost_by_hand():
     # a heading error of 2*pi - 0.1 is 0.1 after wrapping
     rows, meta = straight(n=n, heading_err=np.full(n, 2 * math.pi - 0.1))
     assert executed_cost(rows, meta) == pytest.approx(0.9)
-    # the exp boundary barrier of the run's cost config: exp((m - d) / s_b), d = -offroad_excess
+    # the run's boundary margin: h = m - d, d = -offroad_excess
     rows, meta = straight(n=n, offroad_excess=np.full(n, 0.1))
-    meta["planner_config"]["cost"].update(boundary="exp", boundary_scale=0.25)
-    assert executed_cost_terms(rows, meta)["bnd"] == pytest.approx(30 * math.exp((0.25 + 0.1) / 0.25))
+    meta["planner_config"]["cost"].update(boundary_margin=0.5)
+    assert executed_cost_terms(rows, meta)["bnd"] == pytest.approx(30 * (0.6 + 0.6 * 0.6))
     # the red light's vd = 0 rows count against the row's vd, not the scenario's
     rows, meta = straight(n=n, speed=2.0, vd=5.0)
     rows["vd"] = np.zeros(n)
