@@ -50,7 +50,7 @@ from planner.config import PlannerConfig
 from sim import sumo
 from sim.errors import SimError
 from sim.network import RouteGeometry, arclength
-from sim.scenario import Scenario, signal_string
+from sim.scenario import Scenario, moving_traffic, signal_string
 
 EGO = "ego"
 STOP_STATES = set("ryu")  # SUMO link states that mean stop: red, yellow, red-yellow
@@ -105,7 +105,7 @@ class SumoBackend:
         self.sc, self.cfg, self.route = sc, cfg, route
         self.fcd_file = None if fcd_file is None else Path(fcd_file)
         sumo_drives = ego_driver == "sumo"
-        self.moving = sc.traffic == "moving"
+        self.moving = moving_traffic(sc.traffic)
         self._api = sumo.start(sc.network, gui=gui, step_length=sc.step_length, fcd_file=fcd_file, seed=seed,
                                extra=SUMO_DRIVER_OPTIONS if sumo_drives or self.moving else ())
         try:

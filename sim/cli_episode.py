@@ -276,4 +276,6 @@ def _random_args(p) -> None:
     p.add_argument("--traffic", choices=TRAFFIC_MODES, default="frozen",
                    help="random episodes: the warm-up's cars frozen where they stand (the paper's static "
                         "obstacles), or moving: SUMO's drivers (IDM, LC2013) drive on, the ego among them; the "
-                        "planner sees them standing where they are at each step (default frozen)")
+                        "planner sees them standing where they are at each step; or extrapolated: moving, and the "
+                        "planner also sees each car where constant velocity takes it every 1 s over its "
+                        "horizon (default frozen)")

@@ -262,7 +262,7 @@ class ClosedLoop:
 
         tic = time.perf_counter()
         if self.moving:  # the vehicles where they are now: the planner sees them standing there
-            self._traffic_now(k)
+            self._traffic_now(k, state)
         self.stop = red_stop(sim, self.route, self.s, veh.front_offset, state[3], self.cfg.model.object_range,
                              self.stop)
         self.obs = obs = self.observer.observe(*state, sc.vd, self.stop)
@@ -283,10 +283,13 @@ class ClosedLoop:
             return None
         return obs, row
 
-    def _traffic_now(self, k: int) -> None:
-        """Moving traffic: step ``k``'s vehicles near the ego to the observer, the checker and the record."""
+    def _traffic_now(self, k: int, state: State) -> None:
+        """Moving traffic: step ``k``'s vehicles near the ego (at ``state``) to the observer, the checker and
+        the record; extrapolated traffic (:func:`extrapolated_points`) shows the observer where they go too."""
         boxes, rows, speeds = self.sim.traffic_boxes()
-        self.observer.set_objects(*object_points(boxes))
+        dyn = self.cfg.dynamics
+        self.observer.set_objects(*(extrapolated_points(boxes, speeds, state, dyn.horizon * dyn.dt, self.cfg.vehicle)
+                                    if self.sc.traffic == "extrapolated" else object_points(boxes)))
         self.checker = BoxChecker(boxes, self.cfg.vehicle.length, self.cfg.vehicle.width)
         self.rows_of = rows
         self.boxes_now = boxes
@@ -322,6 +325,39 @@ def object_points(boxes: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | fl
         return None, VEHICLE_HALF_WIDTH
     pts = vehicle_points(boxes[:, :2], boxes[:, 2], boxes[:, 3])
     return pts, np.repeat(boxes[:, 4] / 2, len(pts) // len(boxes))
+
+
+# [s] extrapolated traffic: each vehicle ahead is also shown where its speed takes it after every this many
+# seconds of the planner's horizon (the paper's next step for dynamic objects: constant velocity)
+EXTRAPOLATE_EVERY = 1.0
+EXTRAPOLATE_AHEAD = 1.0  # [m] ... those points only beyond this far ahead of the ego's front bumper
+
+
+def extrapolated_points(boxes: np.ndarray, speeds: np.ndarray, ego: State, horizon_s: float, veh
+                        ) -> tuple[np.ndarray | None, np.ndarray | float]:
+    """:func:`object_points` of ``boxes (N, 5)`` now, and of each box ahead of the ego's front bumper moved
+    ``speed * t`` along its heading for t = :data:`EXTRAPOLATE_EVERY`, ... up to ``horizon_s`` [s], keeping the
+    moved points more than :data:`EXTRAPOLATE_AHEAD` ahead of that bumper.
+
+    ``speeds (N,)`` [m/s]; ``ego``: its ``(x, y, yaw, v)``; ``veh``: its :class:`VehicleConfig`. Why only
+    ahead: a car closing from behind, extrapolated, lands on the ego itself, and every plan would then
+    collide at its first step; a planner for static objects cannot keep clear of a car behind anyway."""
+    pts, half = object_points(boxes)
+    if pts is None:
+        return pts, half
+    x, y, yaw = ego[0], ego[1], ego[2]
+    heading = np.array([math.cos(yaw), math.sin(yaw)])
+    ahead = (boxes[:, :2] - (x, y)) @ heading > veh.front_offset
+    times = np.arange(1, int(horizon_s / EXTRAPOLATE_EVERY + 1e-9) + 1) * EXTRAPOLATE_EVERY
+    if not ahead.any() or not len(times):
+        return pts, half
+    b = boxes[ahead]
+    d = np.stack((np.cos(b[:, 2]), np.sin(b[:, 2])), -1) * speeds[ahead, None]               # (A, 2) [m/s]
+    moved = (b[None, :, :2] + times[:, None, None] * d[None]).reshape(-1, 2)                  # (len(times) * A, 2)
+    more = np.concatenate((moved, np.tile(b[:, 2:], (len(times), 1))), 1)
+    mp, mh = object_points(more)
+    keep = (mp - (x, y)) @ heading > veh.front_offset + EXTRAPOLATE_AHEAD
+    return np.concatenate((pts, mp[keep])), np.concatenate((half, mh[keep]))
 
 
 def step_row(k: int, t: float, state: State, obs: Observation, stop: StopLine | None, checker: BoxChecker,

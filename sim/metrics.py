@@ -27,7 +27,7 @@ trajectory)::
 - ``comfort``: 1 if every signal of :func:`comfort_signals` stays within
   nuPlan's limits (:data:`COMFORT_LIMITS`), else 0.
 
-Moving traffic (``meta["scenario"]["traffic"] == "moving"``): the other
+Moving traffic (``meta["scenario"]["traffic"]`` ``"moving"`` or ``"extrapolated"``): the other
 vehicles' boxes are per step (``meta["_traffic"]``, ``traffic.csv``, which
 :func:`sim.record.load_record` reads), the TTC moves them on at their speeds
 as it moves the ego, the progress reference stops behind the traffic where
@@ -260,7 +260,7 @@ def speed_limit_term(rows: dict, meta: dict) -> float:
 # ---- time to collision -----------------------------------------------------------------
 def moving(meta: dict) -> bool:
     """Whether the record's other vehicles drove (moving traffic) rather than stood frozen."""
-    return (meta.get("scenario") or {}).get("traffic") == "moving"
+    return (meta.get("scenario") or {}).get("traffic", "frozen") != "frozen"
 
 
 def traffic_objects(meta: dict) -> list[dict]:
@@ -496,7 +496,7 @@ def episode_metrics(rows: dict, meta: dict) -> dict:
                 "executed_cost": None if terms is None else _f(terms["total"]),
                 "executed_cost_terms": None if terms is None else {k: _f(v) for k, v in terms.items()}})
     if moving(meta):  # only there: frozen records' metrics stay as they were (a frozen car never runs into one)
-        out.update({"traffic": "moving", "collision_by": collision_by(rows, meta)})
+        out.update({"traffic": meta["scenario"]["traffic"], "collision_by": collision_by(rows, meta)})
     return {k: _f(v) if isinstance(v, float) else v for k, v in out.items()}
 
 

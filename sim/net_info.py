@@ -21,8 +21,6 @@ import argparse
 import json
 from pathlib import Path
 
-from sim.errors import SimError
-
 
 def net_info(path: str | Path, edge: str | None = None) -> dict:
     """The network's edges, lanes and signals as plain data (see the module docstring); ``edge``: only that one."""

@@ -69,7 +69,9 @@ def draw_trajectory(ax, rows: dict, meta: dict, plans: Sequence[dict] = (), titl
     for i, m in enumerate(_lane_markings(meta)):
         ax.plot(m[:, 0], m[:, 1], ":", color="0.45", lw=0.9, label="lane marking" if i == 0 else None)
     ax.plot(center[:, 0], center[:, 1], "--", color="tab:blue", lw=0.8, label="target centerline")
-    moving = (meta.get("scenario") or {}).get("traffic") == "moving"
+    from sim.metrics import moving as moving_traffic
+
+    moving = moving_traffic(meta)
     for i, o in enumerate(meta.get("objects", [])):
         ax.add_patch(Polygon(_box(o["x"], o["y"], o["yaw"], o["length"], o["width"]), closed=True,
                              fc="0.85" if moving else "0.6", ec="0.5" if moving else "k", lw=0.8,
@@ -202,7 +204,7 @@ def plot_suite(runs: Sequence[tuple[dict, dict, Sequence[dict], dict | None]], p
             a.set_ylim(y0, y1)
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
-    handles, labels = {}, []
+    handles = {}
     for ax in axes.flat:
         for h, lab in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(lab, h)

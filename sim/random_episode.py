@@ -22,7 +22,9 @@ Traffic (``traffic``): ``"frozen"`` as above, the paper's static obstacles; or
 ``"moving"``: the same episode (start, route, warm-up, the same cars where
 they stand), but each car keeps its warm-up speed and the rest of its route
 and SUMO's drivers go on driving it (:mod:`sim.backend`), the ego one of the
-vehicles they see.
+vehicles they see; or ``"extrapolated"``: moving, and the planner sees each
+car also where its speed and heading would take it over the horizon
+(:func:`sim.loop.object_points`).
 
 The episode passes (criterion ``progress``, see :mod:`sim.criteria`) with no
 collision, no off-road, the route's end or the time limit reached, and

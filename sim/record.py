@@ -237,7 +237,7 @@ def traffic_array(rec: EpisodeRecord) -> np.ndarray:
 def metrics_meta(rec: EpisodeRecord, meta: dict | None = None) -> dict:
     """The ``meta`` that :func:`compute_metrics` takes for ``rec``: with moving traffic's ``_traffic``."""
     meta = rec.meta if meta is None else meta
-    return {**meta, "_traffic": traffic_array(rec)} if meta["scenario"].get("traffic") == "moving" else meta
+    return {**meta, "_traffic": traffic_array(rec)} if metrics.moving(meta) else meta
 
 
 def save_episode(rec: EpisodeRecord, run_dir: str | Path, extra_config: dict | None = None,
@@ -252,19 +252,19 @@ def save_episode(rec: EpisodeRecord, run_dir: str | Path, extra_config: dict | N
     meta = {**rec.meta, **(extra_config or {})}
     write_json(d / "config.json", meta)
     write_json(d / "plans.json", rec.plans)
-    if meta["scenario"].get("traffic") == "moving":
+    if metrics.moving(meta):
         write_traffic(d / "traffic.csv", rec)
     write_vtypes(d / "vtypes.add.xml", meta)
     write_replay(d, meta)
     cols = rec.columns()
-    metrics = compute_metrics(cols, metrics_meta(rec, meta))
-    write_json(d / "metrics.json", metrics)
+    scores = compute_metrics(cols, metrics_meta(rec, meta))
+    write_json(d / "metrics.json", scores)
     timing = {**timing_metrics(cols), **rec.timing}
     write_json(d / "timing.json", timing)
     if plot:
         from sim.plot import plot_episode
-        plot_episode(cols, meta, rec.plans, d / "plot.png", metrics=metrics)
-    return {**metrics, **timing}
+        plot_episode(cols, meta, rec.plans, d / "plot.png", metrics=scores)
+    return {**scores, **timing}
 
 
 def write_traffic(path: Path, rec: EpisodeRecord) -> None:

@@ -234,7 +234,7 @@ def planner_stats(eps: Sequence[Episode]) -> dict:
     for key in ("collision", "offroad"):
         out[f"{key}s"] = sum(bool(e.get(key)) for e in fin)
         out[f"{key}_rate"], out[f"{key}_rate_ci"] = _rate(out[f"{key}s"], len(fin))
-    by = Counter(e.get("collision_by") for e in fin if e.get("collision") and e.get("traffic") == "moving")
+    by = Counter(e.get("collision_by") for e in fin if e.get("collision") and (e.get("traffic") or "frozen") != "frozen")
     if by:  # moving traffic: whose front made contact (sim.metrics.collision_by; None: not decided)
         out["collision_by"] = {str(k): n for k, n in sorted(by.items(), key=lambda kv: str(kv[0]))}
     scores = [e.get("score") for e in fin if e.get("score") is not None]

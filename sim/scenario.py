@@ -35,9 +35,9 @@ the eclipse-sumo wheel's ``sumo`` package), so a file that names a network
 shipped with SUMO works on any machine. Objects are added to SUMO as
 vehicles and frozen for the whole episode.
 
-Moving traffic (``"traffic": "moving"``, written by random episodes run with
-``--traffic moving``, :mod:`sim.random_episode`; the default ``"frozen"`` is
-never written): the objects keep driving under SUMO's own models from the
+Moving traffic (``"traffic": "moving"`` or ``"extrapolated"``, written by random
+episodes run with ``--traffic``, :mod:`sim.random_episode`; the default
+``"frozen"`` is never written): the objects keep driving under SUMO's own models from the
 start, each from ``speed`` [m/s] along ``route`` (its edges from ``edge`` on,
 both optional object keys that random episodes write; without them an object
 starts at rest and drives to the end of its edge). Scenario files keep frozen
@@ -83,7 +83,14 @@ KEYS = ("name", "description", "network", "route", "target_lane", "ego", "vd", "
         "time_limit", "step_length", "criterion", "traffic")
 EGO_KEYS = ("lane", "pos", "lateral", "v0", "h0_deg")
 OBJECT_KEYS = ("edge", "lane", "pos", "length", "width", "speed", "route")
-TRAFFIC_MODES = ("frozen", "moving")  # the other vehicles stand still (the paper's assumption) or SUMO drives them
+# the other vehicles stand still (the paper's assumption); or SUMO drives them and the planner sees them standing
+# where they are at each step (moving), or also where constant velocity takes them over its horizon (extrapolated)
+TRAFFIC_MODES = ("frozen", "moving", "extrapolated")
+
+
+def moving_traffic(traffic: str) -> bool:
+    """Whether SUMO's drivers drive the other vehicles (``traffic`` one of :data:`TRAFFIC_MODES`)."""
+    return traffic != "frozen"
 SIGNAL_KEYS = ("tls", "state")
 SUMO_HOME_PREFIXES = ("$SUMO_HOME/", "${SUMO_HOME}/")
 

@@ -19,7 +19,7 @@ Sections: (1) the paper's eight scenarios, every planner on one figure each;
 control optimiser) against the amortised plan; (3) emergent behaviours
 (reverse-then-forward over the start heading, red-light stop over the
 approach speed, the pass-and-return profile); (4) ablations paired on the same
-random episodes; (5) the static assumption: frozen against moving traffic;
+random episodes; (5) the static assumption: frozen against moving traffic, seen static and extrapolated;
 (6) success and score by geometry; (7) the amortisation gap.
 """
 
@@ -137,8 +137,8 @@ class Study:
                             list(size.planners) + [f"{subject}[{a}]" for a in size.ablations],
                             time_limit=size.time_limit)
         static_planners = [p for p in size.planners if p != "rnn"][:2] or [subject]
-        moving = self.batch("moving", self.random_specs(), static_planners, time_limit=size.time_limit,
-                            traffic="moving")
+        moving = {traffic: self.batch(traffic, self.random_specs(), static_planners, time_limit=size.time_limit,
+                                      traffic=traffic) for traffic in ("moving", "extrapolated")}
         t_opt = time.perf_counter()
         optimiser = sec.optimiser_runs(self)
         self.timing["optimiser"] = time.perf_counter() - t_opt

@@ -396,28 +396,34 @@ def ablations_section(st: Study, runs: dict[str, list[Episode]]) -> list[tuple]:
 
 
 # ---- 5. the static assumption ----------------------------------------------------------------------------
-def static_section(st: Study, frozen: dict[str, list[Episode]], moving: dict[str, list[Episode]],
+CONDITIONS = {"moving": "moving, seen static", "extrapolated": "moving, extrapolated"}
+
+
+def static_section(st: Study, frozen: dict[str, list[Episode]], moving: dict[str, dict[str, list[Episode]]],
                    planners: Sequence[str]) -> list[tuple]:
+    """``moving``: the batches of each moving condition (``moving``, ``extrapolated``), each planner's episodes."""
     rows, data = [], {}
     for p in planners:
-        for cond, eps in (("frozen", frozen[p]), ("moving, seen static", moving[p])):
+        for cond, eps in (("frozen", frozen[p]), *((CONDITIONS[c], moving[c][p]) for c in CONDITIONS)):
             s = stats(eps)
             data.setdefault(p, {})[cond] = s
             by = ", ".join(f"{k}: {n}" for k, n in sorted(s["collision_by"].items())) or DASH
             rows.append([p, cond, fmt_rate(s["success"]), str(s["collision"]["k"]),
                          by if cond != "frozen" else DASH, fmt_mean(s["score"])])
-        pr = paired(frozen[p], moving[p])
-        data[p]["paired"] = pr
+        for c in CONDITIONS:
+            data[p][f"paired_{c}"] = paired(frozen[p], moving[c][p])
     st.data["static"] = data
-    pairs = "; ".join(f"{p}: moving - frozen score {fmt_mean(data[p]['paired']['score_diff'])}, passed only frozen "
-                      f"{data[p]['paired']['a_only']}, only moving {data[p]['paired']['b_only']}" for p in planners)
+    pairs = "; ".join(f"{p}, {CONDITIONS[c]}: minus frozen score {fmt_mean(data[p][f'paired_{c}']['score_diff'])}, "
+                      f"passed only frozen {data[p][f'paired_{c}']['a_only']}, only moving "
+                      f"{data[p][f'paired_{c}']['b_only']}" for p in planners for c in CONDITIONS)
     return [("h", 2, "5. The static assumption"),
             ("p", "The same random episodes with the warm-up traffic frozen (the paper's assumption) and moving "
                   "(SUMO's drivers go on, IDM / LC2013, the ego visible to them; the planner sees every vehicle "
                   "standing where it is at each step, read by a context subscription around the ego). "
-                  "'Who hit whom': whose front made the contact (ego, other). Not built: object points "
-                  "extrapolated at constant velocity over the horizon (the paper's next step). "
-                  f"Command: {_cmd(st)} (batches random and moving)."),
+                  "Extrapolated: moving, and the planner also sees each vehicle ahead where constant velocity "
+                  "takes it every 1 s over its 6 s horizon (the paper's next step for dynamic objects). "
+                  "'Who hit whom': whose front made the contact (ego, other). "
+                  f"Command: {_cmd(st)} (batches random, moving and extrapolated)."),
             _table(["planner", "traffic", "success [95 % CI]", "collisions", "who hit whom", "score [95 % CI]"],
                    rows),
             ("p", pairs + ".")]

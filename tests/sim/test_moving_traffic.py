@@ -169,3 +169,53 @@ def test_resume_reads_a_batch_from_before_the_traffic_option(tmp_path: Path):
     with pytest.raises(SimError, match="same batch"):
         _prepare(tmp_path, _batch_doc(specs, ["lattice"], BatchOptions(traffic="moving")), resume=True,
                  overwrite=False, log=lambda m: None)
+
+
+def test_extrapolated_points_move_each_car_ahead_at_constant_velocity_and_keep_clear_of_the_ego():
+    from planner.config import VehicleConfig
+    from sim.loop import EXTRAPOLATE_AHEAD, extrapolated_points, object_points
+
+    veh = VehicleConfig()
+    # ahead and driving away at 5 m/s; behind and closing at 10 m/s; ahead and oncoming at 10 m/s
+    boxes = np.array([[20.0, 0.0, 0.0, 4.5, 1.8], [-20.0, 0.0, 0.0, 4.5, 1.8], [15.0, 3.5, math.pi, 4.5, 2.0]])
+    speeds = np.array([5.0, 10.0, 10.0])
+    pts, half = extrapolated_points(boxes, speeds, (0.0, 0.0, 0.0, 3.0), 6.0, veh)
+    now, _ = object_points(boxes)
+    assert np.array_equal(pts[:9], now)                        # where they are now comes first, all of them
+    more = pts[9:]
+    away = more[np.abs(more[:, 1]) < 1e-9]
+    assert np.allclose(np.sort(np.unique(away[:, 0].round(6)))[1::3], 20.0 + 5.0 * np.arange(1, 7))  # centres
+    assert not (more[:, 0] < 0).any()                          # the car behind is not extrapolated onto the ego
+    oncoming = more[np.abs(more[:, 1] - 3.5) < 1e-9]
+    assert oncoming[:, 0].min() > veh.front_offset + EXTRAPOLATE_AHEAD and len(oncoming) < 6 * 3
+    assert np.all(half[9:][np.abs(more[:, 1] - 3.5) < 1e-9] == 1.0)   # each moved point keeps its car's half width
+    # nothing ahead: the points of now alone
+    alone, _ = extrapolated_points(boxes[1:2], speeds[1:2], (0.0, 0.0, 0.0, 3.0), 6.0, veh)
+    assert np.array_equal(alone, now[3:6])
+
+
+def test_extrapolated_traffic_drives_as_moving_and_the_planner_sees_where_the_car_ahead_goes(tmp_path: Path):
+    car = [{"edge": "S0", "lane": 1, "pos": 130.0, "speed": 5.0, "route": ["S0", "S1"]}]
+    runs = {}
+    for traffic in ("moving", "extrapolated"):
+        seen: list = []
+        sc = make_scenario(ego={"lane": 1, "pos": 100.0, "v0": 0.0}, vd=0.0, objects=car, time_limit=2.0,
+                           traffic=traffic)
+
+        def still(obs, k, seen=seen):
+            s = obs.scene
+            local = s.objects[0][s.object_mask[0]].numpy().astype(np.float64)
+            c, sn = math.cos(obs.frame_yaw), math.sin(obs.frame_yaw)
+            seen.append(local @ np.array(((c, sn), (-sn, c))) + obs.origin)
+            return 0.0, 0.0
+
+        runs[traffic] = (run_episode(sc, None, controller=still), seen)
+    (moving, seen_m), (extra, seen_x) = runs["moving"], runs["extrapolated"]
+    assert np.array_equal(np.array(moving.traffic), np.array(extra.traffic))   # SUMO drives the car the same
+    ego_x = moving.rows[0]["x"]
+    assert len(seen_m[0]) == 3 and len(seen_x[0]) > 3
+    _, _, car_x, _, _, length, _, v = np.array(moving.traffic)[0]
+    # up to 6 s on at its speed then (the Scene keeps its 20 nearest points)
+    assert 5 * v < seen_x[0][:, 0].max() - car_x <= 6 * v + length / 2 + 1e-3 and seen_x[0][:, 0].min() > ego_x
+    m = save_episode(extra, tmp_path, plot=False)
+    assert m["traffic"] == "extrapolated" and (tmp_path / "traffic.csv").is_file()

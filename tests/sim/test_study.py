@@ -40,7 +40,7 @@ def test_study_writes_every_section_and_resumes_to_the_same_files(tmp_path: Path
     # the numbers come from the episodes: every planner on every scenario, the ablation paired on both episodes
     assert set(data["scenarios"]["episodes"]) == {"follow_lane", "around_object"}
     assert data["ablations"]["paired"]["rnn[no_t_weight]"]["n"] == 2
-    assert data["static"]["lattice"]["paired"]["n"] == 2
+    assert data["static"]["lattice"]["paired_moving"]["n"] == 2 == data["static"]["lattice"]["paired_extrapolated"]["n"]
     assert [r["h0_deg"] for r in data["behaviours"]["reverse"]["lattice"]] == [0.0, 60.0]
     assert len(data["optimiser"]) == 2 and all(r["finetune_best"] <= r["network_cost"] for r in data["optimiser"])
     before_md, before = md, _numbers(out)
