@@ -91,7 +91,7 @@ class ModePlanner(LatticePlanner):
     network's TorchScript path); ``cfg``: the vehicle, dynamics and the cost that judges (the
     network's, or an ablation's); ``modes``: the candidate set (:data:`MODES`); ``step``: this
     planner's batch-1 rollout and judge compiled as one call, ``scene -> (controls (1, C, T, 2), cost (1, C),
-    first (1, C))`` (:class:`ModeStep`, :func:`planner.compiled.load_step`), or None; ``to_go``: planned
+    first (1, C))`` (:class:`ModeStep`, :func:`planner.runtime.compiled.load_step`), or None; ``to_go``: planned
     steps of :meth:`cost_to_go` (0: none)."""
 
     def __init__(self, net_plan: Callable[[Scene], Tensor], cfg: PlannerConfig, modes: LatticeConfig = MODES,

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from planner.checkpoint import load_planner
-from planner.compiled import fast_plan
+from planner.runtime.compiled import fast_plan
 from planner.config import PRESETS, SyntheticConfig
 from planner.model import PlannerNet
 from planner.lattice import LatticePlanner
@@ -76,9 +76,9 @@ def plan_latency(net: PlannerNet, quick: bool = False) -> dict:
 
 def onnx_latency(net: PlannerNet, one, quick: bool = False) -> dict:
     """``onnx_plan_ms_p50`` / ``_p99``: the same batch-1 plan through the network's ONNX graph on onnxruntime,
-    one intra-op thread (:func:`planner.onnx_plan.onnx_plan`; its export, on first use, is not timed);
+    one intra-op thread (:func:`planner.runtime.onnx_plan.onnx_plan`; its export, on first use, is not timed);
     without onnxruntime only ``onnx_plan_note`` saying so."""
-    from planner import onnx_plan
+    from planner.runtime import onnx_plan
 
     if not onnx_plan.available():
         return {"onnx_plan_note": f"skipped: onnxruntime or onnx not installed ({onnx_plan.INSTALL_HINT})"}
@@ -301,7 +301,7 @@ def run_bench(args) -> dict:
     net = load_planner(args.checkpoint)
     # the loop first: the planner part builds the TorchScript path (for its batch-256 and
     # comparison figures), which slows the compiled batch-1 plan for the rest of the process,
-    # and an episode's process never builds it (planner.compiled.fast_plan)
+    # and an episode's process never builds it (planner.runtime.compiled.fast_plan)
     cosim = bench_cosim(net, quick=args.quick)
     # the default planner on the same road, and its whole batch-1 plan timed alone beside the bare GRU
     default = make_planner(DEFAULT_PLANNER, args.checkpoint)

@@ -37,7 +37,7 @@ def bench_cosim(planner: Any, steps: int = 500, n_vehicles: int = 50, record_cos
     Throughput counts the whole loop (SUMO step, observation, plan, checks,
     record) but not SUMO's start-up. ``record_cost`` adds the per-step cost
     terms of the plan (a diagnostic of the record, off by default).
-    ``planner``: a PlannerNet (its fast plan, :func:`planner.compiled.fast_plan`, is used, as
+    ``planner``: a PlannerNet (its fast plan, :func:`planner.runtime.compiled.fast_plan`, is used, as
     in ``rnnplan episode``) or any object with ``plan(scene)`` and ``cfg``.
     ``quick``: 150 steps (for tests).
     """

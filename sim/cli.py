@@ -27,7 +27,7 @@ class UsageError(ValueError):
 
 def _known_errors() -> tuple[type[BaseException], ...]:
     from planner.checkpoint import CheckpointError
-    from planner.onnx_plan import OnnxError
+    from planner.runtime.onnx_plan import OnnxError
     from planner.scene import SceneError
     from planner.train import TrainError
     from sim.errors import SimError
@@ -331,7 +331,7 @@ def cmd_bench(args) -> int:
 
 def cmd_compile(args) -> int:
     from planner.checkpoint import load_planner
-    from planner.compiled import cache_path, cached, step_path, timed_compile, timed_compile_step
+    from planner.runtime.compiled import cache_path, cached, step_path, timed_compile, timed_compile_step
 
     net = load_planner(args.checkpoint)
     # a network whose gear hypotheses repeat forward ones plans at speed as its twin (PlannerNet.forward_twin)
@@ -362,16 +362,16 @@ def cmd_compile(args) -> int:
 
 def cmd_export(args) -> int:
     """``rnnplan export --onnx PATH``: the network's plan as an ONNX graph, checked with onnxruntime
-    against the network before it is written (:func:`planner.onnx_plan.export`)."""
+    against the network before it is written (:func:`planner.runtime.onnx_plan.export`)."""
     from sim.checks import output_file
-    from planner.onnx_plan import require
+    from planner.runtime.onnx_plan import require
 
     out = Path(args.onnx)
     output_file(out, overwrite=args.overwrite, flag="--onnx")  # before the checkpoint and the export
     require()
     import torch
     from planner.checkpoint import load_planner
-    from planner.onnx_plan import export
+    from planner.runtime.onnx_plan import export
 
     torch.set_num_threads(1)
     net = load_planner(args.checkpoint)

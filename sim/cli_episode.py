@@ -168,7 +168,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                            f"and --planners has none")
         check_runtime("rnn", args.runtime)
         from planner.checkpoint import load_planner
-        from planner.onnx_plan import onnx_plan
+        from planner.runtime.onnx_plan import onnx_plan
 
         for ckpt in nets:  # exported into the cache here, once, not by every worker at once
             onnx_plan(load_planner(ckpt or None))

@@ -37,7 +37,7 @@ from typing import Any
 
 import torch
 
-from planner.compiled import fast_plan
+from planner.runtime.compiled import fast_plan
 from planner.config import PlannerConfig, preset
 from planner.lattice import LatticePlanner
 from planner.model import PlannerNet
@@ -52,7 +52,7 @@ DEFAULT_PLANNER = "default"
 RNN_OPT_ITERATIONS = 8
 OPTIMIZER_ITERATIONS = 40
 # what the rnn planner plans through: torch (the AOTInductor library where `rnnplan compile` cached one,
-# else TorchScript) or onnx (the network's ONNX graph through onnxruntime, planner.onnx_plan)
+# else TorchScript) or onnx (the network's ONNX graph through onnxruntime, planner.runtime.onnx_plan)
 RUNTIMES = ("torch", "onnx")
 
 
@@ -77,14 +77,14 @@ _NAME = re.compile(r"^(?P<base>[a-z+]+)(\[(?P<abl>[a-z_]+)\])?$")
 
 
 class NetPlanner(BasePlanner):
-    """``rnn``: the network's fastest ``plan`` (:func:`planner.compiled.fast_plan`), or with
-    ``runtime`` ``"onnx"`` its ONNX graph through onnxruntime (:func:`planner.onnx_plan.onnx_plan`)."""
+    """``rnn``: the network's fastest ``plan`` (:func:`planner.runtime.compiled.fast_plan`), or with
+    ``runtime`` ``"onnx"`` its ONNX graph through onnxruntime (:func:`planner.runtime.onnx_plan.onnx_plan`)."""
 
     def __init__(self, net: Any, cfg: PlannerConfig | None = None, runtime: str = "torch"):
         self.net = net
         self.cfg = cfg or net.cfg
         if runtime == "onnx":
-            from planner.onnx_plan import onnx_plan
+            from planner.runtime.onnx_plan import onnx_plan
 
             self._plan = onnx_plan(net)
         elif runtime == "torch":
@@ -102,7 +102,7 @@ class ModeNetPlanner(NetPlanner):
     """``default``: the network's plan for every explicit mode, judged exactly (:class:`planner.modes.ModePlanner`)."""
 
     def __init__(self, net: Any, cfg: PlannerConfig | None = None):
-        from planner.compiled import load_step
+        from planner.runtime.compiled import load_step
         from planner.modes import ModePlanner
 
         super().__init__(net, cfg)
@@ -206,7 +206,7 @@ def check_runtime(name: str, runtime: str) -> None:
         return
     if parse_name(name)[0] != "rnn":
         raise SimError(f"--runtime {runtime} plans through the network alone: it applies to planner rnn, not {name!r}")
-    from planner.onnx_plan import OnnxError, require
+    from planner.runtime.onnx_plan import OnnxError, require
 
     try:
         require()
@@ -218,7 +218,7 @@ def make_planner(name: str, checkpoint: str | None = None, runtime: str = "torch
     """The planner called ``name`` (see the module docstring); ``checkpoint``: the network (None: shipped);
     ``runtime``: what ``rnn`` plans through (:data:`RUNTIMES`; other planners take ``torch`` only)."""
     from planner.checkpoint import CheckpointError, load_planner
-    from planner.onnx_plan import OnnxError
+    from planner.runtime.onnx_plan import OnnxError
 
     check_runtime(name, runtime)
     base, ablation = parse_name(name)

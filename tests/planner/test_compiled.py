@@ -6,8 +6,8 @@ import shutil
 import pytest
 import torch
 
-from planner.compiled import fast_plan
-from planner import compiled
+from planner.runtime.compiled import fast_plan
+from planner.runtime import compiled
 from planner.config import PlannerConfig, SyntheticConfig
 from planner.model import PlannerNet
 from planner.synthetic import generate

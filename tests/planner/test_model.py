@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from planner.compiled import fast_plan
+from planner.runtime.compiled import fast_plan
 from planner.config import ConfigError, PlannerConfig, SyntheticConfig
 from planner.dynamics import initial_state, step
 from planner.model import (FEEDBACK_FEATURES, FeedbackFeatures, PlannerNet, object_lane_offsets, object_weight,

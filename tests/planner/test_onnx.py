@@ -1,4 +1,4 @@
-"""Tier 2: the network's ONNX graph (planner.onnx_plan) run by onnxruntime against the torch network."""
+"""Tier 2: the network's ONNX graph (planner.runtime.onnx_plan) run by onnxruntime against the torch network."""
 
 import dataclasses
 import sys
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from planner import onnx_plan
+from planner.runtime import onnx_plan
 from planner.checkpoint import load_planner
 from planner.config import PlannerConfig, SyntheticConfig
 from planner.model import PlannerNet

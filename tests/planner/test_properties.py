@@ -19,7 +19,7 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from planner.compiled import fast_plan
+from planner.runtime.compiled import fast_plan
 from planner.config import PlannerConfig
 from planner.model import PlannerNet
 from planner.scene import SCENE_FIELDS, Scene, SceneError

@@ -26,7 +26,7 @@ def test_no_sumo_or_matplotlib_at_import_time():
 
 def test_planner_pulls_in_no_simulator_and_no_plotting():
     _imports_none_of("planner, planner.model, planner.modes, planner.lattice, planner.protocol, planner.train, "
-                     "planner.optimize, planner.openloop, planner.compiled, planner.synthetic",
+                     "planner.optimize, planner.openloop, planner.runtime.compiled, planner.synthetic",
                      ("sim", "libsumo", "traci", "sumolib", "matplotlib"))
 
 
@@ -68,3 +68,21 @@ def test_no_import_cycle():
         if mod not in state:
             visit(mod, [mod])
     assert {"planner.model", "sim.evaluate", "sim.report"} <= set(edges)
+
+
+def test_nothing_in_planner_outside_its_runtime_package_imports_the_runtime():
+    """The runtime (AOT, TorchScript, ONNX) compiles the model and the policies; they never import it back."""
+    edges = _project_imports()
+
+    def reach(mod: str, seen: set[str]) -> set[str]:
+        for dep in edges.get(mod, ()):
+            if dep not in seen:
+                seen.add(dep)
+                reach(dep, seen)
+        return seen
+
+    core = [m for m in edges if m.startswith("planner") and not m.startswith("planner.runtime")]
+    assert {"planner.model", "planner.modes", "planner.lattice", "planner.train"} <= set(core)
+    for mod in core:
+        assert not {d for d in reach(mod, set()) if d.startswith("planner.runtime")}, mod
+    assert "planner.runtime.compiled" in reach("sim.planners", set())

@@ -13,7 +13,7 @@ tolerance is not written.
 :func:`onnx_plan` is the closed loop's ``--runtime onnx``: the network's
 graph cached under ``$RNNPLAN_CACHE/onnx`` (exported on first use, a few
 seconds), run on one intra-op thread like the other runtimes. Unlike
-:func:`planner.compiled.fast_plan` it plans every scene with the whole
+:func:`planner.runtime.compiled.fast_plan` it plans every scene with the whole
 network (never its forward twin: the same plan to float rounding).
 
 Needs the ``onnx`` extra (``pip install 'rnnplan[onnx]'``: onnxruntime, and
@@ -148,7 +148,7 @@ def export(net, path: str | Path, tolerance: float = TOLERANCE, scenes: int = 16
 def cache_path(net) -> Path:
     """Where :func:`onnx_plan` keeps ``net``'s graph: keyed like the AOTInductor library (weights, config,
     torch version, machine), beside it under ``$RNNPLAN_CACHE``."""
-    from planner.compiled import cache_dir, network_key
+    from planner.runtime.compiled import cache_dir, network_key
 
     return cache_dir().parent / "onnx" / f"plan_{network_key(net)}.onnx"
 

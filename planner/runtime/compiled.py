@@ -33,8 +33,11 @@ from typing import Callable
 import torch
 from torch import Tensor
 
-from planner.config import to_dict
+from planner.config import SyntheticConfig, to_dict
+from planner.model import _TensorPlanner, _example_scene
+from planner.modes import MODES, ModeStep
 from planner.scene import SCENE_FIELDS, Scene
+from planner.synthetic import generate
 
 Runner = Callable[[Scene], Tensor]
 
@@ -65,7 +68,6 @@ def compile_plan(net, path: Path | None = None, autotune: bool = True) -> Path:
     against ATen's for each matrix product (measured: about a quarter faster
     per plan, a minute more to compile).
     """
-    from planner.model import _TensorPlanner, _example_scene
 
     path = Path(path) if path is not None else cache_path(net)
     net.eval()
@@ -172,8 +174,6 @@ def timed_compile(net, autotune: bool = True, tolerance: float = 1e-4) -> dict:
     so a miscompiled plan can never be picked up (Inductor's generated GEMM
     once computed ``addmm`` with a non-constant bias wrongly here).
     """
-    from planner.config import SyntheticConfig
-    from planner.synthetic import generate
 
     def check(runner) -> dict:
         scenes, _ = generate(16, 777, net.cfg, SyntheticConfig())
@@ -201,13 +201,11 @@ def step_key(net, modes) -> str:
 
 
 def step_path(net, modes=None) -> Path:
-    from planner.modes import MODES
 
     return cache_dir() / f"step_{step_key(net, modes or MODES)}.pt2"
 
 
 def _step_example(cfg) -> tuple[Tensor, ...]:
-    from planner.model import _example_scene
 
     return tuple(_example_scene(cfg).tensors().values())
 
@@ -244,7 +242,6 @@ def timed_compile_step(net, modes=None, autotune: bool = False, tolerance: float
     on 16 seeded synthetic scenes with vehicles: every candidate's first violation equal, its cost within
     ``tolerance`` relative, and the cheapest one's controls within ``10 * tolerance``; anything else is
     not cached."""
-    from planner.modes import MODES, ModeStep
 
     modes = modes or MODES
     net.eval()
@@ -259,9 +256,6 @@ def timed_compile_step(net, modes=None, autotune: bool = False, tolerance: float
 def _check_step(run, net, modes, scenes: int, tolerance: float = 1e-3) -> dict:
     """Raise RuntimeError unless the compiled step ``run`` rates ``scenes`` seeded synthetic scenes with
     vehicles as the eager :class:`~planner.modes.ModeStep` does (see :func:`timed_compile_step`)."""
-    from planner.config import SyntheticConfig
-    from planner.modes import MODES, ModeStep
-    from planner.synthetic import generate
 
     module = ModeStep(net, net.cfg, modes or MODES)
     batch, _ = generate(scenes, 778, net.cfg, SyntheticConfig(p_objects=1.0))
@@ -296,7 +290,6 @@ def fast_plan(net) -> Runner:
     TorchScript path alone. Both check the Scene's sizes against the
     config first (:meth:`PlannerNet.check_scene`), before any runtime sees it.
     """
-    from planner.model import _TensorPlanner, _example_scene
 
     if getattr(net, "_fast_plan", None) is not None:
         return net._fast_plan
