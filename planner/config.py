@@ -314,6 +314,10 @@ class TrainConfig:
     compile: bool = fld(False, "compile the training loss's cost and (feedback net) the recurrence's step with "
                                "torch.compile (~2x faster here; ~1 min to compile at the first step, then cached; "
                                "results equal to float rounding, not bit for bit)")
+    reverse_gear: bool = fld(False, "after the last epoch, model.pt gains the reverse gear (planner.widen.grown: one "
+                                    "more hypothesis, a copy of the trained plan driven in reverse gear for its "
+                                    "first model.reverse_steps, chosen by cost; no weights added, none trained); "
+                                    "the network as trained is kept as trained.pt")
 
     def validate(self) -> None:
         _positive(self, "lr", "epochs", "steps_per_epoch", "batch_size", "checkpoint_every", "threads")
@@ -340,6 +344,9 @@ class TrainRunConfig:
         self.planner.validate()
         self.synthetic.validate()
         self.train.validate()
+        if self.train.reverse_gear and self.planner.model.reverse_hypotheses:
+            raise ConfigError("train.reverse_gear adds the reverse gear after training: planner.model."
+                              f"reverse_hypotheses must then be 0, not {self.planner.model.reverse_hypotheses}")
 
 
 def _positive(obj: Any, *names: str) -> None:
@@ -371,12 +378,28 @@ PRESETS: dict[str, TrainRunConfig] = {
     # quarter of the roads turn sharply ahead, as routes through junctions do
     # (README "Training"). The open-loop RNN of earlier models:
     # --planner.model.feedback false --synthetic.p_turn 0 --train.epochs 100.
+    # The first of the shipped model's fourteen stages (make model).
     "default": TrainRunConfig(
         preset="default",
         planner=PlannerConfig(cost=CostConfig(collision_radius=1.5, collision_scale=0.5),
                               model=ModelConfig(feedback=True)),
         synthetic=SyntheticConfig(p_turn=0.25),
         train=TrainConfig(epochs=60, compile=True)),
+    # The candidate one-run recipe (docs/history.md, "One recipe as a preset"): the fourteen stages'
+    # final options from scratch, 26 epochs (~30 min here), the reverse gear added after the last epoch.
+    # rho 400 and flat weights keep contact and leaving the road as costly at the horizon's end as at
+    # its start; lane-relative object inputs; parked distractors, close, blocked-lane and edge starts
+    # (the states the closed loop reaches); the joint open-loop + 10-step unroll loss at the loop's 0.1 s.
+    "one": TrainRunConfig(
+        preset="one",
+        planner=PlannerConfig(
+            cost=CostConfig(collision_radius=1.5, collision_scale=0.5, rho=400.0,
+                            boundary_weighting="flat", collision_weighting="flat"),
+            model=ModelConfig(feedback=True, obj_embed=128, object_lane=True, object_fade=30.0)),
+        synthetic=SyntheticConfig(p_turn=0.25, p_distractors=0.5, distractor_behind=90.0, distractor_far=100.0,
+                                  p_clear_target=0.4, p_close=0.2, p_edge=0.15, p_block=0.3),
+        train=TrainConfig(epochs=26, lr=2e-3, lr_min=1e-5, seed=301, compile=True, unroll_steps=10,
+                          unroll_dt=0.1, unroll_batch=128, batch_size=512, threads=2, reverse_gear=True)),
     "paper": TrainRunConfig(
         preset="paper",
         planner=PlannerConfig(cost=CostConfig(cte="midpoint", collision_radius=5.0)),

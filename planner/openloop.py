@@ -33,10 +33,14 @@ network alone (``rnn``), or any other (``rnnplan openloop --planner`` builds
 - ``inside_rate``: over scenes where the reference plan keeps all four box
   corners inside both boundaries at every step, the share where the
   planner's plan does too (exact corner-to-polyline test).
+- ``steady_speed``: per desired speed ``vd`` (:data:`STEADY_VDS`), the speed
+  the planner settles at on a free straight road (:func:`steady_speed`) [m/s]:
+  a bias in how the network tracks ``vd`` that the cost ratio hides.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Callable
 
@@ -53,6 +57,8 @@ from planner.scene import Scene
 from planner.synthetic import SceneInfo, generate
 
 OBJECT_RADIUS = 1.0
+STEADY_VDS = (2.0, 5.0, 8.0, 11.0, 14.0)  # [m/s] the desired speeds of the steady-speed probe
+STEADY_SPAN, STEADY_N = 3.0, 61  # the probe's initial speeds: vd +- 3 m/s in 0.1 m/s steps
 
 
 def clearance_steps(scene: Scene, states: Tensor, cfg: PlannerConfig) -> Tensor:
@@ -188,7 +194,32 @@ def evaluate(net: PlannerNet, count: int, seed: int, syn: SyntheticConfig | None
         "inside_rate": _rate(c["i_plan"], c["i_ref"]),
         "inside_count": int(c["i_ref"].sum()),
         "objects_as": "points with 1 m radius vs the 4.5 x 1.8 m ego box",
+        "steady_speed": {f"{vd:g}": v for vd, v in steady_speed(plan, cfg).items()},
     }
+
+
+def steady_speed(plan: Callable[[Scene], Tensor], cfg: PlannerConfig,
+                 vds: tuple[float, ...] = STEADY_VDS) -> dict[float, float | None]:
+    """The speed ``plan`` holds on a free straight road, per desired speed in ``vds`` [m/s].
+
+    On one straight three-lane road without objects, heading along the lane,
+    the plans from ``STEADY_N`` initial speeds ``v0`` in ``vd +- STEADY_SPAN``:
+    the closed loop executes the first control, so it settles where the first
+    acceleration changes sign. Returns, per ``vd``, the lowest ``v0`` whose
+    first acceleration is negative (None: none is, within the span).
+    """
+    syn = SyntheticConfig(max_curvature=0.0, p_turn=0.0, p_stop_row=0.0, p_objects=0.0, p_large_heading=0.0,
+                          lanes_min=3, lanes_max=3)
+    road, _ = generate(1, 5, cfg, syn)
+    out: dict[float, float | None] = {}
+    for vd in vds:
+        v0 = torch.linspace(max(vd - STEADY_SPAN, 0.0), vd + STEADY_SPAN, STEADY_N)
+        state = torch.stack((v0, torch.zeros_like(v0), torch.full_like(v0, vd)), 1)
+        with torch.no_grad():
+            accel = plan(dataclasses.replace(road[[0] * STEADY_N], state=state))[:, 0, 0]
+        below = (accel < 0).nonzero()
+        out[vd] = round(float(v0[below[0, 0]]), 2) if len(below) else None
+    return out
 
 
 def _mean(x: Tensor, subset: Tensor) -> float | None:

@@ -35,7 +35,7 @@ from planner.scene import Scene, SceneError
 from planner.dynamics import initial_state
 from planner.synthetic import World, generate, generate_world
 from planner.unroll import unroll_costs
-from planner.widen import GROWN, WIDENED, narrowed, transfer_state
+from planner.widen import GROWN, WIDENED, grown, narrowed, transfer_state
 
 EVAL_SEED = 987_654_321
 STATE_FORMAT = "rnnplan.trainstate/1"
@@ -221,7 +221,12 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
             bar.close()
             return net
     bar.close()
-    save_planner(net, run / "model.pt", meta={"train_config": to_dict(cfg)})
+    meta = {"train_config": to_dict(cfg)}
+    if t_cfg.reverse_gear:
+        save_planner(net, run / "trained.pt", meta=meta)
+        m = cfg.planner.model
+        net = grown(net, hypotheses=m.hypotheses + 1, reverse_hypotheses=1, hypothesis_spread=0.0)
+    save_planner(net, run / "model.pt", meta=meta)
     return net
 
 

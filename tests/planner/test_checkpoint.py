@@ -9,7 +9,7 @@ from planner.checkpoint import DEFAULT_CHECKPOINT, CheckpointError, load_planner
 from planner.config import PlannerConfig, SyntheticConfig
 from planner.model import PlannerNet, plan_cost
 from planner.modes import ModePlanner
-from planner.openloop import REF_STARTS, evaluate, reference
+from planner.openloop import REF_STARTS, evaluate, reference, steady_speed
 from planner.optimize import ControlOptimizer
 from planner.synthetic import generate
 
@@ -77,6 +77,20 @@ def test_shipped_model_meets_relaxed_figures(one_thread):
     assert 0 < r["clear_lane_count"] <= r["keep_lane_count"] and r["clear_lane_final_speed_err"] < 0.5
     assert r["keep_lane_ref_final_speed_err"] is not None and r["planner"] == "rnn"
     assert r["plan_cost_mean"] == r["net_cost_mean"]  # the network alone is the planner under test
+    # on a free straight road it settles within 0.5 m/s of vd from 5 m/s up (a network with a speed bias,
+    # 6.0 at vd 5 and 11.7 at vd 14, lost follow_lane: docs/history.md, "One recipe as a preset")
+    for vd, v in r["steady_speed"].items():
+        assert v is not None and (float(vd) < 5 or abs(v - float(vd)) <= 0.5), (vd, v)
+
+
+def test_steady_speed_is_where_the_first_acceleration_turns_negative():
+    cfg = PlannerConfig()
+
+    def plan(scene):  # accelerates below vd + 1.05, brakes above: settles at the grid's vd + 1.1
+        a = (scene.state[:, 2] + 1.05 - scene.state[:, 0]).sign()
+        return torch.stack((a, torch.zeros_like(a)), -1)[:, None].expand(-1, cfg.dynamics.horizon, 2)
+    assert steady_speed(plan, cfg, vds=(5.0, 8.0)) == {5.0: 6.1, 8.0: 9.1}
+    assert steady_speed(lambda s: plan(s).abs(), cfg, vds=(5.0,)) == {5.0: None}  # never brakes in the span
 
 
 def test_open_loop_reference_is_the_best_of_its_starts_and_the_same_for_every_planner(one_thread):

@@ -19,13 +19,15 @@ def tiny(epochs=4, **over):
     for k, v in {"train.epochs": epochs, "train.steps_per_epoch": 4, "train.batch_size": 64,
                  "train.eval_scenes": 64, "train.checkpoint_every": 1, "train.lr": 1e-2,
                  "planner.model.hidden": 16, "planner.model.poly_embed": 32, "planner.model.obj_embed": 16,
-                 **over}.items():
+                 "train.unroll_steps": 0, "train.reverse_gear": False, **over}.items():
         cfg = replace_path(cfg, k, v)
     return cfg
 
 
 def test_tiny_training_reduces_cost(tmp_path):
-    cfg = tiny(epochs=6)
+    """The default recipe in miniature (its unroll loss shortened): the cost falls, the run folder is
+    complete, and model.pt is the trained network plus the reverse gear (trained.pt without it)."""
+    cfg = tiny(epochs=6, **{"train.unroll_steps": 2, "train.unroll_batch": 16, "train.reverse_gear": True})
     torch.manual_seed(cfg.train.seed)
     untrained = PlannerNet(cfg.planner)
     scenes, _ = generate(cfg.train.eval_scenes, EVAL_SEED, cfg.planner, cfg.synthetic)
@@ -38,6 +40,14 @@ def test_tiny_training_reduces_cost(tmp_path):
     assert json.loads((tmp_path / "run" / "config.json").read_text())["train"]["epochs"] == 6
     loaded = load_planner(tmp_path / "run" / "model.pt")
     assert torch.equal(loaded.plan(scenes[:3]), net.plan(scenes[:3]))
+    trained = load_planner(tmp_path / "run" / "trained.pt")
+    assert (trained.cfg.model.hypotheses, trained.cfg.model.reverse_hypotheses) == (1, 0)
+    assert (loaded.cfg.model.hypotheses, loaded.cfg.model.reverse_hypotheses) == (2, 1)
+    assert loaded.forward_twin() is not None  # the gear is a twin of the trained plan, no new weights
+    # at speed the gear does not engage (it shifts only near standstill): the trained network's plan
+    moving = scenes[scenes.state[:, 0] > loaded.cfg.model.reverse_speed + 0.5]
+    assert len(moving.state) > 5
+    assert torch.allclose(loaded.plan(moving), trained.plan(moving), atol=1e-6)
 
 
 def test_resume_equals_uninterrupted(tmp_path):
