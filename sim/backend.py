@@ -50,7 +50,8 @@ from planner.config import PlannerConfig
 from sim import sumo
 from sim.errors import SimError
 from sim.network import RouteGeometry, arclength
-from sim.scenario import Scenario, moving_traffic, signal_string
+from sim.metrics import moving_traffic
+from sim.scenario import Scenario, signal_string
 
 EGO = "ego"
 STOP_STATES = set("ryu")  # SUMO link states that mean stop: red, yellow, red-yellow

@@ -19,6 +19,7 @@ from sim.checks import EPISODE, number, output_dir
 from sim.errors import SimError
 from sim.evaluate import SUITES
 from sim.planners import ABLATIONS, DEFAULT_PLANNER, PLANNERS, RUNTIMES, check_runtime, make_planner
+from sim.metrics import moving_traffic
 from sim.scenario import TRAFFIC_MODES
 
 DEFAULT_RUNS = Path("runs")
@@ -71,6 +72,12 @@ def run_one(scenario: Any, planner: Any, out: Path, *, gui: bool = False, seed: 
             bar.close()
 
 
+def _check_traffic(args) -> None:
+    """Moving traffic (``--traffic`` other than frozen) only where random episodes come from ``--net``."""
+    if moving_traffic(args.traffic) and not args.net:
+        raise SimError(f"--traffic {args.traffic}: random episodes only (--net); scenario files keep frozen objects")
+
+
 def random_config(args: argparse.Namespace):
     """The :class:`sim.random_episode.RandomEpisodeConfig` of the command-line options."""
     from sim.random_episode import RandomEpisodeConfig
@@ -91,8 +98,7 @@ def cmd_episode(args: argparse.Namespace) -> int:
         raise SimError("give exactly one of --scenario NAME and --net PATH")
     rc = random_config(args)  # range checks before any work
     check_runtime(args.planner, args.runtime)  # --runtime onnx: planner rnn, onnxruntime installed
-    if args.traffic != "frozen" and args.net is None:
-        raise SimError(f"--traffic {args.traffic}: random episodes only (--net); scenario files keep frozen objects")
+    _check_traffic(args)
     if args.net is not None:
         from sim.random_episode import episode_name
 
@@ -141,8 +147,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from sim.planners import ABLATIONS, parse_name
 
     random_config(args)  # range checks
-    if args.traffic != "frozen" and not args.net:
-        raise SimError(f"--traffic {args.traffic}: random episodes only (--net); scenario files keep frozen objects")
+    _check_traffic(args)
     planners = _names(args.planners, "--planners") or [DEFAULT_PLANNER]
     for abl in _names(args.ablations, "--ablations"):
         if abl not in ABLATIONS:

@@ -258,9 +258,14 @@ def speed_limit_term(rows: dict, meta: dict) -> float:
 
 
 # ---- time to collision -----------------------------------------------------------------
+def moving_traffic(traffic: str) -> bool:
+    """Whether SUMO's drivers drive the other vehicles (``traffic`` one of :data:`sim.scenario.TRAFFIC_MODES`)."""
+    return traffic != "frozen"
+
+
 def moving(meta: dict) -> bool:
     """Whether the record's other vehicles drove (moving traffic) rather than stood frozen."""
-    return (meta.get("scenario") or {}).get("traffic", "frozen") != "frozen"
+    return moving_traffic((meta.get("scenario") or {}).get("traffic", "frozen"))
 
 
 def traffic_objects(meta: dict) -> list[dict]:

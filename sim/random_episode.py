@@ -44,6 +44,7 @@ from sim.backend import run_traffic
 from sim.errors import SimError
 from sim.loop import offroad_excess
 from sim.network import VCLASS, arclength
+from sim.metrics import moving_traffic
 from sim.scenario import Scenario, from_dict
 from sim.scenes import GenConfig, NetworkSampler, check_network_path
 
@@ -102,7 +103,7 @@ def random_scenario(net_path: str | Path, seed: int, cfg: PlannerConfig,
             "route": list(route), "target_lane": index,
             "ego": {"lane": index, "pos": pos, "lateral": 0.0, "v0": rc.v0_fraction * vd, "h0_deg": 0.0},
             "vd": vd, "objects": objects, "time_limit": rc.time_limit, "criterion": {"kind": "progress"}}
-    if rc.traffic != "frozen":
+    if moving_traffic(rc.traffic):
         data["traffic"] = rc.traffic
     else:  # frozen cars have no speed or route: the scenario (and its record) as before moving traffic
         for o in objects:

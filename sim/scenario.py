@@ -88,9 +88,6 @@ OBJECT_KEYS = ("edge", "lane", "pos", "length", "width", "speed", "route")
 TRAFFIC_MODES = ("frozen", "moving", "extrapolated")
 
 
-def moving_traffic(traffic: str) -> bool:
-    """Whether SUMO's drivers drive the other vehicles (``traffic`` one of :data:`TRAFFIC_MODES`)."""
-    return traffic != "frozen"
 SIGNAL_KEYS = ("tls", "state")
 SUMO_HOME_PREFIXES = ("$SUMO_HOME/", "${SUMO_HOME}/")
 
