@@ -387,8 +387,11 @@ def _local_results(tasks: list[tuple[EpisodeSpec, str]], options: BatchOptions, 
 def _stop_pool(pool, abort: bool) -> None:
     """Shut ``pool`` down; ``abort`` (Ctrl-C, an error in the driver): drop the tasks not started and end
     the running ones now (their episodes stay unrecorded, pending for ``--resume``)."""
+    # shutdown(wait=False) forgets the processes and the manager thread, so both are kept here: a manager
+    # thread still running at exit races Python's own exit hook for its wake-up pipe ("Bad file descriptor")
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    manager = getattr(pool, "_executor_manager_thread", None)
     if abort:
-        procs = list((getattr(pool, "_processes", None) or {}).values())  # shutdown forgets them
         pool.shutdown(wait=False, cancel_futures=True)
         for proc in procs:
             if proc.is_alive():
@@ -396,6 +399,8 @@ def _stop_pool(pool, abort: bool) -> None:
         for proc in procs:
             proc.join(30)
     pool.shutdown(wait=True)
+    if manager is not None:
+        manager.join(30)
 
 
 def _crash_result(task: tuple[EpisodeSpec, str], reason: str) -> dict:
