@@ -20,9 +20,10 @@
 
 Traffic (``traffic``): ``"frozen"`` as above, the paper's static obstacles; or
 ``"moving"``: the same episode (start, route, warm-up, the same cars where
-they stand), but each car keeps its warm-up speed and the rest of its route
-and SUMO's drivers go on driving it (:mod:`sim.backend`), the ego one of the
-vehicles they see; or ``"extrapolated"``: moving, and the planner sees each
+they stand), but each car keeps its warm-up speed (a car behind the ego on its
+path no faster than it can slow to the ego's in time, :func:`_no_closing_start`)
+and the rest of its route and SUMO's drivers go on driving it
+(:mod:`sim.backend`), the ego one of the vehicles they see; or ``"extrapolated"``: moving, and the planner sees each
 car also where its speed and heading would take it over the horizon
 (:func:`sim.loop.object_points`).
 
@@ -54,6 +55,9 @@ MIN_ROUTE_AHEAD = 60.0  # [m] route needed ahead of the ego's start
 MAX_TRIES = 50
 START_INSIDE = 0.1  # [m] the start box stands at least this far inside the road
 START_MAX_HEADING_DEG = 30.0  # [deg] the start lane's direction against the route centerline's
+# moving traffic: a car behind the ego on its path starts no faster than it could slow to the ego's v0 in
+# time, at SUMO's defaults for a passenger car (1 s reaction, 4.5 m/s^2), keeping CLOSING_MARGIN between
+CLOSING_REACTION, CLOSING_DECEL, CLOSING_MARGIN = 1.0, 4.5, 2.0  # [s], [m/s^2], [m]
 
 
 @dataclass(frozen=True)
@@ -98,6 +102,8 @@ def random_scenario(net_path: str | Path, seed: int, cfg: PlannerConfig,
 
     objects = _warmup_traffic(net, sampler, rng, seed, rc)
     objects = _clear_start(net, objects, route, index, pos, rc.v0_fraction * vd, cfg)
+    if moving_traffic(rc.traffic):
+        objects = _no_closing_start(net, objects, route, index, pos, rc.v0_fraction * vd, cfg)
     data = {"name": episode_name(net_path, seed),
             "description": f"random episode on {net.path} (seed {seed})", "network": str(net.path),
             "route": list(route), "target_lane": index,
@@ -187,3 +193,32 @@ def _clear_start(net, objects: list[dict], route: tuple[str, ...], index: int, p
         if g > 0.0 and not on_path:
             keep.append(o)
     return keep
+
+
+def _no_closing_start(net, objects: list[dict], route: tuple[str, ...], index: int, pos: float, v0: float,
+                      cfg: PlannerConfig) -> list[dict]:
+    """Moving traffic: the cars on the ego's path behind it start at most at the speed from which a driver
+    reacting after ``CLOSING_REACTION`` and braking at ``CLOSING_DECEL`` still slows to ``v0`` [m/s]
+    ``CLOSING_MARGIN`` behind the ego's rear bumper (their places unchanged). Why: the ego starts at half
+    the desired speed among cars driving at theirs; one closing fast from a few metres behind hits it
+    whatever it plans (14 of the default planner's 25 moving-traffic collisions on seed 2 came in the
+    first 2 s, most of them from behind)."""
+    if not objects:
+        return objects
+    geom = net.route(route, index)
+    veh = cfg.vehicle
+    p0, _ = net.lane_point(route[0], index, pos)
+    s0 = geom.project(p0)[0]
+    out = []
+    for o in objects:
+        p, _ = net.lane_point(o["edge"], o["lane"], o["pos"])
+        s, lat, _ = geom.project(p, s0)
+        gap = (s0 - veh.rear_overhang) - (s + o["length"] / 2) - CLOSING_MARGIN   # its front to our rear [m]
+        if abs(lat) < 2.5 and s < s0 and o["speed"] > v0:
+            b, tau = CLOSING_DECEL, CLOSING_REACTION
+            # the largest closing speed x with x * tau + x^2 / (2 b) <= gap
+            x = b * (math.sqrt(tau * tau + 2.0 * max(gap, 0.0) / b) - tau)
+            o = {**o, "speed": float(min(o["speed"], v0 + x))}
+        out.append(o)
+    return out
+

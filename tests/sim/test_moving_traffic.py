@@ -219,3 +219,26 @@ def test_extrapolated_traffic_drives_as_moving_and_the_planner_sees_where_the_ca
     assert 5 * v < seen_x[0][:, 0].max() - car_x <= 6 * v + length / 2 + 1e-3 and seen_x[0][:, 0].min() > ego_x
     m = save_episode(extra, tmp_path, plot=False)
     assert m["traffic"] == "extrapolated" and (tmp_path / "traffic.csv").is_file()
+
+
+def test_a_car_closing_from_behind_starts_no_faster_than_it_can_slow_to_the_egos_speed():
+    from sim.network import load_network
+    from sim.random_episode import CLOSING_DECEL, CLOSING_MARGIN, CLOSING_REACTION, _no_closing_start
+
+    cfg = PlannerConfig()
+    net = load_network(NETWORK_DIR / "straight.net.xml")
+    car = {"length": 5.0, "width": 1.8, "route": ["S0", "S1"]}
+    objects = [{**car, "edge": "S0", "lane": 1, "pos": 80.0, "speed": 15.0},    # 20 m behind, closing
+               {**car, "edge": "S0", "lane": 1, "pos": 20.0, "speed": 15.0},    # 80 m behind: time to slow
+               {**car, "edge": "S0", "lane": 0, "pos": 80.0, "speed": 15.0},    # beside, in the next lane
+               {**car, "edge": "S0", "lane": 1, "pos": 130.0, "speed": 15.0},   # ahead
+               {**car, "edge": "S0", "lane": 1, "pos": 90.0, "speed": 4.0}]     # behind, slower than the ego
+    out = _no_closing_start(net, objects, ("S0", "S1"), 1, 100.0, 5.0, cfg)
+    assert [(o["edge"], o["lane"], o["pos"]) for o in out] == [(o["edge"], o["lane"], o["pos"]) for o in objects]
+    gap = (100.0 - cfg.vehicle.rear_overhang) - (80.0 + 2.5) - CLOSING_MARGIN      # its front to our rear, less
+    x = out[0]["speed"] - 5.0
+    assert 0 < x < 10.0 and x * CLOSING_REACTION + x * x / (2 * CLOSING_DECEL) == pytest.approx(gap)
+    assert [o["speed"] for o in out[1:]] == [15.0, 15.0, 15.0, 4.0]
+    frozen = random_scenario(NETWORK_DIR / "straight.net.xml", 4, cfg, RandomEpisodeConfig(time_limit=2.0,
+                                                                                           warmup=20.0))
+    assert all(o.speed is None for o in frozen.objects)                         # frozen: nothing to calm
