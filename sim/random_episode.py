@@ -101,9 +101,9 @@ def random_scenario(net_path: str | Path, seed: int, cfg: PlannerConfig,
                        f"on the road")
 
     objects = _warmup_traffic(net, sampler, rng, seed, rc)
-    objects = _clear_start(net, objects, route, index, pos, rc.v0_fraction * vd, cfg)
+    objects = _clear_start(net, geom, objects, route[0], index, pos, rc.v0_fraction * vd, cfg)
     if moving_traffic(rc.traffic):
-        objects = _no_closing_start(net, objects, route, index, pos, rc.v0_fraction * vd, cfg)
+        objects = _no_closing_start(net, geom, objects, route[0], index, pos, rc.v0_fraction * vd, cfg)
     data = {"name": episode_name(net_path, seed),
             "description": f"random episode on {net.path} (seed {seed})", "network": str(net.path),
             "route": list(route), "target_lane": index,
@@ -166,59 +166,60 @@ def _warmup_traffic(net, sampler: NetworkSampler, rng: np.random.Generator, seed
     return out
 
 
-def _clear_start(net, objects: list[dict], route: tuple[str, ...], index: int, pos: float, v0: float,
+ON_PATH = 2.5  # [m] an object whose centre lies this close to the route's centerline stands on the ego's path
+
+
+def _on_route(net, geom, o: dict, s0: float) -> tuple[np.ndarray, float, float, float]:
+    """Object ``o``'s world centre ``(2,)`` [m], heading [rad], and its arc length and signed lateral offset
+    on the route's centerline ``geom`` [m], projected near the ego's ``s0``."""
+    p, yaw = net.lane_point(o["edge"], o["lane"], o["pos"])
+    s, lat, _ = geom.project(p, s0)
+    return p, yaw, s, lat
+
+
+def _clear_start(net, geom, objects: list[dict], edge: str, index: int, pos: float, v0: float,
                  cfg: PlannerConfig) -> list[dict]:
-    """Make room for the ego: drop the objects on its path from 8 m behind its rear axle to ``v0 + 8`` m
-    ahead of its front bumper (the free space that training scenes leave, :mod:`planner.synthetic`),
-    and any other whose box comes within 1 m of the ego's start box."""
+    """Make room for the ego (starting on ``edge``'s lane ``index`` at ``pos``, on route ``geom``): drop the
+    objects on its path from 8 m behind its rear axle to ``v0 + 8`` m ahead of its front bumper (the free
+    space that training scenes leave, :mod:`planner.synthetic`), and any other whose box comes within 1 m
+    of the ego's start box."""
     from sim.loop import BoxChecker
 
     if not objects:
         return objects
-    geom = net.route(route, index)
     veh = cfg.vehicle
-    p0, yaw0 = net.lane_point(route[0], index, pos)
+    p0, yaw0 = net.lane_point(edge, index, pos)
     s0 = geom.project(p0)[0]
     c = p0 + veh.center_offset * np.array((math.cos(yaw0), math.sin(yaw0)))
-    boxes = []
-    for o in objects:
-        p, yaw = net.lane_point(o["edge"], o["lane"], o["pos"])
-        boxes.append((p[0], p[1], yaw, o["length"], o["width"]))
-    boxes = np.array(boxes)
+    placed = [_on_route(net, geom, o, s0) for o in objects]
+    boxes = np.array([(p[0], p[1], yaw, o["length"], o["width"]) for o, (p, yaw, _, _) in zip(objects, placed)])
     gap = BoxChecker(boxes, veh.length + 2.0, veh.width + 2.0).lower_bound(c[0], c[1], yaw0)
     keep = []
-    for o, b, g in zip(objects, boxes, gap):
-        s, lat, _ = geom.project(b[:2], s0)
-        on_path = abs(lat) < 2.5 and s0 - 8.0 < s - o["length"] / 2 < s0 + veh.front_offset + v0 + 8.0
+    for o, (_, _, s, lat), g in zip(objects, placed, gap):
+        on_path = abs(lat) < ON_PATH and s0 - 8.0 < s - o["length"] / 2 < s0 + veh.front_offset + v0 + 8.0
         if g > 0.0 and not on_path:
             keep.append(o)
     return keep
 
 
-def _no_closing_start(net, objects: list[dict], route: tuple[str, ...], index: int, pos: float, v0: float,
+def _no_closing_start(net, geom, objects: list[dict], edge: str, index: int, pos: float, v0: float,
                       cfg: PlannerConfig) -> list[dict]:
-    """Moving traffic: the cars on the ego's path behind it start at most at the speed from which a driver
-    reacting after ``CLOSING_REACTION`` and braking at ``CLOSING_DECEL`` still slows to ``v0`` [m/s]
-    ``CLOSING_MARGIN`` behind the ego's rear bumper (their places unchanged). Why: the ego starts at half
-    the desired speed among cars driving at theirs; one closing fast from a few metres behind hits it
-    whatever it plans (14 of the default planner's 25 moving-traffic collisions on seed 2 came in the
-    first 2 s, most of them from behind)."""
-    if not objects:
-        return objects
-    geom = net.route(route, index)
+    """Moving traffic: the cars on the ego's path (route ``geom``, the ego on ``edge``'s lane ``index`` at
+    ``pos``) behind it start at most at the speed from which a driver reacting after ``CLOSING_REACTION``
+    and braking at ``CLOSING_DECEL`` still slows to ``v0`` [m/s] ``CLOSING_MARGIN`` behind the ego's rear
+    bumper (their places unchanged). Why: the ego starts at half the desired speed among cars driving at
+    theirs; one closing fast from a few metres behind hits it whatever it plans (14 of the default
+    planner's 25 moving-traffic collisions on seed 2 came in the first 2 s, most of them from behind)."""
     veh = cfg.vehicle
-    p0, _ = net.lane_point(route[0], index, pos)
-    s0 = geom.project(p0)[0]
+    s0 = geom.project(net.lane_point(edge, index, pos)[0])[0]
+    b, tau = CLOSING_DECEL, CLOSING_REACTION
     out = []
     for o in objects:
-        p, _ = net.lane_point(o["edge"], o["lane"], o["pos"])
-        s, lat, _ = geom.project(p, s0)
-        gap = (s0 - veh.rear_overhang) - (s + o["length"] / 2) - CLOSING_MARGIN   # its front to our rear [m]
-        if abs(lat) < 2.5 and s < s0 and o["speed"] > v0:
-            b, tau = CLOSING_DECEL, CLOSING_REACTION
+        _, _, s, lat = _on_route(net, geom, o, s0)
+        if abs(lat) < ON_PATH and s < s0 and o["speed"] > v0:
+            gap = (s0 - veh.rear_overhang) - (s + o["length"] / 2) - CLOSING_MARGIN   # its front to our rear [m]
             # the largest closing speed x with x * tau + x^2 / (2 b) <= gap
             x = b * (math.sqrt(tau * tau + 2.0 * max(gap, 0.0) / b) - tau)
             o = {**o, "speed": float(min(o["speed"], v0 + x))}
         out.append(o)
     return out
-

@@ -233,7 +233,7 @@ def test_a_car_closing_from_behind_starts_no_faster_than_it_can_slow_to_the_egos
                {**car, "edge": "S0", "lane": 0, "pos": 80.0, "speed": 15.0},    # beside, in the next lane
                {**car, "edge": "S0", "lane": 1, "pos": 130.0, "speed": 15.0},   # ahead
                {**car, "edge": "S0", "lane": 1, "pos": 90.0, "speed": 4.0}]     # behind, slower than the ego
-    out = _no_closing_start(net, objects, ("S0", "S1"), 1, 100.0, 5.0, cfg)
+    out = _no_closing_start(net, net.route(("S0", "S1"), 1), objects, "S0", 1, 100.0, 5.0, cfg)
     assert [(o["edge"], o["lane"], o["pos"]) for o in out] == [(o["edge"], o["lane"], o["pos"]) for o in objects]
     gap = (100.0 - cfg.vehicle.rear_overhang) - (80.0 + 2.5) - CLOSING_MARGIN      # its front to our rear, less
     x = out[0]["speed"] - 5.0
