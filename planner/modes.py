@@ -16,6 +16,11 @@ network only drives it:
   boundaries and objects stay the real ones. All modes are one batched forward.
   The network was trained on the cost alone over random centerlines and
   speeds, which is each mode's own problem: no demonstrations.
+- **Tracked plans.** For the modes of :data:`TRACKED` (the lane at ``vd``),
+  also the lattice's own plan along the mode's path: pure pursuit and speed
+  control (:meth:`LatticePlanner._rollout`), judged like the network's. It
+  shares its mode's hold, so the loop may move between the two plans of
+  one mode without the hysteresis margin, but not to another mode's.
 - **Emergency stop.** For every offset a full-braking candidate, analytic:
   braking at the acceleration limit to standstill, steering as that offset's
   slowest network mode (:meth:`ModePlanner.emergency_stop`).
@@ -49,10 +54,16 @@ from planner.model import repeated, trajectory
 from planner.scene import Scene
 
 # The modes of the shipped default planner: 5 lateral targets x 3 speeds, the 4 off-centre ones also
-# as pass-and-return at 2 speeds, plus 5 emergency stops: 28 candidates, 23 of them network plans.
+# as pass-and-return at 2 speeds, plus 5 emergency stops and one tracked plan: 29 candidates, 23 of them
+# network plans.
 # steps (of dynamics.dt) beyond the horizon whose speed error a candidate's end speed is charged for (2 s)
 TO_GO_STEPS = 10
 MODES = LatticeConfig(speeds=(0.0, 0.5, 1.0), offsets=(0.0, 1.75, -1.75, 3.5, -3.5), return_speeds=(0.75, 1.0))
+# (offset [m], speed fraction) of the modes that also get the lattice's own tracked plan (pure pursuit and
+# speed control along the mode's path) as a candidate beside the network's: on tight ramp loops every
+# network plan brakes for the bend and, from a stand, backs up first, so the loop never got going there
+# (held-out seed 3: 8 of spreewaldring's 50 episodes under 20 % of the reference progress; README)
+TRACKED = ((0.0, 1.0),)
 
 
 def judge(scene: Scene, traj: Tensor, planner: "ModePlanner") -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -82,6 +93,7 @@ class ModeInfo:
     returns: bool
     clean: bool
     cost: float
+    tracked: bool = False
 
 
 class ModePlanner(LatticePlanner):
@@ -95,13 +107,23 @@ class ModePlanner(LatticePlanner):
     steps of :meth:`cost_to_go` (0: none)."""
 
     def __init__(self, net_plan: Callable[[Scene], Tensor], cfg: PlannerConfig, modes: LatticeConfig = MODES,
-                 step: Callable[[Scene], tuple[Tensor, Tensor, Tensor]] | None = None, to_go: int = TO_GO_STEPS):
+                 step: Callable[[Scene], tuple[Tensor, Tensor, Tensor]] | None = None, to_go: int = TO_GO_STEPS,
+                 tracked: tuple[tuple[float, float], ...] = TRACKED):
         super().__init__(cfg, modes)
         self.to_go = to_go
         self.net_plan = net_plan
         self.step = step
         self._held: Tensor | None = None   # (B,) the candidate chosen at the last plan
-        self._net = (~self._brake).nonzero()[:, 0]
+        # the tracked candidates come last, one per tracked mode, with that mode's offset, speed and gain;
+        # each shares its mode's hold (``_group``), so the loop may move between the two plans of one mode
+        c = self.n_candidates
+        of = torch.tensor([self._mode_index(o, sp) for o, sp in tracked], dtype=torch.long)
+        self._speed, self._offset, self._gain = (torch.cat((a, a[of])) for a in (self._speed, self._offset, self._gain))
+        self._returns, self._brake = (torch.cat((a, torch.zeros(len(of), dtype=torch.bool))) for a in
+                                      (self._returns, self._brake))
+        self._track = torch.arange(c, c + len(of))
+        self._group = torch.cat((torch.arange(c), of))
+        self._net = ((~self._brake) & (torch.arange(self.n_candidates) < c)).nonzero()[:, 0]
         self._stop = self._brake.nonzero()[:, 0]
         # each emergency stop steers as the slowest network mode of its offset (not pass-and-return)
         slowest = []
@@ -149,6 +171,10 @@ class ModePlanner(LatticePlanner):
         controls = torch.empty(b, c, t, 2, dtype=u_net.dtype)
         states[:, self._net], controls[:, self._net] = x_net.view(b, -1, t, 4), u_net.view(b, -1, t, 2)
         states[:, self._stop], controls[:, self._stop] = x_stop.view(b, -1, t, 4), u_stop.view(b, -1, t, 2)
+        if len(self._track):
+            k = self._track
+            x_tr, u_tr = LatticePlanner._rollout(self, scene, paths[:, k], s_stop[:, k], k)
+            states[:, k], controls[:, k] = x_tr.view(b, -1, t, 4), u_tr.view(b, -1, t, 2)
         return states.flatten(0, 1), controls.flatten(0, 1)
 
     def _choose(self, cost: Tensor, first: Tensor) -> Tensor:
@@ -199,12 +225,20 @@ class ModePlanner(LatticePlanner):
         w = cost_mod.weights(cfg.cost, t + self.to_go, controls, "ve")[t:].sum()
         return cfg.cost.gamma * w * (v_end - scene.state[:, None, 2]).abs()
 
+    def _mode_index(self, offset: float, speed: float) -> int:
+        """The candidate of the (not pass-and-return) network mode at ``offset`` [m] and ``speed`` (fraction)."""
+        for i in range(self.n_candidates):
+            if float(self._offset[i]) == offset and float(self._speed[i]) == speed and not bool(self._returns[i]):
+                return i
+        raise ValueError(f"tracked mode ({offset}, {speed}): no such mode in the mode set")
+
     def held_cost(self, cost: Tensor, held: Tensor | None) -> Tensor:
-        """``cost (B, C)`` as the choice sees it: every candidate but the ``held (B,)`` one (-1: none)
-        ``side_hysteresis`` dearer, so another mode must be that much cheaper to take over."""
+        """``cost (B, C)`` as the choice sees it: every candidate of another mode than the ``held (B,)`` one's
+        (-1: none) ``side_hysteresis`` dearer, so another mode must be that much cheaper to take over."""
         if held is None:
             return cost
-        other = (torch.arange(cost.shape[1])[None] != held[:, None]) & (held[:, None] >= 0)
+        group = self._group[held.clamp_min(0)]
+        other = (self._group[None] != group[:, None]) & (held[:, None] >= 0)
         return torch.where(other, cost * (1.0 + self.config.side_hysteresis), cost)
 
     def info(self) -> dict:
@@ -213,7 +247,7 @@ class ModePlanner(LatticePlanner):
             return {}
         i = self.last
         return {"mode_offset": i.offset, "mode_speed": i.speed, "mode_return": int(i.returns),
-                "mode_clean": int(i.clean)}
+                "mode_clean": int(i.clean), "mode_tracked": int(i.tracked)}
 
     def _candidates(self, scene: Scene) -> Candidates:
         """Every candidate rolled out and judged; ``best`` without a held mode."""
@@ -248,7 +282,8 @@ class ModePlanner(LatticePlanner):
         if scene.batch == 1:
             i = int(best[0])
             self.last = ModeInfo(float(self._offset[i]), float(self._speed[i]), bool(self._returns[i]),
-                                 int(first[0, i]) == self.cfg.dynamics.horizon, float(cost[0, i]))
+                                 int(first[0, i]) == self.cfg.dynamics.horizon, float(cost[0, i]),
+                                 bool((self._track == i).any()))
         return controls[torch.arange(scene.batch), best]
 
 class ModeStep(torch.nn.Module):

@@ -41,8 +41,39 @@ def test_each_mode_plan_reaches_its_own_target(planner):
 
 def test_free_road_keeps_the_lane_at_vd(planner):
     r = planner.candidates(world(v0=8.0, vd=8.0))
-    assert int(r.best[0]) == mode(planner, 0.0, 1.0)
-    assert not bool(r.collision[0, r.best[0]] | r.offroad[0, r.best[0]])
+    b = int(r.best[0])
+    assert int(planner._group[b]) == mode(planner, 0.0, 1.0)        # that mode's network plan or its tracked one
+    assert float(r.offset[b]) == 0.0 and float(r.speed[b]) == 1.0
+    assert not bool(r.collision[0, b] | r.offroad[0, b])
+
+
+def test_the_tracked_candidate_is_the_lattices_plan_along_its_modes_path(planner):
+    from planner.lattice import LatticePlanner
+
+    sc = world(VEHICLE, v0=3.0, vd=8.0, y=0.8)
+    r = planner.candidates(sc)
+    k = int(planner._track[0])
+    assert k == planner.n_candidates - 1 and int(planner._group[k]) == mode(planner, 0.0, 1.0)
+    with torch.inference_mode():
+        paths, s_stop = planner._paths(sc)
+        x, u = LatticePlanner._rollout(planner, sc, paths[:, k:k + 1], s_stop[:, k:k + 1], torch.tensor([k]))
+    assert torch.allclose(r.controls[0, k], u[0]) and torch.allclose(r.states[0, k], x[0])
+    # pure pursuit at vd along the lane: it stops behind the car in its lane (the lattice's own speed control)
+    assert float(r.states[0, k, -1, 0]) < float(torch.tensor(VEHICLE).reshape(-1, 2)[:, 0].min())
+
+
+def test_a_tracked_plan_and_its_modes_network_plan_share_the_hold(planner):
+    c, t = planner.n_candidates, planner.cfg.dynamics.horizon
+    stay, k = mode(planner, 0.0, 1.0), int(planner._track[0])
+    cost = torch.full((1, c), 1000.0)
+    cost[0, stay], cost[0, k], cost[0, 0] = 115.0, 110.0, 100.0
+    first = torch.full((1, c), t)
+
+    def best(held):
+        return int(planner._choose(planner.held_cost(cost, torch.tensor([held])), first)[0])
+
+    # held on the stay mode (either plan of it): mode 0 is within the margin; the cheaper of the two stay plans wins
+    assert best(stay) == k and best(k) == k and best(-1) == 0
 
 
 def fixed(accel, steer):
@@ -59,13 +90,16 @@ CFG_T = 30
 def test_the_judge_refuses_a_plan_through_a_car_and_one_off_the_road(planner):
     through = ModePlanner(fixed(1.0, 0.0), planner.cfg)              # full throttle, straight on
     r = through.candidates(world(VEHICLE, v0=8.0, vd=8.0, lanes=1))
-    net = ~r.brake
+    net = torch.zeros(through.n_candidates, dtype=torch.bool)
+    net[through._net] = True                                          # the network's mode plans
     assert bool(r.collision[0, net].all())                           # every mode drives into the car
     best = int(r.best[0])
-    assert bool(r.brake[best]) and not bool(r.collision[0, best] | r.offroad[0, best])   # 10.7 m to stop
-    off = ModePlanner(fixed(0.3, 1.0), planner.cfg)                  # full left lock
+    assert not bool(net[best]) and not bool(r.collision[0, best] | r.offroad[0, best])   # 10.7 m to stop
+    without = ModePlanner(fixed(1.0, 0.0), planner.cfg, tracked=())  # no tracked plan: the emergency stop
+    assert bool(r.brake[int(without.candidates(world(VEHICLE, v0=8.0, vd=8.0, lanes=1)).best[0])])
+    off = ModePlanner(fixed(0.3, 1.0), planner.cfg, tracked=())      # full left lock
     r = off.candidates(world(v0=8.0, vd=8.0, lanes=1))
-    assert bool(r.offroad[0, net].all()) and not bool(r.collision.any())
+    assert bool(r.offroad[0, off._net].all()) and not bool(r.collision.any())
     assert bool(r.brake[int(r.best[0])])
 
 
