@@ -96,7 +96,8 @@ def test_the_judge_refuses_a_plan_through_a_car_and_one_off_the_road(planner):
     best = int(r.best[0])
     assert not bool(net[best]) and not bool(r.collision[0, best] | r.offroad[0, best])   # 10.7 m to stop
     without = ModePlanner(fixed(1.0, 0.0), planner.cfg, tracked=())  # no tracked plan: the emergency stop
-    assert bool(r.brake[int(without.candidates(world(VEHICLE, v0=8.0, vd=8.0, lanes=1)).best[0])])
+    w = without.candidates(world(VEHICLE, v0=8.0, vd=8.0, lanes=1))
+    assert bool(w.brake[int(w.best[0])])
     off = ModePlanner(fixed(0.3, 1.0), planner.cfg, tracked=())      # full left lock
     r = off.candidates(world(v0=8.0, vd=8.0, lanes=1))
     assert bool(r.offroad[0, off._net].all()) and not bool(r.collision.any())

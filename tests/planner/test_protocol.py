@@ -36,4 +36,4 @@ def test_the_default_planner_reports_its_mode():
     assert p.info() == {}
     p.plan(_example_scene(p.cfg))
     info = p.info()
-    assert set(info) == {"mode_offset", "mode_speed", "mode_return", "mode_clean"}
+    assert set(info) == {"mode_offset", "mode_speed", "mode_return", "mode_clean", "mode_tracked"}
