@@ -173,7 +173,7 @@ class ModePlanner(LatticePlanner):
         states[:, self._stop], controls[:, self._stop] = x_stop.view(b, -1, t, 4), u_stop.view(b, -1, t, 2)
         if len(self._track):
             k = self._track
-            x_tr, u_tr = LatticePlanner._rollout(self, scene, paths[:, k], s_stop[:, k], k)
+            x_tr, u_tr = super()._rollout(scene, paths[:, k], s_stop[:, k], k)   # the lattice's pure pursuit
             states[:, k], controls[:, k] = x_tr.view(b, -1, t, 4), u_tr.view(b, -1, t, 2)
         return states.flatten(0, 1), controls.flatten(0, 1)
 
