@@ -27,8 +27,9 @@ network only drives it:
 - **Judge.** Every candidate rolled out once, exactly: hard contact (the ego
   box within ``object_radius + margin`` of an object point) and every box
   corner inside the road at every step; the cheapest clean candidate by the
-  planner's cost on the *real* Scene plus a cost-to-go (the speed term of the
-  plan's end speed over 2 s more) wins; the mode chosen at the last plan is
+  planner's cost on the *real* Scene plus a cost-to-go (the plan's end speed
+  and steering held 2 s more, charged the cost's speed and contact terms)
+  wins; the mode chosen at the last plan is
   kept unless another clean one costs ``side_hysteresis`` (20 %) less (without
   it the loop alternated between two near-equal modes and their steering
   until it left the road); where none is clean, the emergency stop whose
@@ -58,6 +59,8 @@ from planner.scene import Scene
 # network plans.
 # steps (of dynamics.dt) beyond the horizon whose speed error a candidate's end speed is charged for (2 s)
 TO_GO_STEPS = 10
+# the cost terms charged on those steps: the speed to make up and the contact the held end state drives into
+TO_GO_TERMS = ("ve", "col")
 MODES = LatticeConfig(speeds=(0.0, 0.5, 1.0), offsets=(0.0, 1.75, -1.75, 3.5, -3.5), return_speeds=(0.75, 1.0))
 # (offset [m], speed fraction) of the modes that also get the lattice's own tracked plan (pure pursuit and
 # speed control along the mode's path) as a candidate beside the network's: on tight ramp loops every
@@ -209,21 +212,25 @@ class ModePlanner(LatticePlanner):
         return r
 
     def cost_to_go(self, scene: Scene, controls: Tensor) -> Tensor:
-        """What each candidate's end speed costs beyond the horizon -> ``(B, C)``: the cost's own speed term
-        ``gamma * |v_T - vd|`` over :attr:`to_go` more steps, weighted as the cost would weigh them.
+        """What each candidate's end state costs beyond the horizon -> ``(B, C)``: the plan held for
+        :attr:`to_go` more steps (its end speed and steering, no acceleration) and charged the cost's own
+        speed and contact terms there, weighted as the cost would weigh those steps.
 
         ``controls (B, C, T, 2)``. Why: within one 6 s horizon, crawling behind a parked car costs less
         than the pass that ends beside it, so the loop crawled until passing was cheaper by the held
-        mode's margin; a plan that ends slow has that speed to make up after the horizon."""
-        cfg, dyn = self.cfg, self.cfg.dynamics
+        mode's margin; a plan that ends slow has that speed to make up after the horizon, and one that
+        ends fast short of a car (crawl now, speed up at the end) drives into it."""
+        cfg = self.cfg
+        b, c, t, _ = controls.shape
         if self.to_go <= 0:
-            return torch.zeros(controls.shape[:2], dtype=controls.dtype)
-        # the rollout's speed at the last step (planner.dynamics.rollout: a clamped cumulative sum)
-        v_end = (scene.state[:, None, 0] + dyn.dt * dyn.max_accel * controls[..., 0].sum(-1)
-                 ).clamp(-dyn.max_speed, dyn.max_speed)
-        t = controls.shape[2]
-        w = cost_mod.weights(cfg.cost, t + self.to_go, controls, "ve")[t:].sum()
-        return cfg.cost.gamma * w * (v_end - scene.state[:, None, 2]).abs()
+            return torch.zeros(b, c, dtype=controls.dtype)
+        hold = torch.stack((torch.zeros_like(controls[..., -1, 1]), controls[..., -1, 1]), -1)
+        held = torch.cat((controls, hold[:, :, None].expand(b, c, self.to_go, 2)), 2).flatten(0, 1)
+        many = repeated(scene, c)
+        steps = cost_mod.weighted_steps(cfg.cost, cost_mod.step_terms(many, trajectory(many, held, cfg), cfg.cost,
+                                                                      cfg.vehicle), t + self.to_go, controls)
+        total = sum(steps[k][:, t:].sum(-1) for k in TO_GO_TERMS)
+        return total.view(b, c)
 
     def _mode_index(self, offset: float, speed: float) -> int:
         """The candidate of the (not pass-and-return) network mode at ``offset`` [m] and ``speed`` (fraction)."""

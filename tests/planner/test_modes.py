@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from planner.checkpoint import load_planner
+from planner.cost import _sabs
 from planner.modes import MODES, ModePlanner
 from tests.planner.test_lattice import HIT, ROW, VEHICLE, closed_loop, min_clearance, world
 
@@ -170,7 +171,7 @@ def test_the_mode_chosen_last_is_held_unless_another_is_clearly_cheaper(planner)
     assert best(1) == 0
 
 
-def test_the_cost_to_go_charges_the_end_speed_error(planner):
+def test_the_cost_to_go_charges_the_end_speed_error_on_a_free_road(planner):
     sc = world(v0=8.0, vd=8.0)
     r = planner.candidates(sc)
     with torch.inference_mode():
@@ -178,6 +179,16 @@ def test_the_cost_to_go_charges_the_end_speed_error(planner):
     extra = r.cost - bare.cost
     v_end = r.states[0, :, -1, 3]
     w = sum(range(31, 31 + planner.to_go))                    # the t-weights of the 2 s after the horizon
-    expect = planner.cfg.cost.gamma * w * (v_end - 8.0).abs()
+    expect = planner.cfg.cost.gamma * w * _sabs(v_end - 8.0, planner.cfg.cost.abs_smoothing)   # the cost's |.|
     assert torch.allclose(extra[0], expect, rtol=1e-3, atol=1.0)
     assert float(extra[0, mode(planner, 0.0, 0.0)]) > float(extra[0, mode(planner, 0.0, 1.0)])   # stopping pays
+
+
+def test_the_cost_to_go_charges_the_car_the_held_end_state_drives_into(planner):
+    car = [[x + 30.0, y] for x, y in VEHICLE]                  # parked 60 m ahead, beyond the 48 m at 8 m/s
+    hold = torch.zeros(1, 1, 30, 2)                               # 8 m/s for the whole horizon, straight
+    ahead = float(planner.cost_to_go(world(car, v0=8.0, vd=8.0), hold)[0, 0])
+    free = float(planner.cost_to_go(world(v0=8.0, vd=8.0), hold)[0, 0])
+    assert free < 1.0                                             # at vd on a free road: nothing to make up
+    # the 2 s held at 8 m/s end in the car: the cost's contact term, not a speed error
+    assert ahead > 1e4
