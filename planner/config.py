@@ -7,8 +7,10 @@ JSON so it can be rerun exactly (:func:`to_dict` / :func:`from_dict`).
 Presets:
 - ``paper``: the paper's training recipe (Adam, lr 1e-5, 500 epochs, raw summed
   cost, midpoint cross-track error).
-- ``default``: tuned on a 2-core CPU (see README "Training"): larger lr with a
-  cosine schedule, gradient clipping, log-cost loss, exact cross-track error.
+- ``default``: the shipped model's recipe, one run from scratch on a 2-core CPU
+  (docs/training.md): larger lr with a cosine schedule, gradient clipping,
+  log-cost loss with a closed-loop unroll, exact cross-track error, the
+  feedback recurrence, the reverse gear added after the last epoch.
 """
 
 from __future__ import annotations
@@ -163,7 +165,7 @@ class ModelConfig:
                                 "object (the paper's RNN sees only the scene encoding)")
     hypotheses: int = fld(1, "plans the network proposes per scene, each from its own learned offsets of the "
                              "RNN's initial state (and, with feedback, of its input); the plan is the one the "
-                             "network's own cost rates cheapest (1: the paper's single plan; README \"Training\")")
+                             "network's own cost rates cheapest (1: the paper's single plan)")
     hypothesis_spread: float = fld(0.5, "std of the initial offsets of hypotheses 2.. (the first starts at zero, "
                                         "so a network widened from a one-plan checkpoint plans as it did) "
                                         "[pre-tanh units]")
@@ -239,25 +241,24 @@ class SyntheticConfig:
     max_vehicles: int = fld(5, "most static vehicles per scene")
     min_gap: float = fld(8.0, "vehicles ahead stand at least v0 * 1 s + this far ahead of the rear axle [m]")
     p_distractors: float = fld(0.0, "share of scenes with parked vehicles that cannot block the plan: behind "
-                                    "the ego or off the road (0.5 lowered the open-loop RNN's closed-loop success; "
-                                    "the shipped feedback model's fine-tuning stages use 0.5, README)")
+                                    "the ego or off the road")
     max_distractors: int = fld(4, "most such vehicles per scene")
     distractor_behind: float = fld(28.0, "distractors in a lane behind the ego stand 6 m to this far behind it [m]")
     distractor_far: float = fld(0.0, "if > 70: half the in-lane distractors stand instead 70 m to this far ahead, "
                                      "where the closed loop's object range (100 m) first shows vehicles [m]; 0: off")
     p_clear_target: float = fld(0.0, "share of multi-lane scenes whose static vehicles all stand in lanes other "
                                       "than the target lane (otherwise rare; the network braked for vehicles in "
-                                      "other lanes, README)")
+                                      "other lanes)")
     p_close: float = fld(0.0, "share of scenes that start slow (0-3 m/s, |h0| <= 20 deg) close behind a vehicle in "
                               "the ego's lane: its rear 0.3-6 m plus the stopping distance ahead of the front "
-                              "bumper; the closed loop creeps there into stopped cars, README")
+                              "bumper; the closed loop crept there into stopped cars")
     p_block: float = fld(0.0, "share of multi-lane scenes that start slow (0-4 m/s, |h0| <= 20 deg, vd >= 5 m/s) on "
                               "the target lane with a stopped vehicle in it 8-30 m ahead of the front bumper: "
-                              "where a loop that braked behind a car it could pass stands (around_object, README); "
+                              "where a loop that braked behind a car it could pass stands (around_object); "
                               "a p_stop_row share of them also get a red-light row and vd = 0")
     p_edge: float = fld(0.0, "share of scenes that start slow (0-3 m/s) turned 45 deg up to max_heading_deg towards "
                              "a road edge, in the outer lane on that side, the box 0.2-1.5 m from that edge: "
-                             "the states where only backing up first stays on the road (reverse_then_forward, README)")
+                             "the states where only backing up first stays on the road (reverse_then_forward)")
     points_per_vehicle: int = fld(3, "object points per vehicle, spread along its length")
     vehicle_length: float = fld(5.0, "static vehicle length [m]")
 
@@ -285,7 +286,7 @@ class SyntheticConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """The optimisation: learning rate, loss, batches, checkpoints and the optional training stages."""
+    """The optimisation: learning rate, loss, batches, checkpoints, the closed-loop unroll and the reverse gear."""
 
     lr: float = fld(3e-3, "Adam learning rate")
     lr_schedule: str = fld("cosine", "constant or cosine (to lr_min at the last epoch)", choices=("constant", "cosine"))
@@ -367,38 +368,28 @@ def _nonnegative(obj: Any, *names: str) -> None:
 
 
 PRESETS: dict[str, TrainRunConfig] = {
-    # A sharper collision barrier than the paper's exp(5 - d): exp((1.5 - d) / 0.5)
-    # with d measured to the ego box. With the paper's form, driving past a
-    # vehicle one lane over (2.6 m from the box) costs more per step than
-    # standing still short of it (11 * vd), so both the optimiser and the
-    # network stop for good; here that pass costs ~11 per point and step while
-    # contact still costs 100 * e^3 per point and step.
-    # The feedback recurrence (model.feedback): 4.8x lower held-out cost than the
-    # paper's open-loop RNN after 60 epochs against 100 + 80 of fine-tuning; and a
-    # quarter of the roads turn sharply ahead, as routes through junctions do
-    # (README "Training"). The open-loop RNN of earlier models:
-    # --planner.model.feedback false --synthetic.p_turn 0 --train.epochs 100.
-    # The first of the shipped model's fourteen stages (make model).
+    # The shipped model's recipe, one run from scratch (make model; ~35 min here): 40 epochs, the reverse
+    # gear added after the last (docs/training.md; what each choice measured: docs/history.md).
+    # - A sharper collision barrier than the paper's exp(5 - d): exp((1.5 - d) / 0.5) with d measured to the
+    #   ego box. With the paper's form, driving past a vehicle one lane over (2.6 m from the box) costs more
+    #   per step than standing still short of it (11 * vd), so both the optimiser and the network stop for good.
+    # - rho 400 and flat weights keep contact and leaving the road as costly at the horizon's end as at its
+    #   start: a receding-horizon loop executes the first step, so a plan may not put them off.
+    # - The feedback recurrence (each step sees the pose its controls reached), lane-relative object inputs
+    #   faded in over the range's outer 30 m.
+    # - Scenes: a quarter turn sharply ahead (as routes through junctions do); parked distractors, close,
+    #   blocked-lane and edge starts (the states the closed loop reaches).
+    # - The loss: the plan's log cost plus a 10-step closed-loop unroll at the loop's 0.1 s on 128 scenes of
+    #   each batch.
     "default": TrainRunConfig(
         preset="default",
-        planner=PlannerConfig(cost=CostConfig(collision_radius=1.5, collision_scale=0.5),
-                              model=ModelConfig(feedback=True)),
-        synthetic=SyntheticConfig(p_turn=0.25),
-        train=TrainConfig(epochs=60, compile=True)),
-    # The candidate one-run recipe (docs/history.md, "One recipe as a preset"): the fourteen stages'
-    # final options from scratch, 26 epochs (~30 min here), the reverse gear added after the last epoch.
-    # rho 400 and flat weights keep contact and leaving the road as costly at the horizon's end as at
-    # its start; lane-relative object inputs; parked distractors, close, blocked-lane and edge starts
-    # (the states the closed loop reaches); the joint open-loop + 10-step unroll loss at the loop's 0.1 s.
-    "one": TrainRunConfig(
-        preset="one",
         planner=PlannerConfig(
             cost=CostConfig(collision_radius=1.5, collision_scale=0.5, rho=400.0,
                             boundary_weighting="flat", collision_weighting="flat"),
             model=ModelConfig(feedback=True, obj_embed=128, object_lane=True, object_fade=30.0)),
         synthetic=SyntheticConfig(p_turn=0.25, p_distractors=0.5, distractor_behind=90.0, distractor_far=100.0,
                                   p_clear_target=0.4, p_close=0.2, p_edge=0.15, p_block=0.3),
-        train=TrainConfig(epochs=26, lr=2e-3, lr_min=1e-5, seed=301, compile=True, unroll_steps=10,
+        train=TrainConfig(epochs=40, lr=2e-3, lr_min=1e-5, seed=301, compile=True, unroll_steps=10,
                           unroll_dt=0.1, unroll_batch=128, batch_size=512, threads=2, reverse_gear=True)),
     "paper": TrainRunConfig(
         preset="paper",

@@ -95,7 +95,7 @@ def test_resume_with_more_epochs_applies_them_and_equals_the_longer_run(tmp_path
 
 
 def test_init_from_checkpoint(tmp_path):
-    cfg = tiny(epochs=1)
+    cfg = tiny(epochs=1, **{"planner.model.object_lane": False})   # switched on below
     first = train(cfg, tmp_path / "a", progress=False)
     cfg2 = replace_path(replace_path(cfg, "train.init", str(tmp_path / "a" / "model.pt")), "train.lr", 1e-9)
     second = train(cfg2, tmp_path / "b", progress=False)

@@ -60,8 +60,8 @@ def test_training_from_a_narrower_checkpoint_starts_from_its_plans(tmp_path):
     cfg = PRESETS["default"]
     for k, v in {"train.epochs": 1, "train.steps_per_epoch": 2, "train.batch_size": 32, "train.eval_scenes": 32,
                  "train.lr": 1e-2, "planner.model.hidden": 8, "planner.model.poly_embed": 16,
-                 "planner.model.obj_embed": 8}.items():
-        cfg = replace_path(cfg, k, v)
+                 "planner.model.obj_embed": 8, "train.unroll_steps": 0, "train.reverse_gear": False}.items():
+        cfg = replace_path(cfg, k, v)   # widening takes a one-hypothesis checkpoint: no gear added
     first = train(cfg, tmp_path / "a", progress=False)
     wide = replace_path(replace_path(cfg, "train.init", str(tmp_path / "a" / "model.pt")), "train.lr", 1e-12)
     wide = replace_path(replace_path(wide, "planner.model.hidden", 12), "planner.model.obj_embed", 10)

@@ -90,9 +90,9 @@ def test_train_defaults_are_the_default_presets_and_name_where_paper_differs():
         else:
             assert "--preset paper" not in text, (name, text)
     assert differ >= 5  # lr, epochs, loss, cte, collision radius, ...
-    assert "(default: 0.003; --preset one: 0.002; --preset paper: 1e-05)" in helps["train.lr"]
-    assert helps["train.epochs"].endswith("(default: 60; --preset one: 26; --preset paper: 500)")
-    assert "--preset one" not in helps["planner.model.hidden"]  # named only where that preset differs
+    assert "(default: 0.002; --preset paper: 1e-05)" in helps["train.lr"]
+    assert helps["train.epochs"].endswith("(default: 40; --preset paper: 500)")
+    assert "--preset paper" not in helps["planner.model.hidden"]  # named only where that preset differs
     assert "--preset" in COMMANDS["train"].description
 
 
