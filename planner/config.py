@@ -167,7 +167,7 @@ class ModelConfig:
                              "RNN's initial state (and, with feedback, of its input); the plan is the one the "
                              "network's own cost rates cheapest (1: the paper's single plan)")
     hypothesis_spread: float = fld(0.5, "std of the initial offsets of hypotheses 2.. (the first starts at zero, "
-                                        "so a network widened from a one-plan checkpoint plans as it did) "
+                                        "so a network grown from a one-plan checkpoint plans as it did) "
                                         "[pre-tanh units]")
     reverse_hypotheses: int = fld(0, "of the K hypotheses, the last this many plan their first reverse_steps "
                                      "controls in reverse gear: the network's acceleration and steering both "
@@ -310,12 +310,12 @@ class TrainConfig:
                                "unrolled, the rest count their plan's cost alone (an open-loop and an unroll "
                                "stage in one); 0: all")
     init: str = fld("", "start from this planner checkpoint's weights (its planner config must equal this run's, except "
-                        "the cost, dynamics.dt, the object range/fade, object_lane on, and wider hidden/poly_embed/"
-                        "obj_embed: planner.widen); empty: random", metavar="PATH")
+                        "the cost, dynamics.dt, the object range/fade, object_lane on, and more hypotheses: "
+                        "planner.grow); empty: random", metavar="PATH")
     compile: bool = fld(False, "compile the training loss's cost and (feedback net) the recurrence's step with "
                                "torch.compile (~2x faster here; ~1 min to compile at the first step, then cached; "
                                "results equal to float rounding, not bit for bit)")
-    reverse_gear: bool = fld(False, "after the last epoch, model.pt gains the reverse gear (planner.widen.grown: one "
+    reverse_gear: bool = fld(False, "after the last epoch, model.pt gains the reverse gear (planner.grow.grown: one "
                                     "more hypothesis, a copy of the trained plan driven in reverse gear for its "
                                     "first model.reverse_steps, chosen by cost; no weights added, none trained); "
                                     "the network as trained is kept as trained.pt")

@@ -35,7 +35,7 @@ from planner.scene import Scene, SceneError
 from planner.dynamics import initial_state
 from planner.synthetic import World, generate, generate_world
 from planner.unroll import unroll_costs
-from planner.widen import GROWN, WIDENED, grown, narrowed, transfer_state
+from planner.grow import GROWN, grown, transfer_state
 
 EVAL_SEED = 987_654_321
 STATE_FORMAT = "rnnplan.trainstate/1"
@@ -356,14 +356,12 @@ def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:
         src.cfg, cost=cfg.planner.cost,
         dynamics=dataclasses.replace(src.cfg.dynamics, dt=cfg.planner.dynamics.dt),
         model=dataclasses.replace(src.cfg.model, object_range=m.object_range, object_fade=m.object_fade,
-                                  object_lane=m.object_lane, **{k: getattr(m, k) for k in GROWN + WIDENED}))
-    if (same != cfg.planner or (src.cfg.model.object_lane and not m.object_lane) or narrowed(src.cfg.model, m)
-            or src.cfg.model.hypotheses > m.hypotheses
-            or (src.cfg.model.hypotheses > 1 and any(getattr(m, k) != getattr(src.cfg.model, k) for k in WIDENED))):
+                                  object_lane=m.object_lane, **{k: getattr(m, k) for k in GROWN}))
+    if (same != cfg.planner or (src.cfg.model.object_lane and not m.object_lane)
+            or src.cfg.model.hypotheses > m.hypotheses):
         raise TrainError(f"train.init: {cfg.train.init} was trained with another planner config "
                          f"(only planner.cost, planner.dynamics.dt, the model's object_range/object_fade, "
-                         f"switching object_lane on, widening hidden/poly_embed/obj_embed, adding "
-                         f"hypotheses and their gears may differ, widening only a one-hypothesis checkpoint)")
+                         f"switching object_lane on, adding hypotheses and their gears may differ)")
     transfer_state(src, net)
 
 

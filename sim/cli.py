@@ -16,7 +16,7 @@ from pathlib import Path
 
 from planner.config import ConfigError, ModelConfig, SyntheticConfig, TrainRunConfig, preset, replace_path, PRESETS
 from planner.optimize import CONTINUATION, METHODS
-from planner.widen import GROWN
+from planner.grow import GROWN
 
 RUNS = Path("runs")
 
@@ -383,7 +383,7 @@ def cmd_export(args) -> int:
 
 def cmd_grow(args) -> int:
     from planner.checkpoint import load_planner, save_planner
-    from planner.widen import grown
+    from planner.grow import grown
     from sim.checks import output_file
     out = Path(args.out)
     output_file(out, overwrite=args.overwrite)

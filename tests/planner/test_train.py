@@ -201,7 +201,7 @@ def test_init_adds_hypotheses_to_a_one_plan_checkpoint_and_never_drops_them(tmp_
     back = replace_path(replace_path(cfg, "train.init", str(tmp_path / "b" / "model.pt")), "train.lr", 1e-9)
     with pytest.raises(TrainError, match="another planner config"):
         train(back, tmp_path / "c", progress=False)
-    # the hypotheses' input offsets are laid out by gate and unit: a several-plan checkpoint is not widened
+    # nor a checkpoint of another width (widening was removed: docs/history.md)
     wider = replace_path(replace_path(back, "planner.model.hypotheses", 3), "planner.model.hidden", 24)
     with pytest.raises(TrainError, match="another planner config"):
         train(wider, tmp_path / "d", progress=False)
