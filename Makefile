@@ -45,7 +45,7 @@ bench: compile
 	$(RNNPLAN) bench
 
 # The shipped model, from scratch: one run of the default preset (40 epochs, the reverse gear added
-# after the last; 35 min here), copied over planner/models/default.pt. A killed run resumes from its
+# after the last; 38 min here), copied over planner/models/default.pt. A killed run resumes from its
 # last checkpoint when this is run again. The same bits every time (seeded, deterministic here).
 model: setup
 	if [ -f runs/model/checkpoints/last.pt ]; then $(RNNPLAN) train --name model --resume; \

@@ -368,7 +368,7 @@ def _nonnegative(obj: Any, *names: str) -> None:
 
 
 PRESETS: dict[str, TrainRunConfig] = {
-    # The shipped model's recipe, one run from scratch (make model; ~35 min here): 40 epochs, the reverse
+    # The shipped model's recipe, one run from scratch (make model; 38 min here): 40 epochs, the reverse
     # gear added after the last (docs/training.md; what each choice measured: docs/history.md).
     # - A sharper collision barrier than the paper's exp(5 - d): exp((1.5 - d) / 0.5) with d measured to the
     #   ego box. With the paper's form, driving past a vehicle one lane over (2.6 m from the box) costs more
