@@ -169,15 +169,17 @@ def weights(cfg: CostConfig, horizon: int, like: Tensor, term: str = "cte") -> T
 
 
 def weighted_steps(cfg: CostConfig, terms: dict[str, Tensor], horizon: int, like: Tensor,
-                   repeat: int = 1) -> dict[str, Tensor]:
+                   repeat: int = 1, after: int = 0) -> dict[str, Tensor]:
     """Each term's per-step cost, coefficient and step weight applied: ``{term: (B, R*T)}``.
 
     ``terms``: :func:`step_terms`' unweighted ``(B, R*T)``, ``R`` = ``repeat``
     sequences of ``horizon`` steps laid end to end (the lattice scores its
-    candidates that way), each weighted as one horizon.
+    candidates that way), each weighted as one horizon; with ``after``, each
+    sequence holds only that horizon's steps ``after + 1 .. horizon`` (a plan's
+    steps beyond its own horizon, :meth:`planner.modes.ModePlanner.cost_to_go`).
     """
     coef = {"cte": cfg.alpha, "he": cfg.beta, "ve": cfg.gamma, "col": cfg.mu, "bnd": cfg.rho}
-    return {k: coef[k] * terms[k] * weights(cfg, horizon, like, k).repeat(repeat) for k in TERMS}
+    return {k: coef[k] * terms[k] * weights(cfg, horizon, like, k)[after:].repeat(repeat) for k in TERMS}
 
 
 def evaluate(scene: Scene, states: Tensor, cfg: CostConfig, veh: VehicleConfig,

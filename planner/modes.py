@@ -227,9 +227,10 @@ class ModePlanner(LatticePlanner):
         hold = torch.stack((torch.zeros_like(controls[..., -1, 1]), controls[..., -1, 1]), -1)
         held = torch.cat((controls, hold[:, :, None].expand(b, c, self.to_go, 2)), 2).flatten(0, 1)
         many = repeated(scene, c)
-        steps = cost_mod.weighted_steps(cfg.cost, cost_mod.step_terms(many, trajectory(many, held, cfg), cfg.cost,
-                                                                      cfg.vehicle), t + self.to_go, controls)
-        total = sum(steps[k][:, t:].sum(-1) for k in TO_GO_TERMS)
+        beyond = trajectory(many, held, cfg)[:, t:]                            # only the held steps are charged
+        steps = cost_mod.weighted_steps(cfg.cost, cost_mod.step_terms(many, beyond, cfg.cost, cfg.vehicle),
+                                        t + self.to_go, controls, after=t)
+        total = sum(steps[k].sum(-1) for k in TO_GO_TERMS)
         return total.view(b, c)
 
     def _mode_index(self, offset: float, speed: float) -> int:
