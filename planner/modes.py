@@ -24,9 +24,13 @@ network only drives it:
 - **Emergency stop.** For every offset a full-braking candidate, analytic:
   braking at the acceleration limit to standstill, steering as that offset's
   slowest network mode (:meth:`ModePlanner.emergency_stop`).
+- **Comfort.** Every candidate's forward acceleration is capped at
+  ``comfort_accel`` (2.3 m/s^2, under nuPlan's comfort limit of 2.4; the
+  network's limit is the paper's 3) before it is judged.
 - **Judge.** Every candidate rolled out once, exactly: hard contact (the ego
-  box within ``object_radius + margin`` of an object point) and every box
-  corner inside the road at every step; the cheapest clean candidate by the
+  box within ``object_radius + margin`` of an object point, or a time to
+  collision under ``ttc``, nuPlan's 0.95 s) and every box corner inside the
+  road at every step; the cheapest clean candidate by the
   planner's cost on the *real* Scene plus a cost-to-go (the plan's end speed
   and steering held 2 s more, charged the cost's speed and contact terms)
   wins; the mode chosen at the last plan is
@@ -51,6 +55,7 @@ from planner import cost as cost_mod
 from planner import geometry
 from planner.config import PlannerConfig
 from planner.lattice import _BACK, Candidates, LatticeConfig, LatticePlanner
+from planner.dynamics import box_center
 from planner.model import repeated, trajectory
 from planner.scene import Scene
 
@@ -61,6 +66,14 @@ from planner.scene import Scene
 TO_GO_STEPS = 10
 # the cost terms charged on those steps: the speed to make up and the contact the held end state drives into
 TO_GO_TERMS = ("ve", "col")
+# [s] the judge counts a time to collision under this as contact: nuPlan's TTC limit (0.95 s), the ego carried
+# straight on at its speed and heading; without it the loop passed parked cars on spreewaldring's bends heading
+# into them, clean by the box check (tuning seed 1: TTC met in 72 % of 50 episodes, 94 % with it)
+TTC_S = 0.95
+TTC_MOVING = 0.1  # [m/s] slower than this nothing is judged by its TTC (the metric's own threshold)
+# [m/s^2] the most forward acceleration a candidate may plan: under nuPlan's comfort limit of 2.4, which the
+# network's 3 m/s^2 starts broke in three of four episodes (held-out seed 3: 152 of 200)
+COMFORT_ACCEL = 2.3
 MODES = LatticeConfig(speeds=(0.0, 0.5, 1.0), offsets=(0.0, 1.75, -1.75, 3.5, -3.5), return_speeds=(0.75, 1.0))
 # (offset [m], speed fraction) of the modes that also get the lattice's own tracked plan (pure pursuit and
 # speed control along the mode's path) as a candidate beside the network's: on tight ramp loops every
@@ -111,9 +124,10 @@ class ModePlanner(LatticePlanner):
 
     def __init__(self, net_plan: Callable[[Scene], Tensor], cfg: PlannerConfig, modes: LatticeConfig = MODES,
                  step: Callable[[Scene], tuple[Tensor, Tensor, Tensor]] | None = None, to_go: int = TO_GO_STEPS,
-                 tracked: tuple[tuple[float, float], ...] = TRACKED):
+                 tracked: tuple[tuple[float, float], ...] = TRACKED, ttc: float = TTC_S,
+                 comfort_accel: float = COMFORT_ACCEL):
         super().__init__(cfg, modes)
-        self.to_go = to_go
+        self.to_go, self.ttc, self.comfort_accel = to_go, ttc, comfort_accel
         self.net_plan = net_plan
         self.step = step
         self._held: Tensor | None = None   # (B,) the candidate chosen at the last plan
@@ -139,6 +153,24 @@ class ModePlanner(LatticePlanner):
             slowest.append(min(same, key=lambda j: float(self._speed[self._net[j]])))
         self._steer_from = torch.tensor(slowest, dtype=torch.long)
         self.last: ModeInfo | None = None
+
+    def _violations(self, scene: Scene, traj: Tensor) -> tuple[Tensor, Tensor]:
+        """The lattice's hard checks, with a time to collision under :attr:`ttc` [s] counted as contact.
+
+        The ego box carried straight on along its heading at its speed for ``ttc`` seconds sweeps the box
+        lengthened by ``|v| ttc`` in its direction of travel (nuPlan's TTC, exactly, for a box); contact is
+        that box within ``object_radius`` of an object point. ``traj (B, P, 4)`` -> ``(B, P)`` bool twice."""
+        coll, off = super()._violations(scene, traj)
+        if self.ttc <= 0:
+            return coll, off
+        veh, lc = self.cfg.vehicle, self.config
+        yaw, v = traj[..., 2], traj[..., 3]
+        reach = v.abs() * self.ttc
+        ahead = (0.5 * reach * torch.sign(v))[..., None] * torch.stack((torch.cos(yaw), torch.sin(yaw)), -1)
+        d = geometry.point_box_distance(scene.objects[:, None], box_center(traj, veh) + ahead, yaw,
+                                        veh.length + reach, veh.width)
+        close = ((d < lc.object_radius) & scene.object_mask[:, None]).any(-1) & (v.abs() > TTC_MOVING)
+        return coll | close, off
 
     def mode_scenes(self, scene: Scene, paths: Tensor) -> Scene:
         """The network's input for each of the network modes: ``paths (B, C', M, 2)`` (the lattice's dense
@@ -178,7 +210,14 @@ class ModePlanner(LatticePlanner):
             k = self._track
             x_tr, u_tr = super()._rollout(scene, paths[:, k], s_stop[:, k], k)   # the lattice's pure pursuit
             states[:, k], controls[:, k] = x_tr.view(b, -1, t, 4), u_tr.view(b, -1, t, 2)
-        return states.flatten(0, 1), controls.flatten(0, 1)
+        limit = self.comfort_accel / self.cfg.dynamics.max_accel
+        if limit >= 1.0:
+            return states.flatten(0, 1), controls.flatten(0, 1)
+        # every candidate's forward acceleration capped at the comfort limit, and rolled out again, so that
+        # the judge rates what the loop would drive
+        controls[..., 0].clamp_(max=limit)
+        many = Scene.unchecked(*(x.repeat_interleave(c, 0) for x in scene.tensors().values()))
+        return trajectory(many, controls.flatten(0, 1), self.cfg), controls.flatten(0, 1)
 
     def _choose(self, cost: Tensor, first: Tensor) -> Tensor:
         """The cheapest clean candidate; where none is clean, the emergency stop whose first violation

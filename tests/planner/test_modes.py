@@ -58,7 +58,9 @@ def test_the_tracked_candidate_is_the_lattices_plan_along_its_modes_path(planner
     with torch.inference_mode():
         paths, s_stop = planner._paths(sc)
         x, u = LatticePlanner._rollout(planner, sc, paths[:, k:k + 1], s_stop[:, k:k + 1], torch.tensor([k]))
-    assert torch.allclose(r.controls[0, k], u[0]) and torch.allclose(r.states[0, k], x[0])
+    # the lattice's steering, its acceleration under the comfort cap every candidate gets
+    assert torch.allclose(r.controls[0, k, :, 1], u[0, :, 1])
+    assert torch.allclose(r.controls[0, k, :, 0], u[0, :, 0].clamp(max=planner.comfort_accel / 3.0))
     # pure pursuit at vd along the lane: it stops behind the car in its lane (the lattice's own speed control)
     assert float(r.states[0, k, -1, 0]) < float(torch.tensor(VEHICLE).reshape(-1, 2)[:, 0].min())
 
@@ -192,3 +194,37 @@ def test_the_cost_to_go_charges_the_car_the_held_end_state_drives_into(planner):
     assert free < 1.0                                             # at vd on a free road: nothing to make up
     # the 2 s held at 8 m/s end in the car: the cost's contact term, not a speed error
     assert ahead > 1e4
+
+
+def test_a_time_to_collision_under_the_limit_counts_as_contact(planner):
+    veh = planner.cfg.vehicle
+    sc = world(VEHICLE, v0=8.0, vd=8.0)
+    # the box's front 5 m short of the car's first point: clear of the box check (HIT = 1.5 m) at any speed
+    x = 28.5 - 5.0 - veh.front_offset
+
+    def judged(v, y=0.0, yaw=0.0):
+        traj = torch.tensor([[[x, y, yaw, v]]])
+        coll, off = planner._violations(sc, traj)
+        return bool(coll[0, 0])
+
+    assert planner.ttc == 0.95
+    assert judged(8.0)                       # 8 m/s carry the box 7.6 m on in 0.95 s: into the car
+    assert not judged(3.0)                   # 2.85 m on: still 1.15 m short
+    assert not judged(0.05)                  # standing: no TTC (the metric's own 0.1 m/s)
+    assert not judged(8.0, y=3.5)            # the car one lane over, passed straight: no time to collision
+    assert not judged(-8.0)                  # reversing carries the box away from it
+    bare = ModePlanner(planner.net_plan, planner.cfg, ttc=0.0)
+    assert not bool(bare._violations(sc, torch.tensor([[[x, 0.0, 0.0, 8.0]]]))[0][0, 0])
+
+
+def test_every_candidate_accelerates_within_the_comfort_limit(planner):
+    from planner.model import trajectory
+    from planner.scene import Scene
+
+    sc = world(v0=1.0, vd=14.0)              # far under vd: every go mode wants the most it may have
+    r = planner.candidates(sc)
+    limit = planner.comfort_accel / planner.cfg.dynamics.max_accel
+    assert planner.comfort_accel == 2.3 and float(r.controls[..., 0].max()) <= limit + 1e-6
+    assert float(r.controls[0, mode(planner, 0.0, 1.0), 0, 0]) == pytest.approx(limit)    # capped, not avoided
+    many = Scene.unchecked(*(x.repeat_interleave(planner.n_candidates, 0) for x in sc.tensors().values()))
+    assert torch.allclose(trajectory(many, r.controls[0], planner.cfg), r.states[0], atol=1e-5)   # judged as driven
