@@ -24,8 +24,8 @@ network only drives it:
 - **Emergency stop.** For every offset a full-braking candidate, analytic:
   braking at the acceleration limit to standstill, steering as that offset's
   slowest network mode (:meth:`ModePlanner.emergency_stop`).
-- **Comfort.** Every candidate's forward acceleration is capped at
-  ``comfort_accel`` (2.3 m/s^2, under nuPlan's comfort limit of 2.4; the
+- **Comfort.** Every candidate's acceleration while driving forwards is
+  capped at ``comfort_accel`` (2.3 m/s^2, under nuPlan's comfort limit of 2.4; the
   network's limit is the paper's 3) before it is judged.
 - **Judge.** Every candidate rolled out once, exactly: hard contact (the ego
   box within ``object_radius + margin`` of an object point, or a time to
@@ -213,9 +213,12 @@ class ModePlanner(LatticePlanner):
         limit = self.comfort_accel / self.cfg.dynamics.max_accel
         if limit >= 1.0:
             return states.flatten(0, 1), controls.flatten(0, 1)
-        # every candidate's forward acceleration capped at the comfort limit, and rolled out again, so that
-        # the judge rates what the loop would drive
-        controls[..., 0].clamp_(max=limit)
+        # every candidate's acceleration capped at the comfort limit where it speeds the car up forwards (not
+        # where it brakes a reversing car: the reverse-then-forward plans then back out too far), and rolled
+        # out again, so that the judge rates what the loop would drive
+        v_before = torch.cat((scene.state[:, None, None, 0].expand(b, c, 1), states[..., :-1, 3]), -1)
+        a = controls[..., 0]
+        controls[..., 0] = torch.where(v_before >= 0, a.clamp(max=limit), a)
         many = Scene.unchecked(*(x.repeat_interleave(c, 0) for x in scene.tensors().values()))
         return trajectory(many, controls.flatten(0, 1), self.cfg), controls.flatten(0, 1)
 

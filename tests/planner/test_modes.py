@@ -228,3 +228,11 @@ def test_every_candidate_accelerates_within_the_comfort_limit(planner):
     assert float(r.controls[0, mode(planner, 0.0, 1.0), 0, 0]) == pytest.approx(limit)    # capped, not avoided
     many = Scene.unchecked(*(x.repeat_interleave(planner.n_candidates, 0) for x in sc.tensors().values()))
     assert torch.allclose(trajectory(many, r.controls[0], planner.cfg), r.states[0], atol=1e-5)   # judged as driven
+
+
+def test_braking_out_of_reverse_is_not_capped(planner):
+    sc = world(v0=-3.0, vd=8.0)             # backing up at 3 m/s: a full brake is +3 m/s^2, and stays so
+    full = ModePlanner(fixed(1.0, 0.0), planner.cfg, tracked=())
+    u = full.candidates(sc).controls[0, full._net]
+    assert bool((u[:, :5, 0] == 1.0).all())                    # reversing for the first 5 steps: uncapped
+    assert float(u[:, -1, 0].max()) == pytest.approx(planner.comfort_accel / 3.0)   # forward again: capped
