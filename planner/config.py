@@ -143,19 +143,15 @@ class CostConfig:
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """The network: recurrent cell, widths, input scaling, hypotheses and reverse gear."""
+    """The network: widths, object inputs, the feedback recurrence, hypotheses and the reverse gear."""
 
-    rnn: str = fld("gru", "recurrent cell: gru or lstm", choices=("gru", "lstm"))
     hidden: int = fld(64, "RNN hidden size")
     poly_embed: int = fld(128, "polyline MLP width")
     obj_embed: int = fld(64, "object MLP width")
-    pos_scale: float = fld(20.0, "input normalisation for positions [m]")
-    speed_scale: float = fld(10.0, "input normalisation for speeds [m/s]")
-    object_range: float = fld(100.0, "object points farther than this from the ego are masked out of the "
-                                     "network's input [m] (the collision barrier is zero there)")
     object_fade: float = fld(0.0, "object points fade into the network's input over this distance inside "
-                                  "object_range (weight 0 at the range, 1 this much nearer) [m]; 0: a hard cut, "
-                                  "where a first vehicle entering range jumps the input")
+                                  "the object range (planner.model.OBJECT_RANGE; weight 0 there, 1 this much "
+                                  "nearer) [m]; 0: a hard cut, where a first vehicle entering range jumps the "
+                                  "input")
     object_lane: bool = fld(False, "each object point's input also holds its signed offsets from the target "
                                    "centerline and both boundaries (tanh over 4 m): whether a vehicle stands in "
                                    "the lane to follow or one lane over is then one input, not a relation the "
@@ -169,37 +165,22 @@ class ModelConfig:
     hypothesis_spread: float = fld(0.5, "std of the initial offsets of hypotheses 2.. (the first starts at zero, "
                                         "so a network grown from a one-plan checkpoint plans as it did) "
                                         "[pre-tanh units]")
-    reverse_hypotheses: int = fld(0, "of the K hypotheses, the last this many plan their first reverse_steps "
-                                     "controls in reverse gear: the network's acceleration and steering both "
-                                     "negated, the same turn of the heading driven backwards. Backing up from "
-                                     "standstill lies across a ridge of the cost that the plan's gradient does "
-                                     "not cross (at v = 0 steering turns nothing); the gear is chosen by comparing "
-                                     "costs instead (README \"The planner\")")
-    reverse_steps: int = fld(3, "planned steps (of dynamics.dt) driven in reverse gear by the reverse hypotheses, "
-                                "from the plan's start (then forward, fed the pose reached)")
-    reverse_speed: float = fld(0.5, "the reverse gear engages only in plans that start at most this fast "
-                                    "(signed, so always while backing up) [m/s]: as a driver shifts into reverse "
-                                    "at standstill; at speed the negated controls would be a 'brake now, go "
-                                    "later' plan whose first step the loop executes again and again")
-    reverse_margin: float = fld(0.2, "a plan in reverse gear is chosen only when it costs less than (1 - this "
-                                     "fraction) times the cheapest forward plan: near-equal plans would otherwise "
-                                     "alternate gears from one re-plan to the next")
+    reverse_hypotheses: int = fld(0, "of the K hypotheses, the last this many plan their first few controls "
+                                     "(planner.model.REVERSE_STEPS) in reverse gear: the network's acceleration "
+                                     "and steering both negated, the same turn of the heading driven backwards. "
+                                     "Backing up from standstill lies across a ridge of the cost that the plan's "
+                                     "gradient does not cross (at v = 0 steering turns nothing); the gear is chosen "
+                                     "by comparing costs instead (README \"The planner\"); it engages only near "
+                                     "standstill and is chosen only by a margin (planner.model.REVERSE_SPEED, "
+                                     "REVERSE_MARGIN)")
 
     def validate(self) -> None:
-        if self.rnn not in ("gru", "lstm"):
-            raise ConfigError(f"model.rnn={self.rnn!r}: expected gru or lstm")
-        _positive(self, "hidden", "poly_embed", "obj_embed", "pos_scale", "speed_scale", "object_range",
-                  "hypotheses")
-        _nonnegative(self, "hypothesis_spread", "reverse_hypotheses")
+        """(The object fade's bound, the object range, is checked by planner.model.check_config.)"""
+        _positive(self, "hidden", "poly_embed", "obj_embed", "hypotheses")
+        _nonnegative(self, "hypothesis_spread", "reverse_hypotheses", "object_fade")
         if not self.reverse_hypotheses < self.hypotheses:
             raise ConfigError(f"model.reverse_hypotheses={self.reverse_hypotheses} must be below "
                               f"model.hypotheses={self.hypotheses} (the first hypothesis drives forward)")
-        _positive(self, "reverse_steps")
-        _nonnegative(self, "reverse_speed", "reverse_margin")
-        if not self.reverse_margin < 1.0:
-            raise ConfigError(f"model.reverse_margin={self.reverse_margin} must be below 1")
-        if not 0.0 <= self.object_fade < self.object_range:
-            raise ConfigError(f"model.object_fade={self.object_fade} must be in [0, object_range)")
 
 
 @dataclass(frozen=True)
@@ -213,36 +194,30 @@ class PlannerConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def validate(self) -> None:
+        """(What depends on the network's constants is checked by planner.model.check_config.)"""
         for part in (self.scene, self.vehicle, self.dynamics, self.cost, self.model):
             part.validate()
-        if self.model.reverse_hypotheses and self.model.reverse_steps > self.dynamics.horizon:
-            raise ConfigError(f"model.reverse_steps={self.model.reverse_steps} must be at most "
-                              f"dynamics.horizon={self.dynamics.horizon}")
 
 
 @dataclass(frozen=True)
 class SyntheticConfig:
-    """The distribution of synthetic training scenes: roads, turns, starts and static vehicles."""
+    """The distribution of synthetic training scenes: roads, turns, starts and static vehicles.
+
+    What every scene shares (lane widths, speeds, the turns' shape, vehicle counts and sizes) is fixed
+    in :mod:`planner.synthetic` (``LANE_WIDTH_MIN`` and the constants beside it)."""
 
     lanes_min: int = fld(1, "fewest lanes per road")
     lanes_max: int = fld(4, "most lanes per road")
-    lane_width_min: float = fld(2.8, "narrowest lane [m]")
-    lane_width_max: float = fld(4.0, "widest lane [m]")
     max_curvature: float = fld(0.02, "largest |curvature| of a road [1/m]")
-    max_speed: float = fld(15.0, "initial and desired speeds are drawn from [0, max_speed] [m/s]")
-    max_heading_deg: float = fld(90.0, "largest |h0| from the road [deg]")
-    p_turn: float = fld(0.0, "share of scenes whose road turns sharply ahead, like a route through a junction")
-    turn_max_deg: float = fld(120.0, "largest turn angle of such a turn [deg] (smallest: 30)")
-    turn_radius_min: float = fld(5.0, "smallest radius of the turn's inner road boundary [m]")
-    turn_radius_max: float = fld(30.0, "largest radius of the turn's inner road boundary [m]")
-    p_large_heading: float = fld(0.25, "share of scenes with |h0| drawn up to max_heading_deg (the rest within 20 deg)")
+    p_turn: float = fld(0.0, "share of scenes whose road turns sharply ahead, like a route through a junction "
+                             "(its angle and radius: planner.synthetic.TURN_MAX_DEG, TURN_RADIUS_MIN, "
+                             "TURN_RADIUS_MAX)")
+    p_large_heading: float = fld(0.25, "share of scenes with |h0| drawn up to planner.synthetic."
+                                       "MAX_HEADING_DEG (the rest within 20 deg)")
     p_stop_row: float = fld(0.12, "share of scenes with a red-light row across the road and vd = 0")
-    p_objects: float = fld(0.6, "share of scenes with static vehicles")
-    max_vehicles: int = fld(5, "most static vehicles per scene")
-    min_gap: float = fld(8.0, "vehicles ahead stand at least v0 * 1 s + this far ahead of the rear axle [m]")
+    p_objects: float = fld(0.6, "share of scenes with static vehicles (up to planner.synthetic.MAX_VEHICLES)")
     p_distractors: float = fld(0.0, "share of scenes with parked vehicles that cannot block the plan: behind "
-                                    "the ego or off the road")
-    max_distractors: int = fld(4, "most such vehicles per scene")
+                                    "the ego or off the road (up to planner.synthetic.MAX_DISTRACTORS)")
     distractor_behind: float = fld(28.0, "distractors in a lane behind the ego stand 6 m to this far behind it [m]")
     distractor_far: float = fld(0.0, "if > 70: half the in-lane distractors stand instead 70 m to this far ahead, "
                                      "where the closed loop's object range (100 m) first shows vehicles [m]; 0: off")
@@ -256,37 +231,25 @@ class SyntheticConfig:
                               "the target lane with a stopped vehicle in it 8-30 m ahead of the front bumper: "
                               "where a loop that braked behind a car it could pass stands (around_object); "
                               "a p_stop_row share of them also get a red-light row and vd = 0")
-    p_edge: float = fld(0.0, "share of scenes that start slow (0-3 m/s) turned 45 deg up to max_heading_deg towards "
-                             "a road edge, in the outer lane on that side, the box 0.2-1.5 m from that edge: "
-                             "the states where only backing up first stays on the road (reverse_then_forward)")
-    points_per_vehicle: int = fld(3, "object points per vehicle, spread along its length")
-    vehicle_length: float = fld(5.0, "static vehicle length [m]")
+    p_edge: float = fld(0.0, "share of scenes that start slow (0-3 m/s) turned towards a road edge (45 deg up to "
+                             "planner.synthetic.MAX_HEADING_DEG), in the outer lane on that side, the box 0.2-1.5 m "
+                             "from that edge: the states where only backing up first stays on the road "
+                             "(reverse_then_forward)")
 
     def validate(self) -> None:
         if not 1 <= self.lanes_min <= self.lanes_max:
             raise ConfigError(f"synthetic lanes range [{self.lanes_min}, {self.lanes_max}] is invalid")
-        if not 0 < self.lane_width_min <= self.lane_width_max:
-            raise ConfigError("synthetic lane width range is invalid")
-        if not 0 < self.turn_radius_min <= self.turn_radius_max:
-            raise ConfigError("synthetic turn radius range is invalid")
-        if not 30.0 <= self.turn_max_deg <= 180.0:
-            raise ConfigError(f"synthetic.turn_max_deg={self.turn_max_deg} must be in [30, 180]")
         for name in ("p_turn", "p_large_heading", "p_stop_row", "p_objects", "p_distractors",
                      "p_clear_target", "p_close", "p_edge", "p_block"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"synthetic.{name}={getattr(self, name)} must be in [0, 1]")
         if not self.distractor_behind >= 6.0 or not (self.distractor_far == 0.0 or self.distractor_far > 70.0):
             raise ConfigError("synthetic.distractor_behind must be >= 6 and distractor_far 0 or > 70 [m]")
-        if self.points_per_vehicle < 1 or self.max_vehicles < 0 or self.max_distractors < 0:
-            raise ConfigError("synthetic vehicle counts must be positive")
-        if self.min_gap - (self.vehicle_length / 2 - 1.0) < 4.0:  # the rear point clears a 3.6 m front by 0.4 m
-            raise ConfigError(f"synthetic.min_gap={self.min_gap} puts a vehicle's rear point within 4 m of the "
-                              f"ego's rear axle; use >= {4.0 + self.vehicle_length / 2 - 1.0:g}")
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """The optimisation: learning rate, loss, batches, checkpoints, the closed-loop unroll and the reverse gear."""
+    """The optimisation: learning rate, loss, batches, the closed-loop unroll and the reverse gear."""
 
     lr: float = fld(3e-3, "Adam learning rate")
     lr_schedule: str = fld("cosine", "constant or cosine (to lr_min at the last epoch)", choices=("constant", "cosine"))
@@ -298,9 +261,7 @@ class TrainConfig:
     loss: str = fld("log", "training loss: sum (paper: mean of the summed cost) or log (mean log cost, scale-free)",
                     choices=("sum", "log"))
     seed: int = fld(0, "seed for weights and scenes")
-    checkpoint_every: int = fld(5, "epochs between checkpoints")
     threads: int = fld(2, "torch threads")
-    eval_scenes: int = fld(512, "held-out scenes evaluated at each epoch end")
     scene_files: tuple = fld((), "Scene files (rnnplan scenes) mixed into every batch; set with --scenes", cli=False)
     real_fraction: float = fld(0.5, "share of each batch drawn from scene_files (ignored without them)")
     unroll_steps: int = fld(0, "closed-loop unroll: the loss also counts the plans made after executing the "
@@ -310,18 +271,18 @@ class TrainConfig:
                                "unrolled, the rest count their plan's cost alone (an open-loop and an unroll "
                                "stage in one); 0: all")
     init: str = fld("", "start from this planner checkpoint's weights (its planner config must equal this run's, except "
-                        "the cost, dynamics.dt, the object range/fade, object_lane on, and more hypotheses: "
+                        "the cost, dynamics.dt, the object fade, object_lane on, and more hypotheses: "
                         "planner.grow); empty: random", metavar="PATH")
     compile: bool = fld(False, "compile the training loss's cost and (feedback net) the recurrence's step with "
                                "torch.compile (~2x faster here; ~1 min to compile at the first step, then cached; "
                                "results equal to float rounding, not bit for bit)")
     reverse_gear: bool = fld(False, "after the last epoch, model.pt gains the reverse gear (planner.grow.grown: one "
                                     "more hypothesis, a copy of the trained plan driven in reverse gear for its "
-                                    "first model.reverse_steps, chosen by cost; no weights added, none trained); "
-                                    "the network as trained is kept as trained.pt")
+                                    "first steps (planner.model.REVERSE_STEPS), chosen by cost; no weights added, "
+                                    "none trained); the network as trained is kept as trained.pt")
 
     def validate(self) -> None:
-        _positive(self, "lr", "epochs", "steps_per_epoch", "batch_size", "checkpoint_every", "threads")
+        _positive(self, "lr", "epochs", "steps_per_epoch", "batch_size", "threads")
         if self.lr_schedule not in ("constant", "cosine"):
             raise ConfigError(f"train.lr_schedule={self.lr_schedule!r}: expected constant or cosine")
         if self.loss not in ("sum", "log"):
@@ -410,13 +371,24 @@ def to_dict(cfg: Any) -> dict:
     return dataclasses.asdict(cfg)
 
 
-# Options measured and rejected, and removed (docs/history.md, "Options removed"): a saved config (a
-# checkpoint, a run's config.json) that still names one loads while it holds the value every run now has
+# Options removed (docs/history.md, "Options removed"): those measured and rejected, and those fixed as
+# module constants (the same value in every preset and the shipped model). A saved config (a checkpoint,
+# a run's config.json) that still names one loads while it holds the value every run now has
 REMOVED: dict[str, dict[str, Any]] = {
     "CostConfig": {"speed_weighting": "t", "stop_lookahead": 0, "stop_decel": 3.0, "boundary": "hinge",
                    "boundary_scale": 0.25},
-    "SyntheticConfig": {"p_alongside": 0.0},
-    "TrainConfig": {"safety_weight": 0.0, "loss_power": 0.0, "on_policy_fraction": 0.0, "on_policy_steps": 10,
+    # planner.model: POS_SCALE, SPEED_SCALE, OBJECT_RANGE, REVERSE_STEPS, REVERSE_SPEED, REVERSE_MARGIN (the
+    # recurrent cell is a GRU)
+    "ModelConfig": {"rnn": "gru", "pos_scale": 20.0, "speed_scale": 10.0, "object_range": 100.0,
+                    "reverse_steps": 3, "reverse_speed": 0.5, "reverse_margin": 0.2},
+    # planner.synthetic (the constant of each name in capitals)
+    "SyntheticConfig": {"p_alongside": 0.0, "lane_width_min": 2.8, "lane_width_max": 4.0, "max_speed": 15.0,
+                        "max_heading_deg": 90.0, "turn_max_deg": 120.0, "turn_radius_min": 5.0,
+                        "turn_radius_max": 30.0, "max_vehicles": 5, "min_gap": 8.0, "max_distractors": 4,
+                        "points_per_vehicle": 3, "vehicle_length": 5.0},
+    # planner.train: CHECKPOINT_EVERY, EVAL_SCENES
+    "TrainConfig": {"checkpoint_every": 5, "eval_scenes": 512,
+                    "safety_weight": 0.0, "loss_power": 0.0, "on_policy_fraction": 0.0, "on_policy_steps": 10,
                     "unroll_weight": 1.0, "hypothesis_weight": 0.0, "saturation_weight": 0.0,
                     "saturation_limit": 1.0, "saturation_braking": True, "imitation_scenes": 0,
                     "imitation_weight": 1.0, "imitation_space": "controls", "imitation_clean": False,
@@ -436,9 +408,8 @@ def from_dict(cls: type, data: dict) -> Any:
     for key, value in data.items():
         if key in removed and key not in fields:
             if value != removed[key]:
-                raise ConfigError(f"{cls.__name__}: {key}={value!r} is an option that was measured and removed "
-                                  f"(it now always behaves as {removed[key]!r}; docs/history.md, \"Options "
-                                  f"removed\")")
+                raise ConfigError(f"{cls.__name__}: {key}={value!r} is an option that was removed (it now "
+                                  f"always behaves as {removed[key]!r}; docs/history.md, \"Options removed\")")
             continue
         if key not in fields:
             raise ConfigError(f"{cls.__name__}: unknown key {key!r}")

@@ -17,7 +17,7 @@ import torch
 from planner.model import LANE_INPUTS, PlannerNet
 
 # the model fields a grown checkpoint may change: more hypotheses, and the reverse gear
-GROWN = ("hypotheses", "hypothesis_spread", "reverse_hypotheses", "reverse_steps", "reverse_speed", "reverse_margin")
+GROWN = ("hypotheses", "hypothesis_spread", "reverse_hypotheses")
 
 
 def transfer_state(src: PlannerNet, net: PlannerNet) -> None:
@@ -46,7 +46,7 @@ def transfer_state(src: PlannerNet, net: PlannerNet) -> None:
 
 def grown(src: PlannerNet, seed: int = 0, **model) -> PlannerNet:
     """``src`` with its :class:`ModelConfig` fields changed by ``model`` (``hypotheses``,
-    ``hypothesis_spread``, the reverse gear's fields), in eval mode.
+    ``hypothesis_spread``, ``reverse_hypotheses``), in eval mode.
 
     The added hypotheses' offsets are drawn from ``seed`` times the spread, so
     with ``hypothesis_spread=0`` every hypothesis plans the source's plan and a

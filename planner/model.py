@@ -1,7 +1,7 @@
-"""The paper's planner network: polyline MLP, object MLP, RNN, tanh head.
+"""The paper's planner network: polyline MLP, object MLP, GRU, tanh head.
 
-Input normalisation is part of the model (positions / ``pos_scale``, speeds /
-``speed_scale``, headings as sin/cos), so a checkpoint carries it.
+Input normalisation is part of the model (positions / ``POS_SCALE``, speeds /
+``SPEED_SCALE``, headings as sin/cos).
 """
 
 from __future__ import annotations
@@ -15,10 +15,36 @@ from torch import Tensor, nn
 
 from planner import cost as cost_mod
 from planner import geometry
-from planner.config import DynamicsConfig, PlannerConfig, VehicleConfig
+from planner.config import ConfigError, DynamicsConfig, PlannerConfig, VehicleConfig
 from planner.dynamics import initial_state, rollout, step
 from planner.jit import compile_or_eager
 from planner.scene import Scene, SceneError
+
+POS_SCALE = 20.0      # positions are divided by this before the network [m]: the polylines' -5..90 m to -0.25..4.5
+SPEED_SCALE = 10.0    # speeds are divided by this before the network [m/s]: the scenes' 0..15 m/s to 0..1.5
+OBJECT_RANGE = 100.0  # object points farther than this from the ego are masked out of the network's input [m]:
+#                       beyond the polylines' 90 m reach ahead, where the collision barrier is zero
+REVERSE_STEPS = 3     # planned steps a reverse hypothesis (model.reverse_hypotheses) drives in reverse gear, then
+#                       forward: 0.6 s at dynamics.dt 0.2 s, the first leg of a three-point turn
+REVERSE_SPEED = 0.5   # the reverse gear engages only in plans that start at most this fast (signed) [m/s]: as a
+#                       driver shifts into reverse at standstill; at speed the negated controls would be a 'brake
+#                       now, go later' plan whose first step the loop executes again and again
+REVERSE_MARGIN = 0.2  # a plan in reverse gear is chosen only when it costs less than (1 - this) times the cheapest
+#                       forward plan: near-equal plans would otherwise alternate gears from one re-plan to the next
+
+
+def check_config(cfg: PlannerConfig) -> None:
+    """:meth:`PlannerConfig.validate`, and the config against this module's constants (which
+    planner.config cannot import): the object fade inside the object range, a horizon that holds the
+    reverse gear's steps. Raises :class:`ConfigError`."""
+    cfg.validate()
+    m = cfg.model
+    if not m.object_fade < OBJECT_RANGE:
+        raise ConfigError(f"model.object_fade={m.object_fade} must be below the object range, {OBJECT_RANGE:g} m "
+                          f"(planner.model.OBJECT_RANGE)")
+    if m.reverse_hypotheses and REVERSE_STEPS > cfg.dynamics.horizon:
+        raise ConfigError(f"model.reverse_hypotheses needs dynamics.horizon={cfg.dynamics.horizon} to be at least "
+                          f"the {REVERSE_STEPS} steps driven in reverse gear (planner.model.REVERSE_STEPS)")
 
 
 class PlannerNet(nn.Module):
@@ -26,7 +52,7 @@ class PlannerNet(nn.Module):
 
     def __init__(self, cfg: PlannerConfig):
         super().__init__()
-        cfg.validate()
+        check_config(cfg)
         self.cfg = cfg
         m, sc = cfg.model, cfg.scene
         self.poly_mlp = nn.Sequential(
@@ -39,11 +65,9 @@ class PlannerNet(nn.Module):
         self.ctx_mlp = nn.Sequential(nn.Linear(ctx, m.hidden), nn.ReLU())
         self.h0 = nn.Linear(m.hidden, m.hidden)
         if m.feedback:
-            cell = nn.GRUCell if m.rnn == "gru" else nn.LSTMCell
-            self.cell = cell(m.hidden + 1 + FEEDBACK_FEATURES, m.hidden)
+            self.cell = nn.GRUCell(m.hidden + 1 + FEEDBACK_FEATURES, m.hidden)
         else:
-            cell = nn.GRU if m.rnn == "gru" else nn.LSTM
-            self.rnn = cell(m.hidden + 1, m.hidden, batch_first=True)
+            self.rnn = nn.GRU(m.hidden + 1, m.hidden, batch_first=True)
         self.head = nn.Linear(m.hidden, 2)
         if m.hypotheses > 1:
             # per-hypothesis offsets of the initial hidden state and (feedback) of the cell's input
@@ -65,7 +89,7 @@ class PlannerNet(nn.Module):
         if m.reverse_hypotheses:
             # (K, T, 1): -1 where a reverse hypothesis drives in reverse gear (ModelConfig.reverse_hypotheses)
             gear = torch.ones(m.hypotheses, cfg.dynamics.horizon, 1)
-            gear[m.hypotheses - m.reverse_hypotheses:, :m.reverse_steps] = -1.0
+            gear[m.hypotheses - m.reverse_hypotheses:, :REVERSE_STEPS] = -1.0
             self.register_buffer("gear", gear, persistent=False)
         else:
             self.register_buffer("gear", None, persistent=False)
@@ -75,10 +99,10 @@ class PlannerNet(nn.Module):
         """Context vector ``(B, hidden)``; ``segs``: :func:`road_segments` of ``scene`` if already built."""
         m = self.cfg.model
         v0, h0, vd = scene.state.unbind(-1)
-        st = torch.stack((v0 / m.speed_scale, torch.sin(h0), torch.cos(h0), vd / m.speed_scale,
-                          (vd - v0) / m.speed_scale, (vd == 0).float()), -1)
-        polys = torch.cat((scene.centerline, scene.left, scene.right), 1).flatten(1) / m.pos_scale
-        obj = scene.objects / m.pos_scale
+        st = torch.stack((v0 / SPEED_SCALE, torch.sin(h0), torch.cos(h0), vd / SPEED_SCALE,
+                          (vd - v0) / SPEED_SCALE, (vd == 0).float()), -1)
+        polys = torch.cat((scene.centerline, scene.left, scene.right), 1).flatten(1) / POS_SCALE
+        obj = scene.objects / POS_SCALE
         dist = torch.linalg.vector_norm(obj, dim=-1, keepdim=True)
         obj = torch.cat((obj, dist), -1)
         if m.object_lane:
@@ -108,21 +132,21 @@ class PlannerNet(nn.Module):
 
     def choose(self, scene: Scene, cost: Tensor) -> Tensor:
         """``cost (B, K)`` of the hypotheses' plans -> the chosen hypothesis ``(B,)`` (long): the cheapest,
-        where a plan in reverse gear must cost less than ``1 - model.reverse_margin`` times the
+        where a plan in reverse gear must cost less than ``1 - REVERSE_MARGIN`` times the
         cheapest forward one, so near-equal plans do not alternate gears from one re-plan to the next."""
         rank = cost.detach()
         if self.gear is not None:
-            rank = torch.where(self.engaged(scene), rank / (1.0 - self.cfg.model.reverse_margin), rank)
+            rank = torch.where(self.engaged(scene), rank / (1.0 - REVERSE_MARGIN), rank)
         return rank.argmin(1)
 
     def engaged(self, scene: Scene) -> Tensor:
         """``(B, K)`` bool: which hypotheses start this scene's plan in reverse gear
-        (a reverse hypothesis, and ``v0 <= model.reverse_speed``); all False without reverse hypotheses."""
+        (a reverse hypothesis, and ``v0 <= REVERSE_SPEED``); all False without reverse hypotheses."""
         m = self.cfg.model
         b = scene.state.shape[0]
         if self.gear is None:
             return torch.zeros(b, m.hypotheses, dtype=torch.bool, device=scene.state.device)
-        slow = scene.state[:, 0] <= m.reverse_speed
+        slow = scene.state[:, 0] <= REVERSE_SPEED
         return slow[:, None] & (self.gear[None, :, 0, 0] < 0)
 
     def forward_twin(self) -> "PlannerNet | None":
@@ -131,7 +155,7 @@ class PlannerNet(nn.Module):
         A reverse hypothesis with the same offsets as a forward hypothesis
         (as when the gear was added to a one-plan checkpoint with
         ``hypothesis_spread 0``) plans exactly that hypothesis's plan wherever
-        the gear does not engage (``v0 > model.reverse_speed``), and loses the
+        the gear does not engage (``v0 > REVERSE_SPEED``), and loses the
         tie to it; there the twin plans what this network plans (to float
         rounding: fewer rows, another compiled library) without planning and
         costing the copies. None where the gear hypotheses have offsets of
@@ -183,11 +207,7 @@ class PlannerNet(nn.Module):
         bk = ctx.shape[0]
         inp = torch.cat((ctx[:, None, :].expand(bk, self.time.shape[1], ctx.shape[1]),
                          self.time.expand(bk, -1, -1)), -1)
-        h = torch.tanh(h_init)[None]
-        if isinstance(self.rnn, nn.LSTM):
-            out, _ = self.rnn(inp, (h, torch.zeros_like(h)))
-        else:
-            out, _ = self.rnn(inp, h)
+        out, _ = self.rnn(inp, torch.tanh(h_init)[None])
         u = torch.tanh(self.head(out))
         if gears is not None:
             u = u * gears
@@ -208,20 +228,18 @@ class PlannerNet(nn.Module):
         k = cfg.model.hypotheses
         state = initial_state(scene.state[:, 0], scene.state[:, 1])
         h = torch.tanh(h_init)
-        c = torch.zeros_like(h)
         features = FeedbackFeatures(scene, cfg, segs)
         # The context is the same at every step of a plan and the time adds
         # one scalar times one weight column, so their share of the cell's
         # input projection is computed once per plan (45 % of the per-step
         # multiply-adds of the shipped size); the cell then multiplies only the
-        # 13 pose features. Same weights, same sums as nn.GRUCell /
-        # nn.LSTMCell on the concatenated input.
+        # 13 pose features. Same weights, same sums as nn.GRUCell on the
+        # concatenated input.
         w_ih, n_ctx = self.cell.weight_ih, ctx.shape[1]
         gi_ctx = nn.functional.linear(ctx, w_ih[:, :n_ctx], self.cell.bias_ih)
         if k > 1:
             gi_ctx = gi_ctx + self.hyp_input.repeat(ctx.shape[0] // k, 1)
         w_time, w_feat = w_ih[:, n_ctx], w_ih[:, n_ctx + 1:]
-        lstm = isinstance(self.cell, nn.LSTMCell)
         horizon = cfg.dynamics.horizon
         if self._compiled_step is not None and torch.is_grad_enabled():
             steps_fn, chunk = self._compiled_step, TRAINING_CHUNK
@@ -230,9 +248,9 @@ class PlannerNet(nn.Module):
         gears = None if gears is None else gears.transpose(0, 1)      # (T, B, 1): step by step
         out = []
         for t0 in range(0, horizon, chunk):
-            state, h, c, u = steps_fn(features, state, h, c, gi_ctx, w_time, self.time[0, t0:t0 + chunk, 0], w_feat,
-                                      self.cell.weight_hh, self.cell.bias_hh, self.head.weight, self.head.bias,
-                                      cfg.dynamics, cfg.vehicle, lstm, None if gears is None else gears[t0:t0 + chunk])
+            state, h, u = steps_fn(features, state, h, gi_ctx, w_time, self.time[0, t0:t0 + chunk, 0], w_feat,
+                                   self.cell.weight_hh, self.cell.bias_hh, self.head.weight, self.head.bias,
+                                   cfg.dynamics, cfg.vehicle, None if gears is None else gears[t0:t0 + chunk])
             out.append(u)
         return out[0] if len(out) == 1 else torch.cat(out, 1)
 
@@ -292,11 +310,11 @@ class PlannerNet(nn.Module):
 TRAINING_CHUNK = 5
 
 
-def feedback_steps(features: "FeedbackFeatures", state: Tensor, h: Tensor, c: Tensor, gi_ctx: Tensor, w_time: Tensor,
+def feedback_steps(features: "FeedbackFeatures", state: Tensor, h: Tensor, gi_ctx: Tensor, w_time: Tensor,
                    times: Tensor, w_feat: Tensor, w_hh: Tensor, b_hh: Tensor, head_w: Tensor, head_b: Tensor,
-                   dyn: DynamicsConfig, veh: VehicleConfig, lstm: bool,
-                   gears: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """``S = len(times)`` steps of :func:`feedback_step` -> ``(state, h, c, u (B, S, 2))``.
+                   dyn: DynamicsConfig, veh: VehicleConfig,
+                   gears: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """``S = len(times)`` steps of :func:`feedback_step` -> ``(state, h, u (B, S, 2))``.
 
     ``gi_ctx (B, G)``: the cell's input projection of the context plus its
     bias; ``w_time (G,)``: its column for the normalised time; ``times (S,)``:
@@ -306,32 +324,29 @@ def feedback_steps(features: "FeedbackFeatures", state: Tensor, h: Tensor, c: Te
     """
     us = []
     for i, t in enumerate(times):
-        state, h, c, u = feedback_step(features, state, h, c, gi_ctx + t * w_time, w_feat, w_hh, b_hh, head_w, head_b,
-                                       dyn, veh, lstm, None if gears is None else gears[i])
+        state, h, u = feedback_step(features, state, h, gi_ctx + t * w_time, w_feat, w_hh, b_hh, head_w, head_b,
+                                    dyn, veh, None if gears is None else gears[i])
         us.append(u)
-    return state, h, c, torch.stack(us, 1)
+    return state, h, torch.stack(us, 1)
 
 
-def feedback_step(features: "FeedbackFeatures", state: Tensor, h: Tensor, c: Tensor, gi_t: Tensor, w_feat: Tensor,
+def feedback_step(features: "FeedbackFeatures", state: Tensor, h: Tensor, gi_t: Tensor, w_feat: Tensor,
                   w_hh: Tensor, b_hh: Tensor, head_w: Tensor, head_b: Tensor, dyn: DynamicsConfig,
-                  veh: VehicleConfig, lstm: bool, gear: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """One step of the feedback recurrence: ``(state (B, 4), h, c (B, H)) -> (state, h, c, u (B, 2))``.
+                  veh: VehicleConfig, gear: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """One step of the feedback recurrence: ``(state (B, 4), h (B, H)) -> (state, h, u (B, 2))``.
 
-    ``gi_t (B, G)``: this step's share of the cell's input projection that
+    ``gi_t (B, G)``: this step's share of the GRU cell's input projection that
     does not depend on the pose (context, time, bias); ``w_feat (G, 13)``:
-    the projection's pose-feature columns; ``c`` is carried unchanged by a
-    GRU; ``gear (B, 1)``: the sign of each row's controls (-1: reverse gear).
+    the projection's pose-feature columns; ``gear (B, 1)``: the sign of each
+    row's controls (-1: reverse gear).
     """
     gi = nn.functional.linear(features(state), w_feat) + gi_t
     gh = nn.functional.linear(h, w_hh, b_hh)
-    if lstm:
-        h, c = _lstm_gates(gi + gh, c)
-    else:
-        h = _gru_gates(gi, gh, h)
+    h = _gru_gates(gi, gh, h)
     u = torch.tanh(nn.functional.linear(h, head_w, head_b))
     if gear is not None:
         u = u * gear
-    return step(state, u, dyn, veh, dyn.dt), h, c, u
+    return step(state, u, dyn, veh, dyn.dt), h, u
 
 
 def _gru_gates(gi: Tensor, gh: Tensor, h: Tensor) -> Tensor:
@@ -343,17 +358,11 @@ def _gru_gates(gi: Tensor, gh: Tensor, h: Tensor) -> Tensor:
     return n + z * (h - n)
 
 
-def _lstm_gates(g: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
-    """nn.LSTMCell's update from its summed projections ``g (B, 4H)`` -> ``(h, c)``."""
-    i, f, gg, o = g.chunk(4, 1)
-    c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(gg)
-    return torch.sigmoid(o) * torch.tanh(c), c
-
 
 def object_weight(scene: Scene, cfg: PlannerConfig) -> Tensor:
     """How much of each object slot the network sees ``(B, k)`` in [0, 1].
 
-    0 for invalid slots and points beyond ``model.object_range``: far points
+    0 for invalid slots and points beyond ``OBJECT_RANGE``: far points
     (parked cars 150 m back, a parallel road) lie outside what the network was
     trained on; one such point can dominate the max-pool and turn a free road
     into a swerve. With ``model.object_fade`` > 0 the weight ramps linearly
@@ -362,11 +371,11 @@ def object_weight(scene: Scene, cfg: PlannerConfig) -> Tensor:
     hard cut made the feedback net brake and swerve at a car 99.5 m ahead).
     """
     m = cfg.model
-    dist = torch.linalg.vector_norm(scene.objects / m.pos_scale, dim=-1) * m.pos_scale
+    dist = torch.linalg.vector_norm(scene.objects / POS_SCALE, dim=-1) * POS_SCALE
     if m.object_fade > 0:
-        w = ((m.object_range - dist) / m.object_fade).clamp(0.0, 1.0)
+        w = ((OBJECT_RANGE - dist) / m.object_fade).clamp(0.0, 1.0)
     else:
-        w = (dist < m.object_range).to(scene.objects.dtype)
+        w = (dist < OBJECT_RANGE).to(scene.objects.dtype)
     return w * scene.object_mask
 
 
@@ -405,7 +414,7 @@ class FeedbackFeatures:
     """
 
     def __init__(self, scene: Scene, cfg: PlannerConfig, segs: geometry.Segments | None = None):
-        self.scale, self.speed_scale = cfg.model.pos_scale, cfg.model.speed_scale
+        self.scale, self.speed_scale = POS_SCALE, SPEED_SCALE
         self.vd = scene.state[:, 2]
         self.segs = road_segments(scene) if segs is None else segs
         self.headings = geometry.segment_headings(scene.centerline)

@@ -35,6 +35,23 @@ _BLOCK_SPEED = 4.0    # fastest start of a blocked-lane scene (synthetic.p_block
 _BLOCK_GAP = (8.0, 30.0)   # its bumper-to-bumper distance to the vehicle in the lane [m]
 _BLOCK_VD = 5.0       # its slowest desired speed [m/s]
 
+# What every synthetic scene shares (the distribution's knobs are planner.config.SyntheticConfig):
+LANE_WIDTH_MIN = 2.8    # narrowest lane [m]: a narrow urban lane
+LANE_WIDTH_MAX = 4.0    # widest lane [m]: a wide arterial or highway lane
+MAX_SPEED = 15.0        # initial and desired speeds are drawn from [0, MAX_SPEED] [m/s]: urban speeds (54 km/h)
+MAX_HEADING_DEG = 90.0  # largest |h0| from the road of a large-heading start [deg]: up to square across the road
+TURN_MAX_DEG = 120.0    # largest angle of a junction-like turn (synthetic.p_turn) [deg]: past a right angle (min 30)
+TURN_RADIUS_MIN = 5.0   # smallest radius of such a turn's inner road boundary [m]: a tight junction corner
+TURN_RADIUS_MAX = 30.0  # largest radius of such a turn's inner road boundary [m]: a wide, fast corner
+MAX_VEHICLES = 5        # static vehicles drawn per scene, each there with p 0.7: 15 points, within 20 object slots
+MIN_GAP = 8.0           # vehicles ahead stand >= v0 * 1 s + this ahead of the rear axle [m]: a vehicle's rear
+#                         point (1.5 m behind its centre) then stands >= 6.5 m ahead, clear of the ego's 3.6 m front
+MAX_DISTRACTORS = 4     # parked distractors drawn per scene (synthetic.p_distractors), each there with p 0.7,
+#                         half of them behind the ego, half beside the road
+POINTS_PER_VEHICLE = 3  # object points per static vehicle, along its axis: every part of its box within ~1.3 m
+#                         of one; the closed loop's layout (sim.observe.vehicle_points)
+VEHICLE_LENGTH = 5.0    # static vehicle length [m]: SUMO's default passenger car
+
 
 @dataclass(frozen=True)
 class SceneInfo:
@@ -118,17 +135,17 @@ def generate_world(count: int, seed: int, cfg: PlannerConfig, syn: SyntheticConf
     # distractors: what a closed loop's k nearest vehicles also hold -- parked cars behind
     # the ego, and cars on other streets beside the road -- that the plan must ignore
     # (drawn only when enabled, so p_distractors = 0 reproduces the scenes of earlier runs)
-    if syn.p_distractors > 0 and syn.max_distractors:
+    if syn.p_distractors > 0:
         dis = _distractors(b, syn, g, U, lanes, centers, road_width)
         veh_s, veh_r, veh_on = (torch.cat(x, 1) for x in zip((veh_s, veh_r, veh_on), dis))
-    ppv = syn.points_per_vehicle
-    along = torch.linspace(-1, 1, ppv) * (syn.vehicle_length / 2 - 1.0) if ppv > 1 else torch.zeros(1)
+    ppv = POINTS_PER_VEHICLE
+    along = torch.linspace(-1, 1, ppv) * (VEHICLE_LENGTH / 2 - 1.0)
     pts_s = (veh_s[..., None] + along).reshape(b, -1)
     pts_r = veh_r[..., None].expand(-1, -1, ppv).reshape(b, -1)
     pts_ok = veh_on[..., None].expand(-1, -1, ppv).reshape(b, -1)
     v0, vd = e["v0"], e["vd"]
     stop = torch.rand(b, generator=g) < syn.p_stop_row
-    n_row = int(math.ceil(_MAX_LANES * syn.lane_width_max / _ROW_SPACING)) + 1
+    n_row = int(math.ceil(_MAX_LANES * LANE_WIDTH_MAX / _ROW_SPACING)) + 1
     # the row stands where a 2.5 m/s^2 stop is possible, so the stop is feasible
     row_s = (v0 * v0 / 5.0 + 6.0 + U(0.0, 40.0))[:, None].expand(b, n_row)
     row_r = 0.5 + _ROW_SPACING * torch.arange(n_row, dtype=torch.float32)[None].expand(b, n_row)
@@ -153,7 +170,7 @@ def _road(b: int, syn: SyntheticConfig, g: torch.Generator, U) -> dict[str, Tens
     """Lanes, widths, lane centres [m] and the road's reference line ``ref (B, S, 2)``, heading ``theta``
     and ``normal``, the ego at index ``i0`` (heading 0 there)."""
     lanes = torch.randint(syn.lanes_min, syn.lanes_max + 1, (b,), generator=g)
-    widths = U(syn.lane_width_min, syn.lane_width_max, _MAX_LANES)
+    widths = U(LANE_WIDTH_MIN, LANE_WIDTH_MAX, _MAX_LANES)
     lane_ok = torch.arange(_MAX_LANES)[None] < lanes[:, None]
     widths = widths * lane_ok
     right_edge = torch.cumsum(widths, 1) - widths       # lateral offset of each lane's right edge
@@ -198,14 +215,14 @@ def _ego(b: int, syn: SyntheticConfig, cfg: PlannerConfig, g: torch.Generator, U
     ego_r = centers.gather(1, current[:, None])[:, 0] + lat
     large = torch.rand(b, generator=g) < syn.p_large_heading
     h_small = (torch.randn(b, generator=g) * math.radians(7)).clamp(-math.radians(20), math.radians(20))
-    h_large = U(-1, 1) * math.radians(syn.max_heading_deg)
+    h_large = U(-1, 1) * math.radians(MAX_HEADING_DEG)
     h0 = torch.where(large, h_large, h_small)
-    v0 = U(0, syn.max_speed)
-    vd = torch.where(torch.rand(b, generator=g) < 0.3, (v0 + torch.randn(b, generator=g)).clamp(0, syn.max_speed),
-                     U(0, syn.max_speed))
+    v0 = U(0, MAX_SPEED)
+    vd = torch.where(torch.rand(b, generator=g) < 0.3, (v0 + torch.randn(b, generator=g)).clamp(0, MAX_SPEED),
+                     U(0, MAX_SPEED))
     # close scenes: slow, nearly aligned, a stopped car just ahead in the ego's lane (below). The
     # closed loop reaches this state by braking behind a car and then creeps into it, which fresh
-    # starts at >= v0 + min_gap never show (drawn only when enabled, as below)
+    # starts at >= v0 + MIN_GAP never show (drawn only when enabled, as below)
     if syn.p_close > 0:
         close = torch.rand(b, generator=g) < syn.p_close
         v0 = torch.where(close, U(0.0, _CLOSE_SPEED), v0)
@@ -214,8 +231,8 @@ def _ego(b: int, syn: SyntheticConfig, cfg: PlannerConfig, g: torch.Generator, U
     # edge scenes: slow and turned towards the edge it stands near, where turning forwards leaves
     # the road and the cost's optimum backs up first; random starts almost never show it
     if syn.p_edge > 0:
-        lo_deg = min(_EDGE_MIN_DEG, syn.max_heading_deg)
-        mag = U(math.radians(lo_deg), math.radians(syn.max_heading_deg))
+        lo_deg = min(_EDGE_MIN_DEG, MAX_HEADING_DEG)
+        mag = U(math.radians(lo_deg), math.radians(MAX_HEADING_DEG))
         h0 = torch.where(edge, torch.where(edge_left, mag, -mag), h0)
         v0 = torch.where(edge, U(0.0, _CLOSE_SPEED), v0)
         reach_left, reach_right = _reach(h0, cfg)
@@ -235,7 +252,7 @@ def _ego(b: int, syn: SyntheticConfig, cfg: PlannerConfig, g: torch.Generator, U
             close = close & ~block
         v0 = torch.where(block, U(0.0, _BLOCK_SPEED), v0)
         h0 = torch.where(block, h_small, h0)
-        vd = torch.where(block, U(_BLOCK_VD, max(syn.max_speed, _BLOCK_VD)), vd)
+        vd = torch.where(block, U(_BLOCK_VD, max(MAX_SPEED, _BLOCK_VD)), vd)
         target = torch.where(block, current, target)
         block_gap = U(*_BLOCK_GAP)
     # the ego sits at s = 0 (road heading 0 there): its pose is (0, r) in this road frame,
@@ -253,10 +270,10 @@ def _vehicles(b: int, syn: SyntheticConfig, cfg: PlannerConfig, g: torch.Generat
     """The vehicles on the road: arc length ``s``, lateral ``r`` [m] and whether each is there, ``(B, nv)``."""
     v0, target, current = e["v0"], e["target"], e["current"]
     close, close_gap, block, block_gap = e["close"], e["close_gap"], e["block"], e["block_gap"]
-    nv = syn.max_vehicles
+    nv = MAX_VEHICLES
     veh_on = (torch.rand(b, nv, generator=g) < 0.7) & (torch.rand(b, 1, generator=g) < syn.p_objects)
     # no vehicle closer than the ego can react to at v0 (1 s plus a margin)
-    veh_s = (v0[:, None] + syn.min_gap).clamp_min(syn.min_gap) + U(0.0, 55.0, nv)
+    veh_s = (v0[:, None] + MIN_GAP).clamp_min(MIN_GAP) + U(0.0, 55.0, nv)
     veh_lane = (torch.rand(b, nv, generator=g) * lanes[:, None]).long()
     # bias towards the target lane, where objects matter most
     veh_lane = torch.where(torch.rand(b, nv, generator=g) < 0.4, target[:, None].expand(b, nv), veh_lane)
@@ -283,13 +300,13 @@ def _vehicles(b: int, syn: SyntheticConfig, cfg: PlannerConfig, g: torch.Generat
             lead, lead_gap = close, torch.where(close, close_gap, lead_gap)
         if syn.p_block > 0:
             lead, lead_gap = lead | block, torch.where(block, block_gap, lead_gap)
-        near_s = cfg.vehicle.front_offset + lead_gap + syn.vehicle_length / 2  # its centre
+        near_s = cfg.vehicle.front_offset + lead_gap + VEHICLE_LENGTH / 2  # its centre
         first = torch.zeros_like(veh_on)
         first[:, 0] = lead
         veh_on = veh_on | first
         # the other vehicles of that lane queue beyond it instead of overlapping it
         behind_it = lead[:, None] & ~first & (veh_lane == current[:, None])
-        veh_s = torch.where(behind_it, veh_s + (near_s + syn.vehicle_length)[:, None], veh_s)
+        veh_s = torch.where(behind_it, veh_s + (near_s + VEHICLE_LENGTH)[:, None], veh_s)
         veh_s = torch.where(first, near_s[:, None], veh_s)
         veh_lane = torch.where(first, current[:, None], veh_lane)
         veh_w = widths.gather(1, veh_lane)
@@ -301,8 +318,8 @@ def _vehicles(b: int, syn: SyntheticConfig, cfg: PlannerConfig, g: torch.Generat
 
 def _distractors(b: int, syn: SyntheticConfig, g: torch.Generator, U, lanes: Tensor, centers: Tensor,
                  road_width: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Parked cars behind the ego and cars beside the road: ``(s, r, on)``, each ``(B, max_distractors)``."""
-    nd = syn.max_distractors
+    """Parked cars behind the ego and cars beside the road: ``(s, r, on)``, each ``(B, MAX_DISTRACTORS)``."""
+    nd = MAX_DISTRACTORS
     dis_on = (torch.rand(b, nd, generator=g) < 0.7) & (torch.rand(b, 1, generator=g) < syn.p_distractors)
     dis_behind = torch.rand(b, nd, generator=g) < 0.5
     dis_lane = (torch.rand(b, nd, generator=g) * lanes[:, None]).long()
@@ -360,16 +377,16 @@ def _to_ego_frame(b: int, cfg: PlannerConfig, r: dict, e: dict, obj_s: Tensor, o
 def _turn_curvature(b: int, s: Tensor, road_width: Tensor, syn: SyntheticConfig, g: torch.Generator
                     ) -> tuple[Tensor, Tensor]:
     """Which roads turn like a route through a junction (``(B,)`` bool, a ``p_turn`` share) and their
-    curvature ``(B, S) [1/m]``: straight, a circular arc of 30..``turn_max_deg`` degrees, left or right, starting
+    curvature ``(B, S) [1/m]``: straight, a circular arc of 30..``TURN_MAX_DEG`` degrees, left or right, starting
     5 m behind to 50 m ahead of the ego. Its radius is drawn for the *inner*
-    boundary (``turn_radius_min..max``): the reference line is the right
+    boundary (``TURN_RADIUS_MIN..MAX``): the reference line is the right
     boundary, so a left turn's reference radius adds the road width. Straight
     before and after, so that the inner boundary never folds over.
     """
     on = torch.rand(b, generator=g) < syn.p_turn
     left = torch.rand(b, generator=g) < 0.5
-    angle = math.radians(30.0) + torch.rand(b, generator=g) * math.radians(syn.turn_max_deg - 30.0)
-    inner = syn.turn_radius_min + torch.rand(b, generator=g) * (syn.turn_radius_max - syn.turn_radius_min)
+    angle = math.radians(30.0) + torch.rand(b, generator=g) * math.radians(TURN_MAX_DEG - 30.0)
+    inner = TURN_RADIUS_MIN + torch.rand(b, generator=g) * (TURN_RADIUS_MAX - TURN_RADIUS_MIN)
     radius = inner + torch.where(left, road_width, torch.zeros_like(road_width))
     start = -5.0 + 55.0 * torch.rand(b, generator=g)
     end = start + angle * radius

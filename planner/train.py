@@ -11,7 +11,7 @@ them, so a resumed run trains on the same scenes.
 
 Run folder ``runs/<name>/``: ``config.json`` (resolved TrainRunConfig),
 ``metrics.csv`` (one row per epoch), ``checkpoints/last.pt`` (full training
-state, written atomically every ``checkpoint_every`` epochs and at the end),
+state, written atomically every ``CHECKPOINT_EVERY`` epochs and at the end),
 ``model.pt`` (the planner alone, loadable by :func:`planner.checkpoint.load_planner`).
 """
 
@@ -38,6 +38,8 @@ from planner.unroll import unroll_costs
 from planner.grow import GROWN, grown, transfer_state
 
 EVAL_SEED = 987_654_321
+EVAL_SCENES = 512     # held-out scenes (seed EVAL_SEED) evaluated at each epoch's end: one default-recipe batch
+CHECKPOINT_EVERY = 5  # epochs between checkpoints (and after the last) [epochs]: a killed run loses at most 5 epochs
 STATE_FORMAT = "rnnplan.trainstate/1"
 FIELDS = ["epoch", "lr", "train_loss", "eval_cost", "eval_log_cost", *[f"eval_{t}" for t in TERMS], "seconds",
           "rollouts_per_s"]
@@ -187,7 +189,7 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
         net.compile_training_step()
     opt = torch.optim.Adam(net.parameters(), lr=cfg.train.lr)
     start_epoch, real = _open_run(cfg, run, resume, net, opt, changes if resume else [])
-    eval_scenes, _ = generate(cfg.train.eval_scenes, EVAL_SEED, cfg.planner, cfg.synthetic)
+    eval_scenes, _ = generate(EVAL_SCENES, EVAL_SEED, cfg.planner, cfg.synthetic)
     t_cfg = cfg.train
     total_steps = (t_cfg.epochs - start_epoch) * t_cfg.steps_per_epoch
     bar = _bar(total_steps, progress)
@@ -213,7 +215,7 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
         with open(run / "metrics.csv", "a", newline="") as f:
             csv.DictWriter(f, FIELDS).writerow(row)
         last = epoch + 1 == t_cfg.epochs
-        if (epoch + 1) % t_cfg.checkpoint_every == 0 or last:
+        if (epoch + 1) % CHECKPOINT_EVERY == 0 or last:
             _atomic_save({"format": STATE_FORMAT, "net": net.state_dict(), "opt": opt.state_dict(),
                           "epoch": epoch + 1}, ckpt_path)
         done_epochs += 1
@@ -278,7 +280,7 @@ def _step(net: PlannerNet, cfg: TrainRunConfig, opt: torch.optim.Optimizer, epoc
 
 # what a resume may change: how long the run goes on and how it is run, not what it trains
 # (train.epochs also moves the cosine schedule's end, so the remaining epochs' learning rates follow it)
-RESUMABLE = ("train.epochs", "train.checkpoint_every", "train.threads")
+RESUMABLE = ("train.epochs", "train.threads")
 
 
 def config_changes(a, b, prefix: str = "") -> list[tuple[str, object, object]]:
@@ -355,12 +357,12 @@ def _init_from(net: PlannerNet, cfg: TrainRunConfig) -> None:
     same = dataclasses.replace(
         src.cfg, cost=cfg.planner.cost,
         dynamics=dataclasses.replace(src.cfg.dynamics, dt=cfg.planner.dynamics.dt),
-        model=dataclasses.replace(src.cfg.model, object_range=m.object_range, object_fade=m.object_fade,
+        model=dataclasses.replace(src.cfg.model, object_fade=m.object_fade,
                                   object_lane=m.object_lane, **{k: getattr(m, k) for k in GROWN}))
     if (same != cfg.planner or (src.cfg.model.object_lane and not m.object_lane)
             or src.cfg.model.hypotheses > m.hypotheses):
         raise TrainError(f"train.init: {cfg.train.init} was trained with another planner config "
-                         f"(only planner.cost, planner.dynamics.dt, the model's object_range/object_fade, "
+                         f"(only planner.cost, planner.dynamics.dt, the model's object_fade, "
                          f"switching object_lane on, adding hypotheses and their gears may differ)")
     transfer_state(src, net)
 

@@ -60,7 +60,7 @@ EGO_TYPE, FROZEN_TYPE = "rnnplan_ego", "rnnplan_frozen"
 SUMO_DRIVER_OPTIONS = ("--default.carfollowmodel", "IDM")
 EGO_DRIVERS = ("external", "sumo")
 # [m] moving traffic: the context subscription's radius around the ego, beyond the planner's default
-# object range (100 m, planner.config.ModelConfig.object_range) by a vehicle length and some
+# object range (100 m, planner.model.OBJECT_RANGE) by a vehicle length and some
 TRAFFIC_RADIUS = 110.0
 
 State = tuple[float, float, float, float]  # rear axle x [m], y [m], yaw [rad], speed v [m/s]

@@ -61,7 +61,7 @@ def plan_latency(net: PlannerNet, quick: bool = False) -> dict:
         lat = _timeit(lambda: fast.general(one), 50 if quick else 500)
         res["plan_ms_p50_torchscript"] = float(np.percentile(lat, 50))
     if cfg.model.reverse_hypotheses:
-        # the same scene from standstill, where the reverse gear engages (ModelConfig.reverse_speed)
+        # the same scene from standstill, where the reverse gear engages (planner.model.REVERSE_SPEED)
         still = dataclasses.replace(one, state=one.state * torch.tensor([0.0, 1.0, 1.0]))
         for _ in range(50):
             fast(still)

@@ -1,7 +1,7 @@
 """The ``rnnplan`` command line.
 
 Options of ``train`` are generated from the configuration dataclasses
-(``--train.lr``, ``--planner.model.rnn``, ...): each field's help text is its
+(``--train.lr``, ``--planner.model.hidden``, ...): each field's help text is its
 ``--help``. Every bad input ends in one ``error: ...`` line and exit code 2.
 """
 
@@ -17,6 +17,7 @@ from pathlib import Path
 from planner.config import ConfigError, ModelConfig, SyntheticConfig, TrainRunConfig, preset, replace_path, PRESETS
 from planner.optimize import CONTINUATION, METHODS
 from planner.grow import GROWN
+from planner.model import check_config
 
 RUNS = Path("runs")
 
@@ -159,6 +160,7 @@ def config_from_args(args: argparse.Namespace, base: TrainRunConfig | None = Non
     if args.scenes:
         cfg = replace_path(cfg, "train.scene_files", tuple(str(Path(p).resolve()) for p in args.scenes))
     cfg.validate()
+    check_config(cfg.planner)  # and against the network's constants (planner.model)
     return cfg
 
 
@@ -384,6 +386,7 @@ def cmd_export(args) -> int:
 def cmd_grow(args) -> int:
     from planner.checkpoint import load_planner, save_planner
     from planner.grow import grown
+    from planner.model import REVERSE_STEPS
     from sim.checks import output_file
     out = Path(args.out)
     output_file(out, overwrite=args.overwrite)
@@ -396,7 +399,7 @@ def cmd_grow(args) -> int:
     save_planner(net, out, {"grown_from": str(args.checkpoint), "changes": changes, "seed": args.seed})
     m = net.cfg.model
     print(json.dumps({"checkpoint": str(out), "hypotheses": m.hypotheses, "reverse_hypotheses": m.reverse_hypotheses,
-                      "reverse_steps": m.reverse_steps, "forward_twin": net.forward_twin() is not None}))
+                      "reverse_steps": REVERSE_STEPS, "forward_twin": net.forward_twin() is not None}))
     return 0
 
 
@@ -419,7 +422,7 @@ def _add_train(sub) -> None:
     t.add_argument("--out", metavar="PATH", default=None, help="run folder (overrides --name)")
     t.add_argument("--resume", action="store_true",
                    help="continue the run in the folder from its last checkpoint, with its config.json; of the "
-                        "options, only --train.epochs, --train.checkpoint_every and --train.threads may differ "
+                        "options, only --train.epochs and --train.threads may differ "
                         "from it (applied and printed), any other that differs is refused")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument("--scenes", action="append", default=[], metavar="FILE",

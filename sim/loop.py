@@ -35,6 +35,7 @@ from planner import geometry
 from planner.config import PlannerConfig
 from planner.cost import TERMS, evaluate as cost_evaluate
 from planner.dynamics import initial_state, rollout as plan_rollout, step_floats
+from planner.model import OBJECT_RANGE
 from planner.protocol import Planner
 from sim.backend import State, SumoBackend
 from sim.boxes import axes as box_axes, axes_one, corners as box_corners, corners_one, sat_gap_into
@@ -263,7 +264,7 @@ class ClosedLoop:
         tic = time.perf_counter()
         if self.moving:  # the vehicles where they are now: the planner sees them standing there
             self._traffic_now(k, state)
-        self.stop = red_stop(sim, self.route, self.s, veh.front_offset, state[3], self.cfg.model.object_range,
+        self.stop = red_stop(sim, self.route, self.s, veh.front_offset, state[3], OBJECT_RANGE,
                              self.stop)
         self.obs = obs = self.observer.observe(*state, sc.vd, self.stop)
         self.s = obs.s

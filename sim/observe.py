@@ -10,7 +10,7 @@ interpolates ~120 points, rotates them and picks the nearest objects, in
 one compiled pass (numba, :func:`_scene_into`), then hands the arrays to
 torch without copying.
 
-Object points. A frozen vehicle becomes ``points_per_vehicle`` points on its
+Object points. A frozen vehicle becomes ``n`` = 3 points (``planner.synthetic.POINTS_PER_VEHICLE``) on its
 long axis, at ``centre + linspace(-1, 1, n) * (L/2 - 1 m)`` - the same layout
 as the planner's synthetic training scenes, so the planner sees in SUMO what
 it was trained on. One centre point (the paper) lets the ego's box cut the

@@ -12,7 +12,7 @@ A scene is drawn as the closed loop would observe it, with the same code
    start edge, and :meth:`sim.network.Network.route` moves it to a lane that
    connects onward, so lane changes arise from the route itself;
 3. static vehicles on the car lanes of the route's edges ahead of the ego
-   (``points_per_vehicle`` points each, :func:`sim.observe.vehicle_points`);
+   (``POINTS_PER_VEHICLE`` points each, :func:`sim.observe.vehicle_points`);
 4. a red-light row at a signalised stop line ahead, when one lies where a
    2.5 m/s^2 stop is possible (``p_red``), with ``vd = 0``.
 
@@ -43,6 +43,7 @@ import torch
 
 from planner.config import PlannerConfig, SyntheticConfig
 from planner.scene import Scene
+from planner.synthetic import MAX_HEADING_DEG, MAX_SPEED, MAX_VEHICLES, MIN_GAP, POINTS_PER_VEHICLE, VEHICLE_LENGTH
 from sim.errors import SimError
 from sim.network import VCLASS, Network, RouteGeometry, arclength, load_network, project_many
 from sim.observe import Observer, stop_row, vehicle_points
@@ -128,7 +129,7 @@ class NetworkSampler:
         self._p = w / w.sum()
         pools = _POOLS.setdefault(net, {})
         self._pool: dict[tuple[int, int, int], _Route | None] = pools.setdefault(
-            (cfg.scene, syn.vehicle_length, gen.routes_per_lane, gen.turnarounds), {})
+            (cfg.scene, gen.routes_per_lane, gen.turnarounds), {})
         self._slots: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     # ---- routes ----------------------------------------------------------------
@@ -160,7 +161,7 @@ class NetworkSampler:
         lane_id = lane.getID()
         if lane_id not in self._slots:
             shp = self.net.lane_shape(lane_id)
-            half = self.syn.vehicle_length / 2
+            half = VEHICLE_LENGTH / 2
             pos = np.arange(half, float(arclength(shp)[-1]) - half + 1e-9, VEHICLE_GRID) if len(shp) > 1 \
                 else np.zeros(0)
             xy, yaw = self.net.lane_points(lane_id, pos, np.zeros(len(pos))) if len(pos) else \
@@ -261,10 +262,10 @@ class NetworkSampler:
         lat = np.clip(0.15 * width * rng.standard_normal(m), -0.4, 0.4) * width  # as planner.synthetic
         large = rng.random(m) < syn.p_large_heading
         h_small = np.clip(rng.standard_normal(m) * math.radians(7), -math.radians(20), math.radians(20))
-        h_large = rng.uniform(-1, 1, m) * math.radians(syn.max_heading_deg)
+        h_large = rng.uniform(-1, 1, m) * math.radians(MAX_HEADING_DEG)
         dh = np.where(large, h_large, h_small)
-        v0 = rng.uniform(0.0, syn.max_speed, m)
-        vmax = min(syn.max_speed, speed)
+        v0 = rng.uniform(0.0, MAX_SPEED, m)
+        vmax = min(MAX_SPEED, speed)
         vd = np.where(rng.random(m) < 0.3, np.clip(v0 + rng.standard_normal(m), 0.0, vmax), rng.uniform(0.0, vmax, m))
         xy, lane_yaw = self.net.lane_points(lane_id, pos, lat)
         yaw = lane_yaw + dh
@@ -274,9 +275,9 @@ class NetworkSampler:
         self.skips["route_ends_ahead"] += int((~ok).sum())
 
         # static vehicles ahead on the route's lanes
-        nv, ppv = syn.max_vehicles, syn.points_per_vehicle
+        nv, ppv = MAX_VEHICLES, POINTS_PER_VEHICLE
         on = (rng.random((m, nv)) < 0.7) & (rng.random((m, 1)) < syn.p_objects)
-        lo_s = s + np.maximum(v0 + 8.0, 8.0)  # no vehicle closer than the ego can react to (as synthetic)
+        lo_s = s + np.maximum(v0 + MIN_GAP, MIN_GAP)  # no vehicle closer than the ego can react to (as synthetic)
         a = np.searchsorted(route.veh_s, lo_s)
         b = np.searchsorted(route.veh_s, lo_s + 55.0)
         span = b - a
@@ -284,7 +285,7 @@ class NetworkSampler:
         idx = np.minimum(a[:, None] + (rng.random((m, nv)) * span[:, None]).astype(int), max(len(route.veh_s) - 1, 0))
         if len(route.veh_s):
             pts = vehicle_points(route.veh_xy[idx.ravel()], route.veh_yaw[idx.ravel()],
-                                 np.full(idx.size, syn.vehicle_length), ppv).reshape(m, nv * ppv, 2)
+                                 np.full(idx.size, VEHICLE_LENGTH), ppv).reshape(m, nv * ppv, 2)
         else:
             pts = np.zeros((m, nv * ppv, 2))
         valid = np.repeat(on, ppv, axis=1)

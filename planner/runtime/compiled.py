@@ -34,7 +34,7 @@ import torch
 from torch import Tensor
 
 from planner.config import SyntheticConfig, to_dict
-from planner.model import _TensorPlanner, _example_scene
+from planner.model import REVERSE_SPEED, _TensorPlanner, _example_scene
 from planner.modes import MODES, ModeStep
 from planner.scene import SCENE_FIELDS, Scene
 from planner.synthetic import generate
@@ -302,7 +302,7 @@ def fast_plan(net) -> Runner:
         twin_fast = fast_plan(twin)
     else:
         twin_fast = None
-    slow = net.cfg.model.reverse_speed
+    slow = REVERSE_SPEED
     traced: list = []  # built on first use: see below
 
     def script():

@@ -49,11 +49,33 @@ def test_corrupt_and_mismatched(tmp_path):
     torch.save(bad, p)
     with pytest.raises(CheckpointError, match="weights do not match"):
         load_planner(p)
-    bad["planner_config"]["model"]["rnn"] = "transformer"
+    bad["planner_config"]["dynamics"]["model"] = "tricycle"
     torch.save(bad, p)
     with pytest.raises(CheckpointError, match="bad planner config"):
         load_planner(p)
     assert payload is None or "state_dict" in payload
+
+
+def test_the_options_fixed_as_constants_load_at_the_constants_values():
+    """A saved config naming an option that became a constant loads only at that constant's value
+    (planner.config.REMOVED), and the shipped checkpoint's stored config holds exactly those values."""
+    from planner import model, synthetic, train
+    from planner.config import REMOVED
+
+    constants = {"ModelConfig": {k: getattr(model, k.upper()) for k in ("pos_scale", "speed_scale", "object_range",
+                                                                          "reverse_steps", "reverse_speed",
+                                                                          "reverse_margin")},
+                 "SyntheticConfig": {k: getattr(synthetic, k.upper()) for k in (
+                     "lane_width_min", "lane_width_max", "max_speed", "max_heading_deg", "turn_max_deg",
+                     "turn_radius_min", "turn_radius_max", "max_vehicles", "min_gap", "max_distractors",
+                     "points_per_vehicle", "vehicle_length")},
+                 "TrainConfig": {k: getattr(train, k.upper()) for k in ("checkpoint_every", "eval_scenes")}}
+    for cls, fields in constants.items():
+        for name, value in fields.items():
+            assert REMOVED[cls][name] == value and type(REMOVED[cls][name]) is type(value), (cls, name)
+    stored = torch.load(DEFAULT_CHECKPOINT, weights_only=True)["planner_config"]["model"]
+    assert {k: stored[k] for k in constants["ModelConfig"]} == constants["ModelConfig"]
+    assert stored["rnn"] == REMOVED["ModelConfig"]["rnn"] == "gru"
 
 
 @pytest.fixture

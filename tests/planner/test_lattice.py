@@ -187,7 +187,7 @@ def test_controls_in_range_and_rollout_reproduces_candidates():
 
 
 def test_choice_rule():
-    scenes, _ = generate(8, 11, CFG, SyntheticConfig(p_objects=1.0, max_vehicles=5))
+    scenes, _ = generate(8, 11, CFG, SyntheticConfig(p_objects=1.0))
     r = LatticePlanner(CFG).candidates(scenes)
     t = CFG.dynamics.horizon
     for i in range(scenes.batch):

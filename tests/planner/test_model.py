@@ -9,8 +9,8 @@ import torch
 from planner.runtime.compiled import fast_plan
 from planner.config import ConfigError, PlannerConfig, SyntheticConfig
 from planner.dynamics import initial_state, step
-from planner.model import (FEEDBACK_FEATURES, FeedbackFeatures, PlannerNet, object_lane_offsets, object_weight,
-                           plan_cost, trajectory)
+from planner.model import (FEEDBACK_FEATURES, POS_SCALE, REVERSE_STEPS, FeedbackFeatures, PlannerNet, check_config,
+                           object_lane_offsets, object_weight, plan_cost, trajectory)
 from planner.scene import Scene
 from planner.synthetic import generate
 
@@ -60,14 +60,14 @@ def test_object_fade_weights_and_grows_a_vehicle_into_the_input():
         gaps.append((net.plan(dataclasses.replace(scene, objects=moved, object_mask=one))
                      - net.plan(empty)).abs().max().item())
     assert gaps[0] < 1e-3 and gaps[0] <= gaps[1] <= gaps[2] and gaps[3] > 10 * gaps[0]
-    with pytest.raises(ConfigError):
-        dataclasses.replace(cfg.model, object_fade=100.0).validate()
+    with pytest.raises(ConfigError, match="OBJECT_RANGE"):
+        check_config(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, object_fade=100.0)))
 
 
-def feedback_cfg(rnn="gru"):
+def feedback_cfg():
     cfg = PlannerConfig()
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, poly_embed=16, obj_embed=8,
-                                                              feedback=True, rnn=rnn))
+                                                              feedback=True))
 
 
 def test_feedback_features_closed_form():
@@ -84,7 +84,7 @@ def test_feedback_features_closed_form():
                   line - torch.tensor([0.0, 2.0]), objects, mask)
     f = FeedbackFeatures(scene, cfg)(torch.tensor([[10.0, 0.5, 0.1, 5.0]]))[0]
     assert f.shape == (FEEDBACK_FEATURES,)
-    body = torch.tensor([10.0 * math.cos(0.1), -10.0 * math.sin(0.1)]) / cfg.model.pos_scale
+    body = torch.tensor([10.0 * math.cos(0.1), -10.0 * math.sin(0.1)]) / POS_SCALE
     want = torch.tensor([0.5, 0.025, math.sin(0.1), math.cos(0.1), 0.5, -0.3, math.tanh(0.5 / 4), 0.1,
                          math.tanh(-1.5 / 4), math.tanh(2.5 / 4), body[0], body[1], 1.0])
     assert torch.allclose(f, want, atol=1e-5)
@@ -121,10 +121,9 @@ def test_object_lane_offsets_closed_form_and_the_network_uses_them():
     assert torch.allclose(fast_plan(net)(other), net.plan(other), atol=1e-5)
 
 
-@pytest.mark.parametrize("rnn", ["gru", "lstm"])
-def test_feedback_network_is_differentiable_and_traces(rnn):
+def test_feedback_network_is_differentiable_and_traces():
     torch.manual_seed(0)
-    cfg = feedback_cfg(rnn)
+    cfg = feedback_cfg()
     net = PlannerNet(cfg)
     scenes, _ = generate(6, 2, cfg, SyntheticConfig())
     u = net(scenes)
@@ -149,23 +148,19 @@ def test_feedback_poses_are_the_costed_trajectory():
     assert torch.allclose(torch.stack(seen, 1), trajectory(scenes, u, cfg), atol=1e-3)
 
 
-@pytest.mark.parametrize("rnn", ["gru", "lstm"])
-def test_feedback_step_equals_the_torch_cell_on_the_concatenated_input(rnn):
-    """The hoisted context projection and hand-written gates are nn.GRUCell / nn.LSTMCell exactly."""
+def test_feedback_step_equals_the_torch_cell_on_the_concatenated_input():
+    """The hoisted context projection and hand-written gates are nn.GRUCell exactly."""
     torch.manual_seed(1)
-    cfg = feedback_cfg(rnn)
+    cfg = feedback_cfg()
     net = PlannerNet(cfg)
     scenes, _ = generate(5, 8, cfg, SyntheticConfig())
     with torch.no_grad():
         ctx = net.encode(scenes)
         state, h = initial_state(scenes.state[:, 0], scenes.state[:, 1]), torch.tanh(net.h0(ctx))
-        c, feats, want = torch.zeros_like(h), FeedbackFeatures(scenes, cfg), []
+        feats, want = FeedbackFeatures(scenes, cfg), []
         for t in range(cfg.dynamics.horizon):
             inp = torch.cat((ctx, net.time[0, t].expand(5, 1), feats(state)), -1)
-            if rnn == "lstm":
-                h, c = net.cell(inp, (h, c))
-            else:
-                h = net.cell(inp, h)
+            h = net.cell(inp, h)
             u = torch.tanh(net.head(h))
             state = step(state, u, cfg.dynamics, cfg.vehicle, cfg.dynamics.dt)
             want.append(u)
@@ -241,11 +236,11 @@ def test_reverse_hypotheses_start_slow_plans_in_reverse_gear_and_must_beat_the_f
     torch.manual_seed(1)
     base = dataclasses.replace(feedback_cfg(), model=dataclasses.replace(feedback_cfg().model, feedback=feedback,
                                                                         hypotheses=3, hypothesis_spread=1.0))
-    cfg = dataclasses.replace(base, model=dataclasses.replace(base.model, reverse_hypotheses=1, reverse_steps=4))
+    cfg = dataclasses.replace(base, model=dataclasses.replace(base.model, reverse_hypotheses=1))
     plain, geared = PlannerNet(base), PlannerNet(cfg)
     geared.load_state_dict(plain.state_dict())      # the gear adds no weights
     scenes, _ = generate(8, 6, cfg, SyntheticConfig())
-    v0 = torch.tensor([0.0, 0.0, 0.5, -2.0, 0.51, 3.0, 8.0, 15.0])   # reverse_speed 0.5: the first four engage
+    v0 = torch.tensor([0.0, 0.0, 0.5, -2.0, 0.51, 3.0, 8.0, 15.0])   # REVERSE_SPEED 0.5: the first four engage
     scenes = dataclasses.replace(scenes, state=torch.cat((v0[:, None], scenes.state[:, 1:]), 1))
     slow = v0 <= 0.5
     assert torch.equal(geared.engaged(scenes), torch.stack((torch.zeros_like(slow), torch.zeros_like(slow), slow), 1))
@@ -253,12 +248,12 @@ def test_reverse_hypotheses_start_slow_plans_in_reverse_gear_and_must_beat_the_f
     assert torch.equal(p1[:, :2], p0[:, :2])         # forward hypotheses unchanged
     assert torch.equal(p1[~slow], p0[~slow])          # at speed no gear engages
     # slow starts: the same controls negated while in reverse gear; then forward (fed the pose reached, with feedback)
-    first = 1 if feedback else 4
+    first = 1 if feedback else REVERSE_STEPS
     assert torch.equal(p1[slow, 2, :first], -p0[slow, 2, :first])
     if feedback:
-        assert not torch.allclose(p1[slow, 2, 4:], p0[slow, 2, 4:])
+        assert not torch.allclose(p1[slow, 2, REVERSE_STEPS:], p0[slow, 2, REVERSE_STEPS:])
     else:
-        assert torch.equal(p1[slow, 2, 4:], p0[slow, 2, 4:])
+        assert torch.equal(p1[slow, 2, REVERSE_STEPS:], p0[slow, 2, REVERSE_STEPS:])
     # from standstill the throttle the forward gear would give pushes backwards: v1 = -a * max_accel * dt
     v1 = trajectory(scenes, p1[:, 2], cfg)[:2, 0, 3]
     assert torch.allclose(v1, -p0[:2, 2, 0, 0] * cfg.dynamics.max_accel * cfg.dynamics.dt, atol=1e-6)
@@ -270,11 +265,11 @@ def test_reverse_hypotheses_start_slow_plans_in_reverse_gear_and_must_beat_the_f
     best = torch.tensor([0, 2, 0, 2, 2, 2, 2, 2])
     assert torch.equal(geared.select(scenes, p1, cost)[0], p1[torch.arange(8), best]) and torch.equal(got, cost)
     assert torch.equal(geared.choose(scenes, cost), best)
-    for key, bad in (("reverse_hypotheses", 3), ("reverse_hypotheses", -1), ("reverse_steps", 0),
-                     ("reverse_steps", 31), ("reverse_margin", 1.0), ("reverse_margin", -0.1),
-                     ("reverse_speed", float("nan"))):
+    for key, bad in (("reverse_hypotheses", 3), ("reverse_hypotheses", -1)):
         with pytest.raises(ConfigError, match=key):
             dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **{key: bad})).validate()
+    with pytest.raises(ConfigError, match="REVERSE_STEPS"):  # a horizon shorter than the gear's steps
+        check_config(dataclasses.replace(cfg, dynamics=dataclasses.replace(cfg.dynamics, horizon=REVERSE_STEPS - 1)))
 
 
 def test_forward_twin_plans_what_a_gear_that_repeats_a_forward_hypothesis_plans_at_speed():

@@ -57,11 +57,9 @@ def ort_max_abs_diff(net, path, seed=31, count=8):
     return err
 
 
-@pytest.mark.parametrize("model", [dict(feedback=True), dict(feedback=False), dict(feedback=False, rnn="lstm"),
-                                   dict(feedback=True, rnn="lstm", object_lane=False),
-                                   dict(feedback=True, hypotheses=3, reverse_hypotheses=1, hypothesis_spread=0.3,
-                                        reverse_steps=2)],
-                         ids=["feedback_gru", "gru", "lstm", "feedback_lstm", "hypotheses_reverse"])
+@pytest.mark.parametrize("model", [dict(feedback=True), dict(feedback=False),
+                                   dict(feedback=True, hypotheses=3, reverse_hypotheses=1, hypothesis_spread=0.3)],
+                         ids=["feedback_gru", "gru", "hypotheses_reverse"])
 def test_onnxruntime_plans_what_torch_plans(tmp_path, model):
     net = tiny_net(**model)
     path = tmp_path / "net.onnx"

@@ -9,7 +9,8 @@ import torch
 from planner.config import ConfigError, PlannerConfig, SyntheticConfig
 from planner.dynamics import box_center
 from planner.geometry import box_corners, signed_offset
-from planner.synthetic import generate
+from planner import synthetic
+from planner.synthetic import MAX_HEADING_DEG, MAX_SPEED, MIN_GAP, generate
 
 CFG, SYN = PlannerConfig(), SyntheticConfig()
 
@@ -25,8 +26,8 @@ def test_reproducible_by_seed():
 def test_ranges_and_frame():
     s, info = generate(2000, 3, CFG, SYN)
     v0, h0, vd = s.state.unbind(-1)
-    assert v0.min() >= 0 and v0.max() <= SYN.max_speed and vd.min() >= 0 and vd.max() <= SYN.max_speed
-    assert h0.abs().max() <= math.radians(SYN.max_heading_deg) + 1e-6 and h0.abs().max() > math.radians(60)
+    assert v0.min() >= 0 and v0.max() <= MAX_SPEED and vd.min() >= 0 and vd.max() <= MAX_SPEED
+    assert h0.abs().max() <= math.radians(MAX_HEADING_DEG) + 1e-6 and h0.abs().max() > math.radians(60)
     assert set(info.lanes.unique().tolist()) == {1, 2, 3, 4}
     assert (info.target_lane != info.current_lane).any() and (info.target_lane < info.lanes).all()
     # ego frame: the centerline's tangent at its point nearest the ego is +x
@@ -106,7 +107,7 @@ def test_distractors_reach_the_object_range():
                        generate(50, 5, CFG, base)[0].objects)
 
 
-def test_turns_are_junction_like_and_never_fold():
+def test_turns_are_junction_like_and_never_fold(monkeypatch):
     """p_turn = 1: every road turns 30..120 deg within the scene; the boundaries never cross the
     centerline (the inner boundary keeps a positive radius); p_turn = 0 leaves earlier scenes as they were."""
     from planner import geometry
@@ -122,24 +123,22 @@ def test_turns_are_junction_like_and_never_fold():
     assert (geometry.signed_offset(mids, w.left) < -0.5).all()
     assert (geometry.signed_offset(mids, w.right) > 0.5).all()
     assert all(torch.isfinite(t).all() for t in (s.centerline, s.left, s.right))
-    # the option draws nothing while off: the default stream is unchanged
+    # the option draws nothing while off: the default stream is unchanged, whatever the turns' shape
     a, _ = generate(64, 11, CFG, SyntheticConfig())
-    b, _ = generate(64, 11, CFG, SyntheticConfig(p_turn=0.0, turn_max_deg=90.0))
+    monkeypatch.setattr(synthetic, "TURN_MAX_DEG", 90.0)
+    b, _ = generate(64, 11, CFG, SyntheticConfig(p_turn=0.0))
     assert a.digest() == b.digest()
 
 
-@pytest.mark.parametrize("gap", [5.5, 8.0])
-def test_vehicles_ahead_keep_the_minimum_gap(gap):
-    """Every vehicle point ahead stands at least v0 * 1 s + min_gap - 1.5 m (its rear point) ahead of the
-    rear axle, less the road's curvature; the closest ones come near that bound."""
-    syn = SyntheticConfig(p_stop_row=0.0, p_objects=1.0, max_curvature=0.0, min_gap=gap)
+def test_vehicles_ahead_keep_the_minimum_gap():
+    """Every vehicle point ahead stands at least v0 * 1 s + MIN_GAP - 1.5 m (its rear point) ahead of the
+    rear axle on a straight road; the closest ones come near that bound."""
+    syn = SyntheticConfig(p_stop_row=0.0, p_objects=1.0, max_curvature=0.0)
     s, _ = generate(800, 9, CFG, syn)
     rows = s.object_mask.nonzero()[:, 0]
     x = s.objects[s.object_mask][:, 0]
-    bound = s.state[rows, 0] + gap - 1.5
+    bound = s.state[rows, 0] + MIN_GAP - 1.5
     assert (x >= bound - 1e-3).all() and ((x - bound) < 0.5).any()
-    with pytest.raises(ConfigError, match="min_gap"):
-        SyntheticConfig(min_gap=5.0).validate()
 
 
 def test_clear_target_scenes_keep_every_vehicle_out_of_the_target_lane():

@@ -6,18 +6,21 @@ import json
 import pytest
 import torch
 
+import planner.train
 from planner.checkpoint import load_planner
 from planner.config import PRESETS, ConfigError, replace_path
-from planner.model import PlannerNet, plan_cost
+from planner.model import REVERSE_SPEED, PlannerNet, plan_cost
 from planner.synthetic import generate
 from planner.train import EVAL_SEED, TrainError, evaluate_cost, loss_fn, train, training_batch, training_loss
 from planner.unroll import unroll_costs
 
+# 64 held-out scenes and a checkpoint after every epoch (tests/planner/conftest.py)
+pytestmark = pytest.mark.usefixtures("small_training")
+
 
 def tiny(epochs=4, **over):
     cfg = PRESETS["default"]
-    for k, v in {"train.epochs": epochs, "train.steps_per_epoch": 4, "train.batch_size": 64,
-                 "train.eval_scenes": 64, "train.checkpoint_every": 1, "train.lr": 1e-2,
+    for k, v in {"train.epochs": epochs, "train.steps_per_epoch": 4, "train.batch_size": 64, "train.lr": 1e-2,
                  "planner.model.hidden": 16, "planner.model.poly_embed": 32, "planner.model.obj_embed": 16,
                  "train.unroll_steps": 0, "train.reverse_gear": False, **over}.items():
         cfg = replace_path(cfg, k, v)
@@ -30,7 +33,7 @@ def test_tiny_training_reduces_cost(tmp_path):
     cfg = tiny(epochs=6, **{"train.unroll_steps": 2, "train.unroll_batch": 16, "train.reverse_gear": True})
     torch.manual_seed(cfg.train.seed)
     untrained = PlannerNet(cfg.planner)
-    scenes, _ = generate(cfg.train.eval_scenes, EVAL_SEED, cfg.planner, cfg.synthetic)
+    scenes, _ = generate(planner.train.EVAL_SCENES, EVAL_SEED, cfg.planner, cfg.synthetic)
     before = evaluate_cost(untrained, scenes)["eval_log_cost"]
     net = train(cfg, tmp_path / "run", progress=False)
     after = evaluate_cost(net, scenes)["eval_log_cost"]
@@ -45,7 +48,7 @@ def test_tiny_training_reduces_cost(tmp_path):
     assert (loaded.cfg.model.hypotheses, loaded.cfg.model.reverse_hypotheses) == (2, 1)
     assert loaded.forward_twin() is not None  # the gear is a twin of the trained plan, no new weights
     # at speed the gear does not engage (it shifts only near standstill): the trained network's plan
-    moving = scenes[scenes.state[:, 0] > loaded.cfg.model.reverse_speed + 0.5]
+    moving = scenes[scenes.state[:, 0] > REVERSE_SPEED + 0.5]
     assert len(moving.state) > 5
     assert torch.allclose(loaded.plan(moving), trained.plan(moving), atol=1e-6)
 
@@ -216,12 +219,19 @@ def test_a_saved_config_naming_a_removed_option_loads_at_its_fixed_value_and_is_
     old = to_dict(tiny())
     old["train"]["imitation_scenes"] = REMOVED["TrainConfig"]["imitation_scenes"]
     old["planner"]["cost"]["stop_lookahead"] = 0
+    # and the options fixed as constants, at the value every preset and the shipped model hold
+    old["synthetic"]["min_gap"], old["train"]["eval_scenes"], old["planner"]["model"]["reverse_steps"] = 8.0, 512, 3
     assert from_dict(TrainRunConfig, old) == tiny()          # an older run's config.json still loads
     old["planner"]["cost"]["stop_lookahead"] = 6
     (tmp_path / "config.json").write_text(json.dumps(old))
-    with pytest.raises(TrainError, match=r"stop_lookahead=6 is an option that was measured and removed"):
+    with pytest.raises(TrainError, match=r"stop_lookahead=6 is an option that was removed"):
         load_run_config(tmp_path)
     old["planner"]["cost"]["stop_lookahead"] = 0
+    old["synthetic"]["min_gap"] = 5.5
+    with pytest.raises(ConfigError, match=r"SyntheticConfig: min_gap=5.5 is an option that was removed \(it now "
+                                          r"always behaves as 8.0"):
+        from_dict(TrainRunConfig, old)
+    old["synthetic"]["min_gap"] = 8.0
     old["train"]["no_such_option"] = 1
     with pytest.raises(ConfigError, match="unknown key 'no_such_option'"):
         from_dict(TrainRunConfig, old)

@@ -10,6 +10,9 @@ from planner.synthetic import generate
 from planner.train import TrainError, load_scene_files, scene_batch, train
 from tests.planner.test_train import tiny
 
+# 64 held-out scenes and a checkpoint after every epoch (tests/planner/conftest.py)
+pytestmark = pytest.mark.usefixtures("small_training")
+
 
 @pytest.fixture
 def scene_file(tmp_path):

@@ -63,7 +63,7 @@ def test_train_resume_cli_and_optimize(tmp_path):
     out = tmp_path / "run"
     # eager: the compiled step has its own test (test_model.py), and compiling costs ~30 s per process
     common = ["--out", str(out), "--quiet", "--train.epochs", "2", "--train.steps_per_epoch", "2",
-              "--train.batch_size", "32", "--train.eval_scenes", "16", "--planner.model.hidden", "16",
+              "--train.batch_size", "32", "--planner.model.hidden", "16",
               "--train.compile", "false"]
     p = run("train", *common)
     assert p.returncode == 0, p.stderr
@@ -175,10 +175,9 @@ def test_grow_adds_the_reverse_gear_without_changing_the_forward_plan_and_reject
     assert "exists" in one_error_line(run(*grow, "--planner.model.hypotheses", "3"))
     assert out.read_bytes() == before
     bad = tmp_path / "bad.pt"
-    for args, msg in ((("--planner.model.reverse_hypotheses", "1"), "reverse_hypotheses"),
-                      (("--planner.model.reverse_margin", "1.5"), "reverse_margin")):
-        assert msg in one_error_line(run("grow", "--checkpoint", str(src), "--out", str(bad), *args))
-        assert not bad.exists()
+    assert "reverse_hypotheses" in one_error_line(run("grow", "--checkpoint", str(src), "--out", str(bad),
+                                                      "--planner.model.reverse_hypotheses", "1"))
+    assert not bad.exists()
     assert "fewer" in one_error_line(run("grow", "--checkpoint", str(out), "--out", str(bad),
                                          "--planner.model.hypotheses", "1", "--planner.model.reverse_hypotheses", "0"))
     assert "no such checkpoint" in one_error_line(run("grow", "--checkpoint", str(tmp_path / "none.pt"),

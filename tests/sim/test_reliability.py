@@ -261,7 +261,7 @@ def test_train_resume_from_a_damaged_state(tmp_path: Path, content: str, main_cl
 
 
 # ---- train --resume with options that differ from the run's config.json (issue item 6) -------------------
-def test_train_resume_refuses_a_changed_option_and_applies_more_epochs(tmp_path: Path, main_cli):
+def test_train_resume_refuses_a_changed_option_and_applies_more_epochs(tmp_path: Path, main_cli, monkeypatch):
     """Was: every option given with --resume silently ignored (the saved config.json ran, rc 0). Now a changed
     option that a resume may not change (--train.lr, --preset) is refused by name with both values, the run as it
     was; --train.epochs is applied, printed ('resume: train.epochs 1 -> 2') and saved in config.json."""
@@ -269,8 +269,8 @@ def test_train_resume_refuses_a_changed_option_and_applies_more_epochs(tmp_path:
     from planner.train import train
     from tests.planner.test_train import tiny
 
-    cfg = replace_path(tiny(epochs=1, **{"train.steps_per_epoch": 1, "train.batch_size": 16,
-                                         "train.eval_scenes": 16}), "train.lr", 3e-3)
+    monkeypatch.setattr("planner.train.EVAL_SCENES", 16)  # a tiny run's evaluation (the resumes run in this process)
+    cfg = replace_path(tiny(epochs=1, **{"train.steps_per_epoch": 1, "train.batch_size": 16}), "train.lr", 3e-3)
     train(cfg, tmp_path / "r", progress=False)
     before = files(tmp_path)
     line = refused(main_cli("train", "--resume", "--out", "r", "--quiet", "--train.lr", "1e-3", cwd=tmp_path))
