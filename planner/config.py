@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -89,18 +88,13 @@ class DynamicsConfig:
                      choices=("bicycle", "unicycle"))
     dt: float = fld(0.2, "planning step [s]")
     horizon: int = fld(30, "planned steps T")
-    max_accel: float = fld(3.0, "acceleration limit [m/s^2]; control a in [-1,1] is scaled by it")
-    max_steer_deg: float = fld(40.0, "steering-angle limit [deg] (bicycle) or heading-rate limit [deg/s] (unicycle)")
-    max_speed: float = fld(20.0, "speed clamp, both directions [m/s]")
-
-    @property
-    def max_steer(self) -> float:
-        return math.radians(self.max_steer_deg)
+    max_accel: float = fld(3.0, "acceleration limit [m/s^2]; control a in [-1,1] is scaled by it (the steering "
+                                "limit and the speed clamp: planner.dynamics.MAX_STEER_DEG, MAX_SPEED)")
 
     def validate(self) -> None:
         if self.model not in ("bicycle", "unicycle"):
             raise ConfigError(f"dynamics.model={self.model!r}: expected bicycle or unicycle")
-        _positive(self, "dt", "horizon", "max_accel", "max_steer_deg", "max_speed")
+        _positive(self, "dt", "horizon", "max_accel")
 
 
 @dataclass(frozen=True)
@@ -377,6 +371,8 @@ def to_dict(cfg: Any) -> dict:
 REMOVED: dict[str, dict[str, Any]] = {
     "CostConfig": {"speed_weighting": "t", "stop_lookahead": 0, "stop_decel": 3.0, "boundary": "hinge",
                    "boundary_scale": 0.25},
+    # planner.dynamics: MAX_STEER_DEG, MAX_SPEED
+    "DynamicsConfig": {"max_steer_deg": 40.0, "max_speed": 20.0},
     # planner.model: POS_SCALE, SPEED_SCALE, OBJECT_RANGE, REVERSE_STEPS, REVERSE_SPEED, REVERSE_MARGIN (the
     # recurrent cell is a GRU)
     "ModelConfig": {"rnn": "gru", "pos_scale": 20.0, "speed_scale": 10.0, "object_range": 100.0,

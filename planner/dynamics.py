@@ -4,13 +4,13 @@ State ``[x, y, yaw, v]``: position of the reference point [m] (the rear-axle
 centre for the bicycle; the same point is used for the unicycle so both models
 share one frame), heading [rad], signed speed [m/s] (negative = reversing).
 Controls ``(a, u)`` in [-1, 1] are scaled outside the network:
-``accel = a * max_accel`` [m/s^2]; ``u * max_steer`` is the steering angle
+``accel = a * max_accel`` [m/s^2]; ``u * MAX_STEER`` is the steering angle
 [rad] (bicycle) or the heading rate [rad/s] (unicycle, the paper's form).
 
 Integration is semi-implicit Euler, which makes every update a cumulative
 sum, so the whole horizon is a handful of tensor ops (no Python loop over t):
 
-    v[t+1]   = clip(v0 + dt * sum_{s<=t} accel[s], +-max_speed)
+    v[t+1]   = clip(v0 + dt * sum_{s<=t} accel[s], +-MAX_SPEED)
     yaw[t+1] = yaw[t] + dt * omega[t],  omega = v[t+1] tan(delta[t]) / L  (bicycle)
     p[t+1]   = p[t] + dt * v[t+1] * (cos yaw[t+1], sin yaw[t+1])
 """
@@ -24,6 +24,11 @@ from torch import Tensor
 
 from planner.config import DynamicsConfig, VehicleConfig
 
+MAX_STEER_DEG = 40.0  # steering-angle limit [deg] (bicycle) or heading-rate limit [deg/s] (unicycle): a car's full lock
+MAX_STEER = math.radians(MAX_STEER_DEG)  # the same in [rad] or [rad/s]: control u in [-1, 1] is scaled by it
+MAX_SPEED = 20.0      # speed clamp, both directions [m/s]: above the 15 m/s the training scenes reach
+#                       (planner.synthetic.MAX_SPEED), so it bounds a plan without shaping one that tracks vd
+
 
 def rollout(state0: Tensor, controls: Tensor, dyn: DynamicsConfig, veh: VehicleConfig,
             dt: float | None = None) -> Tensor:
@@ -34,8 +39,8 @@ def rollout(state0: Tensor, controls: Tensor, dyn: DynamicsConfig, veh: VehicleC
     """
     dt = dyn.dt if dt is None else dt
     accel = controls[..., 0] * dyn.max_accel
-    steer = controls[..., 1] * dyn.max_steer
-    v = (state0[..., 3:4] + dt * torch.cumsum(accel, dim=-1)).clamp(-dyn.max_speed, dyn.max_speed)
+    steer = controls[..., 1] * MAX_STEER
+    v = (state0[..., 3:4] + dt * torch.cumsum(accel, dim=-1)).clamp(-MAX_SPEED, MAX_SPEED)
     if dyn.model == "bicycle":
         omega = v * torch.tan(steer) / veh.wheelbase
     else:
@@ -52,8 +57,8 @@ def step(state: Tensor, control: Tensor, dyn: DynamicsConfig, veh: VehicleConfig
     The same arithmetic as a one-step :func:`rollout` (bit for bit), without
     its cumulative sums: the feedback network calls it 30 times per plan.
     """
-    v = (state[..., 3] + dt * (control[..., 0] * dyn.max_accel)).clamp(-dyn.max_speed, dyn.max_speed)
-    steer = control[..., 1] * dyn.max_steer
+    v = (state[..., 3] + dt * (control[..., 0] * dyn.max_accel)).clamp(-MAX_SPEED, MAX_SPEED)
+    steer = control[..., 1] * MAX_STEER
     omega = v * torch.tan(steer) / veh.wheelbase if dyn.model == "bicycle" else steer
     yaw = state[..., 2] + dt * omega
     return torch.stack((state[..., 0] + dt * (v * torch.cos(yaw)), state[..., 1] + dt * (v * torch.sin(yaw)), yaw, v),
@@ -69,8 +74,8 @@ def step_floats(state: tuple[float, float, float, float], control: tuple[float, 
     without a dozen tensor dispatches per step.
     """
     x, y, yaw, v = state
-    v = min(max(v + dt * (control[0] * dyn.max_accel), -dyn.max_speed), dyn.max_speed)
-    steer = control[1] * dyn.max_steer
+    v = min(max(v + dt * (control[0] * dyn.max_accel), -MAX_SPEED), MAX_SPEED)
+    steer = control[1] * MAX_STEER
     omega = v * math.tan(steer) / veh.wheelbase if dyn.model == "bicycle" else steer
     yaw = yaw + dt * omega
     return x + dt * (v * math.cos(yaw)), y + dt * (v * math.sin(yaw)), yaw, v

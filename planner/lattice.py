@@ -19,7 +19,7 @@ ones, and executes the best:
   ``ld = lookahead_min + lookahead_time * |v|`` along the path beyond the
   nearest path point, steering ``atan(2 L sin(alpha) / d)`` (``d`` the distance
   to the lookahead point; for the unicycle model the heading rate
-  ``2 v sin(alpha) / d``), clipped to ``max_steer``. Speed: a P controller
+  ``2 v sin(alpha) / d``), clipped to ``MAX_STEER``. Speed: a P controller
   ``gain * (v_target - v)`` to ``fraction * vd`` (the emergency brake: full
   braking to standstill), clipped to ``max_accel``. With ``stop_decel > 0`` the
   speed command is also capped so the ego stops ``stop_buffer`` short of the
@@ -28,7 +28,7 @@ ones, and executes the best:
   and it brakes at ``v^2 / (2 gap)`` once that exceeds ``b``.
 - **Rollout.** :func:`planner.dynamics.step` with the configured model and
   ``dt``, batched over ``B * C``; a Python loop over the ``T`` steps only. The
-  recorded controls are ``accel / max_accel`` and ``steer / max_steer``, so
+  recorded controls are ``accel / max_accel`` and ``steer / MAX_STEER``, so
   :func:`planner.dynamics.rollout` of them reproduces the trajectory.
 - **Scoring.** Hard collision: at some step the ego box is within
   ``object_radius + margin`` of a valid object point (object points stand for
@@ -61,7 +61,7 @@ from torch import Tensor
 from planner import geometry
 from planner.config import ConfigError, PlannerConfig, _positive, fld
 from planner.cost import boundary_term, step_terms, weighted_steps
-from planner.dynamics import box_center, initial_state, step
+from planner.dynamics import MAX_SPEED, MAX_STEER, box_center, initial_state, step
 from planner.protocol import BasePlanner
 from planner.scene import Scene
 
@@ -160,8 +160,8 @@ class LatticePlanner(BasePlanner):
             raise ConfigError(f"lattice.speed_gain={lc.speed_gain} overshoots the target speed at dt={dyn.dt}: "
                               f"need speed_gain * dt <= 1")
         self._gain = torch.where(self._brake, 1.0 / dyn.dt, lc.speed_gain)  # the brake: full braking to 0
-        self._window = torch.arange(-2, int(math.ceil(dyn.max_speed * dyn.dt / lc.path_spacing)) + 3)
-        reach = dyn.max_speed * (dyn.horizon * dyn.dt + lc.lookahead_time) + lc.lookahead_min + 2 * _BACK
+        self._window = torch.arange(-2, int(math.ceil(MAX_SPEED * dyn.dt / lc.path_spacing)) + 3)
+        reach = MAX_SPEED * (dyn.horizon * dyn.dt + lc.lookahead_time) + lc.lookahead_min + 2 * _BACK
         self._m = int(math.ceil(reach / lc.path_spacing)) + 1
         self._side: Tensor | None = None
 
@@ -224,8 +224,8 @@ class LatticePlanner(BasePlanner):
         b, c, m, ds = scene.batch, paths.shape[1], self._m, lc.path_spacing
         speed, gain = (self._speed, self._gain) if which is None else (self._speed[which], self._gain[which])
         px, py = paths[..., 0].reshape(b * c, m), paths[..., 1].reshape(b * c, m)
-        vd = scene.state[:, 2].clamp(0.0, dyn.max_speed)
-        v_target = (speed[None] * vd[:, None]).nan_to_num(nan=0.0).clamp(max=dyn.max_speed).reshape(-1, 1)
+        vd = scene.state[:, 2].clamp(0.0, MAX_SPEED)
+        v_target = (speed[None] * vd[:, None]).nan_to_num(nan=0.0).clamp(max=MAX_SPEED).reshape(-1, 1)
         gain = gain.repeat(b)[:, None]
         s_stop = s_stop.reshape(-1, 1)
         stop_at = lc.stop_decel > 0 and bool(torch.isfinite(s_stop).any())
@@ -260,7 +260,7 @@ class LatticePlanner(BasePlanner):
                 steer = torch.atan(veh.wheelbase * curv)
             else:
                 steer = (v + dyn.dt * a) * curv                           # heading rate at the next speed
-            u = torch.cat((a / dyn.max_accel, (steer / dyn.max_steer).clamp_(-1.0, 1.0)), 1)
+            u = torch.cat((a / dyn.max_accel, (steer / MAX_STEER).clamp_(-1.0, 1.0)), 1)
             x = step(x, u, dyn, veh, dyn.dt)
             states.append(x)
             controls.append(u)

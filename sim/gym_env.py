@@ -15,7 +15,7 @@ of :mod:`sim.loop`), so an agent sees and is judged exactly as a planner is.
   SUMO's seed and the random episode's come from the environment's
   ``np_random``: the same ``seed`` gives the same episode and first observation.
 - **Action**: ``Box(-1, 1, (2,))``, ``(a, u)`` as the planner emits them:
-  acceleration ``a * max_accel`` [m/s^2] and steering angle ``u * max_steer``
+  acceleration ``a * max_accel`` [m/s^2] and steering angle ``u * planner.dynamics.MAX_STEER``
   [rad] of the kinematic model (:mod:`planner.dynamics`); clipped to [-1, 1].
 - **Observation**: the planner's Scene (:class:`planner.scene.Scene`) for
   the ego, batch dimension dropped, as a ``Dict``: ``state (3,)`` ``[v0 m/s,

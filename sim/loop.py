@@ -34,7 +34,7 @@ import torch
 from planner import geometry
 from planner.config import PlannerConfig
 from planner.cost import TERMS, evaluate as cost_evaluate
-from planner.dynamics import initial_state, rollout as plan_rollout, step_floats
+from planner.dynamics import MAX_STEER, initial_state, rollout as plan_rollout, step_floats
 from planner.model import OBJECT_RANGE
 from planner.protocol import Planner
 from sim.backend import State, SumoBackend
@@ -423,7 +423,7 @@ class Act:
             a0, s0 = torch.as_tensor(self.controller(obs, k), dtype=torch.float32).reshape(2).tolist()
         else:
             a0, s0 = controls[0, 0].tolist()
-        cols.update({"a": a0, "u": s0, "accel": a0 * dyn.max_accel, "steer": s0 * dyn.max_steer, "plan_ms": plan_ms})
+        cols.update({"a": a0, "u": s0, "accel": a0 * dyn.max_accel, "steer": s0 * MAX_STEER, "plan_ms": plan_ms})
         if controls is not None and (self.record_cost or t >= self.next_keep):
             traj = plan_rollout(initial_state(obs.scene.state[:, 0], obs.scene.state[:, 1]), controls, dyn, veh)
             if self.record_cost:

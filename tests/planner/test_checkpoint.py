@@ -59,10 +59,11 @@ def test_corrupt_and_mismatched(tmp_path):
 def test_the_options_fixed_as_constants_load_at_the_constants_values():
     """A saved config naming an option that became a constant loads only at that constant's value
     (planner.config.REMOVED), and the shipped checkpoint's stored config holds exactly those values."""
-    from planner import model, synthetic, train
+    from planner import dynamics, model, synthetic, train
     from planner.config import REMOVED
 
-    constants = {"ModelConfig": {k: getattr(model, k.upper()) for k in ("pos_scale", "speed_scale", "object_range",
+    constants = {"DynamicsConfig": {k: getattr(dynamics, k.upper()) for k in ("max_steer_deg", "max_speed")},
+                 "ModelConfig": {k: getattr(model, k.upper()) for k in ("pos_scale", "speed_scale", "object_range",
                                                                           "reverse_steps", "reverse_speed",
                                                                           "reverse_margin")},
                  "SyntheticConfig": {k: getattr(synthetic, k.upper()) for k in (
@@ -73,9 +74,10 @@ def test_the_options_fixed_as_constants_load_at_the_constants_values():
     for cls, fields in constants.items():
         for name, value in fields.items():
             assert REMOVED[cls][name] == value and type(REMOVED[cls][name]) is type(value), (cls, name)
-    stored = torch.load(DEFAULT_CHECKPOINT, weights_only=True)["planner_config"]["model"]
-    assert {k: stored[k] for k in constants["ModelConfig"]} == constants["ModelConfig"]
-    assert stored["rnn"] == REMOVED["ModelConfig"]["rnn"] == "gru"
+    stored = torch.load(DEFAULT_CHECKPOINT, weights_only=True)["planner_config"]
+    for section, cls in (("dynamics", "DynamicsConfig"), ("model", "ModelConfig")):
+        assert {k: stored[section][k] for k in constants[cls]} == constants[cls]
+    assert stored["model"]["rnn"] == REMOVED["ModelConfig"]["rnn"] == "gru"
 
 
 @pytest.fixture

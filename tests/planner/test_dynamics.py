@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from planner.config import DynamicsConfig, VehicleConfig
-from planner.dynamics import rollout, step, step_floats
+from planner.dynamics import MAX_SPEED, MAX_STEER, rollout, step, step_floats
 
 VEH = VehicleConfig()
 
@@ -37,7 +37,7 @@ def test_constant_turn_lies_on_circle(model):
     dyn = DynamicsConfig(model=model)
     u, v = 0.25, 6.0
     st = rollout(torch.tensor([[0.0, 0.0, 0.0, v]]), torch.tensor([[[0.0, u]]]).expand(1, 30, 2), dyn, VEH)
-    steer = u * dyn.max_steer
+    steer = u * MAX_STEER
     omega = v * math.tan(steer) / VEH.wheelbase if model == "bicycle" else steer
     dpsi = omega * dyn.dt
     assert torch.allclose(st[0, :, 2], dpsi * torch.arange(1, 31), atol=1e-5)
@@ -71,7 +71,7 @@ def test_reversing():
     assert (st[0, :, 3] < 0).all() and (st[0, 1:, 0] < 0).all()
     clamped = rollout(torch.tensor([[0.0, 0.0, 0.0, -19.0]]), torch.tensor([[[-1.0, 0.0]]]).expand(1, 10, 2),
                       dyn, VEH)
-    assert clamped[0, :, 3].min() >= -dyn.max_speed
+    assert clamped[0, :, 3].min() >= -MAX_SPEED
 
 
 def test_step_equals_first_rollout_state():
