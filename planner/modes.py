@@ -54,8 +54,8 @@ from torch import Tensor
 from planner import cost as cost_mod
 from planner import geometry
 from planner.config import PlannerConfig
-from planner.lattice import _BACK, Candidates, LatticeConfig, LatticePlanner
 from planner.dynamics import box_center
+from planner.lattice import _BACK, Candidates, LatticeConfig, LatticePlanner
 from planner.model import repeated, trajectory
 from planner.scene import Scene
 
@@ -219,8 +219,7 @@ class ModePlanner(LatticePlanner):
         v_before = torch.cat((scene.state[:, None, None, 0].expand(b, c, 1), states[..., :-1, 3]), -1)
         a = controls[..., 0]
         controls[..., 0] = torch.where(v_before >= 0, a.clamp(max=limit), a)
-        many = Scene.unchecked(*(x.repeat_interleave(c, 0) for x in scene.tensors().values()))
-        return trajectory(many, controls.flatten(0, 1), self.cfg), controls.flatten(0, 1)
+        return trajectory(repeated(scene, c), controls.flatten(0, 1), self.cfg), controls.flatten(0, 1)
 
     def _choose(self, cost: Tensor, first: Tensor) -> Tensor:
         """The cheapest clean candidate; where none is clean, the emergency stop whose first violation
