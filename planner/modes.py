@@ -214,8 +214,9 @@ class ModePlanner(LatticePlanner):
         if limit >= 1.0:
             return states.flatten(0, 1), controls.flatten(0, 1)
         # every candidate's acceleration capped at the comfort limit where it speeds the car up forwards (not
-        # where it brakes a reversing car: the reverse-then-forward plans then back out too far), and rolled
-        # out again, so that the judge rates what the loop would drive
+        # where it brakes a reversing car: the reverse-then-forward plans then back out too far; which steps
+        # those are is read from the plan as proposed), and rolled out again, so that the judge rates what
+        # the loop would drive
         v_before = torch.cat((scene.state[:, None, None, 0].expand(b, c, 1), states[..., :-1, 3]), -1)
         a = controls[..., 0]
         controls[..., 0] = torch.where(v_before >= 0, a.clamp(max=limit), a)

@@ -60,7 +60,7 @@ def test_the_tracked_candidate_is_the_lattices_plan_along_its_modes_path(planner
         x, u = LatticePlanner._rollout(planner, sc, paths[:, k:k + 1], s_stop[:, k:k + 1], torch.tensor([k]))
     # the lattice's steering, its acceleration under the comfort cap every candidate gets
     assert torch.allclose(r.controls[0, k, :, 1], u[0, :, 1])
-    assert torch.allclose(r.controls[0, k, :, 0], u[0, :, 0].clamp(max=planner.comfort_accel / 3.0))
+    assert torch.allclose(r.controls[0, k, :, 0], u[0, :, 0].clamp(max=planner.comfort_accel / planner.cfg.dynamics.max_accel))
     # pure pursuit at vd along the lane: it stops behind the car in its lane (the lattice's own speed control)
     assert float(r.states[0, k, -1, 0]) < float(torch.tensor(VEHICLE).reshape(-1, 2)[:, 0].min())
 
@@ -235,4 +235,4 @@ def test_braking_out_of_reverse_is_not_capped(planner):
     full = ModePlanner(fixed(1.0, 0.0), planner.cfg, tracked=())
     u = full.candidates(sc).controls[0, full._net]
     assert bool((u[:, :5, 0] == 1.0).all())                    # reversing for the first 5 steps: uncapped
-    assert float(u[:, -1, 0].max()) == pytest.approx(planner.comfort_accel / 3.0)   # forward again: capped
+    assert float(u[:, -1, 0].max()) == pytest.approx(planner.comfort_accel / planner.cfg.dynamics.max_accel)   # forward again: capped
