@@ -228,7 +228,9 @@ class LatticePlanner(BasePlanner):
         v_target = (speed[None] * vd[:, None]).nan_to_num(nan=0.0).clamp(max=MAX_SPEED).reshape(-1, 1)
         gain = gain.repeat(b)[:, None]
         s_stop = s_stop.reshape(-1, 1)
-        stop_at = lc.stop_decel > 0 and bool(torch.isfinite(s_stop).any())
+        # not skipped where no object is on a path (s_stop inf: the same controls): a data-dependent branch
+        # would keep the default planner's step from compiling as one call
+        stop_at = lc.stop_decel > 0
         # where the ego's index must stop: the first on-path object's hard-collision zone, minus the buffer
         limit = s_stop + _BACK - (veh.front_offset + lc.object_radius + lc.margin + lc.stop_buffer)
         two_b = 2.0 * lc.stop_decel

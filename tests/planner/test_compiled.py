@@ -10,6 +10,7 @@ from planner.runtime.compiled import fast_plan
 from planner.runtime import compiled
 from planner.config import PlannerConfig, SyntheticConfig
 from planner.model import PlannerNet
+from planner.modes import ModePlanner, ModeStep
 from planner.synthetic import generate
 
 
@@ -85,3 +86,33 @@ def test_a_library_that_fails_its_check_is_not_cached_and_leaves_nothing_behind(
     res = compiled.timed_compile(net, autotune=False)
     assert compiled.cached(compiled.cache_path(net)) and res["max_abs_diff"] < 1e-4
     assert not list(compiled.cache_dir().glob("*.check.pt2")) and not list(compiled.cache_dir().glob("*.tmp.pt2"))
+
+
+@pytest.fixture(scope="module")
+def step(cache):
+    """The tiny network's default-planner step (every mode's plan, the tracked plan, the stops and the
+    judge) compiled for real as one call."""
+    net, _ = cache
+    return net, compiled.timed_compile_step(net, autotune=False)
+
+
+def test_the_compiled_default_step_judges_as_the_eager_planner(step):
+    """On scenes other than the compile check's, every candidate's first violation is equal and its cost and
+    controls agree to float rounding; the planner built on it chooses what the eager planner chooses."""
+    net, res = step
+    assert res["max_abs_diff"] < 1e-4
+    run = compiled.load_step(net)
+    assert run is not None
+    eager = ModeStep(net, net.cfg)
+    scenes, _ = generate(6, 91, net.cfg, SyntheticConfig(p_objects=1.0, p_stop_row=0.3))
+    fast_planner, slow_planner = (ModePlanner(net, net.cfg, step=s) for s in (run, None))
+    for i in range(scenes.batch):
+        u, cost, first = run(scenes[i])
+        with torch.inference_mode():
+            u0, cost0, first0 = eager(*scenes[i].tensors().values())
+        assert torch.equal(first, first0)
+        assert torch.allclose(cost, cost0, rtol=1e-4) and torch.allclose(u, u0, atol=1e-4)
+        assert torch.allclose(fast_planner.plan(scenes[i]), slow_planner.plan(scenes[i]), atol=1e-4)
+        f, e = fast_planner.last, slow_planner.last       # the emergency stop's speed is NaN: compared as text
+        assert repr(dataclasses.replace(f, cost=0.0)) == repr(dataclasses.replace(e, cost=0.0))
+        assert f.cost == pytest.approx(e.cost, rel=1e-4)
