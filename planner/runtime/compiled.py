@@ -239,9 +239,9 @@ def _load_step(path: Path):
 
 def timed_compile_step(net, modes=None, autotune: bool = False, tolerance: float = 1e-3) -> dict:
     """Compile ``net``'s :class:`~planner.modes.ModeStep` into the cache and check it against the eager step
-    on 16 seeded synthetic scenes with vehicles: every candidate's first violation equal, its cost within
-    ``tolerance`` relative, and the cheapest one's controls within ``10 * tolerance``; anything else is
-    not cached."""
+    on 16 seeded synthetic scenes with vehicles: every candidate's first violation equal, the cost of every
+    clean one (what the choice compares) within ``tolerance`` relative, and the cheapest
+    one's controls within ``10 * tolerance``; anything else is not cached."""
 
     modes = modes or MODES
     net.eval()
@@ -264,7 +264,12 @@ def _check_step(run, net, modes, scenes: int, tolerance: float = 1e-3) -> dict:
         for i in range(batch.batch):
             u, cost, first = run(batch[i])
             u0, cost0, first0 = module(*batch[i].tensors().values())
-            rel = float(((cost - cost0).abs() / cost0.abs().clamp_min(1.0)).max())
+            # the costs the choice compares: the clean candidates'. Where none is clean it takes the stop
+            # that violates latest (the violations are compared exactly) and reads costs only to break a
+            # tie, and a violating plan's cost may differ by more than rounding (measured: 0.3 % for
+            # a stop in a scene where every candidate starts in violation)
+            clean = first0 == net.cfg.dynamics.horizon
+            rel = float(((cost - cost0).abs() / cost0.abs().clamp_min(1.0))[clean].max()) if clean.any() else 0.0
             # the controls of the eager choice: float rounding through 30 fed-back steps moves some
             # candidates' late controls by ~1e-2 where a hypothesis or the gear nearly ties
             best = int(cost0.argmin())

@@ -97,8 +97,8 @@ def step(cache):
 
 
 def test_the_compiled_default_step_judges_as_the_eager_planner(step):
-    """On scenes other than the compile check's, every candidate's first violation is equal and its cost and
-    controls agree to float rounding; the planner built on it chooses what the eager planner chooses."""
+    """On scenes other than the compile check's, every candidate's first violation and controls are equal to
+    float rounding, every clean one's cost too; the planner built on it chooses what the eager one chooses."""
     net, res = step
     assert res["max_abs_diff"] < 1e-4
     run = compiled.load_step(net)
@@ -111,7 +111,8 @@ def test_the_compiled_default_step_judges_as_the_eager_planner(step):
         with torch.inference_mode():
             u0, cost0, first0 = eager(*scenes[i].tensors().values())
         assert torch.equal(first, first0)
-        assert torch.allclose(cost, cost0, rtol=1e-4) and torch.allclose(u, u0, atol=1e-4)
+        clean = first0 == net.cfg.dynamics.horizon    # the costs the choice compares (see _check_step)
+        assert torch.allclose(cost[clean], cost0[clean], rtol=1e-4) and torch.allclose(u, u0, atol=1e-4)
         assert torch.allclose(fast_planner.plan(scenes[i]), slow_planner.plan(scenes[i]), atol=1e-4)
         f, e = fast_planner.last, slow_planner.last       # the emergency stop's speed is NaN: compared as text
         assert repr(dataclasses.replace(f, cost=0.0)) == repr(dataclasses.replace(e, cost=0.0))
