@@ -142,6 +142,9 @@ class Study:
         t_opt = time.perf_counter()
         optimiser = sec.optimiser_runs(self)
         self.timing["optimiser"] = time.perf_counter() - t_opt
+        t_amort = time.perf_counter()
+        closed = sec.amortisation_runs(self)
+        self.timing["amortisation"] = time.perf_counter() - t_amort
         blocks: list[tuple] = [("h", 1, "rnnplan study"), ("p", intro(self))]
         blocks += sec.scenarios_section(self, suite)
         blocks += sec.optimiser_section(self, optimiser)
@@ -149,7 +152,7 @@ class Study:
         blocks += sec.ablations_section(self, frozen)
         blocks += sec.static_section(self, frozen, moving, static_planners)
         blocks += sec.geometry_section(self, frozen)
-        blocks += sec.amortisation_section(self, optimiser)
+        blocks += sec.amortisation_section(self, optimiser, closed)
         self.timing["total"] = time.perf_counter() - tic
         write_text(self.out / "study.md", render_md(blocks))
         write_text(self.out / "study.html", render_html(blocks, "rnnplan study"))

@@ -503,24 +503,148 @@ def geometry_section(st: Study, runs: dict[str, list[Episode]]) -> list[tuple]:
 
 
 # ---- 7. the amortisation gap -----------------------------------------------------------------------------
-def amortisation_section(st: Study, optimiser: list[dict]) -> list[tuple]:
+AMORT_EVERY = 1.0      # [s] how often a closed-loop step's Scene is kept for the amortisation gap
+AMORT_ITERATIONS = 25  # projected-Newton iterations of the refined plan (with the optimiser's continuation)
+
+
+def amortisation_runs(st: Study) -> list[dict]:
+    """The closed-loop amortisation gap: the subject driven through each optimiser scenario in SUMO; at every
+    :data:`AMORT_EVERY` s with a whole horizon of the episode still ahead, in that step's Scene, the cost of
+    the network's own plan, of the subject's plan, of the refined plan (projected Newton from both,
+    :data:`AMORT_ITERATIONS` iterations) and of what the loop then drove over the same horizon (the record's
+    states at the plan's steps, in the Scene's frame). Cached per scenario in ``sections/amortisation/``."""
+    import torch
+
+    from planner.checkpoint import load_planner
+    from planner.cost import evaluate as cost_evaluate
+    from planner.model import plan_cost
+    from planner.optimize import CONTINUATION, ControlOptimizer, multistart
+    from planner.scene import Scene
+    from sim.loop import run_episode
+    from sim.planners import make_planner
+
+    torch.set_num_threads(1)
+    net = load_planner(st.checkpoint)
+    cfg, subject = net.cfg, st.size.planners[0]
+    d = st.out / "sections" / "amortisation"
+    d.mkdir(parents=True, exist_ok=True)
+    results = []
+    for name in st.size.optimiser_scenarios:
+        f = d / f"{name}.json"
+        if f.is_file():
+            results.append(json.loads(f.read_text()))
+            continue
+        st.log(f"study: amortisation gap on {name} ({subject} in closed loop)")
+        sc = load_scenario(name)
+        planner = make_planner(subject, st.checkpoint)
+        kept, last = [], []
+        every = max(1, int(round(AMORT_EVERY / sc.step_length)))
+        plan = planner.plan
+
+        def keep_plan(scene):
+            last[:] = [plan(scene)]
+            return last[0]
+
+        def first_control(obs, k):
+            if k % every == 0:
+                kept.append((k, obs.scene, last[0], obs.frame_yaw, np.asarray(obs.origin, dtype=float)))
+            return last[0][0, 0]
+
+        planner.plan = keep_plan  # the plan the loop executes, kept with its step's Scene and frame
+        torch.manual_seed(st.seed)
+        rec = run_episode(sc, planner, cfg, controller=first_control, seed=st.seed, record_cost=False)
+        rows = rec.columns()
+        ratio = int(round(cfg.dynamics.dt / sc.step_length))
+        t = cfg.dynamics.horizon
+        full = [c for c in kept if c[0] + ratio * t < len(rows["x"])]
+        res = {"scene": name, "subject": subject, "steps": [c[0] for c in full], "t": [], "network": [],
+               "subject_cost": [], "refined": [], "executed": []}
+        if full:
+            scenes = Scene.cat([c[1] for c in full])
+            u_sub = torch.cat([c[2] for c in full])
+            with torch.no_grad():
+                u_net = net.plan(scenes)
+            opt = ControlOptimizer(cfg, iterations=AMORT_ITERATIONS, method="pnewton", continuation=CONTINUATION)
+            r = multistart(opt, scenes, [u_sub, u_net])
+            executed = torch.stack([_executed(rows, k, ratio, t, yaw, origin) for k, _, _, yaw, origin in full])
+            with torch.no_grad():
+                res["network"] = plan_cost(scenes, u_net, cfg)["total"].tolist()
+                res["subject_cost"] = plan_cost(scenes, u_sub, cfg)["total"].tolist()
+                res["executed"] = cost_evaluate(scenes, executed, cfg.cost, cfg.vehicle)["total"].tolist()
+            res["refined"] = r.cost.tolist()
+            res["t"] = [k * sc.step_length for k in res["steps"]]
+        write_text(f, json.dumps(res) + "\n")
+        results.append(res)
+    return results
+
+
+def _executed(rows: dict, k: int, ratio: int, t: int, frame_yaw: float, origin: np.ndarray):
+    """The record's states at the plan steps of step ``k`` (rows ``k + ratio``, ..., ``k + ratio * t``) in
+    that step's ego frame (``frame_yaw`` [rad], ``origin (2,)`` [m]) -> ``(T, 4)`` (x, y, yaw, v)."""
+    import torch
+
+    i = k + ratio * np.arange(1, t + 1)
+    c, s = math.cos(frame_yaw), math.sin(frame_yaw)
+    dx, dy = rows["x"][i] - origin[0], rows["y"][i] - origin[1]
+    yaw = np.angle(np.exp(1j * (rows["yaw"][i] - frame_yaw)))  # wrapped to (-pi, pi], as the plan's headings
+    local = np.stack((c * dx + s * dy, -s * dx + c * dy, yaw, rows["v"][i]), -1)
+    return torch.as_tensor(local, dtype=torch.float32)
+
+
+def amortisation_section(st: Study, optimiser: list[dict], closed: list[dict]) -> list[tuple]:
     plt = _plt()
     subject = st.size.planners[0]
     ratio = [min(min(r["control"]), min(r["finetune"])) / r["network_cost"] for r in optimiser]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.hist(ratio, bins=20, color="tab:blue")
-    ax.set(xlabel="best optimised / amortised cost (open loop, one scene)", ylabel="scenes",
-           title="the network's amortisation gap")
-    ax.grid(alpha=0.3)
+    # per kept closed-loop step: the refined plan's cost over the network's (<= 1: the gap), over the
+    # subject's, and the cost the loop drove over the plan's (open loop against closed loop)
+    net_gap = [x / n for r in closed for x, n in zip(r["refined"], r["network"]) if n > 0]
+    sub_gap = [x / n for r in closed for x, n in zip(r["refined"], r["subject_cost"]) if n > 0]
+    drove = [e / p for r in closed for e, p in zip(r["executed"], r["subject_cost"]) if p > 0]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    axes[0].hist(ratio, bins=20, color="tab:blue")
+    axes[0].set(xlabel="best optimised / amortised cost (open loop, one scene)", ylabel="scenes",
+                title="open loop: the network's amortisation gap")
+    for i, r in enumerate(closed):
+        if r["t"]:
+            axes[1].plot(r["t"], [x / max(n, 1e-9) for x, n in zip(r["refined"], r["network"])], "o-", ms=3,
+                         color=f"C{i}", label=f"{r['scene']}: refined / network")
+            axes[1].plot(r["t"], [e / max(p, 1e-9) for e, p in zip(r["executed"], r["subject_cost"])], "s--", ms=3,
+                         color=f"C{i}", alpha=0.6, label=f"{r['scene']}: driven / {subject}'s plan")
+    axes[1].axhline(1.0, color="k", lw=0.8, ls=":")
+    axes[1].set_yscale("log")
+    axes[1].set(xlabel="episode time of the plan [s]", ylabel="cost ratio (in that step's Scene)",
+                title=f"closed loop ({subject} driving)")
+    if any(r["t"] for r in closed):
+        axes[1].legend(fontsize=7)
+    for ax in axes:
+        ax.grid(alpha=0.3)
     fig.tight_layout()
     path = st.figs / "amortisation.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    st.data["amortisation"] = {"open_loop_ratio": ratio}
+
+    def med(x):
+        return f"{np.median(x):.2f}" if x else DASH
+
+    st.data["amortisation"] = {"open_loop_ratio": ratio, "closed_loop": closed,
+                               "closed_refined_over_network_median": float(np.median(net_gap)) if net_gap else None,
+                               "closed_refined_over_subject_median": float(np.median(sub_gap)) if sub_gap else None,
+                               "closed_driven_over_planned_median": float(np.median(drove)) if drove else None}
+    rows = [[r["scene"], str(len(r["t"])), med([x / n for x, n in zip(r["refined"], r["network"]) if n > 0]),
+             med([x / n for x, n in zip(r["refined"], r["subject_cost"]) if n > 0]),
+             med([e / p for e, p in zip(r["executed"], r["subject_cost"]) if p > 0])] for r in closed]
     return [("h", 2, "7. The amortisation gap"),
             ("p", f"Open loop: on the {len(ratio)} scenes of section 2 the better of the two optimisers ends at a "
-                  f"median {np.median(ratio):.2f} of the cost of the network's own plan (1.00: no gap). Closed loop: per "
-                  "step, the network's plan against a refined plan needs the compiled refinement, not built; "
-                  f"the judge ({subject}) chooses among the network's 23 mode plans instead (section 4). "
-                  f"Command: {_cmd(st)}."),
-            ("imgs", [(path, "Optimised over amortised cost per scene")])]
+                  f"median {np.median(ratio):.2f} of the cost of the network's own plan (1.00: no gap). Closed loop: "
+                  f"{subject} drives each scenario of section 2 in SUMO; every {AMORT_EVERY:g} s with a whole horizon "
+                  f"still ahead, in that step's Scene, the network's own plan, {subject}'s plan and a refined plan "
+                  f"(projected Newton from both, {AMORT_ITERATIONS} iterations) are costed, and so is what the loop "
+                  f"then drove over the same horizon (the paper's cost on the executed states). Median over the "
+                  f"{len(net_gap)} steps: refined / network {med(net_gap)}, refined / {subject} {med(sub_gap)}, "
+                  f"driven / planned {med(drove)} (above 1: re-planning drove a costlier path than the plan "
+                  f"promised). Command: {_cmd(st)}."),
+            _table(["scenario", "steps", "refined / network (median)", f"refined / {subject} (median)",
+                    f"driven / {subject}'s plan (median)"], rows),
+            ("imgs", [(path, "Left: optimised over amortised cost per scene (open loop). Right: per kept step of "
+                             "the closed loop, the refined plan's cost over the network's, and the driven "
+                             "trajectory's over the plan's")])]

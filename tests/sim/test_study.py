@@ -43,6 +43,14 @@ def test_study_writes_every_section_and_resumes_to_the_same_files(tmp_path: Path
     assert data["static"]["lattice"]["paired_moving"]["n"] == 2 == data["static"]["lattice"]["paired_extrapolated"]["n"]
     assert [r["h0_deg"] for r in data["behaviours"]["reverse"]["lattice"]] == [0.0, 60.0]
     assert len(data["optimiser"]) == 2 and all(r["finetune_best"] <= r["network_cost"] for r in data["optimiser"])
+    # the closed-loop gap: follow_lane driven by the subject, its kept steps costed; the refined plan starts
+    # from both plans and keeps its best, so it is never costlier than either
+    (closed,) = data["amortisation"]["closed_loop"]
+    assert closed["scene"] == "follow_lane" and closed["subject"] == "rnn" and len(closed["t"]) >= 1
+    for key in ("network", "subject_cost", "refined", "executed"):
+        assert len(closed[key]) == len(closed["t"])
+    assert all(r <= min(n, p) * (1 + 1e-5) for r, n, p in zip(closed["refined"], closed["network"],
+                                                                closed["subject_cost"]))
     before_md, before = md, _numbers(out)
 
     # a study killed part-way: its document not written, an episode and an optimiser scene not done
@@ -50,6 +58,7 @@ def test_study_writes_every_section_and_resumes_to_the_same_files(tmp_path: Path
         (out / f).unlink()
     shutil.rmtree(next((out / "batches" / "random" / "episodes" / "lattice").glob("*/001")))
     (out / "sections" / "optimiser" / "synthetic-000.json").unlink()
+    (out / "sections" / "amortisation" / "follow_lane.json").unlink()
     logs: list[str] = []
     run_study(out, TINY, **{**quiet, "log": logs.append})
     assert any("already done" in m for m in logs)  # the batches continued, not started again
@@ -66,3 +75,23 @@ def test_study_writes_every_section_and_resumes_to_the_same_files(tmp_path: Path
     with pytest.raises(SimError, match="already holds results"):
         run_study(other, TINY, **quiet)
     assert (other / "notes.txt").read_text() == "mine"
+
+
+def test_the_driven_states_come_back_in_the_plans_frame():
+    """:func:`sim.study_sections._executed` inverts the loop's ``world_plan`` (frame -> world), headings wrapped."""
+    import math
+
+    import numpy as np
+
+    from sim.study_sections import _executed
+
+    yaw0, origin = 2.9, np.array([105.0, -40.0])
+    local = np.stack((np.linspace(0, 30, 31), 0.1 * np.linspace(0, 30, 31) ** 1.2, np.linspace(0.0, 0.6, 31),
+                      np.full(31, 5.0)), -1)
+    c, s = math.cos(yaw0), math.sin(yaw0)
+    world = local[:, :2] @ np.array(((c, s), (-s, c))) + origin           # as sim.loop.world_plan
+    # the world headings cross pi, and the record may hold them wrapped either way
+    rows = {"x": world[:, 0], "y": world[:, 1], "yaw": local[:, 2] + yaw0 - 2 * math.pi * (np.arange(31) % 2),
+            "v": local[:, 3]}
+    got = _executed(rows, 0, 2, 15, yaw0, origin).numpy()
+    assert np.allclose(got, local[2::2][:15], atol=1e-4)
