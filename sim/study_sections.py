@@ -600,7 +600,7 @@ def amortisation_section(st: Study, optimiser: list[dict], closed: list[dict]) -
     net_gap = [x / n for r in closed for x, n in zip(r["refined"], r["network"]) if n > 0]
     sub_gap = [x / n for r in closed for x, n in zip(r["refined"], r["subject_cost"]) if n > 0]
     drove = [e / p for r in closed for e, p in zip(r["executed"], r["subject_cost"]) if p > 0]
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(14, 4), gridspec_kw={"width_ratios": (1, 1.3)})
     axes[0].hist(ratio, bins=20, color="tab:blue")
     axes[0].set(xlabel="best optimised / amortised cost (open loop, one scene)", ylabel="scenes",
                 title="open loop: the network's amortisation gap")
@@ -615,7 +615,7 @@ def amortisation_section(st: Study, optimiser: list[dict], closed: list[dict]) -
     axes[1].set(xlabel="episode time of the plan [s]", ylabel="cost ratio (in that step's Scene)",
                 title=f"closed loop ({subject} driving)")
     if any(r["t"] for r in closed):
-        axes[1].legend(fontsize=7)
+        axes[1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.tight_layout()
