@@ -154,11 +154,9 @@ class ModelConfig:
                                 "reached so far, relative to the target centerline, the boundaries and the nearest "
                                 "object (the paper's RNN sees only the scene encoding)")
     hypotheses: int = fld(1, "plans the network proposes per scene, each from its own learned offsets of the "
-                             "RNN's initial state (and, with feedback, of its input); the plan is the one the "
-                             "network's own cost rates cheapest (1: the paper's single plan)")
-    hypothesis_spread: float = fld(0.5, "std of the initial offsets of hypotheses 2.. (the first starts at zero, "
-                                        "so a network grown from a one-plan checkpoint plans as it did) "
-                                        "[pre-tanh units]")
+                             "RNN's initial state (and, with feedback, of its input), zero to start with (so a "
+                             "network grown from a one-plan checkpoint plans as it did: planner.grow); the plan "
+                             "is the one the network's own cost rates cheapest (1: the paper's single plan)")
     reverse_hypotheses: int = fld(0, "of the K hypotheses, the last this many plan their first few controls "
                                      "(planner.model.REVERSE_STEPS) in reverse gear: the network's acceleration "
                                      "and steering both negated, the same turn of the heading driven backwards. "
@@ -171,7 +169,7 @@ class ModelConfig:
     def validate(self) -> None:
         """(The object fade's bound, the object range, is checked by planner.model.check_config.)"""
         _positive(self, "hidden", "poly_embed", "obj_embed", "hypotheses")
-        _nonnegative(self, "hypothesis_spread", "reverse_hypotheses", "object_fade")
+        _nonnegative(self, "reverse_hypotheses", "object_fade")
         if not self.reverse_hypotheses < self.hypotheses:
             raise ConfigError(f"model.reverse_hypotheses={self.reverse_hypotheses} must be below "
                               f"model.hypotheses={self.hypotheses} (the first hypothesis drives forward)")
@@ -211,10 +209,8 @@ class SyntheticConfig:
     p_stop_row: float = fld(0.12, "share of scenes with a red-light row across the road and vd = 0")
     p_objects: float = fld(0.6, "share of scenes with static vehicles (up to planner.synthetic.MAX_VEHICLES)")
     p_distractors: float = fld(0.0, "share of scenes with parked vehicles that cannot block the plan: behind "
-                                    "the ego or off the road (up to planner.synthetic.MAX_DISTRACTORS)")
-    distractor_behind: float = fld(28.0, "distractors in a lane behind the ego stand 6 m to this far behind it [m]")
-    distractor_far: float = fld(0.0, "if > 70: half the in-lane distractors stand instead 70 m to this far ahead, "
-                                     "where the closed loop's object range (100 m) first shows vehicles [m]; 0: off")
+                                    "the ego, far ahead in its lane or off the road (up to planner.synthetic."
+                                    "MAX_DISTRACTORS; where: DISTRACTOR_BEHIND, DISTRACTOR_FAR)")
     p_clear_target: float = fld(0.0, "share of multi-lane scenes whose static vehicles all stand in lanes other "
                                       "than the target lane (otherwise rare; the network braked for vehicles in "
                                       "other lanes)")
@@ -237,8 +233,6 @@ class SyntheticConfig:
                      "p_clear_target", "p_close", "p_edge", "p_block"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"synthetic.{name}={getattr(self, name)} must be in [0, 1]")
-        if not self.distractor_behind >= 6.0 or not (self.distractor_far == 0.0 or self.distractor_far > 70.0):
-            raise ConfigError("synthetic.distractor_behind must be >= 6 and distractor_far 0 or > 70 [m]")
 
 
 @dataclass(frozen=True)
@@ -246,8 +240,8 @@ class TrainConfig:
     """The optimisation: learning rate, loss, batches, the closed-loop unroll and the reverse gear."""
 
     lr: float = fld(3e-3, "Adam learning rate")
-    lr_schedule: str = fld("cosine", "constant or cosine (to lr_min at the last epoch)", choices=("constant", "cosine"))
-    lr_min: float = fld(5e-5, "final learning rate of the cosine schedule")
+    lr_schedule: str = fld("cosine", "constant or cosine (to planner.train.LR_MIN at the last epoch)",
+                           choices=("constant", "cosine"))
     epochs: int = fld(100, "epochs")
     steps_per_epoch: int = fld(100, "optimizer steps per epoch (fresh synthetic scenes each step)")
     batch_size: int = fld(512, "scenes per step")
@@ -259,11 +253,9 @@ class TrainConfig:
     scene_files: tuple = fld((), "Scene files (rnnplan scenes) mixed into every batch; set with --scenes", cli=False)
     real_fraction: float = fld(0.5, "share of each batch drawn from scene_files (ignored without them)")
     unroll_steps: int = fld(0, "closed-loop unroll: the loss also counts the plans made after executing the "
-                                  "previous plan's first control for unroll_dt, this many times (planner.unroll); 0: off")
-    unroll_dt: float = fld(0.1, "closed-loop unroll: how long each first control is executed [s] (the loop's step)")
-    unroll_batch: int = fld(0, "closed-loop unroll: only the first this many synthetic scenes of each batch are "
-                               "unrolled, the rest count their plan's cost alone (an open-loop and an unroll "
-                               "stage in one); 0: all")
+                                  "previous plan's first control for the loop's step, this many times, on the first "
+                                  "scenes of each batch (planner.unroll; planner.train.UNROLL_DT, UNROLL_BATCH); "
+                                  "0: off")
     init: str = fld("", "start from this planner checkpoint's weights (its planner config must equal this run's, except "
                         "the cost, dynamics.dt, the object fade, object_lane on, and more hypotheses: "
                         "planner.grow); empty: random", metavar="PATH")
@@ -283,8 +275,7 @@ class TrainConfig:
             raise ConfigError(f"train.loss={self.loss!r}: expected sum or log")
         if not 0.0 <= self.real_fraction <= 1.0:
             raise ConfigError(f"train.real_fraction={self.real_fraction} must be in [0, 1]")
-        _positive(self, "unroll_dt")
-        _nonnegative(self, "unroll_steps", "unroll_batch")
+        _nonnegative(self, "unroll_steps")
 
 
 @dataclass(frozen=True)
@@ -342,10 +333,10 @@ PRESETS: dict[str, TrainRunConfig] = {
             cost=CostConfig(collision_radius=1.5, collision_scale=0.5, rho=400.0,
                             boundary_weighting="flat", collision_weighting="flat"),
             model=ModelConfig(feedback=True, obj_embed=128, object_lane=True, object_fade=30.0)),
-        synthetic=SyntheticConfig(p_turn=0.25, p_distractors=0.5, distractor_behind=90.0, distractor_far=100.0,
-                                  p_clear_target=0.4, p_close=0.2, p_edge=0.15, p_block=0.3),
-        train=TrainConfig(epochs=40, lr=2e-3, lr_min=1e-5, seed=301, compile=True, unroll_steps=10,
-                          unroll_dt=0.1, unroll_batch=128, batch_size=512, threads=2, reverse_gear=True)),
+        synthetic=SyntheticConfig(p_turn=0.25, p_distractors=0.5, p_clear_target=0.4, p_close=0.2, p_edge=0.15,
+                                  p_block=0.3),
+        train=TrainConfig(epochs=40, lr=2e-3, seed=301, compile=True, unroll_steps=10, batch_size=512, threads=2,
+                          reverse_gear=True)),
     "paper": TrainRunConfig(
         preset="paper",
         planner=PlannerConfig(cost=CostConfig(cte="midpoint", collision_radius=5.0)),
@@ -365,9 +356,26 @@ def to_dict(cfg: Any) -> dict:
     return dataclasses.asdict(cfg)
 
 
+@dataclass(frozen=True)
+class Earlier:
+    """A :data:`REMOVED` entry of a training-only option (``train.*``, ``synthetic.*``, an initialisation) that
+    stored configs hold
+    at more values than one: ``now``, what every run does now, and ``earlier``, values older runs had. The
+    option does nothing where the field ``idle[0]`` of its section holds ``idle[1]`` (the distractors'
+    places without distractors, say): there an earlier value is the same run. Elsewhere a config holding one
+    loads as the record of the run it trained (its checkpoint plans as its weights say: the option never
+    reached the planner), but it no longer describes a run that can go on: :func:`from_dict` with
+    ``earlier=False`` (``train --resume``) refuses it."""
+
+    now: Any
+    earlier: tuple
+    idle: tuple[str, Any]
+
+
 # Options removed (docs/history.md, "Options removed"): those measured and rejected, and those fixed as
 # module constants (the same value in every preset and the shipped model). A saved config (a checkpoint,
-# a run's config.json) that still names one loads while it holds the value every run now has
+# a run's config.json) that still names one loads while it holds the value every run now has (or, for an
+# Earlier entry, one that older runs were trained with)
 REMOVED: dict[str, dict[str, Any]] = {
     "CostConfig": {"speed_weighting": "t", "stop_lookahead": 0, "stop_decel": 3.0, "boundary": "hinge",
                    "boundary_scale": 0.25},
@@ -376,14 +384,24 @@ REMOVED: dict[str, dict[str, Any]] = {
     # planner.model: POS_SCALE, SPEED_SCALE, OBJECT_RANGE, REVERSE_STEPS, REVERSE_SPEED, REVERSE_MARGIN (the
     # recurrent cell is a GRU)
     "ModelConfig": {"rnn": "gru", "pos_scale": 20.0, "speed_scale": 10.0, "object_range": 100.0,
-                    "reverse_steps": 3, "reverse_speed": 0.5, "reverse_margin": 0.2},
+                    "reverse_steps": 3, "reverse_speed": 0.5, "reverse_margin": 0.2,
+                    # hypotheses start at zero offsets; 0.5, the std a one-plan run's config held, drew the
+                    # offsets of the learned hypotheses that were not kept (an initialisation: a loaded
+                    # network's offsets are its weights)
+                    "hypothesis_spread": Earlier(0.0, (0.5,), ("hypotheses", 1))},
     # planner.synthetic (the constant of each name in capitals)
     "SyntheticConfig": {"p_alongside": 0.0, "lane_width_min": 2.8, "lane_width_max": 4.0, "max_speed": 15.0,
                         "max_heading_deg": 90.0, "turn_max_deg": 120.0, "turn_radius_min": 5.0,
                         "turn_radius_max": 30.0, "max_vehicles": 5, "min_gap": 8.0, "max_distractors": 4,
-                        "points_per_vehicle": 3, "vehicle_length": 5.0},
-    # planner.train: CHECKPOINT_EVERY, EVAL_SCENES
+                        "points_per_vehicle": 3, "vehicle_length": 5.0,
+                        # (the dataclass's 28 and 0: the paper preset has no distractors)
+                        "distractor_behind": Earlier(90.0, (28.0,), ("p_distractors", 0.0)),
+                        "distractor_far": Earlier(100.0, (0.0,), ("p_distractors", 0.0))},
+    # planner.train: CHECKPOINT_EVERY, EVAL_SCENES, LR_MIN, UNROLL_DT, UNROLL_BATCH
     "TrainConfig": {"checkpoint_every": 5, "eval_scenes": 512,
+                    "lr_min": Earlier(1e-5, (5e-5,), ("lr_schedule", "constant")),
+                    "unroll_dt": Earlier(0.1, (0.25, 0.5), ("unroll_steps", 0)),
+                    "unroll_batch": Earlier(128, (0,), ("unroll_steps", 0)),
                     "safety_weight": 0.0, "loss_power": 0.0, "on_policy_fraction": 0.0, "on_policy_steps": 10,
                     "unroll_weight": 1.0, "hypothesis_weight": 0.0, "saturation_weight": 0.0,
                     "saturation_limit": 1.0, "saturation_braking": True, "imitation_scenes": 0,
@@ -394,8 +412,11 @@ REMOVED: dict[str, dict[str, Any]] = {
 }
 
 
-def from_dict(cls: type, data: dict) -> Any:
-    """Rebuild a (nested) config dataclass from :func:`to_dict` output; unknown keys are an error."""
+def from_dict(cls: type, data: dict, earlier: bool = True) -> Any:
+    """Rebuild a (nested) config dataclass from :func:`to_dict` output; unknown keys are an error.
+
+    ``earlier``: a removed option may hold a value older runs were trained with (an :class:`Earlier`
+    entry of :data:`REMOVED`); False refuses it, for configs that are to be run again."""
     if not isinstance(data, dict):
         raise ConfigError(f"{cls.__name__}: expected a mapping, got {type(data).__name__}")
     kwargs = {}
@@ -403,9 +424,7 @@ def from_dict(cls: type, data: dict) -> Any:
     removed = REMOVED.get(cls.__name__, {})
     for key, value in data.items():
         if key in removed and key not in fields:
-            if value != removed[key]:
-                raise ConfigError(f"{cls.__name__}: {key}={value!r} is an option that was removed (it now "
-                                  f"always behaves as {removed[key]!r}; docs/history.md, \"Options removed\")")
+            _check_removed(cls, data, key, removed[key], earlier)
             continue
         if key not in fields:
             raise ConfigError(f"{cls.__name__}: unknown key {key!r}")
@@ -413,8 +432,30 @@ def from_dict(cls: type, data: dict) -> Any:
         sub = _NESTED.get(ftype if isinstance(ftype, str) else getattr(ftype, "__name__", ""))
         if isinstance(value, list) and isinstance(fields[key].default, tuple):
             value = tuple(value)  # JSON has no tuples
-        kwargs[key] = from_dict(sub, value) if sub else value
+        kwargs[key] = from_dict(sub, value, earlier) if sub else value
     return cls(**kwargs)
+
+
+def _check_removed(cls: type, data: dict, key: str, entry: Any, earlier: bool) -> None:
+    """``data[key]``, a stored value of the removed option ``key`` of ``cls``: passes where every run now
+    behaves so (or where an :class:`Earlier` value is what older runs had: with ``earlier``, or where the
+    option did nothing), else one ConfigError line saying which."""
+    section, value = cls.__name__, data[key]
+    now, before = (entry.now, entry.earlier) if isinstance(entry, Earlier) else (entry, ())
+    if value == now:
+        return
+    if value in before:
+        name, off = entry.idle
+        held = data.get(name, next(f.default for f in dataclasses.fields(cls) if f.name == name))
+        if earlier or held == off:
+            return
+        raise ConfigError(f"{section}: {key}={value!r} is an option that was removed: every run now has {now!r}, "
+                          f"so a run trained with {value!r} ({name} {held!r}) cannot go on (docs/history.md, "
+                          f"\"Options fixed as constants\")")
+    also = (f"; configs of older runs may also hold {', '.join(map(repr, before))}, what they were trained with"
+            if before else "")
+    raise ConfigError(f"{section}: {key}={value!r} is an option that was removed (it now always behaves as "
+                      f"{now!r}{also}; docs/history.md, \"Options removed\")")
 
 
 def replace_path(cfg: Any, dotted: str, value: Any) -> Any:

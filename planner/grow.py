@@ -17,14 +17,14 @@ import torch
 from planner.model import LANE_INPUTS, PlannerNet
 
 # the model fields a grown checkpoint may change: more hypotheses, and the reverse gear
-GROWN = ("hypotheses", "hypothesis_spread", "reverse_hypotheses")
+GROWN = ("hypotheses", "reverse_hypotheses")
 
 
 def transfer_state(src: PlannerNet, net: PlannerNet) -> None:
     """Load ``src``'s weights into ``net``, a model grown from it, so that ``net`` plans as ``src`` did.
 
     ``net`` may have more hypotheses (the added ones keep ``net``'s own offsets,
-    seeded, zero with ``hypothesis_spread 0``; the gear adds no weights) and
+    zero in a new network; the gear adds no weights) and
     ``object_lane`` switched on (the new inputs enter with zero weights); the
     caller checks that nothing else differs.
     """
@@ -44,13 +44,13 @@ def transfer_state(src: PlannerNet, net: PlannerNet) -> None:
     net.load_state_dict(state)
 
 
-def grown(src: PlannerNet, seed: int = 0, **model) -> PlannerNet:
+def grown(src: PlannerNet, **model) -> PlannerNet:
     """``src`` with its :class:`ModelConfig` fields changed by ``model`` (``hypotheses``,
-    ``hypothesis_spread``, ``reverse_hypotheses``), in eval mode.
+    ``reverse_hypotheses``), in eval mode.
 
-    The added hypotheses' offsets are drawn from ``seed`` times the spread, so
-    with ``hypothesis_spread=0`` every hypothesis plans the source's plan and a
-    reverse hypothesis is its copy in reverse gear (:meth:`PlannerNet.forward_twin`).
+    The added hypotheses' offsets are zero, so every hypothesis plans the
+    source's plan and a reverse hypothesis is its copy in reverse gear
+    (:meth:`PlannerNet.forward_twin`).
     """
     for key in model:
         if key not in GROWN:
@@ -60,8 +60,7 @@ def grown(src: PlannerNet, seed: int = 0, **model) -> PlannerNet:
     if cfg.model.hypotheses < src.cfg.model.hypotheses:
         raise ValueError(f"model.hypotheses={cfg.model.hypotheses} is fewer than the checkpoint's "
                          f"{src.cfg.model.hypotheses}")
-    with torch.random.fork_rng():
-        torch.manual_seed(seed)
+    with torch.random.fork_rng():  # its own initial weights are all replaced: building it leaves the caller's stream
         net = PlannerNet(cfg)
     transfer_state(src, net)
     return net.eval()

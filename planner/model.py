@@ -71,11 +71,10 @@ class PlannerNet(nn.Module):
         self.head = nn.Linear(m.hidden, 2)
         if m.hypotheses > 1:
             # per-hypothesis offsets of the initial hidden state and (feedback) of the cell's input
-            # projection at every step; the first hypothesis's are zero (see ModelConfig.hypothesis_spread)
+            # projection at every step, all zero to start with: hypotheses are grown from a trained plan
+            # (planner.grow), which they then plan as it did; training moves only a winner's (ModelConfig.hypotheses)
             def offsets(width: int) -> nn.Parameter:
-                w = torch.randn(m.hypotheses, width) * m.hypothesis_spread
-                w[0] = 0.0
-                return nn.Parameter(w)
+                return nn.Parameter(torch.zeros(m.hypotheses, width))
             self.hyp_h0 = offsets(m.hidden)
             if m.feedback:
                 self.hyp_input = offsets(self.cell.weight_ih.shape[0])
@@ -153,8 +152,8 @@ class PlannerNet(nn.Module):
         """This network without its reverse hypotheses, where each of them repeats a forward one.
 
         A reverse hypothesis with the same offsets as a forward hypothesis
-        (as when the gear was added to a one-plan checkpoint with
-        ``hypothesis_spread 0``) plans exactly that hypothesis's plan wherever
+        (as when the gear was added to a one-plan checkpoint: added offsets
+        start at zero) plans exactly that hypothesis's plan wherever
         the gear does not engage (``v0 > REVERSE_SPEED``), and loses the
         tie to it; there the twin plans what this network plans (to float
         rounding: fewer rows, another compiled library) without planning and

@@ -48,6 +48,10 @@ MIN_GAP = 8.0           # vehicles ahead stand >= v0 * 1 s + this ahead of the r
 #                         point (1.5 m behind its centre) then stands >= 6.5 m ahead, clear of the ego's 3.6 m front
 MAX_DISTRACTORS = 4     # parked distractors drawn per scene (synthetic.p_distractors), each there with p 0.7,
 #                         half of them behind the ego, half beside the road
+DISTRACTOR_BEHIND = 90.0  # in-lane distractors stand 6 m to this far behind the ego [m]: most of the closed
+#                           loop's 100 m object range (planner.model.OBJECT_RANGE), where its k nearest cars also are
+DISTRACTOR_FAR = 100.0    # half of them stand instead 70 m to this far ahead in the lane [m]: the outer 30 m of
+#                           that range, where the closed loop first shows a vehicle (and the object fade works)
 POINTS_PER_VEHICLE = 3  # object points per static vehicle, along its axis: every part of its box within ~1.3 m
 #                         of one; the closed loop's layout (sim.observe.vehicle_points)
 VEHICLE_LENGTH = 5.0    # static vehicle length [m]: SUMO's default passenger car
@@ -318,7 +322,8 @@ def _vehicles(b: int, syn: SyntheticConfig, cfg: PlannerConfig, g: torch.Generat
 
 def _distractors(b: int, syn: SyntheticConfig, g: torch.Generator, U, lanes: Tensor, centers: Tensor,
                  road_width: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Parked cars behind the ego and cars beside the road: ``(s, r, on)``, each ``(B, MAX_DISTRACTORS)``."""
+    """Parked cars behind the ego (or, half of those, far ahead in its lane) and cars beside the road:
+    ``(s, r, on)``, each ``(B, MAX_DISTRACTORS)``."""
     nd = MAX_DISTRACTORS
     dis_on = (torch.rand(b, nd, generator=g) < 0.7) & (torch.rand(b, 1, generator=g) < syn.p_distractors)
     dis_behind = torch.rand(b, nd, generator=g) < 0.5
@@ -327,10 +332,9 @@ def _distractors(b: int, syn: SyntheticConfig, g: torch.Generator, U, lanes: Ten
     off = U(2.5, 25.0, nd)
     dis_r = torch.where(dis_behind, centers.gather(1, dis_lane),
                         torch.where(side, road_width[:, None] + off, -off))
-    dis_s = torch.where(dis_behind, U(-syn.distractor_behind, -6.0, nd), U(-28.0, 100.0, nd))
-    if syn.distractor_far > 0:  # drawn only when enabled, as above
-        far = dis_behind & (torch.rand(b, nd, generator=g) < 0.5)
-        dis_s = torch.where(far, U(70.0, syn.distractor_far, nd), dis_s)
+    dis_s = torch.where(dis_behind, U(-DISTRACTOR_BEHIND, -6.0, nd), U(-28.0, 100.0, nd))
+    far = dis_behind & (torch.rand(b, nd, generator=g) < 0.5)
+    dis_s = torch.where(far, U(70.0, DISTRACTOR_FAR, nd), dis_s)
     return dis_s, dis_r, dis_on
 
 

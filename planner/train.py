@@ -40,6 +40,14 @@ from planner.grow import GROWN, grown, transfer_state
 EVAL_SEED = 987_654_321
 EVAL_SCENES = 512     # held-out scenes (seed EVAL_SEED) evaluated at each epoch's end: one default-recipe batch
 CHECKPOINT_EVERY = 5  # epochs between checkpoints (and after the last) [epochs]: a killed run loses at most 5 epochs
+LR_MIN = 1e-5         # the cosine schedule's learning rate at the last epoch: 1/200 of the default preset's 2e-3,
+#                       so the last epochs settle the weights (every stage since train_fb_dt01; the earlier four
+#                       ended at 5e-5)
+UNROLL_DT = 0.1       # closed-loop unroll: how long each first control is executed [s]: the loop's own step
+#                       (sim.scenario's step_length); the earlier stages' 0.5 and 0.25 s trained a coarser loop
+UNROLL_BATCH = 128    # closed-loop unroll: only the first this many synthetic scenes of a batch are unrolled, the
+#                       rest count their plan's cost alone [scenes]: the open-loop and the unroll stage in one step
+#                       (docs/history.md, stop 31), the unroll on a quarter of the default preset's 512
 STATE_FORMAT = "rnnplan.trainstate/1"
 FIELDS = ["epoch", "lr", "train_loss", "eval_cost", "eval_log_cost", *[f"eval_{t}" for t in TERMS], "seconds",
           "rollouts_per_s"]
@@ -103,8 +111,8 @@ def training_loss(net: PlannerNet, cfg: TrainRunConfig, scenes: Scene, world: Wo
 
     ``scenes``, ``world``, ``pose``: :func:`training_batch`'s; with
     ``train.unroll_steps`` and a world, the loss averages the plan's and the
-    re-plans' (:mod:`planner.unroll`); ``train.unroll_batch`` limits the re-plans to
-    the first scenes. ``compiled``: the cost through ``torch.compile``
+    re-plans' (:mod:`planner.unroll`, each first control executed for :data:`UNROLL_DT`), which only
+    the first :data:`UNROLL_BATCH` synthetic scenes make. ``compiled``: the cost through ``torch.compile``
     (:func:`planner.cost.step_terms`).
     """
     t = cfg.train
@@ -117,8 +125,8 @@ def training_loss(net: PlannerNet, cfg: TrainRunConfig, scenes: Scene, world: Wo
     loss = score(c)
     if t.unroll_steps and world is not None:
         # re-plans exist only for the synthetic scenes (the first n), which have a world
-        n = min(t.unroll_batch or pose.shape[0], pose.shape[0])
-        later = unroll_costs(net, world[:n], pose[:n], controls[:n], t.unroll_steps, t.unroll_dt, cfg.planner,
+        n = min(UNROLL_BATCH, pose.shape[0])
+        later = unroll_costs(net, world[:n], pose[:n], controls[:n], t.unroll_steps, UNROLL_DT, cfg.planner,
                              compiled)
         loss = (loss + sum(score(x) for x in later)) / (1 + len(later))
     return loss, c
@@ -162,7 +170,7 @@ def lr_at(cfg: TrainRunConfig, epoch: int) -> float:
     t = cfg.train
     if t.lr_schedule == "constant" or t.epochs <= 1:
         return t.lr
-    return t.lr_min + 0.5 * (t.lr - t.lr_min) * (1 + math.cos(math.pi * epoch / (t.epochs - 1)))
+    return LR_MIN + 0.5 * (t.lr - LR_MIN) * (1 + math.cos(math.pi * epoch / (t.epochs - 1)))
 
 
 def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progress: bool = True,
@@ -227,7 +235,7 @@ def train(cfg: TrainRunConfig, run_dir: str | Path, resume: bool = False, progre
     if t_cfg.reverse_gear:
         save_planner(net, run / "trained.pt", meta=meta)
         m = cfg.planner.model
-        net = grown(net, hypotheses=m.hypotheses + 1, reverse_hypotheses=1, hypothesis_spread=0.0)
+        net = grown(net, hypotheses=m.hypotheses + 1, reverse_hypotheses=1)
     save_planner(net, run / "model.pt", meta=meta)
     return net
 
@@ -372,7 +380,8 @@ def load_run_config(run_dir: str | Path) -> TrainRunConfig:
     if not path.is_file():
         raise TrainError(f"{path}: no such file")
     try:
-        return from_dict(TrainRunConfig, json.loads(path.read_text()))
+        # a run to go on: a removed option at a value older runs were trained with is refused (config.Earlier)
+        return from_dict(TrainRunConfig, json.loads(path.read_text()), earlier=False)
     except (json.JSONDecodeError, ConfigError, TypeError) as e:
         raise TrainError(f"{path}: not a training config ({e})") from None
 

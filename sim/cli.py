@@ -393,10 +393,10 @@ def cmd_grow(args) -> int:
     src = load_planner(args.checkpoint)
     changes = {k: v for k in GROWN if (v := getattr(args, f"cfg:planner.model.{k}")) is not None}
     try:
-        net = grown(src, seed=args.seed, **changes)
+        net = grown(src, **changes)
     except ValueError as e:
         raise ConfigError(str(e)) from None
-    save_planner(net, out, {"grown_from": str(args.checkpoint), "changes": changes, "seed": args.seed})
+    save_planner(net, out, {"grown_from": str(args.checkpoint), "changes": changes})
     m = net.cfg.model
     print(json.dumps({"checkpoint": str(out), "hypotheses": m.hypotheses, "reverse_hypotheses": m.reverse_hypotheses,
                       "reverse_steps": REVERSE_STEPS, "forward_twin": net.forward_twin() is not None}))
@@ -528,13 +528,12 @@ def _add_model_tools(sub) -> None:
     w = sub.add_parser("grow", help="add hypotheses or the reverse gear to a checkpoint without training",
                        description="Write CHECKPOINT grown to more hypotheses and/or the reverse gear "
                                    "(README \"The planner\"): the weights are copied, the added hypotheses' "
-                                   "offsets drawn from --seed times hypothesis_spread, so with spread 0 every "
-                                   "hypothesis plans the checkpoint's plan and a reverse one is its copy in "
-                                   "reverse gear. Model options left out keep the checkpoint's values.")
+                                   "offsets are zero, so every hypothesis plans the checkpoint's plan and a "
+                                   "reverse one is its copy in reverse gear. Model options left out keep the "
+                                   "checkpoint's values.")
     w.add_argument("--checkpoint", metavar="PATH", required=True, help="the planner checkpoint to grow")
     w.add_argument("--out", metavar="PATH", required=True, help="the grown checkpoint's path")
     w.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
-    w.add_argument("--seed", type=int, default=0, help="seed of the added hypotheses' offsets")
     add_config_args(w, ModelConfig, "planner.model.", only=GROWN, unset="the checkpoint's")
     w.set_defaults(func=cmd_grow)
 

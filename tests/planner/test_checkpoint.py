@@ -58,9 +58,10 @@ def test_corrupt_and_mismatched(tmp_path):
 
 def test_the_options_fixed_as_constants_load_at_the_constants_values():
     """A saved config naming an option that became a constant loads only at that constant's value
-    (planner.config.REMOVED), and the shipped checkpoint's stored config holds exactly those values."""
+    (planner.config.REMOVED; a training-only one also at the values older runs were trained with, Earlier),
+    and the shipped checkpoint's stored config holds exactly those values."""
     from planner import dynamics, model, synthetic, train
-    from planner.config import REMOVED
+    from planner.config import REMOVED, Earlier
 
     constants = {"DynamicsConfig": {k: getattr(dynamics, k.upper()) for k in ("max_steer_deg", "max_speed")},
                  "ModelConfig": {k: getattr(model, k.upper()) for k in ("pos_scale", "speed_scale", "object_range",
@@ -69,15 +70,19 @@ def test_the_options_fixed_as_constants_load_at_the_constants_values():
                  "SyntheticConfig": {k: getattr(synthetic, k.upper()) for k in (
                      "lane_width_min", "lane_width_max", "max_speed", "max_heading_deg", "turn_max_deg",
                      "turn_radius_min", "turn_radius_max", "max_vehicles", "min_gap", "max_distractors",
-                     "points_per_vehicle", "vehicle_length")},
-                 "TrainConfig": {k: getattr(train, k.upper()) for k in ("checkpoint_every", "eval_scenes")}}
+                     "points_per_vehicle", "vehicle_length", "distractor_behind", "distractor_far")},
+                 "TrainConfig": {k: getattr(train, k.upper()) for k in ("checkpoint_every", "eval_scenes", "lr_min",
+                                                                          "unroll_dt", "unroll_batch")}}
     for cls, fields in constants.items():
         for name, value in fields.items():
-            assert REMOVED[cls][name] == value and type(REMOVED[cls][name]) is type(value), (cls, name)
+            now = REMOVED[cls][name].now if isinstance(REMOVED[cls][name], Earlier) else REMOVED[cls][name]
+            assert now == value and type(now) is type(value), (cls, name)
     stored = torch.load(DEFAULT_CHECKPOINT, weights_only=True)["planner_config"]
     for section, cls in (("dynamics", "DynamicsConfig"), ("model", "ModelConfig")):
         assert {k: stored[section][k] for k in constants[cls]} == constants[cls]
     assert stored["model"]["rnn"] == REMOVED["ModelConfig"]["rnn"] == "gru"
+    # hypotheses start at zero offsets: the shipped model's reverse gear was grown so
+    assert stored["model"]["hypothesis_spread"] == REMOVED["ModelConfig"]["hypothesis_spread"].now == 0.0
 
 
 @pytest.fixture

@@ -201,15 +201,27 @@ def test_compiled_training_step_matches_the_eager_one():
     assert torch.equal(net.plan(scenes), eager.plan(scenes))  # plans without a gradient keep the eager step
 
 
+def spread(net, std=1.0):
+    """``net`` with offsets of their own for hypotheses 2.. (seeded by the caller), as a network whose
+    hypotheses training moved apart has (a new network's start at zero)."""
+    with torch.no_grad():
+        for name in ("hyp_h0", "hyp_input"):
+            if hasattr(net, name):
+                getattr(net, name)[1:].normal_(0.0, std)
+    return net
+
+
 @pytest.mark.parametrize("feedback", [True, False])
 def test_hypotheses_plan_the_cheapest_and_only_each_scenes_winner_learns(feedback):
     torch.manual_seed(0)
     one_cfg = dataclasses.replace(feedback_cfg(), model=dataclasses.replace(feedback_cfg().model, feedback=feedback))
-    cfg = dataclasses.replace(one_cfg, model=dataclasses.replace(one_cfg.model, hypotheses=3, hypothesis_spread=1.0))
+    cfg = dataclasses.replace(one_cfg, model=dataclasses.replace(one_cfg.model, hypotheses=3))
     one, net = PlannerNet(one_cfg), PlannerNet(cfg)
     extra = {k: v for k, v in net.state_dict().items() if k.startswith("hyp_")}
     assert sorted(extra) == (["hyp_h0", "hyp_input"] if feedback else ["hyp_h0"])
-    net.load_state_dict({**one.state_dict(), **extra})
+    assert all(not v.any() for v in extra.values())   # every hypothesis starts at zero offsets
+    spread(net)                                       # as training may move them (but the first's)
+    net.load_state_dict({**one.state_dict(), **{k: v for k, v in net.state_dict().items() if k.startswith("hyp_")}})
     scenes, _ = generate(16, 4, cfg, SyntheticConfig())
     props = net.proposals(scenes)
     assert props.shape == (16, 3, cfg.dynamics.horizon, 2)
@@ -220,24 +232,23 @@ def test_hypotheses_plan_the_cheapest_and_only_each_scenes_winner_learns(feedbac
     assert torch.allclose(cost, each, rtol=1e-5)
     best = each.argmin(1)
     assert torch.equal(u, props[torch.arange(16), best]) and torch.equal(net(scenes), u)
-    assert len(set(best.tolist())) > 1              # offsets of spread 1 win somewhere
+    assert len(set(best.tolist())) > 1              # offsets of their own win somewhere
     # a loss on the chosen plans reaches only the offsets of hypotheses that won a scene
     plan_cost(scenes, net(scenes), cfg)["total"].sum().backward()
     won = torch.bincount(best, minlength=3) > 0
     assert torch.equal(net.hyp_h0.grad.abs().sum(1) > 0, won)
     assert torch.allclose(fast_plan(net)(scenes), net.plan(scenes), atol=1e-5)
-    for key, bad in (("hypotheses", 0), ("hypothesis_spread", -0.5), ("hypothesis_spread", float("nan"))):
-        with pytest.raises(ConfigError, match=key):
-            dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **{key: bad})).validate()
+    with pytest.raises(ConfigError, match="hypotheses"):
+        dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hypotheses=0)).validate()
 
 
 @pytest.mark.parametrize("feedback", [True, False])
 def test_reverse_hypotheses_start_slow_plans_in_reverse_gear_and_must_beat_the_forward_ones_by_the_margin(feedback):
     torch.manual_seed(1)
     base = dataclasses.replace(feedback_cfg(), model=dataclasses.replace(feedback_cfg().model, feedback=feedback,
-                                                                        hypotheses=3, hypothesis_spread=1.0))
+                                                                        hypotheses=3))
     cfg = dataclasses.replace(base, model=dataclasses.replace(base.model, reverse_hypotheses=1))
-    plain, geared = PlannerNet(base), PlannerNet(cfg)
+    plain, geared = spread(PlannerNet(base)), PlannerNet(cfg)
     geared.load_state_dict(plain.state_dict())      # the gear adds no weights
     scenes, _ = generate(8, 6, cfg, SyntheticConfig())
     v0 = torch.tensor([0.0, 0.0, 0.5, -2.0, 0.51, 3.0, 8.0, 15.0])   # REVERSE_SPEED 0.5: the first four engage
@@ -275,8 +286,7 @@ def test_reverse_hypotheses_start_slow_plans_in_reverse_gear_and_must_beat_the_f
 def test_forward_twin_plans_what_a_gear_that_repeats_a_forward_hypothesis_plans_at_speed():
     torch.manual_seed(2)
     m = feedback_cfg().model
-    cfg = dataclasses.replace(feedback_cfg(), model=dataclasses.replace(m, hypotheses=2, reverse_hypotheses=1,
-                                                                       hypothesis_spread=0.0))
+    cfg = dataclasses.replace(feedback_cfg(), model=dataclasses.replace(m, hypotheses=2, reverse_hypotheses=1))
     net = PlannerNet(cfg).eval()
     twin = net.forward_twin()
     assert twin is not None and twin.cfg.model.hypotheses == 1 and twin.cfg.model.reverse_hypotheses == 0
@@ -294,8 +304,7 @@ def test_forward_twin_plans_what_a_gear_that_repeats_a_forward_hypothesis_plans_
             assert torch.allclose(planner(fast[i]), net.plan(fast[i]), atol=1e-5)
             assert torch.allclose(planner(still[i]), net.plan(still[i]), atol=1e-5)
     # a gear hypothesis with offsets of its own is no copy
-    own = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hypothesis_spread=0.5))
-    assert PlannerNet(own).forward_twin() is None
+    assert spread(PlannerNet(cfg)).forward_twin() is None
     assert PlannerNet(feedback_cfg()).forward_twin() is None
     # equal but trained (non-zero) offsets of the only forward hypothesis: a one-plan twin has none to carry them
     moved = PlannerNet(cfg)

@@ -27,12 +27,16 @@ def tiny_cfg(**model):
 
 def tiny_net(**model) -> PlannerNet:
     """A tiny network whose head is not the near-zero one of initialisation (PlannerNet scales it by 0.01),
-    so its controls span [-1, 1] and a difference in them means something."""
+    so its controls span [-1, 1] and a difference in them means something; hypotheses 2.. with offsets of
+    their own (a new network's are zero), so that they plan apart."""
     torch.manual_seed(0)
     net = PlannerNet(tiny_cfg(**model)).eval()
     with torch.no_grad():
         net.head.weight.normal_(0.0, 2.0)
         net.head.bias.normal_(0.0, 0.3)
+        for name in ("hyp_h0", "hyp_input"):
+            if hasattr(net, name):
+                getattr(net, name)[1:].normal_(0.0, 0.3)
     return net
 
 
@@ -58,7 +62,7 @@ def ort_max_abs_diff(net, path, seed=31, count=8):
 
 
 @pytest.mark.parametrize("model", [dict(feedback=True), dict(feedback=False),
-                                   dict(feedback=True, hypotheses=3, reverse_hypotheses=1, hypothesis_spread=0.3)],
+                                   dict(feedback=True, hypotheses=3, reverse_hypotheses=1)],
                          ids=["feedback_gru", "gru", "hypotheses_reverse"])
 def test_onnxruntime_plans_what_torch_plans(tmp_path, model):
     net = tiny_net(**model)

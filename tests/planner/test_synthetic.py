@@ -77,11 +77,14 @@ def test_scene_at_the_start_pose_is_the_start_scene_and_at_a_planned_pose_moves_
             assert float((old - p).norm(dim=-1).min()) < 1e-2
 
 
-def test_distractors_stand_behind_the_ego_or_off_the_road():
-    """With only distractors, every object point is behind the ego or outside the road boundaries."""
+def test_distractors_stand_behind_the_ego_far_ahead_or_off_the_road():
+    """With only distractors, every object point is behind the ego (down to DISTRACTOR_BEHIND), 70 m to
+    DISTRACTOR_FAR ahead in its lane, where the closed loop's object range first shows vehicles, or outside
+    the road boundaries; straight roads, so that an in-lane point's x is its distance along the road."""
     from planner import geometry
+    from planner.synthetic import DISTRACTOR_BEHIND, DISTRACTOR_FAR
 
-    syn = SyntheticConfig(p_objects=0.0, p_stop_row=0.0, p_distractors=1.0)
+    syn = SyntheticConfig(p_objects=0.0, p_stop_row=0.0, p_distractors=1.0, max_curvature=0.0)
     s, info = generate(500, 4, CFG, syn)
     assert s.object_mask.any(1).float().mean() > 0.9
     assert not info.blocked_ahead.any()
@@ -89,22 +92,17 @@ def test_distractors_stand_behind_the_ego_or_off_the_road():
     rows = s.object_mask.nonzero()[:, 0]
     left = geometry.signed_offset(pts[:, None], s.left[rows])[:, 0]     # > 0: left of the left boundary
     right = geometry.signed_offset(pts[:, None], s.right[rows])[:, 0]   # < 0: right of the right boundary
-    behind = pts[:, 0] < -2.0
+    half = 1.5 + 1e-3  # a point stands up to 1.5 m from its car's centre (VEHICLE_LENGTH / 2 - 1)
+    behind = pts[:, 0] < -6.0 + half
+    far = pts[:, 0] > 70.0 - half
     off_road = (left > 1.0) | (right < -1.0)
-    assert (behind | off_road).all()
-    assert behind.any() and off_road.any()
-
-
-def test_distractors_reach_the_object_range():
-    """distractor_behind / distractor_far spread in-lane distractors to where the closed loop shows vehicles."""
-    base = SyntheticConfig(p_objects=0.0, p_stop_row=0.0, p_distractors=1.0)
-    near, _ = generate(400, 5, CFG, base)
-    wide, _ = generate(400, 5, CFG, dataclasses.replace(base, distractor_behind=90.0, distractor_far=100.0))
-    x_near, x_wide = near.objects[near.object_mask][:, 0], wide.objects[wide.object_mask][:, 0]
-    assert x_near.min() > -40.0 and x_wide.min() < -60.0
-    assert ((x_wide > 70.0) & (x_wide < 103.0)).sum() > ((x_near > 70.0) & (x_near < 103.0)).sum() + 50
-    assert torch.equal(generate(50, 5, CFG, dataclasses.replace(base, distractor_behind=28.0))[0].objects,
-                       generate(50, 5, CFG, base)[0].objects)
+    assert (behind | far | off_road).all()
+    assert behind.any() and far.any() and off_road.any()
+    in_lane = pts[~off_road, 0]
+    assert -DISTRACTOR_BEHIND - half <= in_lane.min() < -DISTRACTOR_BEHIND + 10.0
+    assert DISTRACTOR_FAR - 10.0 < in_lane.max() <= DISTRACTOR_FAR + half
+    # half of the in-lane ones stand far ahead
+    assert 0.35 < far[~off_road].float().mean() < 0.65
 
 
 def test_turns_are_junction_like_and_never_fold(monkeypatch):

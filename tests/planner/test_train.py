@@ -27,10 +27,12 @@ def tiny(epochs=4, **over):
     return cfg
 
 
-def test_tiny_training_reduces_cost(tmp_path):
-    """The default recipe in miniature (its unroll loss shortened): the cost falls, the run folder is
-    complete, and model.pt is the trained network plus the reverse gear (trained.pt without it)."""
-    cfg = tiny(epochs=6, **{"train.unroll_steps": 2, "train.unroll_batch": 16, "train.reverse_gear": True})
+def test_tiny_training_reduces_cost(tmp_path, monkeypatch):
+    """The default recipe in miniature (its unroll loss shortened, on a quarter of the batch as there): the
+    cost falls, the run folder is complete, and model.pt is the trained network plus the reverse gear
+    (trained.pt without it)."""
+    monkeypatch.setattr(planner.train, "UNROLL_BATCH", 16)
+    cfg = tiny(epochs=6, **{"train.unroll_steps": 2, "train.reverse_gear": True})
     torch.manual_seed(cfg.train.seed)
     untrained = PlannerNet(cfg.planner)
     scenes, _ = generate(planner.train.EVAL_SCENES, EVAL_SEED, cfg.planner, cfg.synthetic)
@@ -149,7 +151,9 @@ def test_unroll_training_changes_the_loss_and_resumes_exactly(tmp_path):
         assert torch.equal(a, b)
 
 
-def test_unroll_batch_mixes_the_open_loop_and_the_unroll_loss():
+def test_unroll_batch_mixes_the_open_loop_and_the_unroll_loss(monkeypatch):
+    """Only the first UNROLL_BATCH synthetic scenes are unrolled, each first control executed for UNROLL_DT;
+    a batch no larger than that unrolls every scene."""
     cfg = replace_path(replace_path(tiny(), "train.unroll_steps", 2), "train.batch_size", 16)
     torch.manual_seed(0)
     net = PlannerNet(cfg.planner)
@@ -158,25 +162,28 @@ def test_unroll_batch_mixes_the_open_loop_and_the_unroll_loss():
 
     def loss(c):
         return loss_fn(c, t.loss, T)
+
+    def expected(n):
+        later = [loss(c) for c in unroll_costs(net, world[:n], pose[:n], controls[:n], 2, planner.train.UNROLL_DT,
+                                               cfg.planner)]
+        return (first + sum(later)) / (1 + 2)
     controls = net(scenes)
     first = loss(plan_cost(scenes, controls, cfg.planner))
-    later = [loss(c) for c in unroll_costs(net, world[:5], pose[:5], controls[:5], 2, t.unroll_dt, cfg.planner)]
-    mixed = replace_path(cfg, "train.unroll_batch", 5)
-    got, _ = training_loss(net, mixed, scenes, world, pose)
-    assert torch.isclose(got, (first + sum(later)) / (1 + 2), rtol=1e-6)
-    # unroll_batch 0 and unroll_batch >= the batch both unroll every synthetic scene
+    assert planner.train.UNROLL_BATCH >= 16 and planner.train.UNROLL_DT == 0.1
     whole, _ = training_loss(net, cfg, scenes, world, pose)
-    big, _ = training_loss(net, replace_path(cfg, "train.unroll_batch", 999), scenes, world, pose)
-    assert torch.equal(whole, big) and not torch.isclose(whole, got, rtol=1e-3)
-    for key, bad in (("train.unroll_batch", -1), ("train.unroll_dt", 0.0)):
-        with pytest.raises(ConfigError):
-            replace_path(cfg, key, bad).validate()
+    assert torch.isclose(whole, expected(16), rtol=1e-6)
+    monkeypatch.setattr(planner.train, "UNROLL_BATCH", 5)
+    got, _ = training_loss(net, cfg, scenes, world, pose)
+    assert torch.isclose(got, expected(5), rtol=1e-6) and not torch.isclose(whole, got, rtol=1e-3)
 
 
 def test_with_hypotheses_only_each_scenes_winner_counts_in_the_loss():
     cfg = replace_path(replace_path(tiny(), "train.batch_size", 16), "planner.model.hypotheses", 3)
     torch.manual_seed(0)
     net = PlannerNet(cfg.planner)
+    with torch.no_grad():   # offsets of their own, as training moves them apart (a new network's are zero)
+        for p in (net.hyp_h0, net.hyp_input):
+            p[1:].normal_()
     scenes, world, pose = training_batch(cfg, 0, 0)
     T = cfg.planner.dynamics.horizon
     props = net.proposals(scenes)
@@ -184,7 +191,9 @@ def test_with_hypotheses_only_each_scenes_winner_counts_in_the_loss():
     plain, c = training_loss(net, cfg, scenes, world, pose)
     assert torch.isclose(plain, winners, rtol=1e-6)
     every = torch.stack([loss_fn(plan_cost(scenes, props[:, j], cfg.planner), "log", T) for j in range(3)])
+    assert len(set(every.tolist())) == 3                   # three plans apart
     assert bool((plain <= every * (1 + 1e-6)).all())      # the winner is no dearer than any one hypothesis
+    assert bool((plain < every.max()).all())
 
 
 def test_init_adds_hypotheses_to_a_one_plan_checkpoint_and_never_drops_them(tmp_path):
@@ -235,3 +244,45 @@ def test_a_saved_config_naming_a_removed_option_loads_at_its_fixed_value_and_is_
     old["train"]["no_such_option"] = 1
     with pytest.raises(ConfigError, match="unknown key 'no_such_option'"):
         from_dict(TrainRunConfig, old)
+
+
+def test_a_removed_training_option_loads_at_the_values_older_runs_were_trained_with(tmp_path):
+    """An Earlier entry of REMOVED (a training-only option fixed as a constant while stored configs hold
+    other values): a config.json holding one of those loads as the record of that run, but a resume, which
+    would go on at the constant instead, refuses it, unless the option did nothing in that run; any other
+    value is refused everywhere."""
+    from planner.config import REMOVED, Earlier, TrainRunConfig, from_dict, to_dict
+    from planner.train import load_run_config
+
+    entry = REMOVED["TrainConfig"]["unroll_dt"]
+    assert isinstance(entry, Earlier) and entry.now == planner.train.UNROLL_DT and 0.25 in entry.earlier
+    cfg = replace_path(tiny(), "train.unroll_steps", 2)
+    old = to_dict(cfg)
+    old["train"].update(unroll_dt=0.1, unroll_batch=128, lr_min=1e-5)
+    old["synthetic"].update(distractor_behind=90.0, distractor_far=100.0)
+    assert from_dict(TrainRunConfig, old, earlier=False) == cfg   # the values every run now has
+
+    def resumed(data):
+        (tmp_path / "config.json").write_text(json.dumps(data))
+        return load_run_config(tmp_path)
+    assert resumed(old) == cfg
+    old["train"]["unroll_dt"] = 0.25   # as an earlier run had it
+    assert from_dict(TrainRunConfig, old) == cfg
+    with pytest.raises(TrainError, match=r"TrainConfig: unroll_dt=0.25 is an option that was removed: every run "
+                                         r"now has 0.1, so a run trained with 0.25 \(unroll_steps 2\) cannot go on"):
+        resumed(old)
+    old["train"]["unroll_steps"] = 0   # where it did nothing, the same run: it goes on
+    assert resumed(old) == replace_path(cfg, "train.unroll_steps", 0)
+    old["train"]["unroll_dt"] = 0.3
+    with pytest.raises(ConfigError, match=r"unroll_dt=0.3 is an option that was removed \(it now always behaves "
+                                          r"as 0.1; configs of older runs may also hold 0.25, 0.5, what they "
+                                          r"were trained with"):
+        from_dict(TrainRunConfig, old)
+    # a paper-preset run's config (no distractors, a constant learning rate) holds the dataclass's old values
+    paper = to_dict(PRESETS["paper"])
+    paper["synthetic"].update(distractor_behind=28.0, distractor_far=0.0)
+    paper["train"].update(lr_min=5e-5, unroll_dt=0.1, unroll_batch=0)
+    assert resumed(paper) == PRESETS["paper"]
+    paper["synthetic"]["p_distractors"] = 0.5
+    with pytest.raises(TrainError, match=r"distractor_behind=28.0 .* \(p_distractors 0.5\) cannot go on"):
+        resumed(paper)

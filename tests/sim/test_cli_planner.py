@@ -158,8 +158,7 @@ def test_grow_adds_the_reverse_gear_without_changing_the_forward_plan_and_reject
     save_planner(PlannerNet(cfg), src)
     out = tmp_path / "geared.pt"
     grow = ("grow", "--checkpoint", str(src), "--out", str(out))
-    proc = run(*grow, "--planner.model.hypotheses", "2", "--planner.model.reverse_hypotheses", "1",
-               "--planner.model.hypothesis_spread", "0")
+    proc = run(*grow, "--planner.model.hypotheses", "2", "--planner.model.reverse_hypotheses", "1")
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout) == {"checkpoint": str(out), "hypotheses": 2, "reverse_hypotheses": 1,
                                        "reverse_steps": 3, "forward_twin": True}
