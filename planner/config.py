@@ -82,18 +82,20 @@ class SceneConfig:
 
 @dataclass(frozen=True)
 class DynamicsConfig:
-    """The kinematic model the plans are rolled out with: step, horizon and limits."""
+    """The kinematic bicycle the plans are rolled out with (planner.dynamics): step, horizon and limits."""
 
-    model: str = fld("bicycle", "kinematic model: bicycle (accel, steering angle) or unicycle (accel, heading rate)",
-                     choices=("bicycle", "unicycle"))
     dt: float = fld(0.2, "planning step [s]")
     horizon: int = fld(30, "planned steps T")
     max_accel: float = fld(3.0, "acceleration limit [m/s^2]; control a in [-1,1] is scaled by it (the steering "
                                 "limit and the speed clamp: planner.dynamics.MAX_STEER_DEG, MAX_SPEED)")
 
+    @property
+    def model(self) -> str:
+        """The kinematic model: the bicycle, the only one (the option and the unicycle were removed). Not a
+        field: read by planner.lattice, which still branches on it."""
+        return "bicycle"
+
     def validate(self) -> None:
-        if self.model not in ("bicycle", "unicycle"):
-            raise ConfigError(f"dynamics.model={self.model!r}: expected bicycle or unicycle")
         _positive(self, "dt", "horizon", "max_accel")
 
 
@@ -379,8 +381,8 @@ class Earlier:
 REMOVED: dict[str, dict[str, Any]] = {
     "CostConfig": {"speed_weighting": "t", "stop_lookahead": 0, "stop_decel": 3.0, "boundary": "hinge",
                    "boundary_scale": 0.25},
-    # planner.dynamics: MAX_STEER_DEG, MAX_SPEED
-    "DynamicsConfig": {"max_steer_deg": 40.0, "max_speed": 20.0},
+    # planner.dynamics: MAX_STEER_DEG, MAX_SPEED (the model is the bicycle)
+    "DynamicsConfig": {"max_steer_deg": 40.0, "max_speed": 20.0, "model": "bicycle"},
     # planner.model: POS_SCALE, SPEED_SCALE, OBJECT_RANGE, REVERSE_STEPS, REVERSE_SPEED, REVERSE_MARGIN (the
     # recurrent cell is a GRU)
     "ModelConfig": {"rnn": "gru", "pos_scale": 20.0, "speed_scale": 10.0, "object_range": 100.0,

@@ -1,11 +1,11 @@
-"""Kinematic vehicle models, vectorised over the horizon.
+"""The kinematic bicycle model, vectorised over the horizon.
 
 State ``[x, y, yaw, v]``: position of the reference point [m] (the rear-axle
-centre for the bicycle; the same point is used for the unicycle so both models
-share one frame), heading [rad], signed speed [m/s] (negative = reversing).
+centre), heading [rad], signed speed [m/s] (negative = reversing).
 Controls ``(a, u)`` in [-1, 1] are scaled outside the network:
 ``accel = a * max_accel`` [m/s^2]; ``u * MAX_STEER`` is the steering angle
-[rad] (bicycle) or the heading rate [rad/s] (unicycle, the paper's form).
+[rad]. (The paper's unicycle, with ``u`` a heading rate, was an option that no
+preset, ablation or stored model used; it was removed, docs/history.md.)
 
 Integration is semi-implicit Euler, which makes every update a cumulative
 sum, so the whole horizon is a handful of tensor ops (no Python loop over t):
@@ -24,8 +24,8 @@ from torch import Tensor
 
 from planner.config import DynamicsConfig, VehicleConfig
 
-MAX_STEER_DEG = 40.0  # steering-angle limit [deg] (bicycle) or heading-rate limit [deg/s] (unicycle): a car's full lock
-MAX_STEER = math.radians(MAX_STEER_DEG)  # the same in [rad] or [rad/s]: control u in [-1, 1] is scaled by it
+MAX_STEER_DEG = 40.0  # steering-angle limit [deg]: a car's full lock
+MAX_STEER = math.radians(MAX_STEER_DEG)  # the same in [rad]: control u in [-1, 1] is scaled by it
 MAX_SPEED = 20.0      # speed clamp, both directions [m/s]: above the 15 m/s the training scenes reach
 #                       (planner.synthetic.MAX_SPEED), so it bounds a plan without shaping one that tracks vd
 
@@ -41,10 +41,7 @@ def rollout(state0: Tensor, controls: Tensor, dyn: DynamicsConfig, veh: VehicleC
     accel = controls[..., 0] * dyn.max_accel
     steer = controls[..., 1] * MAX_STEER
     v = (state0[..., 3:4] + dt * torch.cumsum(accel, dim=-1)).clamp(-MAX_SPEED, MAX_SPEED)
-    if dyn.model == "bicycle":
-        omega = v * torch.tan(steer) / veh.wheelbase
-    else:
-        omega = steer
+    omega = v * torch.tan(steer) / veh.wheelbase
     yaw = state0[..., 2:3] + dt * torch.cumsum(omega, dim=-1)
     x = state0[..., 0:1] + dt * torch.cumsum(v * torch.cos(yaw), dim=-1)
     y = state0[..., 1:2] + dt * torch.cumsum(v * torch.sin(yaw), dim=-1)
@@ -59,7 +56,7 @@ def step(state: Tensor, control: Tensor, dyn: DynamicsConfig, veh: VehicleConfig
     """
     v = (state[..., 3] + dt * (control[..., 0] * dyn.max_accel)).clamp(-MAX_SPEED, MAX_SPEED)
     steer = control[..., 1] * MAX_STEER
-    omega = v * torch.tan(steer) / veh.wheelbase if dyn.model == "bicycle" else steer
+    omega = v * torch.tan(steer) / veh.wheelbase
     yaw = state[..., 2] + dt * omega
     return torch.stack((state[..., 0] + dt * (v * torch.cos(yaw)), state[..., 1] + dt * (v * torch.sin(yaw)), yaw, v),
                        dim=-1)
@@ -76,7 +73,7 @@ def step_floats(state: tuple[float, float, float, float], control: tuple[float, 
     x, y, yaw, v = state
     v = min(max(v + dt * (control[0] * dyn.max_accel), -MAX_SPEED), MAX_SPEED)
     steer = control[1] * MAX_STEER
-    omega = v * math.tan(steer) / veh.wheelbase if dyn.model == "bicycle" else steer
+    omega = v * math.tan(steer) / veh.wheelbase
     yaw = yaw + dt * omega
     return x + dt * (v * math.cos(yaw)), y + dt * (v * math.sin(yaw)), yaw, v
 

@@ -81,6 +81,7 @@ def test_the_options_fixed_as_constants_load_at_the_constants_values():
     for section, cls in (("dynamics", "DynamicsConfig"), ("model", "ModelConfig")):
         assert {k: stored[section][k] for k in constants[cls]} == constants[cls]
     assert stored["model"]["rnn"] == REMOVED["ModelConfig"]["rnn"] == "gru"
+    assert stored["dynamics"]["model"] == REMOVED["DynamicsConfig"]["model"] == "bicycle"
     # hypotheses start at zero offsets: the shipped model's reverse gear was grown so
     assert stored["model"]["hypothesis_spread"] == REMOVED["ModelConfig"]["hypothesis_spread"].now == 0.0
 

@@ -1,4 +1,4 @@
-"""Tier 1: the kinematic models against closed forms; gradients through the horizon."""
+"""Tier 1: the kinematic bicycle against closed forms; gradients through the horizon."""
 
 import dataclasses
 import math
@@ -32,13 +32,12 @@ def test_constant_acceleration_speed_and_distance():
     assert torch.allclose(st[0, :, 0], dyn.dt * (2.0 * n + a * dyn.dt * n * (n + 1) / 2), atol=1e-4)
 
 
-@pytest.mark.parametrize("model", ["bicycle", "unicycle"])
-def test_constant_turn_lies_on_circle(model):
-    dyn = DynamicsConfig(model=model)
+def test_constant_turn_lies_on_circle():
+    dyn = DynamicsConfig()
     u, v = 0.25, 6.0
     st = rollout(torch.tensor([[0.0, 0.0, 0.0, v]]), torch.tensor([[[0.0, u]]]).expand(1, 30, 2), dyn, VEH)
     steer = u * MAX_STEER
-    omega = v * math.tan(steer) / VEH.wheelbase if model == "bicycle" else steer
+    omega = v * math.tan(steer) / VEH.wheelbase
     dpsi = omega * dyn.dt
     assert torch.allclose(st[0, :, 2], dpsi * torch.arange(1, 31), atol=1e-5)
     # semi-implicit Euler moves along chords of length v dt at headings k dpsi: the vertices of a
@@ -58,11 +57,11 @@ def test_constant_turn_lies_on_circle(model):
     assert torch.allclose(torch.linalg.vector_norm(pts - c, dim=-1), torch.full((31,), rad), rtol=1e-3)
 
 
-def test_bicycle_cannot_turn_at_standstill_unicycle_can():
+def test_the_bicycle_cannot_turn_at_standstill():
     s0 = torch.tensor([[0.0, 0.0, 0.0, 0.0]])
     steer = torch.tensor([[[0.0, 1.0]]])
-    assert step(s0, steer[:, 0], DynamicsConfig(model="bicycle"), VEH, 0.1)[0, 2] == 0
-    assert step(s0, steer[:, 0], DynamicsConfig(model="unicycle"), VEH, 0.1)[0, 2] > 0
+    assert step(s0, steer[:, 0], DynamicsConfig(), VEH, 0.1)[0, 2] == 0
+    assert step(s0 + torch.tensor([0.0, 0.0, 0.0, 1.0]), steer[:, 0], DynamicsConfig(), VEH, 0.1)[0, 2] > 0
 
 
 def test_reversing():
@@ -81,18 +80,16 @@ def test_step_equals_first_rollout_state():
     assert torch.allclose(step(s0, u[:, 0], dyn, VEH, dyn.dt), rollout(s0, u, dyn, VEH)[:, 0])
 
 
-@pytest.mark.parametrize("model", ["bicycle", "unicycle"])
-def test_gradcheck_through_horizon(model):
-    dyn = dataclasses.replace(DynamicsConfig(model=model), horizon=8)
+def test_gradcheck_through_horizon():
+    dyn = dataclasses.replace(DynamicsConfig(), horizon=8)
     s0 = torch.tensor([[0.1, 0.2, 0.3, 4.0]], dtype=torch.float64, requires_grad=True)
     u = (torch.rand(1, 8, 2, dtype=torch.float64) * 1.6 - 0.8).requires_grad_()
     assert torch.autograd.gradcheck(lambda a, b: rollout(a, b, dyn, VEH), (s0, u))
 
 
-@pytest.mark.parametrize("model", ["bicycle", "unicycle"])
-def test_step_on_floats_is_the_tensor_step_in_float64(model):
+def test_step_on_floats_is_the_tensor_step_in_float64():
     """The closed loop's float step moves the ego exactly as ``step`` on float64 tensors."""
-    dyn = dataclasses.replace(DynamicsConfig(), model=model)
+    dyn = DynamicsConfig()
     veh = VehicleConfig()
     g = torch.Generator().manual_seed(3)
     states = torch.rand(50, 4, generator=g, dtype=torch.float64) * torch.tensor([200.0, 200.0, 6.0, 40.0]) - \

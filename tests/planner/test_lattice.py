@@ -1,6 +1,5 @@
 """The lattice baseline on small hand-made scenes (two 3.5 m lanes along +x)."""
 
-import dataclasses
 import math
 
 import pytest
@@ -69,10 +68,8 @@ def chosen(r, i=0):
     return int(r.best[i])
 
 
-@pytest.mark.parametrize("model", ["bicycle", "unicycle"])
-def test_straight_road_keeps_lane_at_vd(model):
-    cfg = dataclasses.replace(CFG, dynamics=dataclasses.replace(CFG.dynamics, model=model))
-    planner = LatticePlanner(cfg)
+def test_straight_road_keeps_lane_at_vd():
+    planner = LatticePlanner(CFG)
     # start 0.6 m left of the centerline, turned 0.15 rad away from it, below vd
     r = planner.candidates(world(v0=5.0, vd=8.0, h0=0.15, y=0.6))
     b = chosen(r)
