@@ -21,6 +21,10 @@ from torch import Tensor
 from planner import geometry
 
 FORMAT = "rnnplan.scene/1"
+# The polylines start this far behind the ego's projection onto each of them [m]: one point spacing
+# (SceneConfig.spacing, 5 m) of road behind the rear axle, so the projection is their second point and the
+# segment behind it is in the scene too (docs/planner.md; the synthetic scenes and the SUMO observation)
+BACK = 5.0
 
 
 class SceneError(ValueError):
@@ -167,7 +171,7 @@ class Scene:
     @staticmethod
     def from_polylines(state: Sequence[float], centerline, left, right, objects=(), *, n: int = 40,
                        spacing: float = 2.5, k: int = 20, start: float | None = None,
-                       back: float = 5.0) -> "Scene":
+                       back: float = BACK) -> "Scene":
         """One-scene constructor from raw ego-frame polylines of any length.
 
         Polylines may have any number (>= 2 distinct) of points, duplicates,

@@ -21,7 +21,7 @@ from torch import Tensor
 
 from planner import geometry
 from planner.config import PlannerConfig, SyntheticConfig
-from planner.scene import Scene
+from planner.scene import BACK, Scene
 
 _DS = 1.0          # reference-line sampling [m]
 _S_MIN = -30.0     # reference line starts here (ego at s = 0) [m]
@@ -115,7 +115,7 @@ def scene_at(world: World, pose: Tensor, cfg: PlannerConfig) -> Scene:
     origin = pose[:, :2]
     polys = []
     for line in (world.center, world.left, world.right):
-        start = geometry.arclength(line).gather(1, i[:, None])[:, 0] - sc.back
+        start = geometry.arclength(line).gather(1, i[:, None])[:, 0] - BACK
         polys.append(geometry.to_frame(geometry.resample(line, sc.n_points, sc.spacing, start), origin, frame_yaw))
     objects, mask = nearest_k(geometry.to_frame(world.objects, origin, frame_yaw), world.valid, sc.k_objects)
     state = torch.stack((pose[:, 3], geometry.wrap_angle(pose[:, 2] - frame_yaw), world.vd), -1)
@@ -356,7 +356,7 @@ def _to_ego_frame(b: int, cfg: PlannerConfig, r: dict, e: dict, obj_s: Tensor, o
     sc = cfg.scene
     polys = []
     for line in (center_w, left_w, right_w):
-        start = geometry.arclength(line)[:, i0] - sc.back
+        start = geometry.arclength(line)[:, i0] - BACK
         polys.append(geometry.to_frame(geometry.resample(line, sc.n_points, sc.spacing, start), origin, frame_yaw))
     obj_ego = geometry.to_frame(obj_xy, origin, frame_yaw)
     objects, mask = nearest_k(obj_ego, obj_ok, sc.k_objects)

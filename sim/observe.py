@@ -46,7 +46,7 @@ import torch
 from numba import njit
 
 from planner.config import SceneConfig, VehicleConfig
-from planner.scene import Scene
+from planner.scene import BACK, Scene
 from sim.errors import SimError
 from sim.network import RouteGeometry, StopLine, _f64, _point_at, project_many
 
@@ -227,7 +227,7 @@ class Observer:
         fy = np.empty(b)
         finite = np.empty(b, dtype=bool)
         _scene_into(r.center, r.center_s, r.left, r.left_s, r.right, r.right_s, r.seg_heading, r.grid,
-                    r.beside, self._offsets, float(self.cfg.back), float(self.cfg.center_smoothing),
+                    r.beside, self._offsets, BACK, float(self.cfg.center_smoothing),
                     _f64(xy), _f64(yaw), _f64(v), _f64(vd), _f64(s), np.ascontiguousarray(seg, dtype=np.int64),
                     _f64(points).reshape(b, m, 2),
                     _ALL_VALID if valid is None else np.ascontiguousarray(valid, dtype=bool),

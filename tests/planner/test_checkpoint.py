@@ -60,10 +60,11 @@ def test_the_options_fixed_as_constants_load_at_the_constants_values():
     """A saved config naming an option that became a constant loads only at that constant's value
     (planner.config.REMOVED; a training-only one also at the values older runs were trained with, Earlier),
     and the shipped checkpoint's stored config holds exactly those values."""
-    from planner import dynamics, model, synthetic, train
+    from planner import dynamics, model, scene, synthetic, train
     from planner.config import REMOVED, Earlier
 
-    constants = {"DynamicsConfig": {k: getattr(dynamics, k.upper()) for k in ("max_steer_deg", "max_speed")},
+    constants = {"SceneConfig": {"back": scene.BACK},
+                 "DynamicsConfig": {k: getattr(dynamics, k.upper()) for k in ("max_steer_deg", "max_speed")},
                  "ModelConfig": {k: getattr(model, k.upper()) for k in ("pos_scale", "speed_scale", "object_range",
                                                                           "reverse_steps", "reverse_speed",
                                                                           "reverse_margin")},
@@ -78,7 +79,7 @@ def test_the_options_fixed_as_constants_load_at_the_constants_values():
             now = REMOVED[cls][name].now if isinstance(REMOVED[cls][name], Earlier) else REMOVED[cls][name]
             assert now == value and type(now) is type(value), (cls, name)
     stored = torch.load(DEFAULT_CHECKPOINT, weights_only=True)["planner_config"]
-    for section, cls in (("dynamics", "DynamicsConfig"), ("model", "ModelConfig")):
+    for section, cls in (("scene", "SceneConfig"), ("dynamics", "DynamicsConfig"), ("model", "ModelConfig")):
         assert {k: stored[section][k] for k in constants[cls]} == constants[cls]
     assert stored["model"]["rnn"] == REMOVED["ModelConfig"]["rnn"] == "gru"
     assert stored["dynamics"]["model"] == REMOVED["DynamicsConfig"]["model"] == "bicycle"

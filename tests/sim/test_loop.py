@@ -163,7 +163,7 @@ def test_fast_observation_matches_the_reference_scene_constructor(name, steps, h
     import torch
 
     from planner.config import PlannerConfig
-    from planner.scene import Scene
+    from planner.scene import BACK, Scene
     from sim.network import load_network
     from sim.observe import stop_row, vehicle_points
 
@@ -187,8 +187,8 @@ def test_fast_observation_matches_the_reference_scene_constructor(name, steps, h
             return Scene.from_polylines(obs.scene.state[0].tolist(), *local, objects=(pts - obs.origin) @ rot,
                                         n=cfg.n_points, spacing=cfg.spacing, k=cfg.k_objects, back=back)
 
-        ref = ref_scene(cfg.back)
-        center = (ref.centerline + ref_scene(cfg.back + h).centerline + ref_scene(cfg.back - h).centerline) / 3 \
+        ref = ref_scene(BACK)
+        center = (ref.centerline + ref_scene(BACK + h).centerline + ref_scene(BACK - h).centerline) / 3 \
             if h > 0 else ref.centerline
         assert torch.allclose(obs.scene.centerline, center, atol=0.02)
         for key in ("left", "right"):

@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from planner.config import SceneConfig
+from planner.scene import BACK
 from sim.network import Piece, RouteGeometry, arclength, load_network, sample
 from sim.observe import BLOCKED_BUFFER, OFFROAD_TOL, Observer, blocked_speed, blocking_s, vehicle_points
 from sim.scenario import NETWORK_DIR
@@ -118,7 +119,7 @@ def test_smoothed_centerline_is_the_three_tap_mean_in_the_chord_frame():
     h, s = 4.0, o.s
     ends = sample(route.center, route.center_s, np.array([s - h, s + h]))
     assert math.isclose(o.frame_yaw, math.atan2(*(ends[1] - ends[0])[::-1]), abs_tol=1e-9)
-    at = s - cfg.back + cfg.spacing * np.arange(cfg.n_points)
+    at = s - BACK + cfg.spacing * np.arange(cfg.n_points)
     mean = sum(sample(route.center, route.center_s, at + d) for d in (-h, 0.0, h)) / 3.0
     c, sn = math.cos(o.frame_yaw), math.sin(o.frame_yaw)
     local = (mean - o.origin) @ np.array(((c, -sn), (sn, c)))
