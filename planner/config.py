@@ -57,16 +57,12 @@ class VehicleConfig:
 
 @dataclass(frozen=True)
 class SceneConfig:
-    """The scene the network sees: polyline sampling and object slots."""
+    """The scene the network sees: polyline sampling and object slots (what the SUMO observation adds, its
+    centerline smoothing and blocked-road cap, is sim.observe.ObserveConfig)."""
 
     n_points: int = fld(20, "points per polyline (centerline, left, right)")
     spacing: float = fld(5.0, "arc-length spacing of polyline points [m] (from planner.scene.BACK behind the ego)")
     k_objects: int = fld(20, "object slots (nearest k object points)")
-    blocked_decel: float = fld(2.0, "SUMO scenes: behind a frozen vehicle that leaves the ego no gap, vd is capped "
-                                    "to stop short of it at this deceleration [m/s^2] (sim.observe); 0: off")
-    center_smoothing: float = fld(5.0, "SUMO scenes: each centerline point is the mean of the route's centerline "
-                                       "at s - h, s and s + h for this h [m], so a lane's sideways jog across a "
-                                       "junction reaches the planner as a lane shift (sim.observe); 0: off")
 
     @property
     def back(self) -> float:
@@ -81,9 +77,6 @@ class SceneConfig:
         if self.k_objects < 1:
             raise ConfigError(f"scene.k_objects={self.k_objects} must be >= 1")
         _positive(self, "spacing")
-        _nonnegative(self, "blocked_decel")
-        if not 0 <= self.center_smoothing <= self.spacing:
-            raise ConfigError(f"scene.center_smoothing={self.center_smoothing} must be in [0, scene.spacing]")
 
 
 @dataclass(frozen=True)
@@ -385,8 +378,9 @@ class Earlier:
 # a run's config.json) that still names one loads while it holds the value every run now has (or, for an
 # Earlier entry, one that older runs were trained with)
 REMOVED: dict[str, dict[str, Any]] = {
-    # planner.scene.BACK
-    "SceneConfig": {"back": 5.0},
+    # planner.scene.BACK; the SUMO observation's rules, now sim.observe.ObserveConfig (every stored config
+    # holds its defaults; an ablation sets them per planner, sim.planners.ABLATIONS)
+    "SceneConfig": {"back": 5.0, "blocked_decel": 2.0, "center_smoothing": 5.0},
     "CostConfig": {"speed_weighting": "t", "stop_lookahead": 0, "stop_decel": 3.0, "boundary": "hinge",
                    "boundary_scale": 0.25},
     # planner.dynamics: MAX_STEER_DEG, MAX_SPEED (the model is the bicycle)

@@ -42,7 +42,8 @@ from sim.boxes import axes as box_axes, axes_one, corners as box_corners, corner
 from sim.errors import SimError
 from sim.metrics import ROUTE_END_MARGIN
 from sim.network import RouteGeometry, StopLine, load_network
-from sim.observe import OFFROAD_TOL, VEHICLE_HALF_WIDTH, Observation, Observer, stop_in_view, vehicle_points
+from sim.observe import (OFFROAD_TOL, VEHICLE_HALF_WIDTH, Observation, ObserveConfig, Observer, stop_in_view,
+                         vehicle_points)
 from sim.scenario import Scenario
 
 
@@ -167,7 +168,8 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
                 seed: int = 0, fcd_file: str | Path | None = None, record_cost: bool = True,
                 plans_every: float = 1.0, controller: Callable[[Observation, int], Any] | None = None,
                 max_steps: int | None = None, drop_uninsertable: bool = False,
-                on_step: Callable[[int, int], None] | None = None) -> EpisodeRecord:
+                on_step: Callable[[int, int], None] | None = None,
+                observe: ObserveConfig | None = None) -> EpisodeRecord:
     """Run one closed-loop episode of ``sc`` and return its record.
 
     ``planner.plan(scene) -> (1, T, 2)`` controls in [-1, 1]; ``cfg`` the
@@ -177,11 +179,13 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
     how often a planned horizon is kept for the plot. SUMO is closed on
     return (also on errors), which flushes ``fcd_file``. ``drop_uninsertable``:
     see :class:`sim.backend.SumoBackend`. ``on_step(steps done, step limit)`` after every step (a
-    progress bar).
+    progress bar). ``observe``: the observation's rules (default: the planner's ``observe``, which
+    :func:`sim.planners.make_planner` sets, else :class:`sim.observe.ObserveConfig`'s defaults).
     """
     if planner is not None and not isinstance(planner, Planner):
         raise TypeError(f"{type(planner).__name__} is not a planner.protocol.Planner")
     cfg = cfg if cfg is not None else planner.cfg if planner is not None else PlannerConfig()
+    observe = observe if observe is not None else getattr(planner, "observe", None) or ObserveConfig()
     if planner is not None:  # a planner with memory (warm starts, a chosen side) starts afresh
         planner.reset()
     net = load_network(sc.network)
@@ -191,15 +195,15 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
     act = no_plan if sumo_drives else Act(planner, controller, cfg, sc.step_length, record_cost, plans_every)
     with SumoBackend(sc, cfg, net, route, ego_driver="sumo" if sumo_drives else "external", gui=gui, seed=seed,
                      fcd_file=fcd_file, drop_uninsertable=drop_uninsertable) as sim:
-        rec = EpisodeRecord(meta=episode_meta(sc, cfg, seed, planner, route, sim.boxes))
+        rec = EpisodeRecord(meta=episode_meta(sc, cfg, seed, planner, route, sim.boxes, observe))
         limit = int(round(sc.time_limit / sc.step_length))
         return rollout(sim, sc, cfg, route, act, rec, limit if max_steps is None else min(limit, max_steps),
-                       on_step)
+                       on_step, observe)
 
 
 def rollout(sim: SumoBackend, sc: Scenario, cfg: PlannerConfig, route: RouteGeometry, act: Callable,
-            rec: EpisodeRecord, limit_steps: int, on_step: Callable[[int, int], None] | None = None
-            ) -> EpisodeRecord:
+            rec: EpisodeRecord, limit_steps: int, on_step: Callable[[int, int], None] | None = None,
+            observe: ObserveConfig = ObserveConfig()) -> EpisodeRecord:
     """The closed loop of the module docstring until a check, the step limit or SUMO ends it.
 
     ``act(obs, state, k, t, plans) -> (plan columns, next state)`` (:class:`Act`
@@ -207,7 +211,7 @@ def rollout(sim: SumoBackend, sc: Scenario, cfg: PlannerConfig, route: RouteGeom
     the loop's wall time, and is returned. The steps are :class:`ClosedLoop`'s,
     which :mod:`sim.gym_env` drives one action at a time.
     """
-    loop = ClosedLoop(sim, sc, cfg, route, rec, limit_steps)
+    loop = ClosedLoop(sim, sc, cfg, route, rec, limit_steps, observe)
     while (step := loop.sense()) is not None:
         obs, row = step
         cols, state = act(obs, loop.state, loop.k, loop.k * sc.step_length, rec.plans)
@@ -224,15 +228,15 @@ class ClosedLoop:
     :func:`rollout` runs it with a planner's :class:`Act`; :class:`sim.gym_env.RnnplanEnv` with the
     agent's action. ``k``: the step about to be sensed; ``obs``: the last step's observation (also
     of the step an episode ended at); ``reason``: why the episode ended (None while it runs);
-    ``rec`` gains a row per step.
+    ``rec`` gains a row per step; ``observe``: the observation's rules.
     """
 
     def __init__(self, sim: SumoBackend, sc: Scenario, cfg: PlannerConfig, route: RouteGeometry,
-                 rec: EpisodeRecord, limit_steps: int):
+                 rec: EpisodeRecord, limit_steps: int, observe: ObserveConfig = ObserveConfig()):
         self.sim, self.sc, self.cfg, self.route, self.rec, self.limit_steps = sim, sc, cfg, route, rec, limit_steps
         veh = cfg.vehicle
         self.moving = sim.moving
-        self.observer = make_observer(route, cfg, sim.boxes)
+        self.observer = make_observer(route, cfg, sim.boxes, observe)
         self.checker = BoxChecker(sim.boxes, veh.length, veh.width)
         self.rows_of = None  # moving traffic: each current box's object row
         self.boxes_now = np.zeros((0, 5))  # moving traffic: the vehicles near the ego at the last step
@@ -315,9 +319,10 @@ class ClosedLoop:
 
 
 # ---- the parts of a step -----------------------------------------------------------------
-def make_observer(route: RouteGeometry, cfg: PlannerConfig, boxes: np.ndarray) -> Observer:
+def make_observer(route: RouteGeometry, cfg: PlannerConfig, boxes: np.ndarray,
+                  observe: ObserveConfig = ObserveConfig()) -> Observer:
     """The episode's :class:`sim.observe.Observer`: the frozen ``boxes`` ``(N, 5)`` as object points."""
-    return Observer(route, cfg.scene, *object_points(boxes), vehicle=cfg.vehicle)
+    return Observer(route, cfg.scene, *object_points(boxes), vehicle=cfg.vehicle, rules=observe)
 
 
 def object_points(boxes: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | float]:
@@ -454,13 +459,15 @@ def world_plan(obs: Observation, traj: torch.Tensor) -> np.ndarray:
 
 
 def episode_meta(sc: Scenario, cfg: PlannerConfig, seed: int, planner: Planner | None, route: RouteGeometry,
-                 boxes: np.ndarray) -> dict:
-    """The record's ``meta`` before the loop runs: scenario, config, vehicle, frozen boxes (with their
-    route arc length ``s`` [m] where they stand on the route), stop lines and route geometry."""
+                 boxes: np.ndarray, observe: ObserveConfig = ObserveConfig()) -> dict:
+    """The record's ``meta`` before the loop runs: scenario, configs (the planner's, the observation's),
+    vehicle, frozen boxes (with their route arc length ``s`` [m] where they stand on the route), stop lines
+    and route geometry."""
     veh = cfg.vehicle
     objects = object_entries(route, boxes)
     return {
-        "scenario": sc.to_dict(), "planner_config": asdict(cfg), "seed": seed, "step_length": sc.step_length,
+        "scenario": sc.to_dict(), "planner_config": asdict(cfg), "observe_config": asdict(observe), "seed": seed,
+        "step_length": sc.step_length,
         "vd": sc.vd, "plan_runtime": planner.runtime if planner is not None else None,
         "vehicle": {"length": veh.length, "width": veh.width, "rear_overhang": veh.rear_overhang,
                     "wheelbase": veh.wheelbase},

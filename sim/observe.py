@@ -20,7 +20,10 @@ adds a row of points across the road at the stop line, from 0.5 m inside the
 right boundary to 0.5 m inside the left one at ``ROW_SPACING``, and sets
 ``vd = 0`` (again as in training).
 
-Smoothed centerline. With ``scene.center_smoothing`` h > 0 each centerline
+The two driving rules below are named parts with their values, :class:`ObserveConfig`; an
+ablation turns either off (``no_smoothing``, ``no_blocked_cap``: :data:`sim.planners.ABLATIONS`).
+
+Smoothed centerline. With ``center_smoothing`` h > 0 each centerline
 point is the mean of the route's centerline at ``s - h``, ``s`` and ``s + h``
 and the frame's +x is the chord from ``s - h`` to ``s + h``: SUMO lanes jog
 sideways across junctions (1.6 m over 3.5 m on fokr_bs), and the frame of the
@@ -28,7 +31,7 @@ raw segment under the ego turned with every jog. The boundaries stay exact.
 
 Blocked road. Frozen vehicles never move, so a vehicle that leaves no gap
 for the ego beside it -- between the road boundaries and the other vehicles
-level with it -- is a wall like a red light: with ``scene.blocked_decel`` b
+level with it -- is a wall like a red light: with ``blocked_decel`` b
 > 0 the desired speed becomes ``min(vd, sqrt(2 b max(0, gap)))``, ``gap`` the
 distance from the ego's front bumper to the first such vehicle point less
 ``BLOCKED_BUFFER`` (:func:`blocked_speed`). A vehicle the ego can pass leaves
@@ -61,6 +64,30 @@ STOP_DECEL = 2.5  # [m/s^2] a red light is shown once a stop at this rate needs 
 STOP_LOOKAHEAD = 46.0  # [m] ... less than this much more road (planner.synthetic's rows: 6 + U(0, 40) m beyond it)
 
 _ALL_VALID = np.ones((0, 0), dtype=bool)  # Observer.build's valid=None, for the kernel
+
+
+@dataclass(frozen=True)
+class ObserveConfig:
+    """The observation's driving rules (the module docstring): what the closed loop and the scenes cut from
+    SUMO networks (:mod:`sim.scenes`) show the planner beyond the geometry. Not a planner setting: a
+    network plans what it is shown. 0 turns a rule off; what each measured: docs/history.md, "The planner
+    (paper, gaps filled)"."""
+
+    # h [m], at most scene.spacing: each centerline point is the mean of the route's centerline at s - h,
+    # s and s + h, so a lane's sideways jog across a junction reaches the planner as a lane shift.
+    # 5 m fixed all five jog failures tried (2.5 m three): random episodes 86.0 % -> 90.0 %
+    center_smoothing: float = 5.0
+    # b [m/s^2]: behind a frozen vehicle that leaves the ego no gap, vd is capped to stop BLOCKED_BUFFER
+    # short of it at this deceleration, a gentle stop (a red light's view assumes STOP_DECEL, 2.5):
+    # random episodes 71.0 % -> 76.5 %, where the network had edged off the road around a stopped car
+    blocked_decel: float = 2.0
+
+    def validate(self, scene: SceneConfig) -> None:
+        """SimError unless ``0 <= center_smoothing <= scene.spacing`` and ``blocked_decel >= 0``."""
+        if not 0 <= self.center_smoothing <= scene.spacing:
+            raise SimError(f"observe.center_smoothing={self.center_smoothing} must be in [0, scene.spacing]")
+        if not self.blocked_decel >= 0:
+            raise SimError(f"observe.blocked_decel={self.blocked_decel} must be >= 0")
 
 
 def vehicle_points(center: np.ndarray, yaw: np.ndarray, length: np.ndarray, n: int = 3) -> np.ndarray:
@@ -131,9 +158,12 @@ class Observer:
     """
 
     def __init__(self, route: RouteGeometry, cfg: SceneConfig, object_points: np.ndarray | None = None,
-                 half_widths: np.ndarray | float = VEHICLE_HALF_WIDTH, vehicle: VehicleConfig = VehicleConfig()):
+                 half_widths: np.ndarray | float = VEHICLE_HALF_WIDTH, vehicle: VehicleConfig = VehicleConfig(),
+                 rules: ObserveConfig = ObserveConfig()):
+        rules.validate(cfg)
         self.route = route
         self.cfg = cfg
+        self.rules = rules
         self._offsets = cfg.spacing * np.arange(cfg.n_points)
         self._vehicle = vehicle
         self.set_objects(object_points, half_widths)
@@ -145,7 +175,7 @@ class Observer:
 
         The constructor's; moving traffic (:mod:`sim.loop`) sets each step's, which the planner sees as
         standing where they are (and the blocked-road cap as standing there)."""
-        route, cfg, vehicle = self.route, self.cfg, self._vehicle
+        route, rules, vehicle = self.route, self.rules, self._vehicle
         pts = (np.zeros((0, 2)) if object_points is None
                else np.asarray(object_points, dtype=np.float64).reshape(-1, 2))
         # A point on a vehicle's long axis more than its half width + OFFROAD_TOL outside the road
@@ -158,7 +188,7 @@ class Observer:
             pts, half = pts[near], half[near]
         self.points = pts
         # frozen vehicles never move: which of them block the road is fixed for the episode
-        block = blocking_s(route, pts[None], None, half[None], vehicle.width)[0] if cfg.blocked_decel > 0 else []
+        block = blocking_s(route, pts[None], None, half[None], vehicle.width)[0] if rules.blocked_decel > 0 else []
         self._block_s = sorted(float(b) for b in block if math.isfinite(b))  # for bisect, one pose per step
         # one step's object points (1, M, 2): without a red light, and with each of the route's stop rows
         self._step_points = {None: self.points[None]}
@@ -185,7 +215,8 @@ class Observer:
         if self._block_s:  # blocked_speed for one pose: the first of the episode's blocking points ahead
             i = bisect.bisect_right(self._block_s, s)
             if i < len(self._block_s):
-                pose[2] = min(vd, _stop_speed(self._block_s[i] - s - self._vehicle.front_offset, self.cfg.blocked_decel))
+                pose[2] = min(vd, _stop_speed(self._block_s[i] - s - self._vehicle.front_offset,
+                                              self.rules.blocked_decel))
         arrays, fy, ok = self.build(p[None], pose[0:1], pose[1:2], pose[2:3], pose[3:4], np.array([seg]), pts,
                                     None, np.array([stop is not None]), capped=True)
         h0, vd_seen = arrays[0][0, 1:].tolist()
@@ -208,7 +239,7 @@ class Observer:
                 or None: all valid.
             stopped: ``(B,)`` bool, a red-light row is among the points: ``vd = 0``.
             capped: ``vd`` already holds the blocked-road cap (the loop's, from the blocking points
-                it finds once per episode); else, with ``scene.blocked_decel`` > 0, the cap is
+                it finds once per episode); else, with ``blocked_decel`` > 0, the cap is
                 computed here from ``points`` (each the axis of a 1.8 m wide vehicle).
 
         Returns ``((state, centerline, left, right, objects, mask), frame_yaw (B,), finite (B,))``:
@@ -227,14 +258,14 @@ class Observer:
         fy = np.empty(b)
         finite = np.empty(b, dtype=bool)
         _scene_into(r.center, r.center_s, r.left, r.left_s, r.right, r.right_s, r.seg_heading, r.grid,
-                    r.beside, self._offsets, BACK, float(self.cfg.center_smoothing),
+                    r.beside, self._offsets, BACK, float(self.rules.center_smoothing),
                     _f64(xy), _f64(yaw), _f64(v), _f64(vd), _f64(s), np.ascontiguousarray(seg, dtype=np.int64),
                     _f64(points).reshape(b, m, 2),
                     _ALL_VALID if valid is None else np.ascontiguousarray(valid, dtype=bool),
                     np.ascontiguousarray(stopped, dtype=bool), state, polys, objects, mask, fy, finite)
-        if self.cfg.blocked_decel > 0 and not capped:
+        if self.rules.blocked_decel > 0 and not capped:
             block_s = blocking_s(r, points, valid, VEHICLE_HALF_WIDTH, self._vehicle.width)
-            cap = blocked_speed(block_s, s, self.cfg.blocked_decel, self._vehicle.front_offset)
+            cap = blocked_speed(block_s, s, self.rules.blocked_decel, self._vehicle.front_offset)
             state[:, 2] = np.minimum(state[:, 2], cap)
             finite &= np.isfinite(state).all(1)
         return (state, polys[0], polys[1], polys[2], objects, mask), fy, finite

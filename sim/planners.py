@@ -22,11 +22,14 @@ SUMO's own driver move the ego.
 - ``sumo``: SUMO's driver (IDM car following, LC2013 lane changes, 0.1 s steps).
 
 Ablations (:data:`ABLATIONS`) change the cost a planner plans with, or
-turn off the observation's blocked-road speed cap (``no_blocked_cap``) or
-its centerline smoothing (``no_smoothing``), named
+turn off one of the observation's rules (:class:`sim.observe.ObserveConfig`):
+its blocked-road speed cap (``no_blocked_cap``) or its centerline smoothing
+(``no_smoothing``), named
 as ``planner[ablation]`` (e.g. ``lattice[midpoint_cte]``); for ``rnn`` the
 cost ablations only change the recorded cost, since the network's weights
 carry its training cost — compare trained variants with ``--variant NAME=CHECKPOINT``.
+Every planner :func:`make_planner` builds carries the observation it is run
+with as ``observe``, which :func:`sim.loop.run_episode` applies.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ from planner.model import PlannerNet
 from planner.optimize import ControlOptimizer, multistart
 from planner.protocol import BasePlanner
 from sim.errors import SimError
+from sim.observe import ObserveConfig
 
 PLANNERS = ("default", "rnn", "rnn+opt", "optimizer", "lattice", "sumo")
 # what `rnnplan episode` and `rnnplan evaluate` run without --planner(s): the shipped network's mode plans,
@@ -57,21 +61,21 @@ RUNTIMES = ("torch", "onnx")
 
 
 def _cost(**change):
-    return lambda cfg: dataclasses.replace(cfg, cost=dataclasses.replace(cfg.cost, **change))
+    return lambda cfg, obs: (dataclasses.replace(cfg, cost=dataclasses.replace(cfg.cost, **change)), obs)
 
 
-def _scene(**change):
-    return lambda cfg: dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, **change))
+def _observe(**change):
+    return lambda cfg, obs: (cfg, dataclasses.replace(obs, **change))
 
 
-ABLATIONS = {  # name -> PlannerConfig -> PlannerConfig
+ABLATIONS = {  # name -> (PlannerConfig, ObserveConfig) -> (PlannerConfig, ObserveConfig)
     "midpoint_cte": _cost(cte="midpoint"),
     "exact_cte": _cost(cte="exact"),
     "no_t_weight": _cost(time_weighting=False),
     "flat_boundary": _cost(boundary_weighting="flat"),
-    "paper_cost": lambda cfg: dataclasses.replace(cfg, cost=preset("paper").planner.cost),
-    "no_blocked_cap": _scene(blocked_decel=0.0),
-    "no_smoothing": _scene(center_smoothing=0.0),
+    "paper_cost": lambda cfg, obs: (dataclasses.replace(cfg, cost=preset("paper").planner.cost), obs),
+    "no_blocked_cap": _observe(blocked_decel=0.0),
+    "no_smoothing": _observe(center_smoothing=0.0),
 }
 _NAME = re.compile(r"^(?P<base>[a-z+]+)(\[(?P<abl>[a-z_]+)\])?$")
 
@@ -216,7 +220,8 @@ def check_runtime(name: str, runtime: str) -> None:
 
 def make_planner(name: str, checkpoint: str | None = None, runtime: str = "torch") -> Any:
     """The planner called ``name`` (see the module docstring); ``checkpoint``: the network (None: shipped);
-    ``runtime``: what ``rnn`` plans through (:data:`RUNTIMES`; other planners take ``torch`` only)."""
+    ``runtime``: what ``rnn`` plans through (:data:`RUNTIMES`; other planners take ``torch`` only). Its
+    ``observe``: the observation's rules it runs with (an ablation's, else the defaults)."""
     from planner.checkpoint import CheckpointError, load_planner
     from planner.runtime.onnx_plan import OnnxError
 
@@ -226,20 +231,23 @@ def make_planner(name: str, checkpoint: str | None = None, runtime: str = "torch
         net = load_planner(checkpoint)
     except CheckpointError as e:
         raise SimError(str(e)) from None
-    cfg = net.cfg
+    cfg, observe = net.cfg, ObserveConfig()
     if ablation is not None:
-        cfg = ABLATIONS[ablation](cfg)
+        cfg, observe = ABLATIONS[ablation](cfg, observe)
     if base == "default":
-        return ModeNetPlanner(net, cfg)
-    if base == "rnn":
+        planner = ModeNetPlanner(net, cfg)
+    elif base == "rnn":
         try:
-            return NetPlanner(net, cfg, runtime)
+            planner = NetPlanner(net, cfg, runtime)
         except OnnxError as e:
             raise SimError(str(e)) from None
-    if base == "rnn+opt":
-        return RefinedPlanner(net, cfg, RNN_OPT_ITERATIONS, ("net",))
-    if base == "optimizer":
-        return RefinedPlanner(net, cfg, OPTIMIZER_ITERATIONS, ("net", "previous", "zeros", "lattice"))
-    if base == "lattice":
-        return LatticePlanner(cfg)
-    return SumoDriver(cfg)
+    elif base == "rnn+opt":
+        planner = RefinedPlanner(net, cfg, RNN_OPT_ITERATIONS, ("net",))
+    elif base == "optimizer":
+        planner = RefinedPlanner(net, cfg, OPTIMIZER_ITERATIONS, ("net", "previous", "zeros", "lattice"))
+    elif base == "lattice":
+        planner = LatticePlanner(cfg)
+    else:
+        planner = SumoDriver(cfg)
+    planner.observe = observe
+    return planner

@@ -116,8 +116,7 @@ def test_sharper_collision_barrier_of_default_preset():
 @pytest.mark.parametrize("make,key", [
     (lambda v: CostConfig(rho=v), "cost.rho"), (lambda v: CostConfig(alpha=v), "cost.alpha"),
     (lambda v: CostConfig(boundary_margin=v), "cost.boundary_margin"),
-    (lambda v: CostConfig(abs_smoothing=v), "cost.abs_smoothing"),
-    (lambda v: PlannerConfig().scene.__class__(blocked_decel=v), "scene.blocked_decel")])
+    (lambda v: CostConfig(abs_smoothing=v), "cost.abs_smoothing")])
 def test_negative_and_nan_weights_and_distances_are_refused(make, key):
     for bad in (-1.0, float("nan")):
         with pytest.raises(ConfigError, match=key):

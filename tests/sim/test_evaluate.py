@@ -229,13 +229,19 @@ def test_a_dead_worker_leaves_its_tasks_pending_not_failed(tmp_path: Path):
 
 
 def test_ablations_change_the_planners_config():
+    """A cost ablation changes the planner's config, an observation one the rules it is observed with
+    (its ``observe``, which the loop applies), and neither the other."""
+    from sim.observe import ObserveConfig
     from sim.planners import make_planner
 
-    assert make_planner("rnn").cfg.scene.blocked_decel == 2.0
-    assert make_planner("rnn[no_blocked_cap]").cfg.scene.blocked_decel == 0.0
-    assert make_planner("rnn").cfg.scene.center_smoothing == 5.0
-    assert make_planner("rnn[no_smoothing]").cfg.scene.center_smoothing == 0.0
-    lat = make_planner("lattice[midpoint_cte]").cfg
-    assert lat.cost.cte == "midpoint" and lat.scene.blocked_decel == 2.0
+    rnn = make_planner("rnn")
+    assert rnn.observe == ObserveConfig() and (rnn.observe.blocked_decel, rnn.observe.center_smoothing) == (2.0, 5.0)
+    capless = make_planner("rnn[no_blocked_cap]")
+    assert capless.observe == ObserveConfig(blocked_decel=0.0) and capless.cfg == rnn.cfg
+    assert make_planner("rnn[no_smoothing]").observe == ObserveConfig(center_smoothing=0.0)
+    assert make_planner("default[no_smoothing]").observe.center_smoothing == 0.0
+    assert make_planner("sumo").observe == ObserveConfig()
+    lat = make_planner("lattice[midpoint_cte]")
+    assert lat.cfg.cost.cte == "midpoint" and lat.observe == ObserveConfig()
     assert make_planner("optimizer[no_t_weight]").cfg.cost.time_weighting is False
     assert make_planner("default[no_t_weight]").modes.cfg.cost.time_weighting is False  # the ablation judges

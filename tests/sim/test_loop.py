@@ -158,20 +158,19 @@ def test_box_checker_bound_matches_planner_geometry():
 def test_fast_observation_matches_the_reference_scene_constructor(name, steps, h):
     """The loop's cached, numpy observation equals planner.scene.Scene.from_polylines on the raw geometry
     (with ``center_smoothing`` h: the centerline is the mean of three such samplings, h further and nearer)."""
-    import dataclasses
-
     import torch
 
     from planner.config import PlannerConfig
     from planner.scene import BACK, Scene
     from sim.network import load_network
-    from sim.observe import stop_row, vehicle_points
+    from sim.observe import ObserveConfig, stop_row, vehicle_points
 
     seen = []
     sc = load_scenario(name)
     pcfg = PlannerConfig()
-    pcfg = dataclasses.replace(pcfg, scene=dataclasses.replace(pcfg.scene, center_smoothing=h))
-    rec = run_episode(sc, None, pcfg, controller=lambda obs, k: seen.append(obs) or (0.0, 0.05), max_steps=steps)
+    rec = run_episode(sc, None, pcfg, controller=lambda obs, k: seen.append(obs) or (0.0, 0.05), max_steps=steps,
+                      observe=ObserveConfig(center_smoothing=h))
+    assert rec.meta["observe_config"] == {"center_smoothing": h, "blocked_decel": 2.0}
     route = load_network(sc.network).route(sc.route, sc.target_lane)
     cfg = pcfg.scene
     boxes = np.array([[o["x"], o["y"], o["yaw"], o["length"], o["width"]] for o in rec.meta["objects"]]).reshape(-1, 5)

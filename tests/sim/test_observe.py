@@ -5,11 +5,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from planner.config import SceneConfig
 from planner.scene import BACK
 from sim.network import Piece, RouteGeometry, arclength, load_network, sample
-from sim.observe import BLOCKED_BUFFER, OFFROAD_TOL, Observer, blocked_speed, blocking_s, vehicle_points
+from sim.errors import SimError
+from sim.observe import (BLOCKED_BUFFER, OFFROAD_TOL, ObserveConfig, Observer, blocked_speed, blocking_s,
+                         vehicle_points)
 from sim.scenario import NETWORK_DIR
 
 
@@ -67,8 +70,9 @@ def test_the_cap_reaches_the_scene_and_can_be_turned_off():
     pts = cars((0, 60.0), (1, 60.0), (2, 60.0))[0]
     (x, y), yaw = NET.lane_point("S0", 1, 20.0)
     on = Observer(ROUTE, SceneConfig(), pts).observe(x, y, yaw, 5.0, 15.0)
-    off = Observer(ROUTE, SceneConfig(blocked_decel=0.0), pts).observe(x, y, yaw, 5.0, 15.0)
+    off = Observer(ROUTE, SceneConfig(), pts, rules=ObserveConfig(blocked_decel=0.0)).observe(x, y, yaw, 5.0, 15.0)
     assert float(off.scene.state[0, 2]) == 15.0
+    assert ObserveConfig().blocked_decel == 2.0
     expect = math.sqrt(2 * 2.0 * (60.0 - 1.5 - 20.0 - 3.6 - BLOCKED_BUFFER))  # 11.4 m/s < vd
     assert math.isclose(float(on.scene.state[0, 2]), expect, rel_tol=1e-3)
     # two of the three lanes blocked: the ego can pass, vd stays
@@ -100,7 +104,7 @@ def _jog_route(jog: float = 1.6) -> RouteGeometry:
 
 
 def _scene_at(route: RouteGeometry, h: float, xy, yaw: float):
-    obs = Observer(route, SceneConfig(center_smoothing=h))
+    obs = Observer(route, SceneConfig(), rules=ObserveConfig(center_smoothing=h))
     return obs.observe(xy[0], xy[1], yaw, 10.0, 10.0)
 
 
@@ -113,9 +117,9 @@ def test_smoothing_leaves_a_straight_road_unchanged():
 
 def test_smoothed_centerline_is_the_three_tap_mean_in_the_chord_frame():
     route = load_network(NETWORK_DIR / "curved.net.xml").route(CURVED_ROUTE, 0)
-    cfg = SceneConfig(center_smoothing=4.0)
+    cfg = SceneConfig()
     p = sample(route.center, route.center_s, np.array([40.0]))[0]
-    o = Observer(route, cfg).observe(p[0], p[1], 0.3, 8.0, 8.0)
+    o = Observer(route, cfg, rules=ObserveConfig(center_smoothing=4.0)).observe(p[0], p[1], 0.3, 8.0, 8.0)
     h, s = 4.0, o.s
     ends = sample(route.center, route.center_s, np.array([s - h, s + h]))
     assert math.isclose(o.frame_yaw, math.atan2(*(ends[1] - ends[0])[::-1]), abs_tol=1e-9)
@@ -172,3 +176,14 @@ def test_objects_are_the_k_nearest_valid_points_nearest_first_in_the_ego_frame()
     assert state[0, 2] == np.float32(12.0) and state[1, 2] == 0.0  # a red-light row sets vd = 0
     for got, want in zip(arrays[1:4], (o.scene.centerline, o.scene.left, o.scene.right)):
         assert np.array_equal(got[0], want[0].numpy())
+
+
+def test_the_rules_are_checked_against_the_scene():
+    """ObserveConfig: the smoothing within one point spacing (at most scene.spacing), no negative
+    deceleration; its defaults, the closed loop's, are within both."""
+    assert ObserveConfig() == ObserveConfig(center_smoothing=5.0, blocked_decel=2.0)
+    for bad in (ObserveConfig(center_smoothing=-1.0), ObserveConfig(center_smoothing=SceneConfig().spacing + 0.1),
+                ObserveConfig(center_smoothing=float("nan")), ObserveConfig(blocked_decel=-1.0),
+                ObserveConfig(blocked_decel=float("nan"))):
+        with pytest.raises(SimError, match="observe"):
+            Observer(ROUTE, SceneConfig(), rules=bad)
