@@ -57,11 +57,14 @@ class VehicleConfig:
 
 @dataclass(frozen=True)
 class SceneConfig:
-    """The scene the network sees: polyline sampling and object slots (what the SUMO observation adds, its
-    centerline smoothing and blocked-road cap, is sim.observe.ObserveConfig)."""
+    """The scene the network sees: polyline sampling and object slots.
+
+    What the SUMO observation adds, its centerline smoothing and blocked-road cap, is
+    sim.observe.ObserveConfig; where the polylines start, planner.scene.BACK."""
 
     n_points: int = fld(20, "points per polyline (centerline, left, right)")
-    spacing: float = fld(5.0, "arc-length spacing of polyline points [m] (from planner.scene.BACK behind the ego)")
+    spacing: float = fld(5.0, "arc-length spacing of polyline points [m] (from planner.scene.BACK behind the "
+                              "ego)")
     k_objects: int = fld(20, "object slots (nearest k object points)")
 
     @property
@@ -140,8 +143,7 @@ class CostConfig:
 class ModelConfig:
     """The network: widths, object inputs, the feedback recurrence, hypotheses and the reverse gear."""
 
-    hidden: int = fld(64, "RNN hidden size")
-    poly_embed: int = fld(128, "polyline MLP width")
+    hidden: int = fld(64, "RNN hidden size (the polyline MLP's width: planner.model.POLY_EMBED)")
     obj_embed: int = fld(64, "object MLP width")
     object_fade: float = fld(0.0, "object points fade into the network's input over this distance inside "
                                   "the object range (planner.model.OBJECT_RANGE; weight 0 there, 1 this much "
@@ -169,7 +171,7 @@ class ModelConfig:
 
     def validate(self) -> None:
         """(The object fade's bound, the object range, is checked by planner.model.check_config.)"""
-        _positive(self, "hidden", "poly_embed", "obj_embed", "hypotheses")
+        _positive(self, "hidden", "obj_embed", "hypotheses")
         _nonnegative(self, "reverse_hypotheses", "object_fade")
         if not self.reverse_hypotheses < self.hypotheses:
             raise ConfigError(f"model.reverse_hypotheses={self.reverse_hypotheses} must be below "
@@ -385,10 +387,10 @@ REMOVED: dict[str, dict[str, Any]] = {
                    "boundary_scale": 0.25},
     # planner.dynamics: MAX_STEER_DEG, MAX_SPEED (the model is the bicycle)
     "DynamicsConfig": {"max_steer_deg": 40.0, "max_speed": 20.0, "model": "bicycle"},
-    # planner.model: POS_SCALE, SPEED_SCALE, OBJECT_RANGE, REVERSE_STEPS, REVERSE_SPEED, REVERSE_MARGIN (the
-    # recurrent cell is a GRU)
+    # planner.model: POS_SCALE, SPEED_SCALE, OBJECT_RANGE, REVERSE_STEPS, REVERSE_SPEED, REVERSE_MARGIN,
+    # POLY_EMBED (the recurrent cell is a GRU)
     "ModelConfig": {"rnn": "gru", "pos_scale": 20.0, "speed_scale": 10.0, "object_range": 100.0,
-                    "reverse_steps": 3, "reverse_speed": 0.5, "reverse_margin": 0.2,
+                    "reverse_steps": 3, "reverse_speed": 0.5, "reverse_margin": 0.2, "poly_embed": 128,
                     # hypotheses start at zero offsets; 0.5, the std a one-plan run's config held, drew the
                     # offsets of the learned hypotheses that were not kept (an initialisation: a loaded
                     # network's offsets are its weights)

@@ -31,6 +31,9 @@ REVERSE_SPEED = 0.5   # the reverse gear engages only in plans that start at mos
 #                       now, go later' plan whose first step the loop executes again and again
 REVERSE_MARGIN = 0.2  # a plan in reverse gear is chosen only when it costs less than (1 - this) times the cheapest
 #                       forward plan: near-equal plans would otherwise alternate gears from one re-plan to the next
+POLY_EMBED = 128      # the polyline MLP's width (both layers) [units]: about its 3 x 20 x 2 = 120 inputs; every
+#                       preset, run and stored model has it (the widening trials, docs/history.md stop 30, varied
+#                       model.hidden and model.obj_embed)
 
 
 def check_config(cfg: PlannerConfig) -> None:
@@ -56,12 +59,12 @@ class PlannerNet(nn.Module):
         self.cfg = cfg
         m, sc = cfg.model, cfg.scene
         self.poly_mlp = nn.Sequential(
-            nn.Linear(3 * sc.n_points * 2, m.poly_embed), nn.ReLU(),
-            nn.Linear(m.poly_embed, m.poly_embed), nn.ReLU())
+            nn.Linear(3 * sc.n_points * 2, POLY_EMBED), nn.ReLU(),
+            nn.Linear(POLY_EMBED, POLY_EMBED), nn.ReLU())
         self.obj_mlp = nn.Sequential(
             nn.Linear(OBJECT_INPUTS + (LANE_INPUTS if m.object_lane else 0), m.obj_embed), nn.ReLU(),
             nn.Linear(m.obj_embed, m.obj_embed), nn.ReLU())
-        ctx = STATE_INPUTS + m.poly_embed + m.obj_embed
+        ctx = STATE_INPUTS + POLY_EMBED + m.obj_embed
         self.ctx_mlp = nn.Sequential(nn.Linear(ctx, m.hidden), nn.ReLU())
         self.h0 = nn.Linear(m.hidden, m.hidden)
         if m.feedback:

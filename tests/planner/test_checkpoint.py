@@ -16,7 +16,7 @@ from planner.synthetic import generate
 
 def small_cfg(feedback=False):
     cfg = PlannerConfig()
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, poly_embed=16, obj_embed=8,
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, obj_embed=8,
                                                               feedback=feedback))
 
 
@@ -67,7 +67,7 @@ def test_the_options_fixed_as_constants_load_at_the_constants_values():
                  "DynamicsConfig": {k: getattr(dynamics, k.upper()) for k in ("max_steer_deg", "max_speed")},
                  "ModelConfig": {k: getattr(model, k.upper()) for k in ("pos_scale", "speed_scale", "object_range",
                                                                           "reverse_steps", "reverse_speed",
-                                                                          "reverse_margin")},
+                                                                          "reverse_margin", "poly_embed")},
                  "SyntheticConfig": {k: getattr(synthetic, k.upper()) for k in (
                      "lane_width_min", "lane_width_max", "max_speed", "max_heading_deg", "turn_max_deg",
                      "turn_radius_min", "turn_radius_max", "max_vehicles", "min_gap", "max_distractors",

@@ -15,7 +15,7 @@ from planner.synthetic import generate
 
 def tiny_cfg():
     cfg = PlannerConfig()
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, poly_embed=16, obj_embed=8,
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, obj_embed=8,
                                                               feedback=True),
                                dynamics=dataclasses.replace(cfg.dynamics, horizon=3))
 

@@ -66,7 +66,7 @@ def test_object_fade_weights_and_grows_a_vehicle_into_the_input():
 
 def feedback_cfg():
     cfg = PlannerConfig()
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, poly_embed=16, obj_embed=8,
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, obj_embed=8,
                                                               feedback=True))
 
 

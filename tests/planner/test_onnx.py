@@ -20,7 +20,7 @@ pytest.importorskip("onnx")
 
 def tiny_cfg(**model):
     cfg = PlannerConfig()
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, poly_embed=16, obj_embed=8,
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, obj_embed=8,
                                                               **model),
                                dynamics=dataclasses.replace(cfg.dynamics, horizon=5))
 

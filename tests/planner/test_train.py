@@ -21,7 +21,7 @@ pytestmark = pytest.mark.usefixtures("small_training")
 def tiny(epochs=4, **over):
     cfg = PRESETS["default"]
     for k, v in {"train.epochs": epochs, "train.steps_per_epoch": 4, "train.batch_size": 64, "train.lr": 1e-2,
-                 "planner.model.hidden": 16, "planner.model.poly_embed": 32, "planner.model.obj_embed": 16,
+                 "planner.model.hidden": 16, "planner.model.obj_embed": 16,
                  "train.unroll_steps": 0, "train.reverse_gear": False, **over}.items():
         cfg = replace_path(cfg, k, v)
     return cfg

@@ -51,7 +51,7 @@ def build_test_net(name: str, out_dir: Path) -> Path:
 def tiny_checkpoint(path: Path) -> Path:
     """An untrained network of 16 hidden units and a 4-step horizon, saved at ``path`` (seed 0)."""
     cfg = PlannerConfig()
-    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, poly_embed=16, obj_embed=8),
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, hidden=16, obj_embed=8),
                               dynamics=dataclasses.replace(cfg.dynamics, horizon=4))
     torch.manual_seed(0)
     save_planner(PlannerNet(cfg).eval(), path)

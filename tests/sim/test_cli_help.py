@@ -126,3 +126,12 @@ def test_generated_options_still_parse_into_the_config():
     assert cfg.planner.cost.time_weighting is False and cfg.planner.scene.n_points == 12
     args = PARSER.parse_args(["grow", "--checkpoint", "a.pt", "--out", "b.pt", "--planner.model.hypotheses", "3"])
     assert getattr(args, "cfg:planner.model.hypotheses") == 3
+
+
+def test_the_training_config_stays_readable():
+    """Issue 41: at most half of the 117 leaves the training config once had (docs/history.md, "Options
+    removed" and "Options fixed as constants"); each leaf but the preset's name and the scene files (--preset,
+    --scenes) is a generated train option."""
+    leaves = dict(_leaves(PRESETS["default"]))
+    assert len(leaves) <= 58
+    assert set(leaves) - {"preset", "train.scene_files"} == {a.dest[len(CFG):] for a in generated("train")}
