@@ -67,13 +67,6 @@ class SceneConfig:
                               "ego)")
     k_objects: int = fld(20, "object slots (nearest k object points)")
 
-    @property
-    def back(self) -> float:
-        """planner.scene.BACK, where the polylines start behind the ego [m]. Not a field (the option was
-        removed): read by planner.modes as ``scene.back``."""
-        from planner.scene import BACK  # planner.scene needs torch; this module does not
-        return BACK
-
     def validate(self) -> None:
         if self.n_points < 2:
             raise ConfigError(f"scene.n_points={self.n_points} must be >= 2")
@@ -90,12 +83,6 @@ class DynamicsConfig:
     horizon: int = fld(30, "planned steps T")
     max_accel: float = fld(3.0, "acceleration limit [m/s^2]; control a in [-1,1] is scaled by it (the steering "
                                 "limit and the speed clamp: planner.dynamics.MAX_STEER_DEG, MAX_SPEED)")
-
-    @property
-    def model(self) -> str:
-        """The kinematic model: the bicycle, the only one (the option and the unicycle were removed). Not a
-        field: read by planner.lattice, which still branches on it."""
-        return "bicycle"
 
     def validate(self) -> None:
         _positive(self, "dt", "horizon", "max_accel")

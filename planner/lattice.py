@@ -18,8 +18,7 @@ ones, and executes the best:
 - **Tracking.** Pure pursuit on the rear axle: lookahead
   ``ld = lookahead_min + lookahead_time * |v|`` along the path beyond the
   nearest path point, steering ``atan(2 L sin(alpha) / d)`` (``d`` the distance
-  to the lookahead point; for the unicycle model the heading rate
-  ``2 v sin(alpha) / d``), clipped to ``MAX_STEER``. Speed: a P controller
+  to the lookahead point), clipped to ``MAX_STEER``. Speed: a P controller
   ``gain * (v_target - v)`` to ``fraction * vd`` (the emergency brake: full
   braking to standstill), clipped to ``max_accel``. With ``stop_decel > 0`` the
   speed command is also capped so the ego stops ``stop_buffer`` short of the
@@ -258,10 +257,7 @@ class LatticePlanner(BasePlanner):
             else:
                 a = gain * (v_target - v)
             a = a.clamp_(-dyn.max_accel, dyn.max_accel)
-            if dyn.model == "bicycle":
-                steer = torch.atan(veh.wheelbase * curv)
-            else:
-                steer = (v + dyn.dt * a) * curv                           # heading rate at the next speed
+            steer = torch.atan(veh.wheelbase * curv)
             u = torch.cat((a / dyn.max_accel, (steer / MAX_STEER).clamp_(-1.0, 1.0)), 1)
             x = step(x, u, dyn, veh, dyn.dt)
             states.append(x)

@@ -57,7 +57,7 @@ from planner.config import PlannerConfig
 from planner.dynamics import box_center
 from planner.lattice import _BACK, Candidates, LatticeConfig, LatticePlanner
 from planner.model import repeated, trajectory
-from planner.scene import Scene
+from planner.scene import BACK, Scene
 
 # The modes of the shipped default planner: 5 lateral targets x 3 speeds, the 4 off-centre ones also
 # as pass-and-return at 2 speeds, plus 5 emergency stops and one tracked plan: 29 candidates, 23 of them
@@ -176,10 +176,10 @@ class ModePlanner(LatticePlanner):
         """The network's input for each of the network modes: ``paths (B, C', M, 2)`` (the lattice's dense
         mode paths, from ``_BACK`` behind the ego's foot) -> a ``(B * C')`` Scene, scene b's modes in rows
         ``b * C' ..``: the path resampled as the centerline (``scene.n_points`` at ``scene.spacing``, from
-        ``scene.back`` behind the foot), ``vd`` times the mode's speed fraction; all else as in ``scene``."""
+        ``planner.scene.BACK`` behind the foot), ``vd`` times the mode's speed fraction; all else as in ``scene``."""
         b, c = paths.shape[:2]
         sc = self.cfg.scene
-        cl = geometry.resample(paths.flatten(0, 1), sc.n_points, sc.spacing, start=_BACK - sc.back)
+        cl = geometry.resample(paths.flatten(0, 1), sc.n_points, sc.spacing, start=_BACK - BACK)
         state = scene.state.repeat_interleave(c, 0).clone()
         state[:, 2] = state[:, 2] * self._speed[self._net].repeat(b)
         rep = (t.repeat_interleave(c, 0) for t in (scene.left, scene.right, scene.objects, scene.object_mask))
