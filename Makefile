@@ -36,8 +36,8 @@ compile: setup
 demo: setup
 	$(RNNPLAN) evaluate --suite paper --planners default,rnn --out runs/demo --overwrite
 
-# two processes, one file each at a time (a file's module fixtures are built once): 8 min 19 s here
-# for the 500 tests on a quiet machine, against 16 min in one
+# two processes, one file each at a time (a file's module fixtures are built once): 7 min 31 s here
+# for the 495 tests on a quiet machine (a clean clone), against 16 min in one
 test: $(TEST_STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadfile tests
 
