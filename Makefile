@@ -25,8 +25,9 @@ $(TEST_STAMP): $(STAMP) pyproject.toml
 	touch $(TEST_STAMP)
 
 # Optional: the default planner's whole batch-1 step and the network's batch-1 plan compiled ahead of
-# time (AOTInductor; tens of minutes once on 2 cores, cached in ~/.cache/rnnplan, keyed by the weights).
-# Without it everything runs on TorchScript: the same choices to float rounding, slower.
+# time (AOTInductor; 7 min 32 s once here alone, cached in ~/.cache/rnnplan, keyed by the weights and config).
+# Without it everything runs on TorchScript, slower; float rounding tips a few marginal choices (198 of
+# 200 held-out episodes end alike, README "Closed loop").
 compile: setup
 	$(RNNPLAN) compile || echo "compile failed: plans keep running on TorchScript (see above)"
 
