@@ -16,12 +16,15 @@ plan chose (numbers or strings, recorded per step as ``info_<key>`` columns,
 the same keys at every step); ``reset()`` forgets what a planner carried from
 one plan to the next (a new episode); ``runtime`` names what the plan runs on
 (``eager``, ``torchscript``, ``aoti``), recorded with each episode;
-``drives_itself``: SUMO's own driver moves the ego and ``plan`` is never called.
+``drives_itself``: SUMO's own driver moves the ego and ``plan`` is never called;
+``observe``: the rules of the simulator's observation this planner is run with
+(``sim.observe.ObserveConfig``, which an ablation changes; None: its defaults),
+opaque to ``planner``.
 """
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from torch import Tensor
 
@@ -34,6 +37,7 @@ class Planner(Protocol):
     cfg: PlannerConfig
     runtime: str
     drives_itself: bool
+    observe: Any
 
     def reset(self) -> None: ...
 
@@ -48,6 +52,7 @@ class BasePlanner:
     cfg: PlannerConfig
     runtime = "eager"
     drives_itself = False
+    observe = None
 
     def reset(self) -> None:
         pass

@@ -185,7 +185,7 @@ def run_episode(sc: Scenario, planner: Any, cfg: PlannerConfig | None = None, *,
     if planner is not None and not isinstance(planner, Planner):
         raise TypeError(f"{type(planner).__name__} is not a planner.protocol.Planner")
     cfg = cfg if cfg is not None else planner.cfg if planner is not None else PlannerConfig()
-    observe = observe if observe is not None else getattr(planner, "observe", None) or ObserveConfig()
+    observe = observe or (planner.observe if planner is not None else None) or ObserveConfig()
     if planner is not None:  # a planner with memory (warm starts, a chosen side) starts afresh
         planner.reset()
     net = load_network(sc.network)
