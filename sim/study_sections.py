@@ -537,36 +537,30 @@ def amortisation_runs(st: Study) -> list[dict]:
         st.log(f"study: amortisation gap on {name} ({subject} in closed loop)")
         sc = load_scenario(name)
         planner = make_planner(subject, st.checkpoint)
-        kept, last = [], []
-        every = max(1, int(round(AMORT_EVERY / sc.step_length)))
+        kept = []  # (Scene, the plan the loop executes) of every step, in order
         plan = planner.plan
 
         def keep_plan(scene):
-            last[:] = [plan(scene)]
-            return last[0]
+            kept.append((scene, plan(scene)))
+            return kept[-1][1]
 
-        def first_control(obs, k):
-            if k % every == 0:
-                kept.append((k, obs.scene, last[0], obs.frame_yaw, np.asarray(obs.origin, dtype=float)))
-            return last[0][0, 0]
-
-        planner.plan = keep_plan  # the plan the loop executes, kept with its step's Scene and frame
+        planner.plan = keep_plan
         torch.manual_seed(st.seed)
-        rec = run_episode(sc, planner, cfg, controller=first_control, seed=st.seed, record_cost=False)
-        rows = rec.columns()
+        rows = run_episode(sc, planner, cfg, seed=st.seed, record_cost=False).columns()
         ratio = int(round(cfg.dynamics.dt / sc.step_length))
         t = cfg.dynamics.horizon
-        full = [c for c in kept if c[0] + ratio * t < len(rows["x"])]
-        res = {"scene": name, "subject": subject, "steps": [c[0] for c in full], "t": [], "network": [],
+        every = max(1, int(round(AMORT_EVERY / sc.step_length)))
+        full = [k for k in range(0, min(len(kept), len(rows["x"]) - ratio * t), every)]
+        res = {"scene": name, "subject": subject, "steps": full, "t": [], "network": [],
                "subject_cost": [], "refined": [], "executed": []}
         if full:
-            scenes = Scene.cat([c[1] for c in full])
-            u_sub = torch.cat([c[2] for c in full])
+            scenes = Scene.cat([kept[k][0] for k in full])
+            u_sub = torch.cat([kept[k][1] for k in full])
             with torch.no_grad():
                 u_net = net.plan(scenes)
             opt = ControlOptimizer(cfg, iterations=AMORT_ITERATIONS, method="pnewton", continuation=CONTINUATION)
             r = multistart(opt, scenes, [u_sub, u_net])
-            executed = torch.stack([_executed(rows, k, ratio, t, yaw, origin) for k, _, _, yaw, origin in full])
+            executed = torch.stack([_executed(rows, k, ratio, t) for k in full])
             with torch.no_grad():
                 res["network"] = plan_cost(scenes, u_net, cfg)["total"].tolist()
                 res["subject_cost"] = plan_cost(scenes, u_sub, cfg)["total"].tolist()
@@ -578,14 +572,16 @@ def amortisation_runs(st: Study) -> list[dict]:
     return results
 
 
-def _executed(rows: dict, k: int, ratio: int, t: int, frame_yaw: float, origin: np.ndarray):
+def _executed(rows: dict, k: int, ratio: int, t: int):
     """The record's states at the plan steps of step ``k`` (rows ``k + ratio``, ..., ``k + ratio * t``) in
-    that step's ego frame (``frame_yaw`` [rad], ``origin (2,)`` [m]) -> ``(T, 4)`` (x, y, yaw, v)."""
+    that step's ego frame -> ``(T, 4)`` (x, y, yaw, v). The frame is read from row ``k``: its origin is the
+    rear axle there and its +x points ``heading_err`` behind the ego's heading (sim.observe)."""
     import torch
 
     i = k + ratio * np.arange(1, t + 1)
+    frame_yaw = rows["yaw"][k] - rows["heading_err"][k]
     c, s = math.cos(frame_yaw), math.sin(frame_yaw)
-    dx, dy = rows["x"][i] - origin[0], rows["y"][i] - origin[1]
+    dx, dy = rows["x"][i] - rows["x"][k], rows["y"][i] - rows["y"][k]
     yaw = np.angle(np.exp(1j * (rows["yaw"][i] - frame_yaw)))  # wrapped to (-pi, pi], as the plan's headings
     local = np.stack((c * dx + s * dy, -s * dx + c * dy, yaw, rows["v"][i]), -1)
     return torch.as_tensor(local, dtype=torch.float32)

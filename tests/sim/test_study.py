@@ -78,7 +78,8 @@ def test_study_writes_every_section_and_resumes_to_the_same_files(tmp_path: Path
 
 
 def test_the_driven_states_come_back_in_the_plans_frame():
-    """:func:`sim.study_sections._executed` inverts the loop's ``world_plan`` (frame -> world), headings wrapped."""
+    """:func:`sim.study_sections._executed` inverts the loop's ``world_plan`` (frame -> world), with the frame read
+    from the record's row (the rear axle, the heading less its error), headings wrapped."""
     import math
 
     import numpy as np
@@ -92,6 +93,8 @@ def test_the_driven_states_come_back_in_the_plans_frame():
     world = local[:, :2] @ np.array(((c, s), (-s, c))) + origin           # as sim.loop.world_plan
     # the world headings cross pi, and the record may hold them wrapped either way
     rows = {"x": world[:, 0], "y": world[:, 1], "yaw": local[:, 2] + yaw0 - 2 * math.pi * (np.arange(31) % 2),
-            "v": local[:, 3]}
-    got = _executed(rows, 0, 2, 15, yaw0, origin).numpy()
+            "v": local[:, 3], "heading_err": np.full(31, 0.25)}
+    rows["yaw"][0] += 0.25                # row 0: the ego heads 0.25 rad left of the frame's +x
+    local[0, 2] = 0.25
+    got = _executed(rows, 0, 2, 15).numpy()
     assert np.allclose(got, local[2::2][:15], atol=1e-4)
