@@ -528,7 +528,8 @@ def amortisation_runs(st: Study) -> list[dict]:
     cfg, subject = net.cfg, st.size.planners[0]
     d = st.out / "sections" / "amortisation"
     d.mkdir(parents=True, exist_ok=True)
-    results = []
+    results, planner = [], None
+    kept = []  # (Scene, the plan the loop executes) of every step of the episode being run, in order
     for name in st.size.optimiser_scenarios:
         f = d / f"{name}.json"
         if f.is_file():
@@ -536,17 +537,18 @@ def amortisation_runs(st: Study) -> list[dict]:
             continue
         st.log(f"study: amortisation gap on {name} ({subject} in closed loop)")
         sc = load_scenario(name)
-        planner = make_planner(subject, st.checkpoint)
-        kept = []  # (Scene, the plan the loop executes) of every step, in order
-        plan = planner.plan
+        if planner is None:  # one planner for every scenario (run_episode resets it), its plans kept
+            planner = make_planner(subject, st.checkpoint)
+            plan = planner.plan
 
-        def keep_plan(scene):
-            kept.append((scene, plan(scene)))
-            return kept[-1][1]
+            def keep_plan(scene):
+                kept.append((scene, plan(scene)))
+                return kept[-1][1]
 
-        planner.plan = keep_plan
+            planner.plan = keep_plan
+        kept.clear()
         torch.manual_seed(st.seed)
-        rows = run_episode(sc, planner, cfg, seed=st.seed, record_cost=False).columns()
+        rows = run_episode(sc, planner, seed=st.seed, record_cost=False).columns()
         ratio = int(round(cfg.dynamics.dt / sc.step_length))
         t = cfg.dynamics.horizon
         every = max(1, int(round(AMORT_EVERY / sc.step_length)))
