@@ -589,15 +589,24 @@ def _executed(rows: dict, k: int, ratio: int, t: int):
     return torch.as_tensor(local, dtype=torch.float32)
 
 
+# the closed-loop ratios of section 7, numerator over denominator: refined / network, refined / subject,
+# driven / the subject's plan
+_GAPS = (("refined", "network"), ("refined", "subject_cost"), ("executed", "subject_cost"))
+
+
+def _over(run: dict, num: str, den: str) -> list[float]:
+    """Per kept step of an :func:`amortisation_runs` record: ``run[num] / run[den]``, steps with a zero
+    denominator left out."""
+    return [x / n for x, n in zip(run[num], run[den]) if n > 0]
+
+
 def amortisation_section(st: Study, optimiser: list[dict], closed: list[dict]) -> list[tuple]:
     plt = _plt()
     subject = st.size.planners[0]
     ratio = [min(min(r["control"]), min(r["finetune"])) / r["network_cost"] for r in optimiser]
     # per kept closed-loop step: the refined plan's cost over the network's (<= 1: the gap), over the
     # subject's, and the cost the loop drove over the plan's (open loop against closed loop)
-    net_gap = [x / n for r in closed for x, n in zip(r["refined"], r["network"]) if n > 0]
-    sub_gap = [x / n for r in closed for x, n in zip(r["refined"], r["subject_cost"]) if n > 0]
-    drove = [e / p for r in closed for e, p in zip(r["executed"], r["subject_cost"]) if p > 0]
+    net_gap, sub_gap, drove = ([x for r in closed for x in _over(r, *q)] for q in _GAPS)
     fig, axes = plt.subplots(1, 2, figsize=(14, 4), gridspec_kw={"width_ratios": (1, 1.3)})
     axes[0].hist(ratio, bins=20, color="tab:blue")
     axes[0].set(xlabel="best optimised / amortised cost (open loop, one scene)", ylabel="scenes",
@@ -624,13 +633,11 @@ def amortisation_section(st: Study, optimiser: list[dict], closed: list[dict]) -
     def med(x):
         return f"{np.median(x):.2f}" if x else DASH
 
-    st.data["amortisation"] = {"open_loop_ratio": ratio, "closed_loop": closed,
-                               "closed_refined_over_network_median": float(np.median(net_gap)) if net_gap else None,
-                               "closed_refined_over_subject_median": float(np.median(sub_gap)) if sub_gap else None,
-                               "closed_driven_over_planned_median": float(np.median(drove)) if drove else None}
-    rows = [[r["scene"], str(len(r["t"])), med([x / n for x, n in zip(r["refined"], r["network"]) if n > 0]),
-             med([x / n for x, n in zip(r["refined"], r["subject_cost"]) if n > 0]),
-             med([e / p for e, p in zip(r["executed"], r["subject_cost"]) if p > 0])] for r in closed]
+    st.data["amortisation"] = {"open_loop_ratio": ratio, "closed_loop": closed, **{
+        key: float(np.median(x)) if x else None for key, x in
+        (("closed_refined_over_network_median", net_gap), ("closed_refined_over_subject_median", sub_gap),
+         ("closed_driven_over_planned_median", drove))}}
+    rows = [[r["scene"], str(len(r["t"]))] + [med(_over(r, *q)) for q in _GAPS] for r in closed]
     return [("h", 2, "7. The amortisation gap"),
             ("p", f"Open loop: on the {len(ratio)} scenes of section 2 the better of the two optimisers ends at a "
                   f"median {np.median(ratio):.2f} of the cost of the network's own plan (1.00: no gap). Closed loop: "
